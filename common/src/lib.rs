@@ -1,0 +1,11 @@
+//! What the actor and learner processes share: CartPole-v1 exactly as Gymnasium runs it,
+//! epsilon schedules, the Q-network's parameter layout and forward pass, and seeding.
+
+pub mod cartpole;
+pub mod qnet;
+pub mod schedule;
+pub mod seed;
+
+pub use cartpole::{CartPole, CartPoleError, Observation, State, StepOutcome};
+pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
+pub use schedule::{Decay, Schedule, ScheduleError};

@@ -1,0 +1,511 @@
+//! The Q-network: an MLP with ReLU hidden layers, on nalgebra.
+//!
+//! All parameters live in one flat `f32` vector, because that vector is what crosses
+//! process boundaries (the learner publishes it, actors load it). Its layout is defined
+//! here once, by [`NetShape::layers`]: for every layer in order, the weight matrix in
+//! PyTorch's `nn.Linear` layout (`[out, in]`, row-major), then the bias (`[out]`). A
+//! PyTorch `state_dict` of the same `nn.Sequential` is therefore the same bytes.
+
+use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, Dyn, MatrixView};
+
+/// A strided matrix view over the flat parameter vector.
+pub type StridedView<'a> = MatrixView<'a, f32, Dyn, Dyn, Dyn, Dyn>;
+use rand::RngExt;
+
+/// Where one layer's parameters sit in the flat vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LayerLayout {
+    /// Inputs to the layer.
+    pub fan_in: usize,
+    /// Outputs of the layer.
+    pub fan_out: usize,
+    /// Offset of the `[fan_out, fan_in]` row-major weight matrix.
+    pub weight_offset: usize,
+    /// Offset of the `[fan_out]` bias.
+    pub bias_offset: usize,
+}
+
+impl LayerLayout {
+    /// Index range of the weights.
+    pub fn weights(&self) -> std::ops::Range<usize> {
+        self.weight_offset..self.weight_offset + self.fan_in * self.fan_out
+    }
+
+    /// Index range of the bias.
+    pub fn bias(&self) -> std::ops::Range<usize> {
+        self.bias_offset..self.bias_offset + self.fan_out
+    }
+
+    /// The weights `W` (`fan_out x fan_in`) as a strided view over the flat vector.
+    pub fn weight_view<'a>(&self, params: &'a [f32]) -> StridedView<'a> {
+        StridedView::from_slice_with_strides(
+            &params[self.weights()],
+            self.fan_out,
+            self.fan_in,
+            self.fan_in,
+            1,
+        )
+    }
+
+    /// The transpose `W^T` (`fan_in x fan_out`), which is column-major contiguous.
+    pub fn weight_t_view<'a>(&self, params: &'a [f32]) -> DMatrixView<'a, f32> {
+        DMatrixView::from_slice(&params[self.weights()], self.fan_in, self.fan_out)
+    }
+
+    /// Mutable `W^T` (`fan_in x fan_out`), e.g. for writing gradients.
+    pub fn weight_t_view_mut<'a>(&self, params: &'a mut [f32]) -> DMatrixViewMut<'a, f32> {
+        DMatrixViewMut::from_slice(&mut params[self.weights()], self.fan_in, self.fan_out)
+    }
+}
+
+/// Why a network shape or parameter vector was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum NetError {
+    /// A layer width of zero.
+    #[error("layer widths must be >= 1, got {0:?}")]
+    ZeroWidth(Vec<usize>),
+    /// A parameter vector of the wrong length for the shape.
+    #[error("parameter vector has {got} values, the network {shape} needs {expected}")]
+    ParamCount {
+        /// Length given.
+        got: usize,
+        /// Length the shape needs.
+        expected: usize,
+        /// The shape, as text.
+        shape: String,
+    },
+    /// A NaN or infinite parameter.
+    #[error("parameter {index} is not finite ({value})")]
+    NonFinite {
+        /// Its index in the flat vector.
+        index: usize,
+        /// Its value, as text.
+        value: String,
+    },
+}
+
+/// Layer widths from input to output, e.g. `[4, 64, 64, 2]`.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct NetShape {
+    sizes: Vec<usize>,
+}
+
+impl NetShape {
+    /// A shape with the given input width, hidden widths and output width.
+    pub fn new(input: usize, hidden: &[usize], output: usize) -> Result<Self, NetError> {
+        let mut sizes = Vec::with_capacity(hidden.len() + 2);
+        sizes.push(input);
+        sizes.extend_from_slice(hidden);
+        sizes.push(output);
+        if sizes.contains(&0) {
+            return Err(NetError::ZeroWidth(sizes));
+        }
+        Ok(Self { sizes })
+    }
+
+    /// The CartPole shape: 4 observations in, 2 Q-values out.
+    pub fn cartpole(hidden: &[usize]) -> Result<Self, NetError> {
+        Self::new(
+            crate::cartpole::OBS_DIM,
+            hidden,
+            crate::cartpole::NUM_ACTIONS,
+        )
+    }
+
+    /// Widths from input to output.
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    /// Input width.
+    pub fn input(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width (the number of actions).
+    pub fn output(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// Hidden widths.
+    pub fn hidden(&self) -> &[usize] {
+        &self.sizes[1..self.sizes.len() - 1]
+    }
+
+    /// The layout of every layer in the flat parameter vector, in order.
+    pub fn layers(&self) -> Vec<LayerLayout> {
+        let mut offset = 0;
+        self.sizes
+            .windows(2)
+            .map(|w| {
+                let (fan_in, fan_out) = (w[0], w[1]);
+                let layer = LayerLayout {
+                    fan_in,
+                    fan_out,
+                    weight_offset: offset,
+                    bias_offset: offset + fan_in * fan_out,
+                };
+                offset += fan_in * fan_out + fan_out;
+                layer
+            })
+            .collect()
+    }
+
+    /// Length of the flat parameter vector.
+    pub fn num_params(&self) -> usize {
+        self.sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+    }
+}
+
+impl std::fmt::Display for NetShape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = self.sizes.iter().map(usize::to_string).collect();
+        f.write_str(&parts.join("x"))
+    }
+}
+
+/// Per-layer outputs of a forward pass for up to `capacity` observations, kept so that a
+/// forward pass allocates nothing and a backward pass can reuse them.
+#[derive(Debug, Clone)]
+pub struct Activations {
+    /// `layers[0]` is the input, `layers[l]` the (post-ReLU) output of layer `l`; each is
+    /// `width x capacity`, one observation per column.
+    layers: Vec<DMatrix<f32>>,
+}
+
+impl Activations {
+    /// Storage for batches of up to `capacity` observations.
+    pub fn new(shape: &NetShape, capacity: usize) -> Self {
+        Self {
+            layers: shape
+                .sizes()
+                .iter()
+                .map(|&w| DMatrix::zeros(w, capacity.max(1)))
+                .collect(),
+        }
+    }
+
+    /// Largest batch this storage holds.
+    pub fn capacity(&self) -> usize {
+        self.layers[0].ncols()
+    }
+
+    /// The input matrix to fill, one observation per column.
+    pub fn input_mut(&mut self) -> &mut DMatrix<f32> {
+        &mut self.layers[0]
+    }
+
+    /// Output of layer `l` (0 is the input) for all columns.
+    pub fn layer(&self, l: usize) -> &DMatrix<f32> {
+        &self.layers[l]
+    }
+
+    /// The Q-values, one column per observation.
+    pub fn output(&self) -> &DMatrix<f32> {
+        &self.layers[self.layers.len() - 1]
+    }
+}
+
+/// An MLP Q-network with its flat parameter vector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QNetwork {
+    shape: NetShape,
+    layers: Vec<LayerLayout>,
+    params: Vec<f32>,
+}
+
+impl QNetwork {
+    /// PyTorch's default `nn.Linear` initialisation: every weight and bias drawn from
+    /// U(-1/sqrt(fan_in), 1/sqrt(fan_in)), from the given seeded RNG.
+    pub fn init<R: rand::Rng + ?Sized>(shape: NetShape, rng: &mut R) -> Self {
+        let layers = shape.layers();
+        let mut params = vec![0.0; shape.num_params()];
+        for layer in &layers {
+            let bound = 1.0 / (layer.fan_in as f32).sqrt();
+            for p in &mut params[layer.weight_offset..layer.bias().end] {
+                *p = rng.random_range(-bound..bound);
+            }
+        }
+        Self {
+            shape,
+            layers,
+            params,
+        }
+    }
+
+    /// A network with the given parameters; refuses a wrong length or non-finite values.
+    pub fn from_params(shape: NetShape, params: Vec<f32>) -> Result<Self, NetError> {
+        check_params(&shape, &params)?;
+        Ok(Self {
+            layers: shape.layers(),
+            shape,
+            params,
+        })
+    }
+
+    /// The network's shape.
+    pub fn shape(&self) -> &NetShape {
+        &self.shape
+    }
+
+    /// The layer layouts, in order.
+    pub fn layers(&self) -> &[LayerLayout] {
+        &self.layers
+    }
+
+    /// The flat parameter vector.
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// The flat parameter vector, for an optimiser to update in place.
+    pub fn params_mut(&mut self) -> &mut [f32] {
+        &mut self.params
+    }
+
+    /// Overwrites the parameters with `src` (e.g. weights received from the learner).
+    pub fn load_params(&mut self, src: &[f32]) -> Result<(), NetError> {
+        check_params(&self.shape, src)?;
+        self.params.copy_from_slice(src);
+        Ok(())
+    }
+
+    /// Forward pass for the first `n` columns of `acts`' input; the Q-values land in
+    /// `acts.output()`.
+    ///
+    /// # Panics
+    /// If `acts` was made for another shape or `n` exceeds its capacity (a programming
+    /// error, not a data error).
+    pub fn forward_batch(&self, acts: &mut Activations, n: usize) {
+        assert!(
+            n <= acts.capacity(),
+            "batch {n} exceeds activations capacity"
+        );
+        let last = self.layers.len() - 1;
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (before, after) = acts.layers.split_at_mut(l + 1);
+            let input = before[l].columns(0, n);
+            let mut out = after[0].columns_mut(0, n);
+            layer_product(layer, &self.params, &input, &mut out);
+            let bias = &self.params[layer.bias()];
+            for mut col in out.column_iter_mut() {
+                for (v, b) in col.iter_mut().zip(bias) {
+                    *v += b;
+                    if l != last {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Q-values of one observation, computed in `acts` (capacity >= 1).
+    pub fn q_values<'a>(&self, obs: &[f32], acts: &'a mut Activations) -> &'a [f32] {
+        acts.layers[0].column_mut(0).copy_from_slice(obs);
+        self.forward_batch(acts, 1);
+        let out = acts.output();
+        &out.as_slice()[..out.nrows()]
+    }
+
+    /// The action with the largest Q-value (the first one on ties).
+    pub fn greedy_action(&self, obs: &[f32], acts: &mut Activations) -> u32 {
+        argmax(self.q_values(obs, acts))
+    }
+
+    /// With probability `epsilon` a uniformly random action (no forward pass), otherwise
+    /// the greedy one.
+    pub fn epsilon_greedy<R: rand::Rng + ?Sized>(
+        &self,
+        obs: &[f32],
+        epsilon: f64,
+        rng: &mut R,
+        acts: &mut Activations,
+    ) -> u32 {
+        if rng.random::<f64>() < epsilon {
+            rng.random_range(0..self.shape.output() as u32)
+        } else {
+            self.greedy_action(obs, acts)
+        }
+    }
+}
+
+/// Above this size in every dimension nalgebra hands a product to matrixmultiply, which
+/// takes any strides; below it, nalgebra's own loops need contiguous columns.
+const GEMM_MIN_DIM: usize = 5;
+
+/// `out = W input` for one layer, choosing the kernel by size: a packed GEMM over the
+/// row-major `W` when every dimension is large, dot products over columns of `W^T` else.
+#[inline]
+fn layer_product(
+    layer: &LayerLayout,
+    params: &[f32],
+    input: &DMatrixView<'_, f32>,
+    out: &mut DMatrixViewMut<'_, f32>,
+) {
+    let n = input.ncols();
+    if layer.fan_in > GEMM_MIN_DIM && layer.fan_out > GEMM_MIN_DIM && n > GEMM_MIN_DIM {
+        out.gemm(1.0, &layer.weight_view(params), input, 0.0);
+    } else if n == 1 {
+        out.column_mut(0)
+            .gemv_tr(1.0, &layer.weight_t_view(params), &input.column(0), 0.0);
+    } else {
+        out.gemm_tr(1.0, &layer.weight_t_view(params), input, 0.0);
+    }
+}
+
+/// Index of the largest value (the first one on ties; NaN never wins).
+pub fn argmax(values: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate().skip(1) {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
+fn check_params(shape: &NetShape, params: &[f32]) -> Result<(), NetError> {
+    if params.len() != shape.num_params() {
+        return Err(NetError::ParamCount {
+            got: params.len(),
+            expected: shape.num_params(),
+            shape: shape.to_string(),
+        });
+    }
+    if let Some((index, value)) = params.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(NetError::NonFinite {
+            index,
+            value: value.to_string(),
+        });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::Xoshiro256PlusPlus;
+
+    fn net(hidden: &[usize], seed: u64) -> QNetwork {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        QNetwork::init(NetShape::cartpole(hidden).expect("shape"), &mut rng)
+    }
+
+    /// Plain-loop reference forward pass over the documented layout.
+    fn reference(net: &QNetwork, obs: &[f32]) -> Vec<f32> {
+        let mut x = obs.to_vec();
+        let n = net.layers().len();
+        for (l, layer) in net.layers().iter().enumerate() {
+            let p = net.params();
+            let mut y = vec![0.0f32; layer.fan_out];
+            for (o, y) in y.iter_mut().enumerate() {
+                let mut acc = 0.0f64;
+                for (i, xi) in x.iter().enumerate() {
+                    acc +=
+                        f64::from(p[layer.weight_offset + o * layer.fan_in + i]) * f64::from(*xi);
+                }
+                acc += f64::from(p[layer.bias_offset + o]);
+                *y = if l + 1 < n {
+                    acc.max(0.0) as f32
+                } else {
+                    acc as f32
+                };
+            }
+            x = y;
+        }
+        x
+    }
+
+    #[test]
+    fn layout_matches_pytorch_sequential() {
+        let shape = NetShape::cartpole(&[8, 8]).expect("shape");
+        assert_eq!(shape.num_params(), 4 * 8 + 8 + 8 * 8 + 8 + 8 * 2 + 2);
+        let layers = shape.layers();
+        assert_eq!(layers[0].weights(), 0..32);
+        assert_eq!(layers[0].bias(), 32..40);
+        assert_eq!(layers[1].weights(), 40..104);
+        assert_eq!(layers[2].weights(), 112..128);
+        assert_eq!(layers[2].bias(), 128..130);
+        assert_eq!(shape.num_params(), 130);
+        assert_eq!(shape.to_string(), "4x8x8x2");
+    }
+
+    #[test]
+    fn init_is_seeded_and_bounded_like_pytorch() {
+        let a = net(&[64, 64], 3);
+        assert_eq!(a, net(&[64, 64], 3));
+        assert_ne!(a, net(&[64, 64], 4));
+        for layer in a.layers() {
+            let bound = 1.0 / (layer.fan_in as f32).sqrt();
+            let slice = &a.params()[layer.weight_offset..layer.bias().end];
+            assert!(slice.iter().all(|v| v.abs() <= bound));
+            // Spread over the whole interval, not a narrower one.
+            let max = slice.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(max > 0.9 * bound);
+        }
+    }
+
+    #[test]
+    fn forward_matches_reference_for_one_and_a_batch() {
+        for hidden in [&[8, 8][..], &[64, 64], &[256, 256], &[3]] {
+            let q = net(hidden, 11);
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+            let batch: Vec<[f32; 4]> = (0..64)
+                .map(|_| std::array::from_fn(|_| rng.random_range(-2.0..2.0)))
+                .collect();
+            let mut acts = Activations::new(q.shape(), 64);
+            for (j, obs) in batch.iter().enumerate() {
+                acts.input_mut().column_mut(j).copy_from_slice(obs);
+            }
+            q.forward_batch(&mut acts, 64);
+            let batched = acts.output().clone();
+            let mut one = Activations::new(q.shape(), 1);
+            for (j, obs) in batch.iter().enumerate() {
+                let expect = reference(&q, obs);
+                let single = q.q_values(obs, &mut one).to_vec();
+                for a in 0..2 {
+                    assert!((single[a] - expect[a]).abs() < 1e-4, "{hidden:?} single");
+                    assert!(
+                        (batched[(a, j)] - expect[a]).abs() < 1e-4,
+                        "{hidden:?} batch"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn epsilon_greedy_explores_without_forward_and_exploits_greedily() {
+        let q = net(&[16], 1);
+        let mut acts = Activations::new(q.shape(), 1);
+        let obs = [0.1, -0.2, 0.03, 0.4];
+        let greedy = q.greedy_action(&obs, &mut acts);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
+        assert!((0..100).all(|_| q.epsilon_greedy(&obs, 0.0, &mut rng, &mut acts) == greedy));
+        let ones: u32 = (0..10_000)
+            .map(|_| q.epsilon_greedy(&obs, 1.0, &mut rng, &mut acts))
+            .sum();
+        assert!((4_500..5_500).contains(&ones), "{ones}");
+    }
+
+    #[test]
+    fn bad_parameters_are_refused() {
+        let shape = NetShape::cartpole(&[4]).expect("shape");
+        assert!(matches!(
+            QNetwork::from_params(shape.clone(), vec![0.0; 3]),
+            Err(NetError::ParamCount { got: 3, .. })
+        ));
+        let mut p = vec![0.0; shape.num_params()];
+        p[5] = f32::NAN;
+        assert!(matches!(
+            QNetwork::from_params(shape.clone(), p),
+            Err(NetError::NonFinite { index: 5, .. })
+        ));
+        assert!(matches!(
+            NetShape::cartpole(&[0]),
+            Err(NetError::ZeroWidth(_))
+        ));
+        assert_eq!(argmax(&[1.0, f32::NAN, 3.0]), 2);
+    }
+}

@@ -1,0 +1,1 @@
+//! Integration tests that start the real binaries; see `tests/`.
