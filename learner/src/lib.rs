@@ -1,1 +1,10 @@
+//! The learner process and the user's front door: tabular baseline, replay buffers, the
+//! DQN trainer, the engines, metrics and run directories.
 
+pub mod cli;
+mod error;
+pub mod progress;
+pub mod rundir;
+pub mod tabular;
+
+pub use error::Error;

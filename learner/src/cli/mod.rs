@@ -1,0 +1,43 @@
+//! The `learner` command line: raw clap arguments, validated into library configs.
+
+mod qlearn;
+
+use clap::{Parser, Subcommand};
+
+/// Top-level arguments.
+#[derive(Debug, Parser)]
+#[command(
+    name = "learner",
+    version,
+    about = "DQN on CartPole-v1: learner, engines and study tools"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Tabular Q-learning on a discretised state (the study's baseline).
+    Qlearn(qlearn::QLearnArgs),
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> Result<(), crate::Error> {
+    match cli.command {
+        Command::Qlearn(args) => qlearn::run(args),
+    }
+}
+
+/// Parses `LO:HI` into a pair of finite numbers.
+pub(crate) fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let (lo, hi) = s
+        .split_once(':')
+        .ok_or_else(|| format!("'{s}' is not LO:HI"))?;
+    let num = |t: &str| {
+        t.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("'{t}' in '{s}' is not a number"))
+    };
+    Ok((num(lo)?, num(hi)?))
+}

@@ -1,0 +1,36 @@
+//! The learner library's error type.
+
+use dqn_common::{CartPoleError, NetError, ScheduleError};
+
+/// Everything that can stop a learner run.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A configuration value is invalid: the user should change a flag.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// A schedule spec did not parse.
+    #[error(transparent)]
+    Schedule(#[from] ScheduleError),
+    /// A network shape or parameter vector was refused.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// The tabular grid was refused.
+    #[error(transparent)]
+    Grid(#[from] crate::tabular::DiscretiserError),
+    /// The environment was misused (a bug in an engine, reported instead of hidden).
+    #[error("environment: {0}")]
+    Env(#[from] CartPoleError),
+    /// Writing the run directory failed.
+    #[error("run directory: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+impl Error {
+    /// True when the error is the user's input, not the run (exit code 2).
+    pub fn is_usage(&self) -> bool {
+        matches!(
+            self,
+            Self::Config(_) | Self::Schedule(_) | Self::Net(_) | Self::Grid(_)
+        )
+    }
+}

@@ -1,0 +1,87 @@
+//! A run directory: where every run writes its resolved config, per-episode CSVs and
+//! metrics, so that results can be inspected and compared after the fact.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Serialises a value through its `Display` form (used for schedule specs in JSON).
+pub fn display<T: std::fmt::Display, S: serde::Serializer>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(v)
+}
+
+/// An open run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    path: PathBuf,
+}
+
+impl RunDir {
+    /// Creates `path` (and its parents) and returns it as a run directory.
+    pub fn create(path: &Path) -> std::io::Result<Self> {
+        fs::create_dir_all(path)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// A default location under `runs/` named after the command, the seed and the time.
+    pub fn default_path(command: &str, seed: u64) -> PathBuf {
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis())
+            .unwrap_or(0);
+        PathBuf::from("runs").join(format!("{command}-seed{seed}-{stamp}"))
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes `value` as pretty JSON to `name`, atomically (write then rename).
+    pub fn write_json<T: serde::Serialize>(&self, name: &str, value: &T) -> std::io::Result<()> {
+        let tmp = self.path.join(format!(".{name}.tmp"));
+        let mut f = BufWriter::new(File::create(&tmp)?);
+        serde_json::to_writer_pretty(&mut f, value).map_err(std::io::Error::other)?;
+        f.write_all(b"\n")?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        fs::rename(tmp, self.path.join(name))
+    }
+
+    /// Creates the CSV file `name` with the given header row.
+    pub fn csv(&self, name: &str, header: &[&str]) -> std::io::Result<CsvWriter> {
+        let mut out = BufWriter::new(File::create(self.path.join(name))?);
+        writeln!(out, "{}", header.join(","))?;
+        Ok(CsvWriter {
+            out,
+            columns: header.len(),
+        })
+    }
+}
+
+/// A buffered CSV file of numeric rows.
+#[derive(Debug)]
+pub struct CsvWriter {
+    out: BufWriter<File>,
+    columns: usize,
+}
+
+impl CsvWriter {
+    /// Appends one row; every field is written with its `Display` form.
+    pub fn row(&mut self, fields: &[&dyn std::fmt::Display]) -> std::io::Result<()> {
+        debug_assert_eq!(fields.len(), self.columns);
+        for (i, f) in fields.iter().enumerate() {
+            if i > 0 {
+                self.out.write_all(b",")?;
+            }
+            write!(self.out, "{f}")?;
+        }
+        self.out.write_all(b"\n")
+    }
+
+    /// Flushes buffered rows to disk.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
