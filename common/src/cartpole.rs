@@ -156,6 +156,8 @@ impl CartPole {
         self.state = dynamics(self.state, force);
         self.steps += 1;
         let [x, _, theta, _] = self.state;
+        // Gymnasium's exact comparisons; `!range.contains()` would also end on a NaN state.
+        #[allow(clippy::manual_range_contains)]
         let terminated = x < -X_THRESHOLD
             || x > X_THRESHOLD
             || theta < -THETA_THRESHOLD_RADIANS

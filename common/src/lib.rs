@@ -2,6 +2,7 @@
 //! epsilon schedules, the Q-network's parameter layout and forward pass, and seeding.
 
 pub mod cartpole;
+pub mod linalg;
 pub mod qnet;
 pub mod schedule;
 pub mod seed;

@@ -6,10 +6,8 @@
 //! PyTorch's `nn.Linear` layout (`[out, in]`, row-major), then the bias (`[out]`). A
 //! PyTorch `state_dict` of the same `nn.Sequential` is therefore the same bytes.
 
-use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, Dyn, MatrixView};
-
-/// A strided matrix view over the flat parameter vector.
-pub type StridedView<'a> = MatrixView<'a, f32, Dyn, Dyn, Dyn, Dyn>;
+use crate::linalg::{self, MatRef};
+use nalgebra::DMatrix;
 use rand::RngExt;
 
 /// Where one layer's parameters sit in the flat vector.
@@ -36,25 +34,9 @@ impl LayerLayout {
         self.bias_offset..self.bias_offset + self.fan_out
     }
 
-    /// The weights `W` (`fan_out x fan_in`) as a strided view over the flat vector.
-    pub fn weight_view<'a>(&self, params: &'a [f32]) -> StridedView<'a> {
-        StridedView::from_slice_with_strides(
-            &params[self.weights()],
-            self.fan_out,
-            self.fan_in,
-            self.fan_in,
-            1,
-        )
-    }
-
-    /// The transpose `W^T` (`fan_in x fan_out`), which is column-major contiguous.
-    pub fn weight_t_view<'a>(&self, params: &'a [f32]) -> DMatrixView<'a, f32> {
-        DMatrixView::from_slice(&params[self.weights()], self.fan_in, self.fan_out)
-    }
-
-    /// Mutable `W^T` (`fan_in x fan_out`), e.g. for writing gradients.
-    pub fn weight_t_view_mut<'a>(&self, params: &'a mut [f32]) -> DMatrixViewMut<'a, f32> {
-        DMatrixViewMut::from_slice(&mut params[self.weights()], self.fan_in, self.fan_out)
+    /// The weights `W` (`fan_out x fan_in`, row-major) as a GEMM operand.
+    pub fn weight_ref<'a>(&self, params: &'a [f32]) -> MatRef<'a> {
+        MatRef::row_major(&params[self.weights()], self.fan_out, self.fan_in)
     }
 }
 
@@ -284,10 +266,25 @@ impl QNetwork {
         let last = self.layers.len() - 1;
         for (l, layer) in self.layers.iter().enumerate() {
             let (before, after) = acts.layers.split_at_mut(l + 1);
-            let input = before[l].columns(0, n);
-            let mut out = after[0].columns_mut(0, n);
-            layer_product(layer, &self.params, &input, &mut out);
+            let (input, out) = (&before[l], &mut after[0]);
             let bias = &self.params[layer.bias()];
+            if n == 1 {
+                let y = &mut out.as_mut_slice()[..layer.fan_out];
+                let x = &input.as_slice()[..layer.fan_in];
+                linalg::affine_row_major(&self.params[layer.weights()], bias, x, y);
+                if l != last {
+                    y.iter_mut().for_each(|v| *v = v.max(0.0));
+                }
+                continue;
+            }
+            let mut out = out.columns_mut(0, n);
+            linalg::gemm(
+                1.0,
+                layer.weight_ref(&self.params),
+                MatRef::of(&input.columns(0, n)),
+                0.0,
+                &mut out,
+            );
             for mut col in out.column_iter_mut() {
                 for (v, b) in col.iter_mut().zip(bias) {
                     *v += b;
@@ -326,30 +323,6 @@ impl QNetwork {
         } else {
             self.greedy_action(obs, acts)
         }
-    }
-}
-
-/// Above this size in every dimension nalgebra hands a product to matrixmultiply, which
-/// takes any strides; below it, nalgebra's own loops need contiguous columns.
-const GEMM_MIN_DIM: usize = 5;
-
-/// `out = W input` for one layer, choosing the kernel by size: a packed GEMM over the
-/// row-major `W` when every dimension is large, dot products over columns of `W^T` else.
-#[inline]
-fn layer_product(
-    layer: &LayerLayout,
-    params: &[f32],
-    input: &DMatrixView<'_, f32>,
-    out: &mut DMatrixViewMut<'_, f32>,
-) {
-    let n = input.ncols();
-    if layer.fan_in > GEMM_MIN_DIM && layer.fan_out > GEMM_MIN_DIM && n > GEMM_MIN_DIM {
-        out.gemm(1.0, &layer.weight_view(params), input, 0.0);
-    } else if n == 1 {
-        out.column_mut(0)
-            .gemv_tr(1.0, &layer.weight_t_view(params), &input.column(0), 0.0);
-    } else {
-        out.gemm_tr(1.0, &layer.weight_t_view(params), input, 0.0);
     }
 }
 

@@ -78,10 +78,8 @@ impl Discretiser {
     /// The cell of an observation (row-major over the components).
     pub fn cell(&self, obs: &[f32; OBS_DIM]) -> usize {
         let mut index = 0;
-        for i in 0..OBS_DIM {
-            let (lo, hi) = self.ranges[i];
-            let b = self.bins[i];
-            let frac = ((f64::from(obs[i]) - lo) / (hi - lo)).clamp(0.0, 1.0);
+        for ((&v, &(lo, hi)), &b) in obs.iter().zip(&self.ranges).zip(&self.bins) {
+            let frac = ((f64::from(v) - lo) / (hi - lo)).clamp(0.0, 1.0);
             let bin = ((frac * b as f64) as usize).min(b - 1);
             index = index * b + bin;
         }

@@ -118,7 +118,7 @@ pub(super) fn run(args: QLearnArgs) -> Result<(), crate::Error> {
             }
         }
         bar.inc(1);
-        if r.episode % 50 == 0 {
+        if r.episode.is_multiple_of(50) {
             bar.set_message(format!("mean100 {mean:.1} eps {:.3}", r.epsilon));
         }
         Ok(())
