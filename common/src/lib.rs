@@ -6,7 +6,9 @@ pub mod linalg;
 pub mod qnet;
 pub mod schedule;
 pub mod seed;
+pub mod transition;
 
 pub use cartpole::{CartPole, CartPoleError, Observation, State, StepOutcome};
 pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
 pub use schedule::{Decay, Schedule, ScheduleError};
+pub use transition::Transition;

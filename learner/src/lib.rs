@@ -4,6 +4,7 @@
 pub mod cli;
 mod error;
 pub mod progress;
+pub mod replay;
 pub mod rundir;
 pub mod tabular;
 

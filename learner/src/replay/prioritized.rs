@@ -1,0 +1,357 @@
+//! Proportional prioritized experience replay (Schaul et al., 2016).
+//!
+//! `P(i) = p_i^alpha / sum_k p_k^alpha` with `p_i = |TD_i| + eps`; new transitions enter at
+//! the largest priority seen so far; a batch is drawn by stratified sampling (one draw in
+//! each of `size` equal slices of the total mass); importance weights are
+//! `w_i = (N P(i))^-beta / max_j w_j`, the max over the whole buffer (from the min tree),
+//! and beta is annealed linearly from `beta0` to 1 over the run.
+
+use super::{Batch, ReplayError, Ring, SumMinTree};
+use dqn_common::Transition;
+use dqn_common::seed::Rng;
+use rand::RngExt;
+
+/// PER hyperparameters.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PerParams {
+    /// Priority exponent: 0 is uniform, 1 fully proportional.
+    pub alpha: f64,
+    /// Importance-sampling exponent at the start of the run (annealed to 1).
+    pub beta0: f64,
+    /// Added to |TD| so that no transition's priority is zero.
+    pub eps: f64,
+}
+
+impl Default for PerParams {
+    fn default() -> Self {
+        Self {
+            alpha: 0.6,
+            beta0: 0.4,
+            eps: 1e-6,
+        }
+    }
+}
+
+impl PerParams {
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<(), ReplayError> {
+        if !(0.0..=1.0).contains(&self.alpha) {
+            return Err(ReplayError::BadParams(format!(
+                "alpha {} must be in [0, 1]",
+                self.alpha
+            )));
+        }
+        if !(0.0..=1.0).contains(&self.beta0) {
+            return Err(ReplayError::BadParams(format!(
+                "beta0 {} must be in [0, 1]",
+                self.beta0
+            )));
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return Err(ReplayError::BadParams(format!(
+                "eps {} must be > 0",
+                self.eps
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Proportional prioritized replay over a ring buffer.
+#[derive(Debug, Clone)]
+pub struct Prioritized {
+    ring: Ring,
+    tree: SumMinTree,
+    params: PerParams,
+    beta: f64,
+    /// Largest raw priority `|TD| + eps` seen, given to new transitions.
+    max_priority: f64,
+}
+
+impl Prioritized {
+    /// A buffer of `capacity` transitions.
+    pub fn new(capacity: usize, params: PerParams) -> Result<Self, ReplayError> {
+        params.validate()?;
+        Ok(Self {
+            ring: Ring::new(capacity)?,
+            tree: SumMinTree::new(capacity),
+            params,
+            beta: params.beta0,
+            max_priority: 1.0,
+        })
+    }
+
+    /// Stores one transition at the current maximum priority.
+    pub fn push(&mut self, t: &Transition) {
+        let slot = self.ring.push(t);
+        self.tree
+            .set(slot, self.max_priority.powf(self.params.alpha));
+    }
+
+    /// Transitions stored.
+    pub fn len(&self) -> usize {
+        self.ring.len()
+    }
+
+    /// True when nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.ring.len() == 0
+    }
+
+    /// Current importance-sampling exponent.
+    pub fn beta(&self) -> f64 {
+        self.beta
+    }
+
+    /// Sets beta to `beta0 + (1 - beta0) * fraction` (fraction clamped to [0, 1]).
+    pub fn set_progress(&mut self, fraction: f64) {
+        let f = fraction.clamp(0.0, 1.0);
+        self.beta = self.params.beta0 + (1.0 - self.params.beta0) * f;
+    }
+
+    /// `P(i)` for slot `i`.
+    pub fn probability(&self, i: usize) -> f64 {
+        self.tree.get(i) / self.tree.total()
+    }
+
+    /// Sets the raw priority of slot `index` (stored as `priority^alpha`).
+    pub fn set_priority(&mut self, index: usize, priority: f64) -> Result<(), ReplayError> {
+        if index >= self.ring.len() {
+            return Err(ReplayError::BadIndex {
+                index,
+                len: self.ring.len(),
+            });
+        }
+        if !(priority.is_finite() && priority >= 0.0) {
+            return Err(ReplayError::BadPriority {
+                index,
+                value: priority,
+            });
+        }
+        self.max_priority = self.max_priority.max(priority);
+        self.tree.set(index, priority.powf(self.params.alpha));
+        Ok(())
+    }
+
+    /// Sets `p_i = |td_i| + eps` for each sampled slot. Refuses NaN or infinite TD errors
+    /// before changing anything.
+    pub fn update_priorities(&mut self, indices: &[usize], td: &[f32]) -> Result<(), ReplayError> {
+        if let Some((k, v)) = td.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(ReplayError::BadPriority {
+                index: indices.get(k).copied().unwrap_or(k),
+                value: f64::from(*v),
+            });
+        }
+        for (&i, &d) in indices.iter().zip(td) {
+            self.set_priority(i, f64::from(d.abs()) + self.params.eps)?;
+        }
+        Ok(())
+    }
+
+    /// Draws `size` transitions by stratified proportional sampling, with their weights.
+    pub fn sample(&mut self, size: usize, rng: &mut Rng, out: &mut Batch) -> bool {
+        out.clear();
+        let n = self.ring.len();
+        let total = self.tree.total();
+        if size == 0 || size > n || total <= 0.0 {
+            return false;
+        }
+        let segment = total / size as f64;
+        // max_j w_j = (N * P_min)^-beta; so w_i / max_j w_j = (p_i / p_min)^-beta.
+        let p_min = self.tree.min();
+        for k in 0..size {
+            let mass = ((k as f64 + rng.random::<f64>()) * segment).min(total);
+            let slot = self.tree.find(mass);
+            out.transitions.push(self.ring.slots[slot]);
+            out.indices.push(slot);
+            out.weights
+                .push((self.tree.get(slot) / p_min).powf(-self.beta) as f32);
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::transition;
+    use dqn_common::seed::{self, Stream};
+
+    fn filled(capacity: usize, priorities: &[f64], params: PerParams) -> Prioritized {
+        let mut p = Prioritized::new(capacity, params).expect("buffer");
+        for (i, &pr) in priorities.iter().enumerate() {
+            p.push(&transition(i as f32));
+            p.set_priority(i, pr).expect("priority");
+        }
+        p
+    }
+
+    /// Pearson chi-square of observed counts against expected probabilities.
+    fn chi_square(counts: &[usize], probs: &[f64]) -> f64 {
+        let n: usize = counts.iter().sum();
+        counts
+            .iter()
+            .zip(probs)
+            .map(|(&c, &p)| {
+                let e = p * n as f64;
+                (c as f64 - e).powi(2) / e
+            })
+            .sum()
+    }
+
+    #[test]
+    fn sampled_frequencies_match_p_i() {
+        let pri = [1.0, 2.0, 3.0, 4.0, 0.5, 8.0, 1.5];
+        let params = PerParams {
+            alpha: 0.6,
+            ..PerParams::default()
+        };
+        let mut p = filled(7, &pri, params);
+        let probs: Vec<f64> = (0..7).map(|i| p.probability(i)).collect();
+        let powered: Vec<f64> = pri.iter().map(|v: &f64| v.powf(0.6)).collect();
+        let sum: f64 = powered.iter().sum();
+        for i in 0..7 {
+            assert!((probs[i] - powered[i] / sum).abs() < 1e-12);
+        }
+        let mut rng = seed::rng(42, Stream::Replay, 0);
+        let mut counts = [0usize; 7];
+        let mut b = Batch::default();
+        for _ in 0..1000 {
+            assert!(p.sample(7, &mut rng, &mut b));
+            b.indices.iter().for_each(|&i| counts[i] += 1);
+        }
+        // 6 degrees of freedom: the 99.9% quantile is 22.46.
+        let chi = chi_square(&counts, &probs);
+        assert!(chi < 22.46, "chi-square {chi}, counts {counts:?}");
+    }
+
+    #[test]
+    fn weights_match_a_hand_worked_example() {
+        // alpha = 1, beta = 0.5: priorities 1, 3 -> P = 0.25, 0.75, N = 2.
+        // w = (N P)^-beta = 0.5^-0.5 = 1.41421, 1.5^-0.5 = 0.81650; max = 1.41421.
+        // Normalised: 1.0 and 0.57735.
+        let params = PerParams {
+            alpha: 1.0,
+            beta0: 0.5,
+            eps: 1e-6,
+        };
+        let mut p = filled(2, &[1.0, 3.0], params);
+        let mut rng = seed::rng(0, Stream::Replay, 0);
+        let mut b = Batch::default();
+        let mut seen = [None; 2];
+        for _ in 0..50 {
+            assert!(p.sample(2, &mut rng, &mut b));
+            for (&i, &w) in b.indices.iter().zip(&b.weights) {
+                seen[i] = Some(w);
+            }
+        }
+        assert!((seen[0].expect("slot 0 drawn") - 1.0).abs() < 1e-6);
+        assert!((seen[1].expect("slot 1 drawn") - 0.577_350_3).abs() < 1e-6);
+        p.set_progress(1.0);
+        assert_eq!(p.beta(), 1.0);
+        p.set_progress(0.5);
+        assert!((p.beta() - 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn priority_updates_move_the_distribution_and_bad_ones_are_refused() {
+        let mut p = filled(4, &[1.0; 4], PerParams::default());
+        let before = p.probability(2);
+        p.update_priorities(&[2], &[5.0]).expect("update");
+        // p = 5^0.6 = 2.63 against three 1s: P = 2.63 / 5.63 = 0.467, up from 0.25.
+        assert!((p.probability(2) - 2.626_527 / 5.626_527).abs() < 1e-5);
+        assert!(p.probability(2) > 1.8 * before);
+        assert!(matches!(
+            p.update_priorities(&[1], &[f32::NAN]),
+            Err(ReplayError::BadPriority { index: 1, .. })
+        ));
+        assert!(matches!(
+            p.set_priority(0, -1.0),
+            Err(ReplayError::BadPriority { .. })
+        ));
+        assert!(matches!(
+            p.set_priority(9, 1.0),
+            Err(ReplayError::BadIndex { .. })
+        ));
+        // New transitions enter at the largest priority seen.
+        p.push(&transition(9.0));
+        let slot = 0; // the ring wrapped onto slot 0
+        assert!((p.tree.get(slot) - (5.0f64 + 1e-6).powf(0.6)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn zero_priority_is_never_sampled() {
+        let mut p = filled(5, &[1.0, 0.0, 1.0, 0.0, 1.0], PerParams::default());
+        let mut rng = seed::rng(3, Stream::Replay, 0);
+        let mut b = Batch::default();
+        for _ in 0..2000 {
+            assert!(p.sample(5, &mut rng, &mut b));
+            assert!(b.indices.iter().all(|&i| i % 2 == 0), "{:?}", b.indices);
+        }
+    }
+
+    #[test]
+    fn equal_priorities_behave_as_uniform_with_unit_weights() {
+        let mut p = filled(10, &[2.0; 10], PerParams::default());
+        let mut rng = seed::rng(5, Stream::Replay, 0);
+        let mut b = Batch::default();
+        let mut counts = [0usize; 10];
+        for _ in 0..1000 {
+            assert!(p.sample(10, &mut rng, &mut b));
+            assert!(b.weights.iter().all(|&w| (w - 1.0).abs() < 1e-6));
+            b.indices.iter().for_each(|&i| counts[i] += 1);
+        }
+        // 9 degrees of freedom: the 99.9% quantile is 27.88.
+        assert!(chi_square(&counts, &[0.1; 10]) < 27.88, "{counts:?}");
+    }
+
+    #[test]
+    fn capacity_one_and_non_power_of_two_capacity() {
+        let mut one = filled(1, &[3.0], PerParams::default());
+        let mut rng = seed::rng(0, Stream::Replay, 0);
+        let mut b = Batch::default();
+        assert!(one.sample(1, &mut rng, &mut b));
+        assert_eq!((b.indices[0], b.weights[0]), (0, 1.0));
+        one.push(&transition(7.0));
+        assert!(one.sample(1, &mut rng, &mut b));
+        assert_eq!(b.transitions[0].obs[0], 7.0);
+
+        let pri: Vec<f64> = (1..=37).map(f64::from).collect();
+        let mut odd = filled(
+            37,
+            &pri,
+            PerParams {
+                alpha: 1.0,
+                ..PerParams::default()
+            },
+        );
+        let mut counts = vec![0usize; 37];
+        for _ in 0..400 {
+            assert!(odd.sample(37, &mut rng, &mut b));
+            b.indices.iter().for_each(|&i| counts[i] += 1);
+        }
+        let probs: Vec<f64> = (0..37).map(|i| odd.probability(i)).collect();
+        // 36 degrees of freedom: the 99.9% quantile is 67.99.
+        assert!(chi_square(&counts, &probs) < 67.99);
+    }
+
+    #[test]
+    fn bad_params_are_refused() {
+        let bad = PerParams {
+            alpha: 1.5,
+            ..PerParams::default()
+        };
+        assert!(matches!(
+            Prioritized::new(4, bad),
+            Err(ReplayError::BadParams(_))
+        ));
+        let bad = PerParams {
+            eps: 0.0,
+            ..PerParams::default()
+        };
+        assert!(matches!(
+            Prioritized::new(4, bad),
+            Err(ReplayError::BadParams(_))
+        ));
+    }
+}

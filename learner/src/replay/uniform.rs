@@ -1,0 +1,95 @@
+//! Uniform experience replay.
+
+use super::{Batch, ReplayError, Ring};
+use dqn_common::Transition;
+use dqn_common::seed::Rng;
+use rand::RngExt;
+
+/// A ring buffer sampled uniformly with replacement.
+#[derive(Debug, Clone)]
+pub struct Uniform {
+    ring: Ring,
+}
+
+impl Uniform {
+    /// A buffer of `capacity` transitions.
+    pub fn new(capacity: usize) -> Result<Self, ReplayError> {
+        Ok(Self {
+            ring: Ring::new(capacity)?,
+        })
+    }
+
+    /// Stores one transition, overwriting the oldest when full.
+    pub fn push(&mut self, t: &Transition) {
+        self.ring.push(t);
+    }
+
+    /// Transitions stored.
+    pub fn len(&self) -> usize {
+        self.ring.len()
+    }
+
+    /// True when nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.ring.len() == 0
+    }
+
+    /// `size` transitions drawn uniformly with replacement.
+    pub fn sample(&mut self, size: usize, rng: &mut Rng, out: &mut Batch) -> bool {
+        out.clear();
+        let len = self.ring.len();
+        if size == 0 || size > len {
+            return false;
+        }
+        for _ in 0..size {
+            let slot = rng.random_range(0..len);
+            out.transitions.push(self.ring.slots[slot]);
+            out.indices.push(slot);
+            out.weights.push(1.0);
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::transition;
+    use dqn_common::seed::{self, Stream};
+
+    #[test]
+    fn wraps_around_and_samples_only_stored_slots() {
+        let mut u = Uniform::new(4).expect("buffer");
+        let mut rng = seed::rng(0, Stream::Replay, 0);
+        let mut b = Batch::with_capacity(64);
+        for i in 0..10 {
+            u.push(&transition(i as f32));
+        }
+        assert_eq!(u.len(), 4);
+        assert!(!u.sample(5, &mut rng, &mut b), "more than stored");
+        let mut seen = [false; 4];
+        for _ in 0..16 {
+            assert!(u.sample(4, &mut rng, &mut b));
+            assert!(
+                b.transitions
+                    .iter()
+                    .all(|t| (6.0..10.0).contains(&t.obs[0]))
+            );
+            b.indices.iter().for_each(|&i| seen[i] = true);
+        }
+        assert_eq!(seen, [true; 4]);
+    }
+
+    #[test]
+    fn capacity_one_holds_the_newest() {
+        let mut u = Uniform::new(1).expect("buffer");
+        let mut rng = seed::rng(0, Stream::Replay, 0);
+        let mut b = Batch::default();
+        assert!(!u.sample(1, &mut rng, &mut b));
+        u.push(&transition(1.0));
+        u.push(&transition(2.0));
+        assert!(u.sample(1, &mut rng, &mut b));
+        assert_eq!(b.transitions[0].obs[0], 2.0);
+        assert_eq!(Uniform::new(0).err(), Some(ReplayError::ZeroCapacity));
+    }
+}
