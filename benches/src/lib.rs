@@ -1,1 +1,54 @@
-//! Benchmarks; see `benches/`.
+//! Shared fixtures of the benchmarks in `benches/`.
+
+use dqn_common::Transition;
+use dqn_common::seed::Rng;
+use learner::replay::{Batch, PerParams, ReplayBuffer, ReplayKind};
+use rand::RngExt;
+
+/// Batch size every replay and train-step benchmark uses.
+pub const BATCH: usize = 64;
+
+/// A transition with random observations.
+pub fn random_transition(rng: &mut Rng) -> Transition {
+    Transition {
+        obs: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+        next_obs: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+        action: rng.random_range(0..2),
+        reward: 1.0,
+        terminated: u32::from(rng.random_bool(0.05)),
+    }
+}
+
+/// A batch of [`BATCH`] random transitions with unit weights.
+pub fn random_batch(rng: &mut Rng) -> Batch {
+    let mut b = Batch::with_capacity(BATCH);
+    for _ in 0..BATCH {
+        b.transitions.push(random_transition(rng));
+        b.indices.push(0);
+        b.weights.push(1.0);
+    }
+    b
+}
+
+/// A buffer of `kind` filled to `capacity` with random transitions.
+pub fn filled_buffer(kind: ReplayKind, capacity: usize, rng: &mut Rng) -> ReplayBuffer {
+    let mut buf = ReplayBuffer::new(kind, capacity, BATCH, PerParams::default())
+        .expect("benchmark buffer parameters are valid");
+    for _ in 0..capacity {
+        buf.push(&random_transition(rng));
+    }
+    buf
+}
+
+/// One sample and, for PER, one priority update with fresh TD errors: the replay work of
+/// one training step.
+pub fn sample_and_update(buf: &mut ReplayBuffer, rng: &mut Rng, out: &mut Batch, td: &mut [f32]) {
+    buf.sample(BATCH, rng, out);
+    if buf.is_prioritized() {
+        for d in td.iter_mut() {
+            *d = rng.random_range(0.0..2.0);
+        }
+        buf.update_priorities(&out.indices, td)
+            .expect("benchmark TD errors are finite");
+    }
+}

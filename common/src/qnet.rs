@@ -277,20 +277,19 @@ impl QNetwork {
                 }
                 continue;
             }
-            let mut out = out.columns_mut(0, n);
             linalg::gemm(
                 1.0,
                 layer.weight_ref(&self.params),
                 MatRef::of(&input.columns(0, n)),
                 0.0,
-                &mut out,
+                &mut out.columns_mut(0, n),
             );
-            for mut col in out.column_iter_mut() {
+            for col in out.as_mut_slice()[..layer.fan_out * n].chunks_exact_mut(layer.fan_out) {
                 for (v, b) in col.iter_mut().zip(bias) {
                     *v += b;
-                    if l != last {
-                        *v = v.max(0.0);
-                    }
+                }
+                if l != last {
+                    col.iter_mut().for_each(|v| *v = v.max(0.0));
                 }
             }
         }

@@ -1,11 +1,13 @@
 //! The learner process and the user's front door: tabular baseline, replay buffers, the
 //! DQN trainer, the engines, metrics and run directories.
 
+pub mod adam;
 pub mod cli;
 mod error;
 pub mod progress;
 pub mod replay;
 pub mod rundir;
 pub mod tabular;
+pub mod trainer;
 
 pub use error::Error;

@@ -1,0 +1,428 @@
+//! The DQN training step: batched forward and backward passes over the Q-network of
+//! `dqn_common`, TD targets from a target network (optionally Double DQN), Huber or MSE
+//! loss with importance weights, global-norm gradient clipping and Adam.
+
+use crate::adam::{Adam, AdamParams};
+use crate::replay::Batch;
+use dqn_common::linalg::{self, MatRef};
+use dqn_common::qnet::argmax;
+use dqn_common::{Activations, QNetwork};
+use nalgebra::{DMatrix, DMatrixViewMut};
+
+/// The regression loss on TD errors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Loss {
+    /// Huber with delta 1 (PyTorch's `smooth_l1_loss`): quadratic near 0, linear beyond.
+    Huber,
+    /// Mean squared error, as in the study.
+    Mse,
+}
+
+/// Hyperparameters of the update.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TrainerConfig {
+    /// Adam's parameters.
+    pub adam: AdamParams,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Regression loss.
+    pub loss: Loss,
+    /// Choose the next action with the online network and value it with the target one.
+    pub double_dqn: bool,
+    /// Rescale the gradient when its global L2 norm exceeds this (None: no clipping).
+    pub max_grad_norm: Option<f32>,
+}
+
+/// What one training step reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// Weighted mean loss of the batch before the update.
+    pub loss: f32,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f32,
+}
+
+/// Online and target networks with the optimiser and all scratch storage.
+#[derive(Debug, Clone)]
+pub struct Trainer {
+    cfg: TrainerConfig,
+    online: QNetwork,
+    target: QNetwork,
+    adam: Adam,
+    cur: Activations,
+    next_online: Activations,
+    next_target: Activations,
+    /// Loss gradient with respect to each layer's output, `fan_out x capacity`.
+    deltas: Vec<DMatrix<f32>>,
+    grad: Vec<f32>,
+    td: Vec<f32>,
+    updates: u64,
+}
+
+impl Trainer {
+    /// A trainer whose target network starts as a copy of `online`, for batches of up to
+    /// `batch_capacity`.
+    pub fn new(online: QNetwork, cfg: TrainerConfig, batch_capacity: usize) -> Self {
+        let shape = online.shape().clone();
+        let n = shape.num_params();
+        Self {
+            cfg,
+            target: online.clone(),
+            adam: Adam::new(n, cfg.adam),
+            cur: Activations::new(&shape, batch_capacity),
+            next_online: Activations::new(&shape, batch_capacity),
+            next_target: Activations::new(&shape, batch_capacity),
+            deltas: shape.sizes()[1..]
+                .iter()
+                .map(|&w| DMatrix::zeros(w, batch_capacity.max(1)))
+                .collect(),
+            grad: vec![0.0; n],
+            td: Vec::with_capacity(batch_capacity),
+            online,
+            updates: 0,
+        }
+    }
+
+    /// The network being trained.
+    pub fn online(&self) -> &QNetwork {
+        &self.online
+    }
+
+    /// The target network.
+    pub fn target(&self) -> &QNetwork {
+        &self.target
+    }
+
+    /// Gradient steps taken.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// TD errors `Q(s, a) - y` of the last batch, in batch order (for priority updates).
+    pub fn td_errors(&self) -> &[f32] {
+        &self.td
+    }
+
+    /// The gradient computed by the last [`Self::compute_gradients`].
+    pub fn gradient(&self) -> &[f32] {
+        &self.grad
+    }
+
+    /// One full update on `batch`: gradients, clipping, Adam.
+    pub fn train_step(&mut self, batch: &Batch) -> StepReport {
+        let loss = self.compute_gradients(batch);
+        let norm = self
+            .grad
+            .iter()
+            .map(|g| f64::from(*g).powi(2))
+            .sum::<f64>()
+            .sqrt() as f32;
+        if let Some(max) = self.cfg.max_grad_norm
+            && norm > max
+        {
+            let scale = max / (norm + 1e-6);
+            self.grad.iter_mut().for_each(|g| *g *= scale);
+        }
+        self.adam.step(self.online.params_mut(), &self.grad);
+        self.updates += 1;
+        StepReport {
+            loss,
+            grad_norm: norm,
+        }
+    }
+
+    /// Moves the target network towards the online one: `target = tau * online +
+    /// (1 - tau) * target` (tau = 1 is a hard copy).
+    pub fn sync_target(&mut self, tau: f32) {
+        let online = self.online.params();
+        let target = self.target.params_mut();
+        if tau >= 1.0 {
+            target.copy_from_slice(online);
+        } else {
+            for (t, o) in target.iter_mut().zip(online) {
+                *t = tau * o + (1.0 - tau) * *t;
+            }
+        }
+    }
+
+    /// Fills [`Self::gradient`] with d(loss)/d(params) for `batch` and returns the loss.
+    /// The TD target is held fixed, as PyTorch's `no_grad` target computation does.
+    ///
+    /// # Panics
+    /// If `batch` is empty or larger than the capacity given to [`Self::new`].
+    pub fn compute_gradients(&mut self, batch: &Batch) -> f32 {
+        let n = batch.len();
+        assert!(
+            n > 0 && n <= self.cur.capacity(),
+            "batch of {n} does not fit"
+        );
+        for (j, t) in batch.transitions.iter().enumerate() {
+            self.cur.input_mut().column_mut(j).copy_from_slice(&t.obs);
+            self.next_target
+                .input_mut()
+                .column_mut(j)
+                .copy_from_slice(&t.next_obs);
+            if self.cfg.double_dqn {
+                self.next_online
+                    .input_mut()
+                    .column_mut(j)
+                    .copy_from_slice(&t.next_obs);
+            }
+        }
+        self.online.forward_batch(&mut self.cur, n);
+        self.target.forward_batch(&mut self.next_target, n);
+        if self.cfg.double_dqn {
+            self.online.forward_batch(&mut self.next_online, n);
+        }
+
+        let last = self.deltas.len() - 1;
+        let out_delta = &mut self.deltas[last];
+        out_delta.columns_mut(0, n).fill(0.0);
+        self.td.clear();
+        let mut loss = 0.0f64;
+        let (q, q_next_target) = (self.cur.output(), self.next_target.output());
+        let heads = q.nrows();
+        for (j, (t, &w)) in batch.transitions.iter().zip(&batch.weights).enumerate() {
+            let next_col = &q_next_target.as_slice()[j * heads..(j + 1) * heads];
+            let a_next = if self.cfg.double_dqn {
+                let col = &self.next_online.output().as_slice()[j * heads..(j + 1) * heads];
+                argmax(col)
+            } else {
+                argmax(next_col)
+            } as usize;
+            let bootstrap = if t.terminated != 0 {
+                0.0
+            } else {
+                self.cfg.gamma * next_col[a_next]
+            };
+            let y = t.reward + bootstrap;
+            let a = t.action as usize;
+            let delta = q[(a, j)] - y;
+            self.td.push(delta);
+            let (l, dl) = match self.cfg.loss {
+                Loss::Huber if delta.abs() <= 1.0 => (0.5 * delta * delta, delta),
+                Loss::Huber => (delta.abs() - 0.5, delta.signum()),
+                Loss::Mse => (delta * delta, 2.0 * delta),
+            };
+            loss += f64::from(w * l);
+            out_delta[(a, j)] = w * dl / n as f32;
+        }
+        self.backward(n);
+        (loss / n as f64) as f32
+    }
+
+    /// Back-propagates `deltas[last]` through the online network into `grad`.
+    fn backward(&mut self, n: usize) {
+        let params = self.online.params();
+        for (l, layer) in self.online.layers().iter().enumerate().rev() {
+            let (below, here) = self.deltas.split_at_mut(l);
+            let delta = here[0].columns(0, n);
+            let input = self.cur.layer(l).columns(0, n);
+            // grad W is [fan_out, fan_in] row-major, i.e. column-major grad W^T:
+            // grad W^T = input * delta^T.
+            let mut grad_wt = DMatrixViewMut::from_slice(
+                &mut self.grad[layer.weights()],
+                layer.fan_in,
+                layer.fan_out,
+            );
+            linalg::gemm(
+                1.0,
+                MatRef::of(&input),
+                MatRef::of(&delta).t(),
+                0.0,
+                &mut grad_wt,
+            );
+            let grad_b = &mut self.grad[layer.bias()];
+            grad_b.fill(0.0);
+            let delta_slice = &here[0].as_slice()[..layer.fan_out * n];
+            for col in delta_slice.chunks_exact(layer.fan_out) {
+                for (g, d) in grad_b.iter_mut().zip(col) {
+                    *g += d;
+                }
+            }
+            if l == 0 {
+                break;
+            }
+            // delta of the layer below = W^T delta, masked by that layer's ReLU.
+            let below = &mut below[l - 1];
+            linalg::gemm(
+                1.0,
+                layer.weight_ref(params).t(),
+                MatRef::of(&delta),
+                0.0,
+                &mut below.columns_mut(0, n),
+            );
+            let active = &self.cur.layer(l).as_slice()[..layer.fan_in * n];
+            for (d, a) in below.as_mut_slice()[..layer.fan_in * n]
+                .iter_mut()
+                .zip(active)
+            {
+                if *a <= 0.0 {
+                    *d = 0.0;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::Batch;
+    use dqn_common::seed::{self, Stream};
+    use dqn_common::{NetShape, Transition};
+    use rand::RngExt;
+
+    fn batch(n: usize, seed: u64) -> Batch {
+        let mut rng = seed::rng(seed, Stream::Replay, 0);
+        let mut b = Batch::with_capacity(n);
+        for _ in 0..n {
+            let obs = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let next_obs = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            b.transitions.push(Transition {
+                obs,
+                next_obs,
+                action: rng.random_range(0..2),
+                reward: rng.random_range(-1.0..2.0),
+                terminated: u32::from(rng.random_bool(0.3)),
+            });
+            b.indices.push(0);
+            b.weights.push(rng.random_range(0.2..1.0));
+        }
+        b
+    }
+
+    fn trainer(hidden: &[usize], loss: Loss, double_dqn: bool) -> Trainer {
+        let shape = NetShape::cartpole(hidden).expect("shape");
+        let online = QNetwork::init(shape, &mut seed::rng(1, Stream::NetInit, 0));
+        let cfg = TrainerConfig {
+            adam: AdamParams::with_lr(1e-3),
+            gamma: 0.9,
+            loss,
+            double_dqn,
+            max_grad_norm: None,
+        };
+        let mut t = Trainer::new(online, cfg, 16);
+        // A target network different from the online one, so Double DQN matters.
+        let mut rng = seed::rng(2, Stream::NetInit, 0);
+        let other = QNetwork::init(t.online.shape().clone(), &mut rng);
+        t.target.params_mut().copy_from_slice(other.params());
+        t
+    }
+
+    /// f64 forward pass over the documented flat layout.
+    fn forward64(shape: &NetShape, p: &[f64], x: &[f32]) -> Vec<f64> {
+        let mut h: Vec<f64> = x.iter().map(|v| f64::from(*v)).collect();
+        let layers = shape.layers();
+        for (l, layer) in layers.iter().enumerate() {
+            let mut y: Vec<f64> = p[layer.bias()].to_vec();
+            for (o, y) in y.iter_mut().enumerate() {
+                for (i, hi) in h.iter().enumerate() {
+                    *y += p[layer.weight_offset + o * layer.fan_in + i] * hi;
+                }
+                if l + 1 < layers.len() {
+                    *y = y.max(0.0);
+                }
+            }
+            h = y;
+        }
+        h
+    }
+
+    /// f64 loss with the TD targets fixed from the unperturbed networks.
+    fn loss64(t: &Trainer, p: &[f64], b: &Batch) -> f64 {
+        let shape = t.online.shape();
+        let online: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
+        let target: Vec<f64> = t.target.params().iter().map(|v| f64::from(*v)).collect();
+        let n = b.len() as f64;
+        let mut total = 0.0;
+        for (tr, &w) in b.transitions.iter().zip(&b.weights) {
+            let qt = forward64(shape, &target, &tr.next_obs);
+            let chooser = if t.cfg.double_dqn {
+                forward64(shape, &online, &tr.next_obs)
+            } else {
+                qt.clone()
+            };
+            let a_next = usize::from(chooser[1] > chooser[0]);
+            let boot = if tr.terminated != 0 {
+                0.0
+            } else {
+                f64::from(t.cfg.gamma) * qt[a_next]
+            };
+            let y = f64::from(tr.reward) + boot;
+            let d = forward64(shape, p, &tr.obs)[tr.action as usize] - y;
+            let l = match t.cfg.loss {
+                Loss::Huber if d.abs() <= 1.0 => 0.5 * d * d,
+                Loss::Huber => d.abs() - 0.5,
+                Loss::Mse => d * d,
+            };
+            total += f64::from(w) * l;
+        }
+        total / n
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        for (loss, double) in [
+            (Loss::Huber, true),
+            (Loss::Mse, false),
+            (Loss::Huber, false),
+        ] {
+            let mut t = trainer(&[7, 5], loss, double);
+            let b = batch(12, 4);
+            let reported = t.compute_gradients(&b);
+            let p0: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
+            assert!((f64::from(reported) - loss64(&t, &p0, &b)).abs() < 1e-4);
+            let h = 1e-5;
+            let mut worst = 0.0f64;
+            for k in 0..p0.len() {
+                let mut p = p0.clone();
+                p[k] += h;
+                let up = loss64(&t, &p, &b);
+                p[k] -= 2.0 * h;
+                let down = loss64(&t, &p, &b);
+                let numeric = (up - down) / (2.0 * h);
+                let analytic = f64::from(t.gradient()[k]);
+                let err = (numeric - analytic).abs() / (1e-3 + numeric.abs().max(analytic.abs()));
+                worst = worst.max(err);
+            }
+            assert!(
+                worst < 1e-2,
+                "{loss:?} double={double}: worst relative error {worst}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_step_on_a_fixed_batch_lowers_the_loss() {
+        let mut t = trainer(&[32, 32], Loss::Huber, false);
+        let b = batch(16, 9);
+        let first = t.train_step(&b).loss;
+        let after_one = t.compute_gradients(&b);
+        assert!(after_one < first, "{first} -> {after_one}");
+        let mut last = after_one;
+        for _ in 0..300 {
+            last = t.train_step(&b).loss;
+        }
+        assert!(last < 0.2 * first, "{first} -> {last}");
+        assert_eq!(t.updates(), 301);
+    }
+
+    #[test]
+    fn clipping_bounds_the_step_and_sync_copies_or_blends() {
+        let mut t = trainer(&[8], Loss::Mse, false);
+        t.cfg.max_grad_norm = Some(1e-3);
+        let report = t.train_step(&batch(8, 1));
+        assert!(report.grad_norm > 1e-3);
+        let clipped: f32 = t.gradient().iter().map(|g| g * g).sum::<f32>().sqrt();
+        assert!(clipped <= 1.001e-3, "{clipped}");
+
+        let before = t.target.params()[0];
+        let online = t.online.params()[0];
+        t.sync_target(0.25);
+        assert!((t.target.params()[0] - (0.25 * online + 0.75 * before)).abs() < 1e-6);
+        t.sync_target(1.0);
+        assert_eq!(t.target.params(), t.online.params());
+    }
+}
