@@ -3,7 +3,10 @@
 
 pub mod adam;
 pub mod cli;
+pub mod config;
+pub mod engine;
 mod error;
+pub mod metrics;
 pub mod progress;
 pub mod replay;
 pub mod rundir;

@@ -1,6 +1,7 @@
 //! The `learner` command line: raw clap arguments, validated into library configs.
 
 mod qlearn;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -19,13 +20,18 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Tabular Q-learning on a discretised state (the study's baseline).
+    #[command(allow_negative_numbers = true)]
     Qlearn(qlearn::QLearnArgs),
+    /// Train DQN on CartPole-v1.
+    #[command(allow_negative_numbers = true)]
+    Train(train::TrainArgs),
 }
 
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> Result<(), crate::Error> {
     match cli.command {
         Command::Qlearn(args) => qlearn::run(args),
+        Command::Train(args) => train::run(args),
     }
 }
 

@@ -1,0 +1,7 @@
+//! Engines: the loops that connect environment stepping to the learner. They share the
+//! learner core, the evaluator and the recorder.
+
+pub mod core;
+pub mod eval;
+pub mod record;
+pub mod sync;

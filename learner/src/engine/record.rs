@@ -1,0 +1,209 @@
+//! What a DQN run writes as it goes (episodes.csv, evals.csv, the progress bar) and the
+//! metrics it ends with (metrics.json and the printed summary).
+
+use crate::config::SOLVED_RETURN;
+use crate::engine::eval::EvalResult;
+use crate::metrics::Percentiles;
+use crate::rundir::{CsvWriter, RunDir};
+use indicatif::ProgressBar;
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// The end-of-run metrics, written as `metrics.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RunMetrics {
+    /// Some evaluation reached a mean return >= 475.
+    pub solved: bool,
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Gradient steps taken.
+    pub updates: u64,
+    /// Training episodes finished.
+    pub episodes: u64,
+    /// Wall-clock seconds of the run (evaluations included).
+    pub wall_seconds: f64,
+    /// Env steps at the first solving evaluation.
+    pub env_steps_to_solve: Option<u64>,
+    /// Wall seconds at the first solving evaluation.
+    pub seconds_to_solve: Option<f64>,
+    /// Mean return of the final greedy evaluation.
+    pub final_eval_mean_return: f64,
+    /// Episodes in the final evaluation.
+    pub final_eval_episodes: usize,
+    /// Gradient steps per wall second.
+    pub updates_per_second: f64,
+    /// Env steps per wall second.
+    pub env_steps_per_second: f64,
+    /// Latency of one gradient step, in microseconds.
+    pub train_step: Percentiles,
+    /// Latency of drawing one batch, in microseconds.
+    pub replay_sample: Percentiles,
+    /// Latency of one batch's priority update, in microseconds (PER only).
+    pub replay_update: Percentiles,
+}
+
+/// Writes rows and the progress bar while a run goes.
+#[derive(Debug)]
+pub struct Recorder {
+    episodes_csv: CsvWriter,
+    evals_csv: CsvWriter,
+    bar: ProgressBar,
+    start: Instant,
+    recent: VecDeque<f64>,
+    episodes: u64,
+    solved_at: Option<(u64, f64)>,
+}
+
+impl Recorder {
+    /// Opens the CSVs in `dir` and a bar over `max_env_steps`.
+    pub fn new(dir: &RunDir, max_env_steps: u64) -> std::io::Result<Self> {
+        Ok(Self {
+            episodes_csv: dir.csv(
+                "episodes.csv",
+                &[
+                    "episode",
+                    "env_step",
+                    "return",
+                    "length",
+                    "epsilon",
+                    "wall_seconds",
+                ],
+            )?,
+            evals_csv: dir.csv(
+                "evals.csv",
+                &[
+                    "env_step",
+                    "updates",
+                    "mean_return",
+                    "min_return",
+                    "max_return",
+                    "wall_seconds",
+                ],
+            )?,
+            bar: crate::progress::bar(max_env_steps, "env steps"),
+            start: Instant::now(),
+            recent: VecDeque::with_capacity(10),
+            episodes: 0,
+            solved_at: None,
+        })
+    }
+
+    /// Seconds since the run started.
+    pub fn elapsed(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Episodes recorded.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+
+    /// `(env steps, seconds)` at the first solving evaluation.
+    pub fn solved_at(&self) -> Option<(u64, f64)> {
+        self.solved_at
+    }
+
+    /// Records one finished training episode.
+    pub fn episode(
+        &mut self,
+        env_step: u64,
+        ret: f64,
+        length: u32,
+        epsilon: f64,
+    ) -> std::io::Result<()> {
+        let wall = self.elapsed();
+        self.episodes_csv.row(&[
+            &self.episodes,
+            &env_step,
+            &ret,
+            &length,
+            &epsilon,
+            &format_args!("{wall:.4}"),
+        ])?;
+        self.episodes += 1;
+        if self.recent.len() == 10 {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(ret);
+        Ok(())
+    }
+
+    /// Updates the bar to `env_step` with live figures.
+    pub fn tick(&mut self, env_step: u64, epsilon: f64, updates: u64) {
+        self.bar.set_position(env_step);
+        let recent = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
+        let ups = updates as f64 / self.elapsed().max(1e-9);
+        self.bar.set_message(format!(
+            "ep {} ret10 {recent:.0} eps {epsilon:.3} upd/s {ups:.0}",
+            self.episodes
+        ));
+    }
+
+    /// Records one periodic evaluation; returns true when it is the first to solve.
+    pub fn eval(&mut self, env_step: u64, updates: u64, r: &EvalResult) -> std::io::Result<bool> {
+        let wall = self.elapsed();
+        self.evals_csv.row(&[
+            &env_step,
+            &updates,
+            &r.mean,
+            &r.min,
+            &r.max,
+            &format_args!("{wall:.4}"),
+        ])?;
+        let first = r.mean >= SOLVED_RETURN && self.solved_at.is_none();
+        if first {
+            self.solved_at = Some((env_step, wall));
+        }
+        Ok(first)
+    }
+
+    /// Flushes the CSVs and clears the bar.
+    pub fn finish(&mut self) -> std::io::Result<()> {
+        self.bar.finish_and_clear();
+        self.episodes_csv.flush()?;
+        self.evals_csv.flush()
+    }
+}
+
+/// Prints the human summary of a run.
+pub fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
+    println!("{label}");
+    println!(
+        "  solved                 {}",
+        if m.solved { "yes" } else { "no" }
+    );
+    if let (Some(steps), Some(secs)) = (m.env_steps_to_solve, m.seconds_to_solve) {
+        println!("  to solve               {steps} env steps, {secs:.2} s");
+    }
+    println!(
+        "  env steps              {} ({:.0}/s)",
+        m.env_steps, m.env_steps_per_second
+    );
+    println!(
+        "  updates                {} ({:.0}/s)",
+        m.updates, m.updates_per_second
+    );
+    println!("  episodes               {}", m.episodes);
+    println!("  wall seconds           {:.2}", m.wall_seconds);
+    println!(
+        "  final eval             {:.1} mean return over {} greedy episodes",
+        m.final_eval_mean_return, m.final_eval_episodes
+    );
+    println!(
+        "  latency (us)           {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "p50", "p90", "p99", "p99.9", "max"
+    );
+    for (name, p) in [
+        ("train_step", &m.train_step),
+        ("replay_sample", &m.replay_sample),
+        ("replay_update", &m.replay_update),
+    ] {
+        if p.count > 0 {
+            println!(
+                "    {name:<20} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+                p.p50, p.p90, p.p99, p.p999, p.max
+            );
+        }
+    }
+    println!("  run directory          {}", dir.path().display());
+}

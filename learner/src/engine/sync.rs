@@ -1,0 +1,99 @@
+//! The synchronous engine: one thread acts, stores and trains in turn, in CleanRL's
+//! order. Bit-for-bit deterministic for a seed (with no `max_seconds` budget).
+
+use crate::config::TrainConfig;
+use crate::engine::core::LearnerCore;
+use crate::engine::eval::evaluate;
+use crate::engine::record::{Recorder, RunMetrics};
+use crate::rundir::RunDir;
+use dqn_common::seed::{self, Stream};
+use dqn_common::{Activations, CartPole, Transition};
+
+/// Index offset of the final evaluation's episodes in the `Eval` stream, apart from the
+/// periodic evaluations'.
+const FINAL_EVAL_INDEX: u64 = 1 << 32;
+
+/// Trains per `cfg`, writing into `dir`; returns the end-of-run metrics.
+pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> {
+    let mut core = LearnerCore::new(cfg)?;
+    let mut rec = Recorder::new(dir, cfg.max_env_steps)?;
+    let mut env = CartPole::new();
+    let mut reset_rng = seed::rng(cfg.seed, Stream::EnvReset, 0);
+    let mut explore_rng = seed::rng(cfg.seed, Stream::Explore, 0);
+    let mut acts = Activations::new(core.online().shape(), 1);
+
+    let mut obs = env.reset(&mut reset_rng);
+    let mut ep_return = 0.0;
+    let mut env_steps = 0;
+    while env_steps < cfg.max_env_steps {
+        let epsilon = cfg.schedule.epsilon(env_steps);
+        let action = core
+            .online()
+            .epsilon_greedy(&obs, epsilon, &mut explore_rng, &mut acts);
+        let out = env.step(action)?;
+        core.insert(&Transition {
+            obs,
+            next_obs: out.obs,
+            action,
+            reward: out.reward,
+            terminated: u32::from(out.terminated),
+        });
+        env_steps += 1;
+        ep_return += f64::from(out.reward);
+        obs = out.obs;
+        if out.terminated || out.truncated {
+            rec.episode(env_steps, ep_return, env.episode_steps(), epsilon)?;
+            ep_return = 0.0;
+            obs = env.reset(&mut reset_rng);
+        }
+
+        if env_steps > cfg.learning_starts {
+            if env_steps.is_multiple_of(cfg.train_frequency) {
+                let progress = env_steps as f64 / cfg.max_env_steps as f64;
+                core.train(cfg.gradient_steps, progress)
+                    .map_err(|e| crate::Error::Config(format!("replay: {e}")))?;
+            }
+            if env_steps.is_multiple_of(cfg.target_update) {
+                core.sync_target();
+            }
+        }
+        if env_steps.is_multiple_of(cfg.eval_every) {
+            let r = evaluate(core.online(), cfg.eval_episodes, cfg.seed, 0);
+            let first = rec.eval(env_steps, core.updates(), &r)?;
+            if first && cfg.until_solved {
+                break;
+            }
+        }
+        if env_steps.is_multiple_of(256) {
+            rec.tick(env_steps, epsilon, core.updates());
+            if cfg.max_seconds.is_some_and(|s| rec.elapsed() >= s) {
+                break;
+            }
+        }
+    }
+    rec.finish()?;
+    let wall_seconds = rec.elapsed();
+    let final_eval = evaluate(
+        core.online(),
+        cfg.final_eval_episodes,
+        cfg.seed,
+        FINAL_EVAL_INDEX,
+    );
+    let solved = rec.solved_at();
+    Ok(RunMetrics {
+        solved: solved.is_some(),
+        env_steps,
+        updates: core.updates(),
+        episodes: rec.episodes(),
+        wall_seconds,
+        env_steps_to_solve: solved.map(|s| s.0),
+        seconds_to_solve: solved.map(|s| s.1),
+        final_eval_mean_return: final_eval.mean,
+        final_eval_episodes: cfg.final_eval_episodes,
+        updates_per_second: core.updates() as f64 / wall_seconds.max(1e-9),
+        env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
+        train_step: core.train_step.percentiles(),
+        replay_sample: core.replay_sample.percentiles(),
+        replay_update: core.replay_update.percentiles(),
+    })
+}

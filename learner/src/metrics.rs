@@ -1,0 +1,86 @@
+//! Latency histograms (hdrhistogram) and their percentile summaries.
+
+use hdrhistogram::Histogram;
+use std::time::Duration;
+
+/// Percentiles of one latency, in microseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Percentiles {
+    /// Samples recorded.
+    pub count: u64,
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest sample.
+    pub max: f64,
+}
+
+/// A latency histogram in nanoseconds (1 ns to 1 hour, 3 significant digits).
+#[derive(Debug, Clone)]
+pub struct Latency {
+    hist: Histogram<u64>,
+}
+
+impl Default for Latency {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Latency {
+    /// An empty histogram.
+    pub fn new() -> Self {
+        Self {
+            hist: Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
+                .expect("static histogram bounds are valid"),
+        }
+    }
+
+    /// Records one duration (clamped into the histogram's range).
+    #[inline]
+    pub fn record(&mut self, d: Duration) {
+        self.record_nanos(d.as_nanos().min(u128::from(u64::MAX)) as u64);
+    }
+
+    /// Records one value in nanoseconds.
+    #[inline]
+    pub fn record_nanos(&mut self, nanos: u64) {
+        self.hist.saturating_record(nanos.max(1));
+    }
+
+    /// The percentiles, in microseconds.
+    pub fn percentiles(&self) -> Percentiles {
+        let us = |q: f64| self.hist.value_at_quantile(q) as f64 / 1e3;
+        Percentiles {
+            count: self.hist.len(),
+            p50: us(0.5),
+            p90: us(0.9),
+            p99: us(0.99),
+            p999: us(0.999),
+            max: self.hist.max() as f64 / 1e3,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_in_microseconds() {
+        let mut l = Latency::new();
+        for us in 1..=1000u64 {
+            l.record(Duration::from_micros(us));
+        }
+        let p = l.percentiles();
+        assert_eq!(p.count, 1000);
+        assert!((p.p50 - 500.0).abs() < 1.0, "{p:?}");
+        assert!((p.p99 - 990.0).abs() < 2.0, "{p:?}");
+        assert!((p.max - 1000.0).abs() < 1.0, "{p:?}");
+    }
+}

@@ -1,0 +1,135 @@
+//! Allocation counts of the hot paths, under a counting global allocator.
+//!
+//! The single-observation forward pass and replay sampling allocate nothing. A training
+//! step's only allocations are matrixmultiply's packing buffers, one per GEMM call
+//! (nalgebra's GEMM backend allocates them internally), all freed before it returns.
+
+use dqn_common::seed::{self, Stream};
+use dqn_common::{Activations, NetShape, QNetwork, Transition};
+use learner::adam::AdamParams;
+use learner::replay::{Batch, PerParams, ReplayBuffer, ReplayKind};
+use learner::trainer::{Loss, Trainer, TrainerConfig};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+
+struct Counting;
+
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+static LIVE_BYTES: AtomicI64 = AtomicI64::new(0);
+
+// SAFETY: forwards every call to the system allocator unchanged, only counting.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        LIVE_BYTES.fetch_add(layout.size() as i64, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        LIVE_BYTES.fetch_sub(layout.size() as i64, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// (allocations, net live bytes) made by `f`.
+fn count<R>(f: impl FnOnce() -> R) -> (u64, i64, R) {
+    let (a0, b0) = (
+        ALLOCS.load(Ordering::SeqCst),
+        LIVE_BYTES.load(Ordering::SeqCst),
+    );
+    let r = f();
+    let (a1, b1) = (
+        ALLOCS.load(Ordering::SeqCst),
+        LIVE_BYTES.load(Ordering::SeqCst),
+    );
+    (a1 - a0, b1 - b0, r)
+}
+
+fn transition(i: usize) -> Transition {
+    let x = i as f32 * 0.01;
+    Transition {
+        obs: [x, -x, 0.5 * x, 0.1],
+        next_obs: [x + 0.01, -x, 0.5 * x, 0.2],
+        action: (i % 2) as u32,
+        reward: 1.0,
+        terminated: u32::from(i.is_multiple_of(17)),
+    }
+}
+
+// One test function: the counters are global, so tests must not run concurrently.
+#[test]
+fn hot_paths_do_not_allocate() {
+    let shape = NetShape::cartpole(&[64, 64]).expect("shape");
+    let net = QNetwork::init(shape.clone(), &mut seed::rng(0, Stream::NetInit, 0));
+
+    let mut acts = Activations::new(&shape, 1);
+    let obs = [0.01, 0.02, -0.03, 0.04];
+    let (allocs, _, _) = count(|| {
+        for _ in 0..100 {
+            std::hint::black_box(net.greedy_action(&obs, &mut acts));
+        }
+    });
+    assert_eq!(allocs, 0, "single-observation forward allocated");
+
+    for kind in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
+        let mut buf = ReplayBuffer::new(kind, 1000, 64, PerParams::default()).expect("buffer");
+        for i in 0..1000 {
+            buf.push(&transition(i));
+        }
+        let mut rng = seed::rng(0, Stream::Replay, 0);
+        let mut batch = Batch::with_capacity(64);
+        let td = vec![0.5f32; 64];
+        buf.sample(64, &mut rng, &mut batch);
+        let (allocs, _, _) = count(|| {
+            for i in 0..100 {
+                buf.push(&transition(i));
+                assert!(buf.sample(64, &mut rng, &mut batch));
+                buf.update_priorities(&batch.indices, &td).expect("finite");
+            }
+        });
+        assert_eq!(allocs, 0, "{kind:?}: push/sample/update allocated");
+    }
+
+    let cfg = TrainerConfig {
+        adam: AdamParams::with_lr(1e-3),
+        gamma: 0.99,
+        loss: Loss::Huber,
+        double_dqn: true,
+        max_grad_norm: Some(10.0),
+    };
+    let mut trainer = Trainer::new(net, cfg, 64);
+    let mut batch = Batch::with_capacity(64);
+    for i in 0..64 {
+        batch.transitions.push(transition(i));
+        batch.indices.push(i);
+        batch.weights.push(1.0);
+    }
+    trainer.train_step(&batch);
+    // GEMM calls per step: one per layer in each of 3 forward passes (online, target,
+    // online on next states for Double DQN), and 2 per layer but the first backward.
+    let layers = 3;
+    let gemm_calls = 3 * layers + (2 * layers - 1);
+    let mut per_step = Vec::new();
+    for _ in 0..50 {
+        let (allocs, live, _) = count(|| trainer.train_step(&batch));
+        assert_eq!(live, 0, "a train step kept memory allocated");
+        per_step.push(allocs);
+    }
+    assert!(
+        per_step.iter().all(|&a| a == per_step[0]),
+        "allocations vary: {per_step:?}"
+    );
+    assert!(
+        per_step[0] <= gemm_calls,
+        "{} allocations per step, more than the {gemm_calls} GEMM packing buffers",
+        per_step[0]
+    );
+    println!(
+        "train step: {} allocations (matrixmultiply packing buffers), 0 bytes retained",
+        per_step[0]
+    );
+}

@@ -1,0 +1,188 @@
+//! `learner train --engine sync`, run as a real process.
+
+use integration_tests::{Scratch, learner};
+
+/// episodes.csv without its wall-clock column.
+fn episodes_without_wall(dir: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let wall = header
+        .iter()
+        .position(|c| *c == "wall_seconds")
+        .expect("wall_seconds column");
+    text.lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(wall);
+            f.join(",")
+        })
+        .collect()
+}
+
+fn train(out: &str, replay: &str, seed: &str) -> std::process::Output {
+    learner(&[
+        "train",
+        "--engine",
+        "sync",
+        "--replay",
+        replay,
+        "--seed",
+        seed,
+        "--max-env-steps",
+        "3000",
+        "--learning-starts",
+        "500",
+        "--eval-every",
+        "1000",
+        "--eval-episodes",
+        "3",
+        "--final-eval-episodes",
+        "5",
+        "--out",
+        out,
+    ])
+}
+
+#[test]
+fn same_seed_gives_identical_episodes() {
+    let tmp = Scratch::new("determinism");
+    for replay in ["per", "uniform", "none"] {
+        let (a, b, c) = (
+            tmp.join(&format!("{replay}-a")),
+            tmp.join(&format!("{replay}-b")),
+            tmp.join(&format!("{replay}-c")),
+        );
+        for (dir, seed) in [(&a, "7"), (&b, "7"), (&c, "8")] {
+            let out = train(dir, replay, seed);
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        let ea = episodes_without_wall(&a);
+        assert!(ea.len() > 10, "{replay}: too few episodes to compare");
+        assert_eq!(
+            ea,
+            episodes_without_wall(&b),
+            "{replay}: same seed, different episodes"
+        );
+        assert_ne!(
+            ea,
+            episodes_without_wall(&c),
+            "{replay}: different seeds, same episodes"
+        );
+        let evals_a = std::fs::read_to_string(format!("{a}/evals.csv")).expect("evals.csv");
+        assert_eq!(evals_a.lines().count(), 4, "3 evaluations and a header");
+    }
+}
+
+#[test]
+fn metrics_json_has_every_field() {
+    let tmp = Scratch::new("metrics");
+    let dir = tmp.join("run");
+    let out = train(&dir, "per", "1");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics.json");
+    let m: serde_json::Value = serde_json::from_str(&text).expect("valid JSON");
+    for key in [
+        "solved",
+        "env_steps",
+        "updates",
+        "wall_seconds",
+        "env_steps_to_solve",
+        "seconds_to_solve",
+        "final_eval_mean_return",
+        "updates_per_second",
+        "env_steps_per_second",
+    ] {
+        assert!(m.get(key).is_some(), "metrics.json lacks {key}");
+    }
+    assert_eq!(m["env_steps"], 3000);
+    assert!(m["updates"].as_u64().expect("updates") > 0);
+    for hist in ["train_step", "replay_sample", "replay_update"] {
+        for p in ["p50", "p90", "p99", "p999", "max"] {
+            assert!(
+                m[hist][p].as_f64().is_some(),
+                "metrics.json lacks {hist}.{p}"
+            );
+        }
+        assert!(
+            m[hist]["count"].as_u64().expect("count") > 0,
+            "{hist} recorded nothing"
+        );
+    }
+    let config: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{dir}/config.json")).expect("config"),
+    )
+    .expect("valid JSON");
+    assert_eq!(config["replay"], "per");
+    assert_eq!(config["seed"], 1);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("final eval") && stdout.contains("train_step"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn bad_input_exits_2_with_a_clear_message() {
+    let tmp = Scratch::new("badinput");
+    let out_dir = tmp.join("never");
+    for (args, needle) in [
+        (vec!["--schedule", "cosine:3"], "unknown schedule"),
+        (
+            vec!["--batch-size", "100", "--buffer-size", "10"],
+            "--batch-size",
+        ),
+        (vec!["--gradient-steps", "0"], "--gradient-steps"),
+        (vec!["--hidden", "64,0"], "--hidden"),
+        (vec!["--per-alpha", "3"], "alpha"),
+        (vec!["--preset", "nope"], "invalid value"),
+        (vec!["--replay", "fancy"], "invalid value"),
+        (vec!["--learning-rate", "-1"], "--learning-rate"),
+    ] {
+        let mut full = vec!["train", "--out", out_dir.as_str()];
+        full.extend(args.iter().copied());
+        let out = learner(&full);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+    assert!(
+        !std::path::Path::new(&out_dir).exists(),
+        "no run directory for refused input"
+    );
+}
+
+#[test]
+fn qlearn_writes_its_csv_and_summary() {
+    let tmp = Scratch::new("qlearn");
+    let dir = tmp.join("run");
+    let out = learner(&[
+        "qlearn",
+        "--episodes",
+        "200",
+        "--schedule",
+        "exp:0.999",
+        "--seed",
+        "0",
+        "--out",
+        &dir,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes.csv");
+    assert_eq!(csv.lines().next(), Some("episode,return,length,epsilon"));
+    assert_eq!(csv.lines().count(), 201);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("final mean return/100"));
+}
