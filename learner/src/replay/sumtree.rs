@@ -1,33 +1,46 @@
 //! A sum tree and a min tree over the same leaves, for any number of leaves.
 //!
-//! Layout: the implicit binary tree of a bottom-up segment tree, leaves at `[n, 2n)` and
-//! node `i` the parent of `2i` and `2i + 1`. For any `n` (not only powers of two) every
-//! internal node has exactly two children and node 1 covers every leaf once. Prefix
-//! descent visits the leaves in the tree's own order rather than index order, which is
-//! all proportional sampling needs.
+//! Each node has [`FANOUT`] children stored side by side, so a descent or an update
+//! touches one or two cache lines per level and a tree over 10^6 leaves is 5 levels deep
+//! (a binary tree is 20). Every level is padded to a whole number of nodes with empty
+//! slots (0 in the sum tree, +inf in the min tree), which makes any capacity work.
 //!
-//! Drift: an update recomputes each ancestor from its two children instead of adding a
-//! delta, so a node is always the rounded sum of its current children and errors never
+//! Drift: an update recomputes each ancestor from its children instead of adding a delta,
+//! so a node is always the rounded sum of its current children and errors never
 //! accumulate over updates.
+
+/// Children per node.
+pub const FANOUT: usize = 16;
 
 /// Sums (f64) and minima of non-negative leaf values; empty leaves are 0 in the sum tree
 /// and +inf in the min tree.
 #[derive(Debug, Clone)]
 pub struct SumMinTree {
     n: usize,
-    sum: Vec<f64>,
-    min: Vec<f64>,
+    /// `sum[0]` holds the leaves; `sum[k][j]` is the sum of `sum[k - 1][j*F..(j+1)*F]`.
+    sum: Vec<Vec<f64>>,
+    min: Vec<Vec<f64>>,
 }
 
 impl SumMinTree {
     /// A tree of `n >= 1` empty leaves.
     pub fn new(n: usize) -> Self {
         assert!(n >= 1, "tree needs at least one leaf");
-        Self {
-            n,
-            sum: vec![0.0; 2 * n],
-            min: vec![f64::INFINITY; 2 * n],
+        let mut sum = Vec::new();
+        let mut min = Vec::new();
+        let mut len = n;
+        loop {
+            let padded = len.div_ceil(FANOUT) * FANOUT;
+            sum.push(vec![0.0; padded]);
+            min.push(vec![f64::INFINITY; padded]);
+            len = padded / FANOUT;
+            if len == 1 {
+                break;
+            }
         }
+        sum.push(vec![0.0]);
+        min.push(vec![f64::INFINITY]);
+        Self { n, sum, min }
     }
 
     /// Number of leaves.
@@ -38,52 +51,83 @@ impl SumMinTree {
     /// Sets leaf `i` to `value` (finite, >= 0; checked by the caller).
     #[inline]
     pub fn set(&mut self, i: usize, value: f64) {
-        debug_assert!(value.is_finite() && value >= 0.0);
-        let mut node = i + self.n;
-        self.sum[node] = value;
-        self.min[node] = value;
-        while node > 1 {
-            node /= 2;
-            let (l, r) = (2 * node, 2 * node + 1);
-            self.sum[node] = self.sum[l] + self.sum[r];
-            self.min[node] = self.min[l].min(self.min[r]);
+        debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
+        self.sum[0][i] = value;
+        self.min[0][i] = value;
+        let mut node = i;
+        for k in 1..self.sum.len() {
+            let parent = node / FANOUT;
+            let first = parent * FANOUT;
+            let (below, above) = self.sum.split_at_mut(k);
+            above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| a + b);
+            let (below, above) = self.min.split_at_mut(k);
+            // Leaves are never NaN (checked before they reach the tree), so a plain
+            // compare is an exact minimum.
+            above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| {
+                if b < a { b } else { a }
+            });
+            node = parent;
         }
     }
 
     /// Value of leaf `i`.
     pub fn get(&self, i: usize) -> f64 {
-        self.sum[i + self.n]
+        self.sum[0][i]
     }
 
     /// Sum of every leaf.
     pub fn total(&self) -> f64 {
-        self.sum[1]
+        self.sum[self.sum.len() - 1][0]
     }
 
     /// Smallest set leaf (+inf when none is set).
     pub fn min(&self) -> f64 {
-        self.min[1]
+        self.min[self.min.len() - 1][0]
     }
 
-    /// The leaf where the running sum, in the tree's order, first exceeds `mass`
-    /// (`0 <= mass < total`). Never returns a zero leaf while `total() > 0`.
+    /// The leaf where the running sum, in leaf order, first exceeds `mass`
+    /// (`0 <= mass < total`). Never returns a zero leaf while `total() > 0`: mass that
+    /// rounding carries past the end lands on the last non-empty child.
     #[inline]
     pub fn find(&self, mut mass: f64) -> usize {
-        let mut node = 1;
-        while node < self.n {
-            let (l, r) = (2 * node, 2 * node + 1);
-            let left = self.sum[l];
-            // Go right only when the mass is past the left subtree and the right one has
-            // any weight: rounding can otherwise push `mass` onto an empty subtree.
-            if mass >= left && self.sum[r] > 0.0 {
-                mass -= left;
-                node = r;
-            } else {
-                node = l;
+        let mut node = 0;
+        for level in self.sum[..self.sum.len() - 1].iter().rev() {
+            let first = node * FANOUT;
+            let children = &level[first..first + FANOUT];
+            let mut chosen = None;
+            let mut last_nonzero = 0;
+            for (c, &s) in children.iter().enumerate() {
+                if s > 0.0 {
+                    last_nonzero = c;
+                    if mass < s {
+                        chosen = Some(c);
+                        break;
+                    }
+                    mass -= s;
+                }
             }
+            let c = chosen.unwrap_or_else(|| {
+                mass = children[last_nonzero];
+                last_nonzero
+            });
+            node = first + c;
         }
-        node - self.n
+        node
     }
+}
+
+/// Pairwise reduction of one node's children: a dependency chain 4 deep instead of 16.
+#[inline]
+fn reduce(children: &[f64], op: impl Fn(f64, f64) -> f64) -> f64 {
+    let mut v: [f64; FANOUT] = children.try_into().expect("a node has FANOUT children");
+    let mut width = FANOUT;
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            v[i] = op(v[i], v[i + width]);
+        }
+    }
+    v[0]
 }
 
 #[cfg(test)]
@@ -94,7 +138,7 @@ mod tests {
 
     #[test]
     fn any_capacity_sums_and_mins_every_leaf() {
-        for n in [1usize, 2, 3, 5, 7, 100, 1000, 1023, 1025] {
+        for n in [1usize, 2, 3, 5, 7, 16, 17, 100, 255, 256, 257, 1000, 4097] {
             let mut t = SumMinTree::new(n);
             let mut want = 0.0;
             for i in 0..n {
@@ -116,12 +160,13 @@ mod tests {
 
     #[test]
     fn zero_leaves_are_never_found() {
-        let mut t = SumMinTree::new(6);
+        let mut t = SumMinTree::new(40);
         t.set(2, 1e-300);
         t.set(4, 3.0);
+        t.set(33, 0.5);
         for k in 0..1000 {
             let leaf = t.find(t.total() * k as f64 / 1000.0);
-            assert!(leaf == 2 || leaf == 4);
+            assert!([2, 4, 33].contains(&leaf), "{leaf}");
         }
         // Mass at or past the total (rounding at the edge) still lands on a set leaf.
         assert!(t.get(t.find(t.total())) > 0.0);

@@ -1,0 +1,90 @@
+//! Learning quality and speed of the sync engine: the default preset over seeds 0..9
+//! with no replay, uniform and prioritized replay (until solved, 50k env-step budget),
+//! then the zoo preset's full 50k steps. Runs one at a time so wall times are honest.
+//!
+//! `cargo bench -p dqn-benches --bench learning_quality [-- --seeds N]`
+
+use learner::config::{Preset, TrainConfig};
+use learner::engine::record::RunMetrics;
+use learner::engine::sync;
+use learner::replay::ReplayKind;
+use learner::rundir::RunDir;
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+fn run(cfg: &TrainConfig, name: &str) -> RunMetrics {
+    let dir = std::env::temp_dir()
+        .join(format!("dqn-learning-quality-{}", std::process::id()))
+        .join(name);
+    let rd = RunDir::create(&dir).expect("run directory");
+    let m = sync::run(cfg, &rd).expect("run");
+    let _ = std::fs::remove_dir_all(&dir);
+    m
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let seeds: u64 = args
+        .iter()
+        .position(|a| a == "--seeds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10);
+    println!(
+        "sync engine, default preset, seeds 0..{seeds}, until solved (mean of 20 greedy episodes >= 475), budget 50k env steps"
+    );
+    println!(
+        "{:<8} {:>8} {:>18} {:>18} {:>12}",
+        "replay", "solved", "median env steps", "median seconds", "updates/s"
+    );
+    for replay in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
+        let mut steps = Vec::new();
+        let mut secs = Vec::new();
+        let mut ups = Vec::new();
+        for seed in 0..seeds {
+            let cfg = TrainConfig {
+                replay,
+                seed,
+                until_solved: true,
+                ..Preset::Default.config()
+            };
+            let m = run(&cfg, &format!("{replay:?}-{seed}"));
+            if let (Some(s), Some(t)) = (m.env_steps_to_solve, m.seconds_to_solve) {
+                steps.push(s as f64);
+                secs.push(t);
+            }
+            ups.push(m.updates_per_second);
+        }
+        let fmt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+        println!(
+            "{:<8} {:>5}/{seeds:<2} {:>18} {:>18} {:>12.0}",
+            format!("{replay:?}").to_lowercase(),
+            steps.len(),
+            fmt(median(steps.clone()), 0),
+            fmt(median(secs.clone()), 2),
+            median(ups).unwrap_or(0.0)
+        );
+    }
+    let zoo = Preset::Zoo.config();
+    let m = run(&zoo, "zoo");
+    println!(
+        "\nzoo preset, seed 0: {} env steps, {} updates in {:.1} s ({:.0} updates/s), final eval {:.1}, solved: {}",
+        m.env_steps,
+        m.updates,
+        m.wall_seconds,
+        m.updates_per_second,
+        m.final_eval_mean_return,
+        m.solved
+    );
+}
