@@ -16,6 +16,7 @@ pub fn random_transition(rng: &mut Rng) -> Transition {
         action: rng.random_range(0..2),
         reward: 1.0,
         terminated: u32::from(rng.random_bool(0.05)),
+        truncated: 0,
     }
 }
 

@@ -2,7 +2,9 @@
 //! epsilon schedules, the Q-network's parameter layout and forward pass, and seeding.
 
 pub mod cartpole;
+pub mod clock;
 pub mod linalg;
+pub mod messages;
 pub mod qnet;
 pub mod schedule;
 pub mod seed;

@@ -11,6 +11,78 @@ use dqn_common::Schedule;
 pub enum Engine {
     /// One thread steps the env and trains in turn: deterministic for a seed.
     Sync,
+    /// Actor processes step envs and stream transitions over iceoryx2 to this learner.
+    Ipc,
+}
+
+/// Settings of the multi-process engine.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct IpcConfig {
+    /// Actor processes to spawn.
+    pub actors: usize,
+    /// Per-actor schedules (actor i gets entry i); empty: every actor uses `schedule`,
+    /// unless `apex` is set.
+    #[serde(serialize_with = "crate::rundir::display_all")]
+    pub actor_schedules: Vec<Schedule>,
+    /// Give actor i of N the Ape-X constant epsilon `0.4^(1 + 7 i/(N-1))`.
+    pub apex: bool,
+    /// Transitions per shared-memory batch.
+    pub actor_batch: usize,
+    /// Broadcast weights every this many gradient steps.
+    pub weights_every: u64,
+    /// Gradient steps the learner may fall behind the target sample-to-insert ratio
+    /// before it stops ingesting (and actors wait), like Reverb's error buffer.
+    pub rate_error_buffer: u64,
+    /// Train at all (false: an ingest-only learner, for measuring the transport).
+    pub train: bool,
+    /// Run id in every service name (None: derived from the process id and time).
+    pub run_id: Option<String>,
+    /// Path of the actor binary (None: `actor` next to the learner's executable).
+    pub actor_bin: Option<std::path::PathBuf>,
+    /// Batches each actor's queue at the learner holds before senders wait (a safety
+    /// margin above `credit_window`, which normally keeps queues from filling).
+    pub queue_depth: usize,
+    /// Batches each actor may have in flight while the learner is not training-bound.
+    pub credit_window: u64,
+    /// While training-bound, grant the next batch once this few owed updates remain.
+    pub credit_lead: u64,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            actors: 2,
+            actor_schedules: Vec::new(),
+            apex: false,
+            actor_batch: 64,
+            weights_every: 10,
+            rate_error_buffer: 250,
+            train: true,
+            run_id: None,
+            actor_bin: None,
+            queue_depth: 8,
+            credit_window: 2,
+            credit_lead: 2,
+        }
+    }
+}
+
+impl IpcConfig {
+    /// The schedule actor `i` explores with.
+    pub fn schedule_of(&self, i: usize, default: Schedule) -> Schedule {
+        if let Some(s) = self.actor_schedules.get(i) {
+            *s
+        } else if self.apex {
+            Schedule::apex(
+                i,
+                self.actors,
+                dqn_common::schedule::APEX_EPSILON,
+                dqn_common::schedule::APEX_ALPHA,
+            )
+        } else {
+            default
+        }
+    }
 }
 
 /// A named starting point for the hyperparameters; flags override single fields.
@@ -79,6 +151,8 @@ pub struct TrainConfig {
     pub final_eval_episodes: usize,
     /// Prioritized replay's parameters (used with `replay = per`).
     pub per: PerParams,
+    /// The multi-process engine's settings (used with `engine = ipc`).
+    pub ipc: IpcConfig,
 }
 
 /// CartPole-v1's `reward_threshold`: a mean return at or above it counts as solved.
@@ -89,7 +163,7 @@ impl Preset {
     pub fn config(self) -> TrainConfig {
         let default = TrainConfig {
             preset: self,
-            engine: Engine::Sync,
+            engine: Engine::Ipc,
             replay: ReplayKind::Uniform,
             schedule: "linear:4000,end=0.02"
                 .parse()
@@ -115,6 +189,7 @@ impl Preset {
             eval_episodes: 20,
             final_eval_episodes: 100,
             per: PerParams::default(),
+            ipc: IpcConfig::default(),
         };
         match self {
             Self::Default => default,
@@ -206,6 +281,44 @@ impl TrainConfig {
             && !(s.is_finite() && s > 0.0)
         {
             return bad(format!("--max-seconds {s} must be > 0"));
+        }
+        let ipc = &self.ipc;
+        for (flag, v) in [
+            ("--actors", ipc.actors as u64),
+            ("--actor-batch", ipc.actor_batch as u64),
+            ("--weights-every", ipc.weights_every),
+            ("--queue-depth", ipc.queue_depth as u64),
+            ("--credit-window", ipc.credit_window),
+        ] {
+            if v == 0 {
+                return bad(format!("{flag} must be >= 1"));
+            }
+        }
+        let max = dqn_common::messages::MAX_ACTORS;
+        if ipc.actors + 2 > max {
+            return bad(format!("--actors {} is more than {}", ipc.actors, max - 2));
+        }
+        if ipc.queue_depth as u64 <= ipc.credit_window {
+            return bad(format!(
+                "--queue-depth {} must exceed --credit-window {}",
+                ipc.queue_depth, ipc.credit_window
+            ));
+        }
+        if ipc.actor_batch > 4096 {
+            return bad(format!(
+                "--actor-batch {} is more than 4096",
+                ipc.actor_batch
+            ));
+        }
+        if !ipc.actor_schedules.is_empty() && ipc.actor_schedules.len() != ipc.actors {
+            return bad(format!(
+                "--actor-schedule given {} times for --actors {}: give one per actor",
+                ipc.actor_schedules.len(),
+                ipc.actors
+            ));
+        }
+        if let Some(run) = &ipc.run_id {
+            dqn_common::messages::validate_run_id(run).map_err(crate::Error::Config)?;
         }
         self.per
             .validate()

@@ -20,6 +20,12 @@ pub enum Error {
     /// The environment was misused (a bug in an engine, reported instead of hidden).
     #[error("environment: {0}")]
     Env(#[from] CartPoleError),
+    /// An iceoryx2 operation failed.
+    #[error("iceoryx2 {0}")]
+    Ipc(String),
+    /// Actor processes could not be started or all went away.
+    #[error("actors: {0}")]
+    Actors(String),
     /// Writing the run directory failed.
     #[error("run directory: {0}")]
     Io(#[from] std::io::Error),

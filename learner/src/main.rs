@@ -1,13 +1,15 @@
-//! `learner`: parse the command line, run it, map failures to exit codes
-//! (2 for usage errors, 1 for run failures).
+//! `learner`: parse the command line, run it, map outcomes to exit codes
+//! (2 for usage errors, 1 for run failures, 130 after a termination signal).
 
 use clap::Parser;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = learner::cli::Cli::parse();
     match learner::cli::run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(learner::cli::Outcome::Done) => ExitCode::SUCCESS,
+        Ok(learner::cli::Outcome::Interrupted) => ExitCode::from(130),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(if e.is_usage() { 2 } else { 1 })

@@ -55,15 +55,52 @@ impl Latency {
 
     /// The percentiles, in microseconds.
     pub fn percentiles(&self) -> Percentiles {
-        let us = |q: f64| self.hist.value_at_quantile(q) as f64 / 1e3;
-        Percentiles {
-            count: self.hist.len(),
-            p50: us(0.5),
-            p90: us(0.9),
-            p99: us(0.99),
-            p999: us(0.999),
-            max: self.hist.max() as f64 / 1e3,
+        scaled(&self.hist, 1e3)
+    }
+}
+
+/// A histogram of plain counts (e.g. policy lag in versions), 3 significant digits.
+#[derive(Debug, Clone)]
+pub struct Counts {
+    hist: Histogram<u64>,
+}
+
+impl Default for Counts {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Counts {
+    /// An empty histogram of values 0..=2^40.
+    pub fn new() -> Self {
+        Self {
+            hist: Histogram::new_with_bounds(1, 1 << 40, 3)
+                .expect("static histogram bounds are valid"),
         }
+    }
+
+    /// Records one value.
+    #[inline]
+    pub fn record(&mut self, v: u64) {
+        self.hist.saturating_record(v);
+    }
+
+    /// The percentiles, in the recorded unit.
+    pub fn percentiles(&self) -> Percentiles {
+        scaled(&self.hist, 1.0)
+    }
+}
+
+fn scaled(hist: &Histogram<u64>, div: f64) -> Percentiles {
+    let at = |q: f64| hist.value_at_quantile(q) as f64 / div;
+    Percentiles {
+        count: hist.len(),
+        p50: at(0.5),
+        p90: at(0.9),
+        p99: at(0.99),
+        p999: at(0.999),
+        max: hist.max() as f64 / div,
     }
 }
 

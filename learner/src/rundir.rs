@@ -10,6 +10,14 @@ pub fn display<T: std::fmt::Display, S: serde::Serializer>(v: &T, s: S) -> Resul
     s.collect_str(v)
 }
 
+/// Serialises a list through each item's `Display` form.
+pub fn display_all<T: std::fmt::Display, S: serde::Serializer>(
+    v: &[T],
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    s.collect_seq(v.iter().map(ToString::to_string))
+}
+
 /// An open run directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {

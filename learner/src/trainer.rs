@@ -286,6 +286,7 @@ mod tests {
                 action: rng.random_range(0..2),
                 reward: rng.random_range(-1.0..2.0),
                 terminated: u32::from(rng.random_bool(0.3)),
+                truncated: 0,
             });
             b.indices.push(0);
             b.weights.push(rng.random_range(0.2..1.0));

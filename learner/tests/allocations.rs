@@ -57,6 +57,7 @@ fn transition(i: usize) -> Transition {
         action: (i % 2) as u32,
         reward: 1.0,
         terminated: u32::from(i.is_multiple_of(17)),
+        truncated: 0,
     }
 }
 

@@ -34,6 +34,67 @@ pub fn learner(args: &[&str]) -> Output {
         .expect("learner binary starts")
 }
 
+/// A child process killed (with its process group) if the test ends before it does.
+#[derive(Debug)]
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+/// Sends SIGINT to `pid`, as Ctrl-C in a terminal would.
+pub fn interrupt(pid: u32) {
+    // SAFETY: kill(2) with a pid we spawned and a valid signal number.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGINT);
+    }
+}
+
+/// Files in /dev/shm now that were not in `before`: what a run left behind.
+pub fn new_shm_files(before: &std::collections::BTreeSet<String>) -> Vec<String> {
+    shm_files().difference(before).cloned().collect()
+}
+
+/// Names of the files in /dev/shm (where iceoryx2 keeps its shared memory).
+pub fn shm_files() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Actor processes of run `run` (command line containing `--run <run>`).
+pub fn actors_of(run: &str) -> Vec<u32> {
+    let needle = format!("--run\0{run}\0");
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.filter_map(|e| e.ok())
+        .filter_map(|e| e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()))
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|c| String::from_utf8_lossy(&c).contains(&needle))
+                .unwrap_or(false)
+        })
+        .filter(|pid| *pid != std::process::id())
+        .collect()
+}
+
+/// A run id unique to this test process and call.
+pub fn unique_run_id(tag: &str) -> String {
+    static COUNTER: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    format!("t-{tag}-{}-{n}", std::process::id())
+}
+
 /// A fresh directory under the system temp dir, removed on drop.
 #[derive(Debug)]
 pub struct Scratch {

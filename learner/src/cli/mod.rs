@@ -24,14 +24,29 @@ enum Command {
     Qlearn(qlearn::QLearnArgs),
     /// Train DQN on CartPole-v1.
     #[command(allow_negative_numbers = true)]
-    Train(train::TrainArgs),
+    Train(Box<train::TrainArgs>),
+}
+
+/// How a command ended without an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// It ran to completion.
+    Done,
+    /// A termination signal stopped it; its results so far were written.
+    Interrupted,
 }
 
 /// Runs the parsed command line.
-pub fn run(cli: Cli) -> Result<(), crate::Error> {
+pub fn run(cli: Cli) -> Result<Outcome, crate::Error> {
     match cli.command {
-        Command::Qlearn(args) => qlearn::run(args),
-        Command::Train(args) => train::run(args),
+        Command::Qlearn(args) => qlearn::run(args).map(|()| Outcome::Done),
+        Command::Train(args) => train::run(*args).map(|interrupted| {
+            if interrupted {
+                Outcome::Interrupted
+            } else {
+                Outcome::Done
+            }
+        }),
     }
 }
 

@@ -1,7 +1,8 @@
 //! `learner train`: a DQN run. A preset gives every value; each flag overrides one.
 
 use crate::config::{Engine, Preset, TrainConfig};
-use crate::engine::record::print_summary;
+use crate::engine::ipc::{self, PipelineMetrics};
+use crate::engine::record::{RunMetrics, StopReason, print_pipeline, print_summary};
 use crate::engine::sync;
 use crate::replay::ReplayKind;
 use crate::rundir::RunDir;
@@ -15,7 +16,7 @@ pub struct TrainArgs {
     /// Starting values: default (tuned here), paper (the study) or zoo (rl-baselines3-zoo).
     #[arg(long, value_enum, default_value_t = Preset::Default)]
     preset: Preset,
-    /// Engine: sync (one thread, deterministic).
+    /// Engine: ipc (actor processes over shared memory) or sync (one thread, deterministic).
     #[arg(long, value_enum)]
     engine: Option<Engine>,
     /// Replay: none (newest transitions only), uniform or per (prioritized).
@@ -90,6 +91,39 @@ pub struct TrainArgs {
     /// PER importance-sampling exponent at the start (annealed to 1).
     #[arg(long)]
     per_beta0: Option<f64>,
+    /// ipc: actor processes to spawn.
+    #[arg(long)]
+    actors: Option<usize>,
+    /// ipc: schedule of one actor; give it once per actor, in index order.
+    #[arg(long = "actor-schedule")]
+    actor_schedules: Vec<Schedule>,
+    /// ipc: give actor i of N the Ape-X epsilon 0.4^(1 + 7 i/(N-1)).
+    #[arg(long)]
+    apex: bool,
+    /// ipc: transitions per shared-memory batch.
+    #[arg(long)]
+    actor_batch: Option<usize>,
+    /// ipc: broadcast weights every K gradient steps.
+    #[arg(long)]
+    weights_every: Option<u64>,
+    /// ipc: gradient steps the learner may lag its sample-to-insert ratio before actors wait.
+    #[arg(long)]
+    rate_error_buffer: Option<u64>,
+    /// ipc: batches queued per actor before its sends wait.
+    #[arg(long)]
+    queue_depth: Option<usize>,
+    /// ipc: batches each actor may have in flight while the learner is not training-bound.
+    #[arg(long)]
+    credit_window: Option<u64>,
+    /// ipc: while training-bound, grant the next batch when this few owed updates remain.
+    #[arg(long)]
+    credit_lead: Option<u64>,
+    /// ipc: run id used in every service name (default: derived from pid and time).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// ipc: path of the actor binary (default: `actor` next to this executable).
+    #[arg(long)]
+    actor_bin: Option<PathBuf>,
     /// Run directory (default: runs/train-seed<S>-<time>).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -137,6 +171,37 @@ impl TrainArgs {
         if let Some(b) = self.per_beta0 {
             c.per.beta0 = b;
         }
+        if let Some(v) = self.actors {
+            c.ipc.actors = v;
+        }
+        if !self.actor_schedules.is_empty() {
+            c.ipc.actor_schedules = self.actor_schedules;
+        }
+        c.ipc.apex |= self.apex;
+        if let Some(v) = self.actor_batch {
+            c.ipc.actor_batch = v;
+        }
+        if let Some(v) = self.weights_every {
+            c.ipc.weights_every = v;
+        }
+        if let Some(v) = self.rate_error_buffer {
+            c.ipc.rate_error_buffer = v;
+        }
+        if let Some(v) = self.queue_depth {
+            c.ipc.queue_depth = v;
+        }
+        if let Some(v) = self.credit_window {
+            c.ipc.credit_window = v;
+        }
+        if let Some(v) = self.credit_lead {
+            c.ipc.credit_lead = v;
+        }
+        if self.run_id.is_some() {
+            c.ipc.run_id = self.run_id;
+        }
+        if self.actor_bin.is_some() {
+            c.ipc.actor_bin = self.actor_bin;
+        }
         c.validate()?;
         let out = self
             .out
@@ -145,19 +210,42 @@ impl TrainArgs {
     }
 }
 
-pub(super) fn run(args: TrainArgs) -> Result<(), crate::Error> {
+/// Runs `learner train`; returns whether a termination signal cut the run short.
+pub(super) fn run(args: TrainArgs) -> Result<bool, crate::Error> {
     let (cfg, out) = args.resolve()?;
     let dir = RunDir::create(&out)?;
     dir.write_json("config.json", &cfg)?;
-    let metrics = match cfg.engine {
-        Engine::Sync => sync::run(&cfg, &dir)?,
+    let (metrics, pipeline) = match cfg.engine {
+        Engine::Sync => (sync::run(&cfg, &dir)?, None),
+        Engine::Ipc => {
+            let (m, p) = ipc::run(&cfg, &dir)?;
+            (m, Some(p))
+        }
     };
-    dir.write_json("metrics.json", &metrics)?;
+    dir.write_json(
+        "metrics.json",
+        &AllMetrics {
+            run: &metrics,
+            pipeline: pipeline.as_ref(),
+        },
+    )?;
     let label = format!(
         "DQN on CartPole-v1: engine {:?}, replay {:?}, schedule {}, preset {:?}, seed {}",
         cfg.engine, cfg.replay, cfg.schedule, cfg.preset, cfg.seed
     )
     .to_lowercase();
     print_summary(&label, &metrics, &dir);
-    Ok(())
+    if let Some(p) = &pipeline {
+        print_pipeline(p);
+    }
+    Ok(metrics.stop_reason == StopReason::Interrupted)
+}
+
+/// `metrics.json`: the run's metrics, plus the transport's for the ipc engine.
+#[derive(serde::Serialize)]
+struct AllMetrics<'a> {
+    #[serde(flatten)]
+    run: &'a RunMetrics,
+    #[serde(flatten)]
+    pipeline: Option<&'a PipelineMetrics>,
 }

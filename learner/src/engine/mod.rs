@@ -3,5 +3,6 @@
 
 pub mod core;
 pub mod eval;
+pub mod ipc;
 pub mod record;
 pub mod sync;

@@ -9,9 +9,25 @@ use indicatif::ProgressBar;
 use std::collections::VecDeque;
 use std::time::Instant;
 
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// The env-step budget was used up.
+    Budget,
+    /// An evaluation solved the task and `until_solved` was set.
+    Solved,
+    /// The wall-clock budget was used up.
+    TimeLimit,
+    /// A termination signal (Ctrl-C, SIGTERM) arrived.
+    Interrupted,
+}
+
 /// The end-of-run metrics, written as `metrics.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct RunMetrics {
+    /// Why the run ended.
+    pub stop_reason: StopReason,
     /// Some evaluation reached a mean return >= 475.
     pub solved: bool,
     /// Env steps taken.
@@ -168,6 +184,7 @@ impl Recorder {
 /// Prints the human summary of a run.
 pub fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
     println!("{label}");
+    println!("  stopped by             {:?}", m.stop_reason);
     println!(
         "  solved                 {}",
         if m.solved { "yes" } else { "no" }
@@ -206,4 +223,41 @@ pub fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
         }
     }
     println!("  run directory          {}", dir.path().display());
+}
+
+/// Prints the transport table of an ipc run.
+pub fn print_pipeline(p: &crate::engine::ipc::PipelineMetrics) {
+    println!(
+        "  transitions            {} sent, {} received, {} dropped",
+        p.transitions_sent, p.transitions_received, p.transitions_dropped
+    );
+    println!(
+        "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14}",
+        "actor", "sent", "received", "dropped", "env steps", "env steps/s"
+    );
+    for a in &p.actors {
+        println!(
+            "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14.0}",
+            a.index,
+            a.batches_sent,
+            a.batches_received,
+            a.batches_dropped,
+            a.env_steps,
+            a.env_steps_per_second
+        );
+    }
+    println!(
+        "  {:<22} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "", "p50", "p90", "p99", "p99.9", "max"
+    );
+    for (name, q) in [
+        ("batch_transit_us", &p.batch_transit_us),
+        ("weight_staleness_us", &p.weight_staleness_us),
+        ("policy_lag (versions)", &p.policy_lag),
+    ] {
+        println!(
+            "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+            q.p50, q.p90, q.p99, q.p999, q.max
+        );
+    }
 }

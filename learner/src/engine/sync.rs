@@ -4,7 +4,7 @@
 use crate::config::TrainConfig;
 use crate::engine::core::LearnerCore;
 use crate::engine::eval::evaluate;
-use crate::engine::record::{Recorder, RunMetrics};
+use crate::engine::record::{Recorder, RunMetrics, StopReason};
 use crate::rundir::RunDir;
 use dqn_common::seed::{self, Stream};
 use dqn_common::{Activations, CartPole, Transition};
@@ -25,6 +25,7 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
     let mut obs = env.reset(&mut reset_rng);
     let mut ep_return = 0.0;
     let mut env_steps = 0;
+    let mut stop_reason = StopReason::Budget;
     while env_steps < cfg.max_env_steps {
         let epsilon = cfg.schedule.epsilon(env_steps);
         let action = core
@@ -37,6 +38,7 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
             action,
             reward: out.reward,
             terminated: u32::from(out.terminated),
+            truncated: u32::from(out.truncated),
         });
         env_steps += 1;
         ep_return += f64::from(out.reward);
@@ -61,12 +63,14 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
             let r = evaluate(core.online(), cfg.eval_episodes, cfg.seed, 0);
             let first = rec.eval(env_steps, core.updates(), &r)?;
             if first && cfg.until_solved {
+                stop_reason = StopReason::Solved;
                 break;
             }
         }
         if env_steps.is_multiple_of(256) {
             rec.tick(env_steps, epsilon, core.updates());
             if cfg.max_seconds.is_some_and(|s| rec.elapsed() >= s) {
+                stop_reason = StopReason::TimeLimit;
                 break;
             }
         }
@@ -81,6 +85,7 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
     );
     let solved = rec.solved_at();
     Ok(RunMetrics {
+        stop_reason,
         solved: solved.is_some(),
         env_steps,
         updates: core.updates(),

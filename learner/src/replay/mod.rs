@@ -229,5 +229,6 @@ pub(crate) fn transition(tag: f32) -> Transition {
         action: 1,
         reward: 1.0,
         terminated: 0,
+        truncated: 0,
     }
 }

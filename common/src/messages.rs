@@ -1,0 +1,112 @@
+//! The zero-copy messages between actor and learner processes, and their service names.
+//!
+//! Transitions travel as a slice `[Transition]` with a [`BatchHeader`]; weights as a slice
+//! `[f32]` (the flat layout of [`crate::qnet`]) with a [`WeightsHeader`]. Every service name
+//! carries the run id, so two runs on one machine never see each other's data. Both
+//! headers carry [`LAYOUT_VERSION`] so that a peer built with another layout is refused.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Changes whenever a message layout changes.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Header of one batch of transitions from one actor.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct BatchHeader {
+    /// [`LAYOUT_VERSION`] of the sender.
+    pub layout: u32,
+    /// Index of the sending actor.
+    pub actor: u32,
+    /// 0, 1, 2, ... per actor: a gap means lost batches.
+    pub seq: u64,
+    /// Version of the weights the actor acted with (0: its initial weights).
+    pub policy_version: u64,
+    /// [`crate::clock::monotonic_ns`] when the batch was sent.
+    pub send_time_ns: u64,
+    /// Publish -> applied time of the weights the actor applied since its last batch, in
+    /// ns (0: none applied).
+    pub weight_staleness_ns: u64,
+    /// The actor's env steps so far, this batch included.
+    pub env_steps: u64,
+    /// Epsilon at the batch's last step.
+    pub epsilon: f64,
+    /// 1 on the actor's last message: no transitions, `seq` is the number of batches sent.
+    pub last: u32,
+    /// Transitions in the payload.
+    pub count: u32,
+}
+
+/// Header of one weights broadcast from the learner.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct WeightsHeader {
+    /// [`LAYOUT_VERSION`] of the sender.
+    pub layout: u32,
+    /// 1 tells every actor to finish: send its last message and exit.
+    pub stop: u32,
+    /// Increases with every broadcast, starting at 1.
+    pub version: u64,
+    /// Gradient steps behind these weights.
+    pub updates: u64,
+    /// [`crate::clock::monotonic_ns`] when published.
+    pub publish_time_ns: u64,
+}
+
+/// Most actors one run can have (the size of [`Credits::granted`]).
+pub const MAX_ACTORS: usize = 64;
+
+/// Flow control, learner -> actors: actor `i` may have sent `granted[i]` batches in all.
+/// An actor steps its env only while it holds a credit, so a batch is fresh when sent
+/// and no actor can crowd the others out of the learner's queue.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Credits {
+    /// [`LAYOUT_VERSION`] of the sender.
+    pub layout: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// Batches each actor may have sent in total.
+    pub granted: [u64; MAX_ACTORS],
+}
+
+/// Service carrying [`Credits`], learner -> actors (latest value wins).
+pub fn credits_service(run: &str) -> String {
+    format!("dqn/{run}/credits")
+}
+
+/// Event service the learner notifies after granting credits.
+pub fn credits_event_service(run: &str) -> String {
+    format!("dqn/{run}/credits-ready")
+}
+
+/// Service carrying transition batches, actors -> learner.
+pub fn transitions_service(run: &str) -> String {
+    format!("dqn/{run}/transitions")
+}
+
+/// Service carrying weights, learner -> actors.
+pub fn weights_service(run: &str) -> String {
+    format!("dqn/{run}/weights")
+}
+
+/// Event service actors notify after each send, so the learner sleeps until data comes.
+pub fn data_event_service(run: &str) -> String {
+    format!("dqn/{run}/data-ready")
+}
+
+/// Checks that a run id is usable in service names: 1-64 of `[A-Za-z0-9_-]`.
+pub fn validate_run_id(run: &str) -> Result<(), String> {
+    let ok = !run.is_empty()
+        && run.len() <= 64
+        && run
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "run id '{run}' must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'"
+        ))
+    }
+}
