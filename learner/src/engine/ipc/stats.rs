@@ -250,11 +250,17 @@ mod tests {
         assert_eq!(&ingest.granted()[..3], &[2, 2, 1]);
         assert!(!ingest.top_up(1), "already one outstanding");
         ingest.record(&header(2, 0, 0), 5_000, 1);
-        assert!(ingest.top_up(1));
-        assert_eq!(
-            ingest.granted()[2],
-            2,
-            "the actor with fewest grants goes first"
+        ingest.record(&header(0, 1, 0), 5_000, 1);
+        ingest.record(&header(1, 1, 0), 5_000, 1);
+        assert!(
+            ingest.top_up(1),
+            "nothing outstanding: one batch is granted"
         );
+        assert_eq!(
+            &ingest.granted()[..3],
+            &[2, 2, 2],
+            "fewest grants goes first"
+        );
+        assert!(!ingest.top_up(1));
     }
 }
