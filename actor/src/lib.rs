@@ -172,7 +172,8 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
     let first = ports.wait_for_weights(cfg, &mut net)?;
     report.policy_version = first.version;
     report.weight_updates = 1;
-    let mut staleness_ns = monotonic_ns().saturating_sub(first.publish_time_ns);
+    // The initial weights' publish -> apply time is process start-up, not staleness.
+    let mut staleness_ns = 0;
     let mut stepper = Stepper::new(cfg);
     loop {
         match ports.poll_weights(&mut net, report.policy_version)? {

@@ -4,7 +4,7 @@
 //!
 //! `cargo bench -p dqn-benches --bench learning_quality [-- --seeds N]`
 
-use learner::config::{Preset, TrainConfig};
+use learner::config::{Engine, Preset, TrainConfig};
 use learner::engine::record::RunMetrics;
 use learner::engine::sync;
 use learner::replay::ReplayKind;
@@ -54,6 +54,7 @@ fn main() {
         let mut ups = Vec::new();
         for seed in 0..seeds {
             let cfg = TrainConfig {
+                engine: Engine::Sync,
                 replay,
                 seed,
                 until_solved: true,

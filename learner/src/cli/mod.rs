@@ -1,5 +1,6 @@
 //! The `learner` command line: raw clap arguments, validated into library configs.
 
+mod bench;
 mod qlearn;
 mod train;
 
@@ -25,6 +26,8 @@ enum Command {
     /// Train DQN on CartPole-v1.
     #[command(allow_negative_numbers = true)]
     Train(Box<train::TrainArgs>),
+    /// Benchmarks that need the real processes (see also `cargo bench -p dqn-benches`).
+    Bench(bench::BenchArgs),
 }
 
 /// How a command ended without an error.
@@ -40,6 +43,7 @@ pub enum Outcome {
 pub fn run(cli: Cli) -> Result<Outcome, crate::Error> {
     match cli.command {
         Command::Qlearn(args) => qlearn::run(args).map(|()| Outcome::Done),
+        Command::Bench(args) => bench::run(args).map(|()| Outcome::Done),
         Command::Train(args) => train::run(*args).map(|interrupted| {
             if interrupted {
                 Outcome::Interrupted

@@ -1,0 +1,238 @@
+//! Cross-process latency of one transition batch over iceoryx2: ping-pong between this
+//! process and a copy of itself, reporting one-way latency (half the round trip) with
+//! hdrhistogram. Waiting is either busy polling or sleeping on an iceoryx2 event, and
+//! busy neighbour processes can be added to see what a loaded 2-core machine does.
+//!
+//! `cargo run --release -p dqn-benches --bin ipc_latency -- --wait event --neighbours 2`
+
+use clap::{Parser, ValueEnum};
+use dqn_common::Transition;
+use hdrhistogram::Histogram;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Wait {
+    /// Spin on `receive()`.
+    Busy,
+    /// Sleep on an iceoryx2 event the sender notifies.
+    Event,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Role {
+    Ping,
+    Pong,
+    Spin,
+}
+
+#[derive(Debug, Parser)]
+struct Args {
+    /// How each side waits for the other's message.
+    #[arg(long, value_enum, default_value_t = Wait::Event)]
+    wait: Wait,
+    /// Round trips to measure (after 1000 warm-up ones).
+    #[arg(long, default_value_t = 20_000)]
+    iterations: u64,
+    /// Transitions per message.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Busy-spinning processes to run beside the two sides.
+    #[arg(long, default_value_t = 0)]
+    neighbours: usize,
+    #[arg(long, value_enum, default_value_t = Role::Ping, hide = true)]
+    role: Role,
+    #[arg(long, default_value = "", hide = true)]
+    id: String,
+}
+
+struct Side {
+    out: Publisher<ipc::Service, [Transition], ()>,
+    inp: Subscriber<ipc::Service, [Transition], ()>,
+    notify: Notifier<ipc::Service>,
+    listen: Listener<ipc::Service>,
+    wait: Wait,
+    batch: usize,
+    _node: Node<ipc::Service>,
+}
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+impl Side {
+    fn open(id: &str, me: &str, peer: &str, wait: Wait, batch: usize) -> Res<Self> {
+        let node = NodeBuilder::new().create::<ipc::Service>()?;
+        let pubsub = |name: String| -> Res<_> {
+            Ok(node
+                .service_builder(&ServiceName::new(&name)?)
+                .publish_subscribe::<[Transition]>()
+                .subscriber_max_buffer_size(2)
+                .open_or_create()?)
+        };
+        let event = |name: String| -> Res<_> {
+            Ok(node
+                .service_builder(&ServiceName::new(&name)?)
+                .event()
+                .open_or_create()?)
+        };
+        let out = pubsub(format!("lat/{id}/{me}"))?
+            .publisher_builder()
+            .initial_max_slice_len(batch)
+            .create()?;
+        let inp = pubsub(format!("lat/{id}/{peer}"))?
+            .subscriber_builder()
+            .create()?;
+        let notify = event(format!("lat/{id}/{me}-ev"))?
+            .notifier_builder()
+            .create()?;
+        let listen = event(format!("lat/{id}/{peer}-ev"))?
+            .listener_builder()
+            .create()?;
+        Ok(Self {
+            out,
+            inp,
+            notify,
+            listen,
+            wait,
+            batch,
+            _node: node,
+        })
+    }
+
+    fn send(&self, tag: u32) -> Res<usize> {
+        let sample = self.out.loan_slice_uninit(self.batch)?;
+        let sample = sample.write_from_fn(|i| Transition {
+            action: tag,
+            reward: i as f32,
+            ..Transition::default()
+        });
+        let n = sample.send()?;
+        if self.wait == Wait::Event {
+            self.notify.notify()?;
+        }
+        Ok(n)
+    }
+
+    /// Waits for the peer's next message; returns its tag (None after `deadline`).
+    fn recv(&self, deadline: Instant) -> Res<Option<u32>> {
+        loop {
+            if let Some(s) = self.inp.receive()? {
+                return Ok(s.payload().first().map(|t| t.action));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+            match self.wait {
+                Wait::Busy => std::hint::spin_loop(),
+                Wait::Event => {
+                    self.listen.timed_wait(|_| {}, Duration::from_millis(10))?;
+                }
+            }
+        }
+    }
+}
+
+fn spawn_self(role: &str, args: &Args, id: &str) -> Res<Child> {
+    Ok(Command::new(std::env::current_exe()?)
+        .args([
+            "--role",
+            role,
+            "--id",
+            id,
+            "--batch",
+            &args.batch.to_string(),
+        ])
+        .args([
+            "--wait",
+            if args.wait == Wait::Busy {
+                "busy"
+            } else {
+                "event"
+            },
+        ])
+        .stdout(Stdio::null())
+        .spawn()?)
+}
+
+fn main() -> Res<()> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let args = Args::parse();
+    match args.role {
+        Role::Spin => loop {
+            std::hint::spin_loop();
+        },
+        Role::Pong => {
+            let side = Side::open(&args.id, "pong", "ping", args.wait, args.batch)?;
+            // Answer until the ping side stops sending for a while.
+            while let Some(tag) = side.recv(Instant::now() + Duration::from_secs(5))? {
+                while side.send(tag)? == 0 {
+                    std::thread::yield_now();
+                }
+            }
+            Ok(())
+        }
+        Role::Ping => ping(&args),
+    }
+}
+
+fn ping(args: &Args) -> Res<()> {
+    let id = format!("p{}", std::process::id());
+    let side = Side::open(&id, "ping", "pong", args.wait, args.batch)?;
+    let mut children = vec![spawn_self("pong", args, &id)?];
+    for _ in 0..args.neighbours {
+        children.push(spawn_self("spin", args, &id)?);
+    }
+    let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+    let start = Instant::now();
+    let mut i: u64 = 0;
+    let result: Res<()> = loop {
+        if i == args.iterations + 1000 {
+            break Ok(());
+        }
+        let t0 = Instant::now();
+        // Until the pong side is connected a send reaches nobody: retry.
+        if side.send(i as u32)? == 0 {
+            if start.elapsed() > Duration::from_secs(10) {
+                break Err("pong side never connected".into());
+            }
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        }
+        match side.recv(Instant::now() + Duration::from_secs(5))? {
+            Some(tag) if tag == i as u32 => {}
+            Some(tag) => break Err(format!("expected reply {i}, got {tag}").into()),
+            None => break Err("pong side stopped answering".into()),
+        }
+        if i >= 1000 {
+            hist.saturating_record(t0.elapsed().as_nanos() as u64 / 2);
+        }
+        i += 1;
+    };
+    for c in &mut children {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    result?;
+    let us = |q: f64| hist.value_at_quantile(q) as f64 / 1e3;
+    println!(
+        "one-way latency of a {}-transition batch ({} bytes), wait {:?}, {} busy neighbours, {} round trips:",
+        args.batch,
+        args.batch * std::mem::size_of::<Transition>(),
+        args.wait,
+        args.neighbours,
+        hist.len()
+    );
+    println!(
+        "  p50 {:.2} us  p90 {:.2} us  p99 {:.2} us  p99.9 {:.2} us  max {:.2} us",
+        us(0.5),
+        us(0.9),
+        us(0.99),
+        us(0.999),
+        hist.max() as f64 / 1e3
+    );
+    Ok(())
+}

@@ -1,0 +1,121 @@
+//! `learner bench pipeline`: the multi-process engine for a fixed time at several actor
+//! counts, ingest-only and with training, so users see how cost grows with actors.
+
+use crate::config::{Engine, Preset, TrainConfig};
+use crate::engine::ipc;
+use crate::rundir::RunDir;
+
+/// Flags of `learner bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchWhat,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum BenchWhat {
+    /// Actors -> learner throughput and latency over iceoryx2.
+    Pipeline(PipelineArgs),
+}
+
+/// Which learner loads to measure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Load {
+    /// The learner only ingests into replay (measures the transport and the actors).
+    Ingest,
+    /// The learner trains at the default preset's sample-to-insert ratio.
+    Train,
+    /// Both, one after the other.
+    Both,
+}
+
+#[derive(Debug, clap::Args)]
+struct PipelineArgs {
+    /// Actor counts to measure, e.g. 1,2,4.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+    actors: Vec<usize>,
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    /// Learner load.
+    #[arg(long, value_enum, default_value_t = Load::Both)]
+    load: Load,
+    /// Transitions per shared-memory batch.
+    #[arg(long, default_value_t = 64)]
+    actor_batch: usize,
+}
+
+pub(super) fn run(args: BenchArgs) -> Result<(), crate::Error> {
+    let BenchWhat::Pipeline(p) = args.what;
+    if !(p.seconds.is_finite() && p.seconds > 0.0) {
+        return Err(crate::Error::Config(format!(
+            "--seconds {} must be > 0",
+            p.seconds
+        )));
+    }
+    let loads: &[bool] = match p.load {
+        Load::Ingest => &[false],
+        Load::Train => &[true],
+        Load::Both => &[false, true],
+    };
+    let scratch = std::env::temp_dir().join(format!("dqn-bench-pipeline-{}", std::process::id()));
+    println!(
+        "pipeline: {} s per row, batches of {} transitions, default preset (2-core machine: actors and learner share the cores)",
+        p.seconds, p.actor_batch
+    );
+    println!(
+        "{:<7} {:>6} {:>13} {:>13} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8}",
+        "load",
+        "actors",
+        "env steps/s",
+        "transitions/s",
+        "updates/s",
+        "transit50",
+        "transit99",
+        "staleness50",
+        "staleness99",
+        "lag p50",
+        "dropped"
+    );
+    for &train in loads {
+        for &actors in &p.actors {
+            let mut cfg: TrainConfig = Preset::Default.config();
+            cfg.engine = Engine::Ipc;
+            cfg.ipc.actors = actors;
+            cfg.ipc.train = train;
+            cfg.ipc.actor_batch = p.actor_batch;
+            cfg.max_env_steps = u64::MAX / 4;
+            cfg.max_seconds = Some(p.seconds);
+            cfg.eval_every = u64::MAX / 4;
+            cfg.final_eval_episodes = 1;
+            cfg.validate()?;
+            let dir = RunDir::create(&scratch.join(format!("{train}-{actors}")))?;
+            let (m, pm) = ipc::run(&cfg, &dir)?;
+            let per_s = |v: u64| v as f64 / m.wall_seconds.max(1e-9);
+            let us = |count: u64, v: f64| {
+                if count == 0 {
+                    "-".to_string()
+                } else {
+                    format!("{v:.0}us")
+                }
+            };
+            let st = &pm.weight_staleness_us;
+            println!(
+                "{:<7} {:>6} {:>13.0} {:>13.0} {:>10.0} {:>8.0}us {:>8.0}us {:>12} {:>12} {:>8.0} {:>8}",
+                if train { "train" } else { "ingest" },
+                actors,
+                m.env_steps_per_second,
+                per_s(pm.transitions_received),
+                m.updates_per_second,
+                pm.batch_transit_us.p50,
+                pm.batch_transit_us.p99,
+                us(st.count, st.p50),
+                us(st.count, st.p99),
+                pm.policy_lag.p50,
+                pm.transitions_dropped
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok(())
+}
