@@ -20,7 +20,7 @@ pub fn bin(name: &str) -> PathBuf {
     let path = dir.join(name);
     assert!(
         path.is_file(),
-        "binary {} not found; run the tests with `cargo test --workspace` so it is built",
+        "binary {} not found; `cargo test --workspace` builds it (through the integration tests of its own package)",
         path.display()
     );
     path

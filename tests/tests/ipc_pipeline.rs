@@ -193,31 +193,3 @@ fn ctrl_c_stops_learner_and_actors_and_keeps_the_results() {
         "shared memory left behind"
     );
 }
-
-#[test]
-fn an_actor_without_a_learner_says_so() {
-    let out = Command::new(bin("actor"))
-        .args([
-            "--run",
-            &unique_run_id("nobody"),
-            "--index",
-            "0",
-            "--connect-timeout",
-            "0.3",
-        ])
-        .output()
-        .expect("actor starts");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains("no learner for run"), "{stderr}");
-    let bad = Command::new(bin("actor"))
-        .args(["--run", "bad id!", "--index", "0"])
-        .output()
-        .expect("actor starts");
-    assert_eq!(
-        bad.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&bad.stderr)
-    );
-}
