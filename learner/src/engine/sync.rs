@@ -9,10 +9,6 @@ use crate::rundir::RunDir;
 use dqn_common::seed::{self, Stream};
 use dqn_common::{Activations, CartPole, Transition};
 
-/// Index offset of the final evaluation's episodes in the `Eval` stream, apart from the
-/// periodic evaluations'.
-const FINAL_EVAL_INDEX: u64 = 1 << 32;
-
 /// Trains per `cfg`, writing into `dir`; returns the end-of-run metrics.
 pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> {
     let mut core = LearnerCore::new(cfg)?;
@@ -76,29 +72,11 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
         }
     }
     rec.finish()?;
-    let wall_seconds = rec.elapsed();
-    let final_eval = evaluate(
-        core.online(),
-        cfg.final_eval_episodes,
-        cfg.seed,
-        FINAL_EVAL_INDEX,
-    );
-    let solved = rec.solved_at();
-    Ok(RunMetrics {
+    Ok(super::final_metrics(
+        cfg,
+        &core,
+        &rec,
         stop_reason,
-        solved: solved.is_some(),
         env_steps,
-        updates: core.updates(),
-        episodes: rec.episodes(),
-        wall_seconds,
-        env_steps_to_solve: solved.map(|s| s.0),
-        seconds_to_solve: solved.map(|s| s.1),
-        final_eval_mean_return: final_eval.mean,
-        final_eval_episodes: cfg.final_eval_episodes,
-        updates_per_second: core.updates() as f64 / wall_seconds.max(1e-9),
-        env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
-        train_step: core.train_step.percentiles(),
-        replay_sample: core.replay_sample.percentiles(),
-        replay_update: core.replay_update.percentiles(),
-    })
+    ))
 }

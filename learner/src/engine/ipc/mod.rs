@@ -33,8 +33,6 @@ use ports::LearnerPorts;
 use stats::Ingest;
 use std::time::Duration;
 
-/// Index offset of the final evaluation's episodes, apart from the periodic ones.
-const FINAL_EVAL_INDEX: u64 = 1 << 32;
 /// How long the learner sleeps on the data event before it re-checks its actors.
 const IDLE_WAIT: Duration = Duration::from_millis(20);
 /// How long actors get to stop after the stop order before they are killed.
@@ -107,31 +105,7 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<(RunMetrics, PipelineMetri
     for p in &problems {
         eprintln!("learner: {p}");
     }
-    let wall_seconds = rec.elapsed();
-    let final_eval = evaluate(
-        core.online(),
-        cfg.final_eval_episodes,
-        cfg.seed,
-        FINAL_EVAL_INDEX,
-    );
-    let solved = rec.solved_at();
-    let metrics = RunMetrics {
-        stop_reason,
-        solved: solved.is_some(),
-        env_steps,
-        updates: core.updates(),
-        episodes: rec.episodes(),
-        wall_seconds,
-        env_steps_to_solve: solved.map(|s| s.0),
-        seconds_to_solve: solved.map(|s| s.1),
-        final_eval_mean_return: final_eval.mean,
-        final_eval_episodes: cfg.final_eval_episodes,
-        updates_per_second: core.updates() as f64 / wall_seconds.max(1e-9),
-        env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
-        train_step: core.train_step.percentiles(),
-        replay_sample: core.replay_sample.percentiles(),
-        replay_update: core.replay_update.percentiles(),
-    };
+    let metrics = super::final_metrics(cfg, &core, &rec, stop_reason, env_steps);
     Ok((metrics, ingest.metrics()))
 }
 
