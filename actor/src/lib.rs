@@ -46,8 +46,8 @@ pub enum ActorError {
         /// What was missing.
         detail: String,
     },
-    /// The learner stopped consuming (crashed or hung).
-    #[error("learner of run '{0}' stopped consuming transitions")]
+    /// The learner died or stopped consuming.
+    #[error("learner gone: {0}")]
     LearnerGone(String),
     /// A peer speaks another message layout or network shape.
     #[error("incompatible learner: {0}")]
@@ -185,6 +185,7 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
             }
             ports::WeightsPoll::Unchanged => {}
         }
+        ports.check_learner()?;
         if !ports.wait_for_credit(report.batches_sent, cfg.send_timeout)? {
             continue;
         }

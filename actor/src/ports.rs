@@ -55,6 +55,8 @@ pub struct Ports {
     credits_ready: Listener<ipc::Service>,
     granted: std::cell::Cell<u64>,
     index: usize,
+    /// The learner's pid, from its weights (0 until the first weights arrive).
+    learner_pid: std::cell::Cell<u32>,
     _node: Node<ipc::Service>,
 }
 
@@ -182,8 +184,20 @@ impl Ports {
             credits_ready,
             granted: std::cell::Cell::new(0),
             index: cfg.index as usize,
+            learner_pid: std::cell::Cell::new(0),
             _node: node,
         })
+    }
+
+    /// Fails once the learner process is gone (known from its weights).
+    pub fn check_learner(&self) -> Result<(), ActorError> {
+        let pid = self.learner_pid.get();
+        if pid != 0 && !messages::process_alive(pid) {
+            return Err(ActorError::LearnerGone(format!(
+                "learner process {pid} exited"
+            )));
+        }
+        Ok(())
     }
 
     /// Reads the newest credits; returns how many batches this actor may have sent.
@@ -212,6 +226,7 @@ impl Ports {
             if self.weights.has_samples().map_err(ipc("weights poll"))? {
                 return Ok(false);
             }
+            self.check_learner()?;
             if start.elapsed() >= timeout {
                 return Err(ActorError::LearnerGone(
                     "no credit granted within the send timeout".into(),
@@ -234,7 +249,10 @@ impl Ports {
             match self.poll_weights(net, 0)? {
                 WeightsPoll::Applied(h) => return Ok(h),
                 WeightsPoll::Stop => {
-                    return Err(ActorError::LearnerGone(cfg.run.clone()));
+                    return Err(ActorError::LearnerGone(format!(
+                        "run '{}' was stopping when this actor joined",
+                        cfg.run
+                    )));
                 }
                 WeightsPoll::Unchanged if start.elapsed() >= cfg.connect_timeout => {
                     return Err(ActorError::NoLearner {
@@ -268,6 +286,7 @@ impl Ports {
                 h.layout
             )));
         }
+        self.learner_pid.set(h.learner_pid);
         if h.stop != 0 {
             return Ok(WeightsPoll::Stop);
         }
@@ -298,9 +317,9 @@ impl Ports {
         let receivers = match sample.send() {
             Ok(n) => n,
             Err(_) => {
-                return Err(ActorError::LearnerGone(String::from(
-                    "transitions queue full",
-                )));
+                return Err(ActorError::LearnerGone(
+                    "its transitions queue stayed full for the send timeout".into(),
+                ));
             }
         };
         self.notifier.notify().map_err(ipc("notify"))?;

@@ -8,7 +8,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Header of one batch of transitions from one actor.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -45,6 +45,10 @@ pub struct WeightsHeader {
     pub layout: u32,
     /// 1 tells every actor to finish: send its last message and exit.
     pub stop: u32,
+    /// Process id of the learner, so that actors notice at once when it dies.
+    pub learner_pid: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
     /// Increases with every broadcast, starting at 1.
     pub version: u64,
     /// Gradient steps behind these weights.
@@ -108,5 +112,64 @@ pub fn validate_run_id(run: &str) -> Result<(), String> {
         Err(format!(
             "run id '{run}' must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'"
         ))
+    }
+}
+
+/// True while process `pid` is running. A zombie (dead but not yet reaped by its parent)
+/// counts as dead: a crashed learner can stay a zombie for a long time.
+pub fn process_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the parenthesised command name, which may itself contain ')'.
+        Ok(stat) => match stat
+            .rfind(')')
+            .and_then(|i| stat[i + 1..].split_whitespace().next())
+        {
+            Some("Z" | "X" | "x") => false,
+            Some(_) => true,
+            None => false,
+        },
+        Err(_) => false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn this_process_is_alive_and_a_reaped_child_is_not() {
+        assert!(process_alive(std::process::id()));
+        let mut child = std::process::Command::new("true")
+            .spawn()
+            .expect("spawn true");
+        let pid = child.id();
+        child.wait().expect("reap");
+        assert!(!process_alive(pid));
+    }
+
+    #[test]
+    fn an_unreaped_child_counts_as_dead() {
+        let mut child = std::process::Command::new("true")
+            .spawn()
+            .expect("spawn true");
+        let pid = child.id();
+        let start = std::time::Instant::now();
+        // `true` exits at once; until reaped it is a zombie, which is not alive.
+        while process_alive(pid) {
+            assert!(
+                start.elapsed() < std::time::Duration::from_secs(10),
+                "zombie seen as alive"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        child.wait().expect("reap");
+    }
+
+    #[test]
+    fn run_ids_are_checked() {
+        assert!(validate_run_id("r123-abc_D").is_ok());
+        for bad in ["", "a b", "x/y", &"z".repeat(65)] {
+            assert!(validate_run_id(bad).is_err(), "{bad:?}");
+        }
     }
 }

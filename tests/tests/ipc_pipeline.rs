@@ -193,3 +193,59 @@ fn ctrl_c_stops_learner_and_actors_and_keeps_the_results() {
         "shared memory left behind"
     );
 }
+
+#[test]
+fn actors_exit_when_the_learner_is_killed() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = Scratch::new("ipc-kill");
+    let dir = tmp.join("run");
+    let run = unique_run_id("kill");
+    let child = Command::new(bin("learner"))
+        .args([
+            "train",
+            "--engine",
+            "ipc",
+            "--actors",
+            "2",
+            "--max-env-steps",
+            "100000000",
+        ])
+        .args(["--run-id", &run, "--out", &dir])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("learner starts");
+    let mut child = KillOnDrop(child);
+    let start = Instant::now();
+    while std::fs::read_to_string(format!("{dir}/episodes.csv"))
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+        < 5
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "learner never got going"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(actors_of(&run).len(), 2);
+    child.0.kill().expect("SIGKILL the learner");
+    child.0.wait().expect("reap the learner");
+    let killed = Instant::now();
+    // Actors check the learner's pid at every wait and every batch: they exit within
+    // milliseconds; the bound here only keeps a hung actor from hanging the test.
+    while !actors_of(&run).is_empty() {
+        assert!(
+            killed.elapsed() < Duration::from_secs(30),
+            "actors outlived their learner"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for i in 0..2 {
+        let log = std::fs::read_to_string(format!("{dir}/actor-{i}.log")).expect("actor log");
+        assert!(
+            log.contains("learner gone: learner process"),
+            "actor {i}: {log}"
+        );
+    }
+}

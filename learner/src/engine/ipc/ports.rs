@@ -171,6 +171,8 @@ impl LearnerPorts {
         *sample.user_header_mut() = WeightsHeader {
             layout: LAYOUT_VERSION,
             stop: u32::from(stop),
+            learner_pid: std::process::id(),
+            reserved: 0,
             version: self.version,
             updates,
             publish_time_ns: monotonic_ns(),
