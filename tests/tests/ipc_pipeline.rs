@@ -17,6 +17,46 @@ fn metrics(dir: &str) -> Value {
     serde_json::from_str(&text).expect("valid JSON")
 }
 
+/// Starts a learner with 2 actors and an endless budget, and waits until it is training
+/// (episodes are being recorded).
+fn start_endless_run(run: &str, dir: &str) -> KillOnDrop {
+    let child = Command::new(bin("learner"))
+        .args([
+            "train",
+            "--engine",
+            "ipc",
+            "--actors",
+            "2",
+            "--max-env-steps",
+            "100000000",
+        ])
+        .args(["--run-id", run, "--out", dir])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("learner starts");
+    let mut child = KillOnDrop(child);
+    let start = Instant::now();
+    let episodes = format!("{dir}/episodes.csv");
+    while std::fs::read_to_string(&episodes)
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+        < 5
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "learner never got going"
+        );
+        assert!(
+            matches!(child.0.try_wait(), Ok(None)),
+            "learner exited early"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(actors_of(run).len(), 2, "two actors should be running");
+    child
+}
+
 #[test]
 fn two_actors_train_losslessly_and_leave_nothing_behind() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
@@ -129,41 +169,8 @@ fn ctrl_c_stops_learner_and_actors_and_keeps_the_results() {
     let tmp = Scratch::new("ipc-sigint");
     let dir = tmp.join("run");
     let run = unique_run_id("sigint");
-    let child = Command::new(bin("learner"))
-        .args([
-            "train",
-            "--engine",
-            "ipc",
-            "--actors",
-            "2",
-            "--max-env-steps",
-            "100000000",
-        ])
-        .args(["--run-id", &run, "--out", &dir])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("learner starts");
-    let mut child = KillOnDrop(child);
-    // Wait until training is under way: episodes are being recorded.
+    let mut child = start_endless_run(&run, &dir);
     let start = Instant::now();
-    let episodes = format!("{dir}/episodes.csv");
-    while std::fs::read_to_string(&episodes)
-        .map(|t| t.lines().count())
-        .unwrap_or(0)
-        < 5
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "learner never got going"
-        );
-        assert!(
-            matches!(child.0.try_wait(), Ok(None)),
-            "learner exited early"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    assert_eq!(actors_of(&run).len(), 2, "two actors should be running");
     interrupt(child.0.id());
     let status = loop {
         if let Some(s) = child.0.try_wait().expect("wait") {
@@ -200,35 +207,7 @@ fn actors_exit_when_the_learner_is_killed() {
     let tmp = Scratch::new("ipc-kill");
     let dir = tmp.join("run");
     let run = unique_run_id("kill");
-    let child = Command::new(bin("learner"))
-        .args([
-            "train",
-            "--engine",
-            "ipc",
-            "--actors",
-            "2",
-            "--max-env-steps",
-            "100000000",
-        ])
-        .args(["--run-id", &run, "--out", &dir])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("learner starts");
-    let mut child = KillOnDrop(child);
-    let start = Instant::now();
-    while std::fs::read_to_string(format!("{dir}/episodes.csv"))
-        .map(|t| t.lines().count())
-        .unwrap_or(0)
-        < 5
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "learner never got going"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    assert_eq!(actors_of(&run).len(), 2);
+    let mut child = start_endless_run(&run, &dir);
     child.0.kill().expect("SIGKILL the learner");
     child.0.wait().expect("reap the learner");
     let killed = Instant::now();
