@@ -86,7 +86,9 @@ impl IpcConfig {
 }
 
 /// A named starting point for the hyperparameters; flags override single fields.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
     /// Tuned here to solve CartPole-v1 fast and reliably.
@@ -139,6 +141,8 @@ pub struct TrainConfig {
     pub max_grad_norm: Option<f32>,
     /// Env-step budget.
     pub max_env_steps: u64,
+    /// Training-episode budget (None: none); the run stops after this many episodes.
+    pub max_episodes: Option<u64>,
     /// Wall-clock budget in seconds (None: none).
     pub max_seconds: Option<f64>,
     /// Stop at the first evaluation whose mean return is >= [`SOLVED_RETURN`].
@@ -183,6 +187,7 @@ impl Preset {
             double_dqn: true,
             max_grad_norm: Some(10.0),
             max_env_steps: 50_000,
+            max_episodes: None,
             max_seconds: None,
             until_solved: false,
             eval_every: 1_000,
@@ -276,6 +281,9 @@ impl TrainConfig {
             && !(m.is_finite() && m > 0.0)
         {
             return bad(format!("--max-grad-norm {m} must be > 0"));
+        }
+        if self.max_episodes == Some(0) {
+            return bad("--max-episodes must be >= 1".into());
         }
         if let Some(s) = self.max_seconds
             && !(s.is_finite() && s > 0.0)

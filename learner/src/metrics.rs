@@ -18,12 +18,15 @@ pub struct Percentiles {
     pub p999: f64,
     /// Largest sample.
     pub max: f64,
+    /// Sum of all samples, in the same unit (exact, not from the histogram).
+    pub sum: f64,
 }
 
 /// A latency histogram in nanoseconds (1 ns to 1 hour, 3 significant digits).
 #[derive(Debug, Clone)]
 pub struct Latency {
     hist: Histogram<u64>,
+    sum: u64,
 }
 
 impl Default for Latency {
@@ -38,6 +41,7 @@ impl Latency {
         Self {
             hist: Histogram::new_with_bounds(1, 3_600_000_000_000, 3)
                 .expect("static histogram bounds are valid"),
+            sum: 0,
         }
     }
 
@@ -51,11 +55,12 @@ impl Latency {
     #[inline]
     pub fn record_nanos(&mut self, nanos: u64) {
         self.hist.saturating_record(nanos.max(1));
+        self.sum = self.sum.saturating_add(nanos);
     }
 
     /// The percentiles, in microseconds.
     pub fn percentiles(&self) -> Percentiles {
-        scaled(&self.hist, 1e3)
+        scaled(&self.hist, self.sum, 1e3)
     }
 }
 
@@ -63,6 +68,7 @@ impl Latency {
 #[derive(Debug, Clone)]
 pub struct Counts {
     hist: Histogram<u64>,
+    sum: u64,
 }
 
 impl Default for Counts {
@@ -77,6 +83,7 @@ impl Counts {
         Self {
             hist: Histogram::new_with_bounds(1, 1 << 40, 3)
                 .expect("static histogram bounds are valid"),
+            sum: 0,
         }
     }
 
@@ -84,15 +91,16 @@ impl Counts {
     #[inline]
     pub fn record(&mut self, v: u64) {
         self.hist.saturating_record(v);
+        self.sum = self.sum.saturating_add(v);
     }
 
     /// The percentiles, in the recorded unit.
     pub fn percentiles(&self) -> Percentiles {
-        scaled(&self.hist, 1.0)
+        scaled(&self.hist, self.sum, 1.0)
     }
 }
 
-fn scaled(hist: &Histogram<u64>, div: f64) -> Percentiles {
+fn scaled(hist: &Histogram<u64>, sum: u64, div: f64) -> Percentiles {
     let at = |q: f64| hist.value_at_quantile(q) as f64 / div;
     Percentiles {
         count: hist.len(),
@@ -101,6 +109,7 @@ fn scaled(hist: &Histogram<u64>, div: f64) -> Percentiles {
         p99: at(0.99),
         p999: at(0.999),
         max: hist.max() as f64 / div,
+        sum: sum as f64 / div,
     }
 }
 
@@ -119,5 +128,6 @@ mod tests {
         assert!((p.p50 - 500.0).abs() < 1.0, "{p:?}");
         assert!((p.p99 - 990.0).abs() < 2.0, "{p:?}");
         assert!((p.max - 1000.0).abs() < 1.0, "{p:?}");
+        assert!((p.sum - 500_500.0).abs() < 1e-6, "{p:?}");
     }
 }

@@ -11,3 +11,22 @@ pub fn bar(len: u64, unit: &str) -> ProgressBar {
     }
     pb
 }
+
+/// Whether a run draws its own progress bar (a sweep draws one over all its runs instead).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Progress {
+    /// Draw the run's bar on stderr.
+    Shown,
+    /// Draw nothing.
+    Hidden,
+}
+
+impl Progress {
+    /// A bar over `len` units, or a hidden one.
+    pub fn bar(self, len: u64, unit: &str) -> ProgressBar {
+        match self {
+            Self::Shown => bar(len, unit),
+            Self::Hidden => ProgressBar::hidden(),
+        }
+    }
+}

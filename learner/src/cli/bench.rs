@@ -3,6 +3,7 @@
 
 use crate::config::{Engine, Preset, TrainConfig};
 use crate::engine::ipc;
+use crate::progress::Progress;
 use crate::rundir::RunDir;
 
 /// Flags of `learner bench`.
@@ -90,7 +91,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), crate::Error> {
             cfg.final_eval_episodes = 1;
             cfg.validate()?;
             let dir = RunDir::create(&scratch.join(format!("{train}-{actors}")))?;
-            let (m, pm) = ipc::run(&cfg, &dir)?;
+            let (m, pm) = ipc::run(&cfg, &dir, Progress::Hidden)?;
             let per_s = |v: u64| v as f64 / m.wall_seconds.max(1e-9);
             let us = |count: u64, v: f64| {
                 if count == 0 {

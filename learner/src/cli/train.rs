@@ -4,6 +4,7 @@ use crate::config::{Engine, Preset, TrainConfig};
 use crate::engine::ipc::{self, PipelineMetrics};
 use crate::engine::record::{RunMetrics, StopReason, print_pipeline, print_summary};
 use crate::engine::sync;
+use crate::progress::Progress;
 use crate::replay::ReplayKind;
 use crate::rundir::RunDir;
 use crate::trainer::Loss;
@@ -70,6 +71,9 @@ pub struct TrainArgs {
     /// Env-step budget.
     #[arg(long)]
     max_env_steps: Option<u64>,
+    /// Training-episode budget (the run also stops at --max-env-steps).
+    #[arg(long)]
+    max_episodes: Option<u64>,
     /// Wall-clock budget in seconds.
     #[arg(long)]
     max_seconds: Option<f64>,
@@ -161,6 +165,9 @@ impl TrainArgs {
         if let Some(m) = self.max_grad_norm {
             c.max_grad_norm = (m != 0.0).then_some(m);
         }
+        if self.max_episodes.is_some() {
+            c.max_episodes = self.max_episodes;
+        }
         if self.max_seconds.is_some() {
             c.max_seconds = self.max_seconds;
         }
@@ -216,9 +223,9 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, crate::Error> {
     let dir = RunDir::create(&out)?;
     dir.write_json("config.json", &cfg)?;
     let (metrics, pipeline) = match cfg.engine {
-        Engine::Sync => (sync::run(&cfg, &dir)?, None),
+        Engine::Sync => (sync::run(&cfg, &dir, Progress::Shown)?, None),
         Engine::Ipc => {
-            let (m, p) = ipc::run(&cfg, &dir)?;
+            let (m, p) = ipc::run(&cfg, &dir, Progress::Shown)?;
             (m, Some(p))
         }
     };

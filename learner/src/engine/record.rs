@@ -1,10 +1,12 @@
 //! What a DQN run writes as it goes (episodes.csv, evals.csv, the progress bar) and the
 //! metrics it ends with (metrics.json and the printed summary).
 
-use crate::config::SOLVED_RETURN;
-use crate::engine::eval::EvalResult;
+use crate::config::{SOLVED_RETURN, TrainConfig};
+use crate::engine::eval::{EvalResult, evaluate};
 use crate::metrics::Percentiles;
+use crate::progress::Progress;
 use crate::rundir::{CsvWriter, RunDir};
+use dqn_common::QNetwork;
 use indicatif::ProgressBar;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -13,7 +15,7 @@ use std::time::Instant;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
-    /// The env-step budget was used up.
+    /// The env-step or episode budget was used up.
     Budget,
     /// An evaluation solved the task and `until_solved` was set.
     Solved,
@@ -38,8 +40,12 @@ pub struct RunMetrics {
     pub episodes: u64,
     /// Wall-clock seconds of the run (evaluations included).
     pub wall_seconds: f64,
+    /// Wall-clock seconds spent in periodic greedy evaluations.
+    pub eval_seconds: f64,
     /// Env steps at the first solving evaluation.
     pub env_steps_to_solve: Option<u64>,
+    /// Training episodes finished at the first solving evaluation.
+    pub episodes_to_solve: Option<u64>,
     /// Wall seconds at the first solving evaluation.
     pub seconds_to_solve: Option<f64>,
     /// Mean return of the final greedy evaluation.
@@ -67,12 +73,24 @@ pub struct Recorder {
     start: Instant,
     recent: VecDeque<f64>,
     episodes: u64,
-    solved_at: Option<(u64, f64)>,
+    solved_at: Option<Solved>,
+    eval_seconds: f64,
+}
+
+/// Where a run stood at its first solving evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Solved {
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Training episodes finished.
+    pub episodes: u64,
+    /// Wall seconds since the start.
+    pub seconds: f64,
 }
 
 impl Recorder {
-    /// Opens the CSVs in `dir` and a bar over `max_env_steps`.
-    pub fn new(dir: &RunDir, max_env_steps: u64) -> std::io::Result<Self> {
+    /// Opens the CSVs in `dir` and, if shown, a bar over `max_env_steps`.
+    pub fn new(dir: &RunDir, max_env_steps: u64, progress: Progress) -> std::io::Result<Self> {
         Ok(Self {
             episodes_csv: dir.csv(
                 "episodes.csv",
@@ -96,11 +114,12 @@ impl Recorder {
                     "wall_seconds",
                 ],
             )?,
-            bar: crate::progress::bar(max_env_steps, "env steps"),
+            bar: progress.bar(max_env_steps, "env steps"),
             start: Instant::now(),
             recent: VecDeque::with_capacity(10),
             episodes: 0,
             solved_at: None,
+            eval_seconds: 0.0,
         })
     }
 
@@ -114,8 +133,8 @@ impl Recorder {
         self.episodes
     }
 
-    /// `(env steps, seconds)` at the first solving evaluation.
-    pub fn solved_at(&self) -> Option<(u64, f64)> {
+    /// Where the run stood at its first solving evaluation.
+    pub fn solved_at(&self) -> Option<Solved> {
         self.solved_at
     }
 
@@ -155,8 +174,27 @@ impl Recorder {
         ));
     }
 
-    /// Records one periodic evaluation; returns true when it is the first to solve.
-    pub fn eval(&mut self, env_step: u64, updates: u64, r: &EvalResult) -> std::io::Result<bool> {
+    /// Seconds spent in periodic evaluations so far.
+    pub fn eval_seconds(&self) -> f64 {
+        self.eval_seconds
+    }
+
+    /// Runs one periodic evaluation of `net` (timed) and records it; returns true when it
+    /// is the first to solve.
+    pub fn evaluate(
+        &mut self,
+        net: &QNetwork,
+        cfg: &TrainConfig,
+        env_step: u64,
+        updates: u64,
+    ) -> std::io::Result<bool> {
+        let t0 = Instant::now();
+        let r = evaluate(net, cfg.eval_episodes, cfg.seed, 0);
+        self.eval_seconds += t0.elapsed().as_secs_f64();
+        self.eval(env_step, updates, &r)
+    }
+
+    fn eval(&mut self, env_step: u64, updates: u64, r: &EvalResult) -> std::io::Result<bool> {
         let wall = self.elapsed();
         self.evals_csv.row(&[
             &env_step,
@@ -168,7 +206,11 @@ impl Recorder {
         ])?;
         let first = r.mean >= SOLVED_RETURN && self.solved_at.is_none();
         if first {
-            self.solved_at = Some((env_step, wall));
+            self.solved_at = Some(Solved {
+                env_steps: env_step,
+                episodes: self.episodes,
+                seconds: wall,
+            });
         }
         Ok(first)
     }

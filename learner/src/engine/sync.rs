@@ -3,16 +3,20 @@
 
 use crate::config::TrainConfig;
 use crate::engine::core::LearnerCore;
-use crate::engine::eval::evaluate;
 use crate::engine::record::{Recorder, RunMetrics, StopReason};
+use crate::progress::Progress;
 use crate::rundir::RunDir;
 use dqn_common::seed::{self, Stream};
 use dqn_common::{Activations, CartPole, Transition};
 
 /// Trains per `cfg`, writing into `dir`; returns the end-of-run metrics.
-pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> {
+pub fn run(
+    cfg: &TrainConfig,
+    dir: &RunDir,
+    progress: Progress,
+) -> Result<RunMetrics, crate::Error> {
     let mut core = LearnerCore::new(cfg)?;
-    let mut rec = Recorder::new(dir, cfg.max_env_steps)?;
+    let mut rec = Recorder::new(dir, cfg.max_env_steps, progress)?;
     let mut env = CartPole::new();
     let mut reset_rng = seed::rng(cfg.seed, Stream::EnvReset, 0);
     let mut explore_rng = seed::rng(cfg.seed, Stream::Explore, 0);
@@ -56,8 +60,7 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
             }
         }
         if env_steps.is_multiple_of(cfg.eval_every) {
-            let r = evaluate(core.online(), cfg.eval_episodes, cfg.seed, 0);
-            let first = rec.eval(env_steps, core.updates(), &r)?;
+            let first = rec.evaluate(core.online(), cfg, env_steps, core.updates())?;
             if first && cfg.until_solved {
                 stop_reason = StopReason::Solved;
                 break;
@@ -69,6 +72,9 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<RunMetrics, crate::Error> 
                 stop_reason = StopReason::TimeLimit;
                 break;
             }
+        }
+        if cfg.max_episodes.is_some_and(|m| rec.episodes() >= m) {
+            break;
         }
     }
     rec.finish()?;

@@ -24,8 +24,8 @@ pub use stats::{ActorStats, PipelineMetrics};
 
 use crate::config::TrainConfig;
 use crate::engine::core::LearnerCore;
-use crate::engine::eval::evaluate;
 use crate::engine::record::{Recorder, RunMetrics, StopReason};
+use crate::progress::Progress;
 use crate::rundir::RunDir;
 use dqn_common::clock::monotonic_ns;
 use launcher::Actors;
@@ -52,7 +52,11 @@ pub fn default_run_id() -> String {
 }
 
 /// Trains per `cfg` with actor processes, writing into `dir`.
-pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<(RunMetrics, PipelineMetrics), crate::Error> {
+pub fn run(
+    cfg: &TrainConfig,
+    dir: &RunDir,
+    progress: Progress,
+) -> Result<(RunMetrics, PipelineMetrics), crate::Error> {
     let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
     let bin = actor_binary(cfg)?;
     let mut core = LearnerCore::new(cfg)?;
@@ -63,10 +67,12 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<(RunMetrics, PipelineMetri
     ports.publish(core.online().params(), 0, false)?;
     let mut ingest = Ingest::new(cfg.ipc.actors, cfg.ipc.credit_window);
     ports.grant(ingest.granted())?;
-    eprintln!(
-        "learner: run id {run_id}; starting {} actors",
-        cfg.ipc.actors
-    );
+    if progress == Progress::Shown {
+        eprintln!(
+            "learner: run id {run_id}; starting {} actors",
+            cfg.ipc.actors
+        );
+    }
 
     let mut actors = Actors::default();
     for i in 0..cfg.ipc.actors {
@@ -78,7 +84,7 @@ pub fn run(cfg: &TrainConfig, dir: &RunDir) -> Result<(RunMetrics, PipelineMetri
             &dir.path().join(format!("actor-{i}.log")),
         )?;
     }
-    let mut rec = Recorder::new(dir, cfg.max_env_steps)?;
+    let mut rec = Recorder::new(dir, cfg.max_env_steps, progress)?;
     let outcome = train_loop(
         cfg,
         &mut core,
@@ -135,7 +141,8 @@ fn train_loop(
     loop {
         rounds += 1;
         let inserted = core.inserted();
-        if inserted >= cfg.max_env_steps {
+        let episodes_done = |rec: &Recorder| cfg.max_episodes.is_some_and(|m| rec.episodes() >= m);
+        if inserted >= cfg.max_env_steps || episodes_done(rec) {
             return Ok(StopReason::Budget);
         }
         let mut progressed = false;
@@ -152,7 +159,7 @@ fn train_loop(
                 }
                 let stats = ingest.actor(h.actor);
                 for t in batch.payload() {
-                    if core.inserted() >= cfg.max_env_steps {
+                    if core.inserted() >= cfg.max_env_steps || episodes_done(rec) {
                         break;
                     }
                     core.insert(t);
@@ -202,8 +209,7 @@ fn train_loop(
         }
         if inserted >= next_eval {
             next_eval += cfg.eval_every;
-            let r = evaluate(core.online(), cfg.eval_episodes, cfg.seed, 0);
-            if rec.eval(inserted, core.updates(), &r)? && cfg.until_solved {
+            if rec.evaluate(core.online(), cfg, inserted, core.updates())? && cfg.until_solved {
                 return Ok(StopReason::Solved);
             }
         }
