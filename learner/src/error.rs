@@ -26,6 +26,9 @@ pub enum Error {
     /// Actor processes could not be started or all went away.
     #[error("actors: {0}")]
     Actors(String),
+    /// A sweep, figure or comparison failed.
+    #[error(transparent)]
+    Study(#[from] crate::study::StudyError),
     /// Writing the run directory failed.
     #[error("run directory: {0}")]
     Io(#[from] std::io::Error),
@@ -36,7 +39,11 @@ impl Error {
     pub fn is_usage(&self) -> bool {
         matches!(
             self,
-            Self::Config(_) | Self::Schedule(_) | Self::Net(_) | Self::Grid(_)
+            Self::Config(_)
+                | Self::Schedule(_)
+                | Self::Net(_)
+                | Self::Grid(_)
+                | Self::Study(crate::study::StudyError::Config(_))
         )
     }
 }

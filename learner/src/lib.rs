@@ -10,6 +10,7 @@ pub mod metrics;
 pub mod progress;
 pub mod replay;
 pub mod rundir;
+pub mod study;
 pub mod tabular;
 pub mod trainer;
 

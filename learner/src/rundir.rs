@@ -18,6 +18,30 @@ pub fn display_all<T: std::fmt::Display, S: serde::Serializer>(
     s.collect_seq(v.iter().map(ToString::to_string))
 }
 
+/// Deserialises a value from its `FromStr` form (the inverse of [`display`]).
+pub fn parse<'de, T, D>(d: D) -> Result<T, D::Error>
+where
+    T: std::str::FromStr,
+    T::Err: std::fmt::Display,
+    D: serde::Deserializer<'de>,
+{
+    let s = <String as serde::Deserialize>::deserialize(d)?;
+    s.parse().map_err(serde::de::Error::custom)
+}
+
+/// Deserialises a list from each item's `FromStr` form (the inverse of [`display_all`]).
+pub fn parse_all<'de, T, D>(d: D) -> Result<Vec<T>, D::Error>
+where
+    T: std::str::FromStr,
+    T::Err: std::fmt::Display,
+    D: serde::Deserializer<'de>,
+{
+    let v = <Vec<String> as serde::Deserialize>::deserialize(d)?;
+    v.iter()
+        .map(|s| s.parse().map_err(serde::de::Error::custom))
+        .collect()
+}
+
 /// An open run directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {

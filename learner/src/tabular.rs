@@ -1,9 +1,13 @@
 //! Tabular Q-learning on a discretised CartPole state: the study's baseline (its Section 3).
 
+use crate::progress::Progress;
+use crate::rundir::RunDir;
 use dqn_common::cartpole::{NUM_ACTIONS, OBS_DIM};
 use dqn_common::seed::{self, Stream};
 use dqn_common::{CartPole, Schedule};
 use rand::RngExt;
+use std::collections::VecDeque;
+use std::time::Instant;
 
 /// Why a discretiser was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -105,6 +109,31 @@ pub struct QLearnConfig {
     pub ranges: Vec<(f64, f64)>,
     /// Root seed of every random stream.
     pub seed: u64,
+}
+
+impl Default for QLearnConfig {
+    /// The `learner qlearn` defaults: the study's grid of 1 x 1 x 6 x 12 cells.
+    fn default() -> Self {
+        Self {
+            episodes: 10_000,
+            schedule: Schedule {
+                decay: dqn_common::schedule::Decay::Exp {
+                    base: dqn_common::schedule::DEFAULT_EXP_BASE,
+                },
+                min: 0.0,
+            },
+            alpha: 0.1,
+            gamma: 0.99,
+            bins: vec![1, 1, 6, 12],
+            ranges: vec![
+                (-2.4, 2.4),
+                (-3.0, 3.0),
+                (-0.2095, 0.2095),
+                (-0.8727, 0.8727),
+            ],
+            seed: 0,
+        }
+    }
 }
 
 /// One finished episode.
@@ -214,6 +243,80 @@ pub fn run(
         })?;
     }
     Ok(agent)
+}
+
+/// Summary of a tabular run, written as `metrics.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct QLearnSummary {
+    /// Episodes run.
+    pub episodes: u64,
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Wall-clock seconds.
+    pub wall_seconds: f64,
+    /// Mean return of the last 100 episodes.
+    pub final_mean_return_100: f64,
+    /// Best 100-episode mean return.
+    pub best_mean_return_100: f64,
+    /// Some 100-episode mean reached 475.
+    pub solved: bool,
+    /// Episodes at which the 100-episode mean first reached 475.
+    pub episodes_to_solve: Option<u64>,
+}
+
+/// Runs `cfg`, writing config.json, episodes.csv and metrics.json into `dir`.
+pub fn run_in_dir(
+    cfg: &QLearnConfig,
+    dir: &RunDir,
+    progress: Progress,
+) -> Result<QLearnSummary, crate::Error> {
+    dir.write_json("config.json", &cfg)?;
+    let mut csv = dir.csv("episodes.csv", &["episode", "return", "length", "epsilon"])?;
+    let bar = progress.bar(cfg.episodes, "episodes");
+    let start = Instant::now();
+    let mut window: VecDeque<f64> = VecDeque::with_capacity(100);
+    let mut sum = 0.0;
+    let mut env_steps = 0;
+    let mut best = f64::MIN;
+    let mut solved_at = None;
+    run(cfg, |r: &EpisodeRecord| {
+        csv.row(&[&r.episode, &r.ret, &r.length, &r.epsilon])?;
+        env_steps += u64::from(r.length);
+        window.push_back(r.ret);
+        sum += r.ret;
+        if window.len() > 100 {
+            sum -= window.pop_front().unwrap_or(0.0);
+        }
+        let mean = sum / window.len() as f64;
+        if window.len() == 100 {
+            best = best.max(mean);
+            if mean >= crate::config::SOLVED_RETURN && solved_at.is_none() {
+                solved_at = Some(r.episode + 1);
+            }
+        }
+        bar.inc(1);
+        if r.episode.is_multiple_of(50) {
+            bar.set_message(format!("mean100 {mean:.1} eps {:.3}", r.epsilon));
+        }
+        Ok(())
+    })?;
+    csv.flush()?;
+    bar.finish_and_clear();
+    let summary = QLearnSummary {
+        episodes: cfg.episodes,
+        env_steps,
+        wall_seconds: start.elapsed().as_secs_f64(),
+        final_mean_return_100: sum / window.len().max(1) as f64,
+        best_mean_return_100: if best == f64::MIN {
+            sum / window.len().max(1) as f64
+        } else {
+            best
+        },
+        solved: solved_at.is_some(),
+        episodes_to_solve: solved_at,
+    };
+    dir.write_json("metrics.json", &summary)?;
+    Ok(summary)
 }
 
 #[cfg(test)]

@@ -34,6 +34,25 @@ pub fn learner(args: &[&str]) -> Output {
         .expect("learner binary starts")
 }
 
+/// The rows of `dir/episodes.csv` without the wall-clock column: what must be identical
+/// between two runs of the same seed.
+pub fn episodes_without_wall(dir: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let wall = header
+        .iter()
+        .position(|c| *c == "wall_seconds")
+        .expect("wall_seconds column");
+    text.lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(wall);
+            f.join(",")
+        })
+        .collect()
+}
+
 /// A child process killed (with its process group) if the test ends before it does.
 #[derive(Debug)]
 pub struct KillOnDrop(pub std::process::Child);

@@ -1,24 +1,6 @@
 //! `learner train --engine sync`, run as a real process.
 
-use integration_tests::{Scratch, learner};
-
-/// episodes.csv without its wall-clock column.
-fn episodes_without_wall(dir: &str) -> Vec<String> {
-    let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let wall = header
-        .iter()
-        .position(|c| *c == "wall_seconds")
-        .expect("wall_seconds column");
-    text.lines()
-        .map(|l| {
-            let mut f: Vec<&str> = l.split(',').collect();
-            f.remove(wall);
-            f.join(",")
-        })
-        .collect()
-}
+use integration_tests::{Scratch, episodes_without_wall, learner};
 
 fn train(out: &str, replay: &str, seed: &str) -> std::process::Output {
     learner(&[

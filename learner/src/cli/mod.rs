@@ -1,7 +1,9 @@
 //! The `learner` command line: raw clap arguments, validated into library configs.
 
 mod bench;
+mod compare;
 mod qlearn;
+mod sweep;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +28,14 @@ enum Command {
     /// Train DQN on CartPole-v1.
     #[command(allow_negative_numbers = true)]
     Train(Box<train::TrainArgs>),
+    /// The study's grid (schedules x replays x seeds, plus tabular) with the sync engine,
+    /// on every core, resumable; then its figures and summary table.
+    #[command(allow_negative_numbers = true)]
+    Sweep(sweep::SweepArgs),
+    /// Redraw a sweep's figures and summary table from its run directories.
+    Plot(sweep::PlotArgs),
+    /// PER against uniform replay: identical runs in both engines at several capacities.
+    CompareReplay(compare::CompareArgs),
     /// Benchmarks that need the real processes (see also `cargo bench -p dqn-benches`).
     Bench(bench::BenchArgs),
 }
@@ -44,6 +54,9 @@ pub fn run(cli: Cli) -> Result<Outcome, crate::Error> {
     match cli.command {
         Command::Qlearn(args) => qlearn::run(args).map(|()| Outcome::Done),
         Command::Bench(args) => bench::run(args).map(|()| Outcome::Done),
+        Command::Sweep(args) => sweep::run_sweep(args).map(|()| Outcome::Done),
+        Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
+        Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),
         Command::Train(args) => train::run(*args).map(|interrupted| {
             if interrupted {
                 Outcome::Interrupted

@@ -1,11 +1,10 @@
 //! `learner qlearn`: the tabular Q-learning baseline.
 
+use crate::progress::Progress;
 use crate::rundir::RunDir;
-use crate::tabular::{self, EpisodeRecord, QLearnConfig};
+use crate::tabular::{self, QLearnConfig};
 use dqn_common::Schedule;
-use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::time::Instant;
 
 /// Flags of `learner qlearn`.
 #[derive(Debug, clap::Args)]
@@ -78,67 +77,10 @@ impl QLearnArgs {
     }
 }
 
-/// Summary of a tabular run, written as `metrics.json`.
-#[derive(Debug, serde::Serialize)]
-struct QLearnSummary {
-    episodes: u64,
-    env_steps: u64,
-    wall_seconds: f64,
-    final_mean_return_100: f64,
-    best_mean_return_100: f64,
-    solved: bool,
-    episodes_to_solve: Option<u64>,
-}
-
 pub(super) fn run(args: QLearnArgs) -> Result<(), crate::Error> {
     let (cfg, out) = args.validate()?;
     let dir = RunDir::create(&out)?;
-    dir.write_json("config.json", &cfg)?;
-    let mut csv = dir.csv("episodes.csv", &["episode", "return", "length", "epsilon"])?;
-    let bar = crate::progress::bar(cfg.episodes, "episodes");
-    let start = Instant::now();
-    let mut window: VecDeque<f64> = VecDeque::with_capacity(100);
-    let mut sum = 0.0;
-    let mut env_steps = 0;
-    let mut best = f64::MIN;
-    let mut solved_at = None;
-    tabular::run(&cfg, |r: &EpisodeRecord| {
-        csv.row(&[&r.episode, &r.ret, &r.length, &r.epsilon])?;
-        env_steps += u64::from(r.length);
-        window.push_back(r.ret);
-        sum += r.ret;
-        if window.len() > 100 {
-            sum -= window.pop_front().unwrap_or(0.0);
-        }
-        let mean = sum / window.len() as f64;
-        if window.len() == 100 {
-            best = best.max(mean);
-            if mean >= 475.0 && solved_at.is_none() {
-                solved_at = Some(r.episode + 1);
-            }
-        }
-        bar.inc(1);
-        if r.episode.is_multiple_of(50) {
-            bar.set_message(format!("mean100 {mean:.1} eps {:.3}", r.epsilon));
-        }
-        Ok(())
-    })?;
-    csv.flush()?;
-    bar.finish_and_clear();
-    let summary = QLearnSummary {
-        episodes: cfg.episodes,
-        env_steps,
-        wall_seconds: start.elapsed().as_secs_f64(),
-        final_mean_return_100: sum / window.len().max(1) as f64,
-        best_mean_return_100: if best == f64::MIN {
-            sum / window.len().max(1) as f64
-        } else {
-            best
-        },
-        solved: solved_at.is_some(),
-        episodes_to_solve: solved_at,
-    };
-    dir.write_json("metrics.json", &summary)?;
+    let summary = tabular::run_in_dir(&cfg, &dir, Progress::Shown)?;
     println!(
         "tabular Q-learning, schedule {}, seed {}",
         cfg.schedule, cfg.seed
@@ -160,4 +102,22 @@ pub(super) fn run(args: QLearnArgs) -> Result<(), crate::Error> {
     }
     println!("  run directory          {}", dir.path().display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[derive(Debug, clap::Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        args: super::QLearnArgs,
+    }
+
+    #[test]
+    fn flag_defaults_are_the_library_defaults() {
+        let w = Wrapper::try_parse_from(["qlearn"]).expect("no flags parse");
+        let (cfg, _) = w.args.validate().expect("defaults validate");
+        assert_eq!(cfg, crate::tabular::QLearnConfig::default());
+    }
 }

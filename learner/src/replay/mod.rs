@@ -16,7 +16,9 @@ use dqn_common::Transition;
 use dqn_common::seed::Rng;
 
 /// Which replay a run uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum ReplayKind {
     /// Train on the newest transitions only (the study's "no experience replay").

@@ -1,0 +1,89 @@
+//! `learner compare-replay`: PER's wall-clock cost against uniform replay, run for run.
+
+use crate::config::{Engine, Preset};
+use crate::study::compare::{self, CompareSpec, TARGET_RATIO};
+use std::path::PathBuf;
+
+/// Flags of `learner compare-replay`.
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Hyperparameters of every run.
+    #[arg(long, value_enum, default_value_t = Preset::Default)]
+    preset: Preset,
+    /// Seeds (0..N), each run with both replays.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Replay capacities.
+    #[arg(long, value_delimiter = ',', default_value = "10000,100000,1000000")]
+    capacities: Vec<usize>,
+    /// Engines.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "sync,ipc")]
+    engines: Vec<Engine>,
+    /// Env steps per run (equal for both replays, so the updates are equal).
+    #[arg(long, default_value_t = 50_000)]
+    max_env_steps: u64,
+    /// Actor processes of ipc runs.
+    #[arg(long, default_value_t = 2)]
+    actors: usize,
+    /// Output directory.
+    #[arg(long, default_value = "runs/compare-replay")]
+    out: PathBuf,
+}
+
+pub(super) fn run(args: CompareArgs) -> Result<(), crate::Error> {
+    let bad = |m: String| Err(crate::Error::Config(m));
+    if args.seeds == 0 {
+        return bad("--seeds must be >= 1".into());
+    }
+    if args.capacities.is_empty() || args.engines.is_empty() {
+        return bad("--capacities and --engines need at least one value".into());
+    }
+    let spec = CompareSpec {
+        preset: args.preset,
+        seeds: args.seeds,
+        capacities: args.capacities,
+        engines: args.engines,
+        max_env_steps: args.max_env_steps,
+        actors: args.actors,
+    };
+    // Every config is checked before the first run starts.
+    for &cap in &spec.capacities {
+        for &e in &spec.engines {
+            compare::run_config(&spec, cap, e, crate::replay::ReplayKind::Per, 0).validate()?;
+        }
+    }
+    let root = crate::rundir::RunDir::create(&args.out)?;
+    root.write_json("compare.json", &spec)?;
+    let total = spec.capacities.len() * spec.engines.len() * spec.seeds as usize * 2;
+    let bar = crate::progress::bar(total as u64, "runs");
+    let runs = compare::run(&spec, root.path(), |m| {
+        bar.inc(1);
+        bar.set_message(format!(
+            "cap {} {:?} {:?} seed {}: {:.3} s/1k updates",
+            m.capacity,
+            m.engine,
+            m.replay,
+            m.seed,
+            m.seconds_per_1k_updates()
+        ));
+    })?;
+    bar.finish_and_clear();
+    let comparisons: Vec<_> = spec
+        .capacities
+        .iter()
+        .flat_map(|&c| spec.engines.iter().map(move |&e| (c, e)))
+        .filter_map(|(c, e)| compare::compare(c, e, &runs))
+        .collect();
+    let png = compare::write(root.path(), &runs, &comparisons)?;
+    print!("{}", compare::markdown(&comparisons));
+    println!(
+        "target: PER <= {TARGET_RATIO}x uniform per 1k updates; {} env steps per run, {} seeds",
+        spec.max_env_steps, spec.seeds
+    );
+    println!(
+        "  table                  {}",
+        root.path().join("compare.md").display()
+    );
+    println!("  chart                  {}", png.display());
+    Ok(())
+}

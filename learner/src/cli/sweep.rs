@@ -1,0 +1,128 @@
+//! `learner sweep` (the study's grid on every core, resumable) and `learner plot` (its
+//! figures and summary table, redrawn from the run directories).
+
+use crate::config::Preset;
+use crate::progress::Progress;
+use crate::replay::ReplayKind;
+use crate::study::grid::{STUDY_SCHEDULES, SweepSpec};
+use crate::study::{StudyError, figures, sweep, table};
+use dqn_common::Schedule;
+use std::path::{Path, PathBuf};
+
+/// Flags of `learner sweep`.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Directory of the sweep; rerunning with the same flags resumes it.
+    #[arg(long, default_value = "runs/sweep")]
+    out: PathBuf,
+    /// Hyperparameters of every DQN run (the sync engine is always used).
+    #[arg(long, value_enum, default_value_t = Preset::Paper)]
+    preset: Preset,
+    /// Training episodes per DQN run.
+    #[arg(long, default_value_t = 500)]
+    episodes: u64,
+    /// Env-step cap per DQN run (default: 500 per episode, so episodes end every run).
+    #[arg(long)]
+    max_env_steps: Option<u64>,
+    /// Seeds per cell (0..N).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// A schedule to sweep; repeat the flag for several (default: the study's seven).
+    #[arg(long = "schedule")]
+    schedules: Vec<Schedule>,
+    /// Replays to sweep.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "none,uniform,per"
+    )]
+    replays: Vec<ReplayKind>,
+    /// Episodes per tabular Q-learning run.
+    #[arg(long, default_value_t = 2_000)]
+    qlearn_episodes: u64,
+    /// Leave out the tabular Q-learning baseline.
+    #[arg(long)]
+    no_qlearn: bool,
+    /// Runs at a time (default: one per core).
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+/// Flags of `learner plot`.
+#[derive(Debug, clap::Args)]
+pub struct PlotArgs {
+    /// A sweep directory (the one holding sweep.json).
+    dir: PathBuf,
+}
+
+impl SweepArgs {
+    fn resolve(self) -> Result<(SweepSpec, PathBuf, usize), crate::Error> {
+        let schedules = if self.schedules.is_empty() {
+            STUDY_SCHEDULES
+                .iter()
+                .map(|s| s.parse())
+                .collect::<Result<_, _>>()?
+        } else {
+            self.schedules
+        };
+        let spec = SweepSpec {
+            preset: self.preset,
+            episodes: self.episodes,
+            max_env_steps: self
+                .max_env_steps
+                .unwrap_or(self.episodes.saturating_mul(500)),
+            seeds: self.seeds,
+            schedules,
+            replays: self.replays,
+            qlearn_episodes: (!self.no_qlearn).then_some(self.qlearn_episodes),
+            qlearn_schedule: crate::tabular::QLearnConfig::default().schedule,
+        };
+        spec.validate()?;
+        let jobs = self
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        Ok((spec, self.out, jobs))
+    }
+}
+
+/// Draws the figures and writes the summary of the sweep in `root`; prints where.
+fn report(root: &Path, spec: &SweepSpec) -> Result<(), crate::Error> {
+    let rows = table::rows(root, spec)?;
+    let md = table::write(root, &rows)?;
+    print!("{md}");
+    println!(
+        "  summary                {}",
+        root.join("summary.md").display()
+    );
+    for png in figures::write_all(root, spec)? {
+        println!("  figure                 {}", png.display());
+    }
+    Ok(())
+}
+
+pub(super) fn run_sweep(args: SweepArgs) -> Result<(), crate::Error> {
+    let (spec, root, jobs) = args.resolve()?;
+    let r = sweep::run(&spec, &root, jobs, Progress::Shown)?;
+    println!(
+        "sweep {}: {} runs, {} already finished, {} run now on {jobs} threads",
+        root.display(),
+        r.total,
+        r.skipped,
+        r.ran
+    );
+    report(&root, &spec)
+}
+
+pub(super) fn run_plot(args: PlotArgs) -> Result<(), crate::Error> {
+    let path = args.dir.join("sweep.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        StudyError::Config(format!(
+            "{}: {e}; give the directory of a `learner sweep`",
+            path.display()
+        ))
+    })?;
+    let spec: SweepSpec = serde_json::from_str(&text)
+        .map_err(|e| StudyError::Config(format!("{}: {e}", path.display())))?;
+    report(&args.dir, &spec)
+}

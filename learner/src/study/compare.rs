@@ -1,0 +1,351 @@
+//! What does PER cost against uniform replay? Identical runs (same seeds, same env steps,
+//! hence the same number of updates) with each replay, in each engine and at each
+//! capacity, run one after another on an otherwise idle machine, and compared seed by
+//! seed.
+
+use super::StudyError;
+use super::aggregate::median;
+use super::plot::{BarGroup, bar_chart};
+use crate::config::{Engine, Preset, TrainConfig};
+use crate::engine::record::RunMetrics;
+use crate::engine::{ipc, sync};
+use crate::progress::Progress;
+use crate::replay::ReplayKind;
+use crate::rundir::RunDir;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The target for PER's end-to-end cost against uniform at equal updates.
+pub const TARGET_RATIO: f64 = 1.10;
+
+/// What to compare.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CompareSpec {
+    /// Hyperparameters every run starts from.
+    pub preset: Preset,
+    /// Seeds 0..seeds.
+    pub seeds: u64,
+    /// Replay capacities.
+    pub capacities: Vec<usize>,
+    /// Engines.
+    pub engines: Vec<Engine>,
+    /// Env steps per run (the same for both replays, so updates match).
+    pub max_env_steps: u64,
+    /// Actors of ipc runs.
+    pub actors: usize,
+}
+
+/// One run's figures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measured {
+    /// Capacity.
+    pub capacity: usize,
+    /// Engine.
+    pub engine: Engine,
+    /// Replay.
+    pub replay: ReplayKind,
+    /// Seed.
+    pub seed: u64,
+    /// Gradient steps.
+    pub updates: u64,
+    /// Wall seconds, evaluations excluded.
+    pub train_seconds: f64,
+    /// Seconds spent drawing batches and writing priorities back.
+    pub replay_seconds: f64,
+    /// Wall seconds to the first solving evaluation, evaluations included.
+    pub seconds_to_solve: Option<f64>,
+}
+
+impl Measured {
+    fn from_metrics(spec: (usize, Engine, ReplayKind, u64), m: &RunMetrics) -> Self {
+        Self {
+            capacity: spec.0,
+            engine: spec.1,
+            replay: spec.2,
+            seed: spec.3,
+            updates: m.updates,
+            train_seconds: (m.wall_seconds - m.eval_seconds).max(0.0),
+            replay_seconds: (m.replay_sample.sum + m.replay_update.sum) * 1e-6,
+            seconds_to_solve: m.seconds_to_solve,
+        }
+    }
+
+    /// Wall seconds per 1000 gradient steps, evaluations excluded.
+    pub fn seconds_per_1k_updates(&self) -> f64 {
+        self.train_seconds / (self.updates.max(1) as f64 / 1000.0)
+    }
+
+    /// Share of the training wall time spent in replay sampling and priority updates.
+    pub fn replay_share(&self) -> f64 {
+        self.replay_seconds / self.train_seconds.max(1e-12)
+    }
+}
+
+/// PER against uniform for one (capacity, engine): medians and per-seed ratios.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// Capacity.
+    pub capacity: usize,
+    /// Engine.
+    pub engine: Engine,
+    /// Median seconds per 1k updates, (uniform, per).
+    pub per_1k: (f64, f64),
+    /// PER/uniform ratio of seconds per 1k updates: (median, min, max) over seeds.
+    pub per_1k_ratio: (f64, f64, f64),
+    /// Median replay share, (uniform, per).
+    pub replay_share: (f64, f64),
+    /// Seeds that solved, (uniform, per).
+    pub solved: (usize, usize),
+    /// Median seconds to solve over solving seeds, (uniform, per).
+    pub to_solve: (Option<f64>, Option<f64>),
+    /// PER/uniform ratio of time to solve over seeds where both solved: (median, min, max).
+    pub to_solve_ratio: Option<(f64, f64, f64)>,
+    /// Seeds compared.
+    pub seeds: usize,
+}
+
+fn spread(v: &[f64]) -> Option<(f64, f64, f64)> {
+    let m = median(v)?;
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    Some((m, lo, hi))
+}
+
+/// Pairs the runs of one (capacity, engine) by seed and compares them.
+pub fn compare(capacity: usize, engine: Engine, runs: &[Measured]) -> Option<Comparison> {
+    let of = |r: ReplayKind| -> Vec<&Measured> {
+        runs.iter()
+            .filter(|m| m.capacity == capacity && m.engine == engine && m.replay == r)
+            .collect()
+    };
+    let (uni, per) = (of(ReplayKind::Uniform), of(ReplayKind::Per));
+    let pairs: Vec<(&Measured, &Measured)> = uni
+        .iter()
+        .filter_map(|u| per.iter().find(|p| p.seed == u.seed).map(|p| (*u, *p)))
+        .collect();
+    if pairs.is_empty() {
+        return None;
+    }
+    let med = |v: Vec<f64>| median(&v).unwrap_or(f64::NAN);
+    let ratios: Vec<f64> = pairs
+        .iter()
+        .map(|(u, p)| p.seconds_per_1k_updates() / u.seconds_per_1k_updates().max(1e-12))
+        .collect();
+    let solve_ratios: Vec<f64> = pairs
+        .iter()
+        .filter_map(|(u, p)| Some(p.seconds_to_solve? / u.seconds_to_solve?.max(1e-12)))
+        .collect();
+    let side = |f: &dyn Fn(&Measured) -> f64| {
+        (
+            med(pairs.iter().map(|(u, _)| f(u)).collect()),
+            med(pairs.iter().map(|(_, p)| f(p)).collect()),
+        )
+    };
+    let solve_times = |per_side: bool| {
+        let v: Vec<f64> = pairs
+            .iter()
+            .filter_map(|(u, p)| if per_side { p } else { u }.seconds_to_solve)
+            .collect();
+        (v.len(), median(&v))
+    };
+    let (us, ut) = solve_times(false);
+    let (ps, pt) = solve_times(true);
+    Some(Comparison {
+        capacity,
+        engine,
+        per_1k: side(&Measured::seconds_per_1k_updates),
+        per_1k_ratio: spread(&ratios)?,
+        replay_share: side(&Measured::replay_share),
+        solved: (us, ps),
+        to_solve: (ut, pt),
+        to_solve_ratio: spread(&solve_ratios),
+        seeds: pairs.len(),
+    })
+}
+
+fn engine_name(e: Engine) -> &'static str {
+    match e {
+        Engine::Sync => "sync",
+        Engine::Ipc => "ipc",
+    }
+}
+
+/// The config of one run.
+pub fn run_config(
+    spec: &CompareSpec,
+    capacity: usize,
+    engine: Engine,
+    replay: ReplayKind,
+    seed: u64,
+) -> TrainConfig {
+    let mut c = spec.preset.config();
+    c.engine = engine;
+    c.replay = replay;
+    c.buffer_size = capacity;
+    c.seed = seed;
+    c.max_env_steps = spec.max_env_steps;
+    c.until_solved = false;
+    c.ipc.actors = spec.actors;
+    c.ipc.run_id = Some(format!(
+        "cmp{}-{}-{}-{seed}-{capacity}",
+        std::process::id(),
+        engine_name(engine),
+        super::grid::replay_name(replay)
+    ));
+    c
+}
+
+/// Runs the whole comparison under `root`, one run at a time; `on_run` hears of each.
+pub fn run(
+    spec: &CompareSpec,
+    root: &Path,
+    mut on_run: impl FnMut(&Measured),
+) -> Result<Vec<Measured>, crate::Error> {
+    let mut out = Vec::new();
+    for &capacity in &spec.capacities {
+        for &engine in &spec.engines {
+            for seed in 0..spec.seeds {
+                for replay in [ReplayKind::Uniform, ReplayKind::Per] {
+                    let cfg = run_config(spec, capacity, engine, replay, seed);
+                    cfg.validate()?;
+                    let dir = RunDir::create(&root.join(format!(
+                        "{}/cap{capacity}/{}/seed{seed}",
+                        engine_name(engine),
+                        super::grid::replay_name(replay)
+                    )))?;
+                    dir.write_json("config.json", &cfg)?;
+                    let m = match engine {
+                        Engine::Sync => sync::run(&cfg, &dir, Progress::Hidden)?,
+                        Engine::Ipc => ipc::run(&cfg, &dir, Progress::Hidden)?.0,
+                    };
+                    dir.write_json("metrics.json", &m)?;
+                    let measured = Measured::from_metrics((capacity, engine, replay, seed), &m);
+                    on_run(&measured);
+                    out.push(measured);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn secs(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.2}"))
+}
+
+/// The Markdown table of `comparisons`.
+pub fn markdown(comparisons: &[Comparison]) -> String {
+    let mut md = String::from(
+        "| capacity | engine | s per 1k updates (uniform / PER) | PER/uniform (median, min-max) | replay share (uniform / PER) | solved (uniform / PER) | s to solve (uniform / PER) | PER/uniform to solve |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for c in comparisons {
+        let solve = c.to_solve_ratio.map_or_else(
+            || "-".into(),
+            |(m, lo, hi)| format!("{m:.2}x ({lo:.2}-{hi:.2})"),
+        );
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.3} / {:.3} | {:.2}x ({:.2}-{:.2}) | {:.1}% / {:.1}% | {}/{n} / {}/{n} | {} / {} | {solve} |",
+            c.capacity,
+            engine_name(c.engine),
+            c.per_1k.0,
+            c.per_1k.1,
+            c.per_1k_ratio.0,
+            c.per_1k_ratio.1,
+            c.per_1k_ratio.2,
+            100.0 * c.replay_share.0,
+            100.0 * c.replay_share.1,
+            c.solved.0,
+            c.solved.1,
+            secs(c.to_solve.0),
+            secs(c.to_solve.1),
+            n = c.seeds,
+        );
+    }
+    md
+}
+
+/// Writes compare_runs.csv (every run), compare.md and compare.png into `root`.
+pub fn write(
+    root: &Path,
+    runs: &[Measured],
+    comparisons: &[Comparison],
+) -> Result<PathBuf, StudyError> {
+    let mut csv = String::from(
+        "capacity,engine,replay,seed,updates,train_seconds,replay_seconds,seconds_per_1k_updates,replay_share,seconds_to_solve\n",
+    );
+    for m in runs {
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
+            m.capacity,
+            engine_name(m.engine),
+            super::grid::replay_name(m.replay),
+            m.seed,
+            m.updates,
+            m.train_seconds,
+            m.replay_seconds,
+            m.seconds_per_1k_updates(),
+            m.replay_share(),
+            m.seconds_to_solve
+                .map_or_else(String::new, |s| format!("{s:.4}"))
+        );
+    }
+    std::fs::write(root.join("compare_runs.csv"), csv)?;
+    std::fs::write(root.join("compare.md"), markdown(comparisons))?;
+    let groups: Vec<BarGroup> = comparisons
+        .iter()
+        .map(|c| BarGroup {
+            label: format!("{} {}", engine_name(c.engine), c.capacity),
+            bars: vec![c.per_1k_ratio, c.to_solve_ratio.unwrap_or((0.0, 0.0, 0.0))],
+        })
+        .collect();
+    let png = root.join("compare.png");
+    bar_chart(
+        &png,
+        "PER / uniform wall-clock (median over seeds, whiskers min-max)",
+        "PER / uniform",
+        &["per 1k updates", "to solve"],
+        &groups,
+        Some(TARGET_RATIO),
+    )?;
+    Ok(png)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(replay: ReplayKind, seed: u64, train: f64, solve: Option<f64>) -> Measured {
+        Measured {
+            capacity: 100,
+            engine: Engine::Sync,
+            replay,
+            seed,
+            updates: 2000,
+            train_seconds: train,
+            replay_seconds: train / 10.0,
+            seconds_to_solve: solve,
+        }
+    }
+
+    #[test]
+    fn runs_are_paired_by_seed() {
+        let runs = [
+            m(ReplayKind::Uniform, 0, 1.0, Some(1.0)),
+            m(ReplayKind::Per, 0, 1.5, Some(3.0)),
+            m(ReplayKind::Uniform, 1, 2.0, None),
+            m(ReplayKind::Per, 1, 2.2, Some(1.0)),
+            m(ReplayKind::Per, 2, 9.0, Some(1.0)),
+        ];
+        let c = compare(100, Engine::Sync, &runs).expect("pairs");
+        assert_eq!(c.seeds, 2);
+        assert!((c.per_1k_ratio.1 - 1.1).abs() < 1e-9, "{c:?}");
+        assert!((c.per_1k_ratio.2 - 1.5).abs() < 1e-9, "{c:?}");
+        assert!((c.per_1k.0 - 0.75).abs() < 1e-9, "{c:?}");
+        assert_eq!(c.solved, (1, 2));
+        assert_eq!(c.to_solve_ratio, Some((3.0, 3.0, 3.0)));
+        assert!((c.replay_share.0 - 0.1).abs() < 1e-9);
+        assert!(compare(100, Engine::Ipc, &runs).is_none());
+    }
+}

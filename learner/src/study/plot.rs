@@ -1,0 +1,248 @@
+//! PNG figures through plotters: panels of mean lines with a band across seeds, and a
+//! grouped bar chart with whiskers. Text needs a system sans-serif font (fontconfig).
+
+use super::StudyError;
+use super::aggregate::Band;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// matplotlib's tab10 colours, in order.
+const COLOURS: [RGBColor; 7] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+];
+
+/// One labelled mean curve with its band; x runs 1..=len.
+#[derive(Debug, Clone)]
+pub struct Line {
+    /// Legend text.
+    pub label: String,
+    /// The curve.
+    pub band: Band,
+}
+
+/// One chart of a figure.
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// Caption above the chart.
+    pub title: String,
+    /// X axis description.
+    pub x_label: String,
+    /// Y axis description.
+    pub y_label: String,
+    /// Curves, each in its own colour.
+    pub lines: Vec<Line>,
+}
+
+/// One group of bars (one x position) of a bar chart.
+#[derive(Debug, Clone)]
+pub struct BarGroup {
+    /// Text under the group.
+    pub label: String,
+    /// `(value, low, high)` per series; the whisker spans low..high.
+    pub bars: Vec<(f64, f64, f64)>,
+}
+
+fn draw_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> StudyError + '_ {
+    move |e| StudyError::Plot {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    }
+}
+
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    panel: &Panel,
+    path: &Path,
+) -> Result<(), StudyError> {
+    let err = draw_err(path);
+    let len = panel
+        .lines
+        .iter()
+        .map(|l| l.band.mean.len())
+        .max()
+        .unwrap_or(0)
+        .max(2);
+    let (mut lo, mut hi) = panel
+        .lines
+        .iter()
+        .map(|l| l.band.extent())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |a, b| {
+            (a.0.min(b.0), a.1.max(b.1))
+        });
+    if !(lo.is_finite() && hi.is_finite()) {
+        (lo, hi) = (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-9);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(1f64..len as f64, (lo - pad)..(hi + pad))
+        .map_err(&err)?;
+    chart
+        .configure_mesh()
+        .x_desc(&panel.x_label)
+        .y_desc(&panel.y_label)
+        .light_line_style(WHITE)
+        .draw()
+        .map_err(&err)?;
+    for (i, line) in panel.lines.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let b = &line.band;
+        let mut outline: Vec<(f64, f64)> =
+            b.hi.iter()
+                .enumerate()
+                .map(|(x, &y)| ((x + 1) as f64, y))
+                .collect();
+        outline.extend(
+            b.lo.iter()
+                .enumerate()
+                .rev()
+                .map(|(x, &y)| ((x + 1) as f64, y)),
+        );
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                outline,
+                colour.mix(0.18).filled(),
+            )))
+            .map_err(&err)?;
+        chart
+            .draw_series(LineSeries::new(
+                b.mean.iter().enumerate().map(|(x, &y)| ((x + 1) as f64, y)),
+                colour.stroke_width(2),
+            ))
+            .map_err(&err)?
+            .label(format!("{} (n={})", line.label, b.seeds))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(&err)?;
+    Ok(())
+}
+
+/// Draws `panels` in a grid of `cols` columns under one `title`, into the PNG `path`.
+pub fn line_panels(
+    path: &Path,
+    title: &str,
+    panels: &[Panel],
+    cols: usize,
+) -> Result<(), StudyError> {
+    let err = draw_err(path);
+    let cols = cols.clamp(1, panels.len().max(1));
+    let rows = panels.len().div_ceil(cols).max(1);
+    let size = (600 * cols as u32 + 100, 420 * rows as u32 + 60);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(&err)?;
+    let root = root.titled(title, ("sans-serif", 28)).map_err(&err)?;
+    for (area, panel) in root.split_evenly((rows, cols)).iter().zip(panels) {
+        draw_panel(area, panel, path)?;
+    }
+    root.present().map_err(&err)?;
+    Ok(())
+}
+
+/// Draws a grouped bar chart: one group per entry of `groups`, one bar per `series`
+/// name, whiskers from low to high, and a dashed reference line at `reference`.
+pub fn bar_chart(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    series: &[&str],
+    groups: &[BarGroup],
+    reference: Option<f64>,
+) -> Result<(), StudyError> {
+    let err = draw_err(path);
+    let top = groups
+        .iter()
+        .flat_map(|g| g.bars.iter().map(|b| b.2.max(b.0)))
+        .chain(reference)
+        .fold(0.0_f64, f64::max)
+        .max(1e-9)
+        * 1.15;
+    let root =
+        BitMapBackend::new(path, (220 * groups.len().max(2) as u32 + 160, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(&err)?;
+    let n = groups.len().max(1);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(14)
+        .x_label_area_size(50)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0f64..n as f64, 0f64..top)
+        .map_err(&err)?;
+    let labels: Vec<String> = groups.iter().map(|g| g.label.clone()).collect();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            if (x - x.floor() - 0.5).abs() < 1e-6 {
+                labels.get(i).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(y_label)
+        .draw()
+        .map_err(&err)?;
+    let width = 0.8 / series.len().max(1) as f64;
+    for (s, name) in series.iter().enumerate() {
+        let colour = COLOURS[s % COLOURS.len()];
+        let x0 = |g: usize| g as f64 + 0.1 + s as f64 * width;
+        chart
+            .draw_series(groups.iter().enumerate().map(|(g, grp)| {
+                let v = grp.bars.get(s).map_or(0.0, |b| b.0);
+                Rectangle::new([(x0(g), 0.0), (x0(g) + width * 0.9, v)], colour.filled())
+            }))
+            .map_err(&err)?
+            .label(*name)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled()));
+        chart
+            .draw_series(groups.iter().enumerate().filter_map(|(g, grp)| {
+                let b = grp.bars.get(s)?;
+                let xm = x0(g) + width * 0.45;
+                Some(PathElement::new(
+                    vec![(xm, b.1), (xm, b.2)],
+                    BLACK.stroke_width(2),
+                ))
+            }))
+            .map_err(&err)?;
+    }
+    if let Some(r) = reference {
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(0.0, r), (n as f64, r)],
+                8,
+                6,
+                BLACK.stroke_width(1),
+            ))
+            .map_err(&err)?
+            .label(format!("target {r}"))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(&err)?;
+    root.present().map_err(&err)?;
+    Ok(())
+}

@@ -1,0 +1,157 @@
+//! `learner sweep`, `learner plot` and `learner compare-replay`, run as real processes.
+
+use integration_tests::{Scratch, episodes_without_wall, learner};
+use std::path::Path;
+
+const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
+
+fn assert_png(path: &Path) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(
+        bytes.starts_with(PNG_MAGIC) && bytes.len() > 5_000,
+        "{} is not a drawn PNG ({} bytes)",
+        path.display(),
+        bytes.len()
+    );
+}
+
+fn stdout(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn sweep(out: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "sweep",
+        "--out",
+        out,
+        "--seeds",
+        "2",
+        "--episodes",
+        "15",
+        "--schedule",
+        "exp:0.999",
+        "--schedule",
+        "exp:0.9999",
+        "--schedule",
+        "linear:25000",
+        "--schedule",
+        "log:10",
+        "--schedule",
+        "inverse:0.003",
+        "--schedule",
+        "sin:0.9999:0.5",
+        "--qlearn-episodes",
+        "40",
+        "--jobs",
+        "2",
+    ];
+    args.extend_from_slice(extra);
+    learner(&args)
+}
+
+#[test]
+fn sweep_runs_the_grid_in_parallel_draws_every_figure_and_resumes() {
+    let tmp = Scratch::new("sweep");
+    let out = tmp.join("s");
+    let first = sweep(&out, &[]);
+    assert!(first.status.success(), "{first:?}");
+    // 6 schedules x 3 replays x 2 seeds + 2 tabular runs.
+    assert!(
+        stdout(&first).contains("38 runs, 0 already finished, 38 run now"),
+        "{}",
+        stdout(&first)
+    );
+    for png in [
+        "qlearn_reward.png",
+        "exp_cumulative.png",
+        "schedules_cumulative.png",
+        "replay_comparison.png",
+        "per_schedules.png",
+    ] {
+        assert_png(&Path::new(&out).join("plots").join(png));
+    }
+    let csv = std::fs::read_to_string(format!("{out}/summary.csv")).expect("summary.csv");
+    assert_eq!(csv.lines().count(), 1 + 6 * 3 + 1, "{csv}");
+    assert!(csv.contains("sin:0.9999:0.5,per,2,"), "{csv}");
+    let md = std::fs::read_to_string(format!("{out}/summary.md")).expect("summary.md");
+    assert!(md.contains("| exp:0.9999 | tabular |"), "{md}");
+
+    // Parallel runs are as deterministic as single ones: a rerun gives the same episodes.
+    let cell = format!("{out}/dqn/per/linear_25000/seed1");
+    let before = episodes_without_wall(&cell);
+    std::fs::remove_file(format!("{cell}/metrics.json")).expect("remove metrics.json");
+    let again = sweep(&out, &[]);
+    assert!(again.status.success(), "{again:?}");
+    assert!(
+        stdout(&again).contains("38 runs, 37 already finished, 1 run now"),
+        "{}",
+        stdout(&again)
+    );
+    assert_eq!(episodes_without_wall(&cell), before);
+
+    // Other settings in the same directory are refused, not mixed in.
+    let other = sweep(&out, &["--max-env-steps", "999"]);
+    assert_eq!(other.status.code(), Some(2), "{other:?}");
+    let err = String::from_utf8_lossy(&other.stderr);
+    assert!(err.contains("other settings"), "{err}");
+
+    // `plot` redraws from the directories alone.
+    std::fs::remove_dir_all(format!("{out}/plots")).expect("remove plots");
+    let plot = learner(&["plot", &out]);
+    assert!(plot.status.success(), "{plot:?}");
+    assert_png(&Path::new(&out).join("plots/replay_comparison.png"));
+}
+
+#[test]
+fn bad_sweep_and_plot_input_is_a_usage_error() {
+    let tmp = Scratch::new("sweep-bad");
+    for args in [
+        vec!["sweep", "--seeds", "0"],
+        vec!["sweep", "--episodes", "0"],
+        vec!["sweep", "--jobs", "0", "--out", &tmp.join("j")],
+        vec!["sweep", "--schedule", "exp:2"],
+        vec!["sweep", "--replays", "fancy"],
+        vec!["plot", &tmp.join("nothing-here")],
+        vec!["compare-replay", "--seeds", "0"],
+        vec!["compare-replay", "--capacities", "10"],
+    ] {
+        let o = learner(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {o:?}");
+        assert!(!o.stderr.is_empty(), "{args:?} says nothing");
+    }
+}
+
+#[test]
+fn compare_replay_pairs_uniform_and_per_in_both_engines() {
+    let tmp = Scratch::new("compare");
+    let out = tmp.join("c");
+    let o = learner(&[
+        "compare-replay",
+        "--seeds",
+        "1",
+        "--capacities",
+        "2000,5000",
+        "--max-env-steps",
+        "3000",
+        "--out",
+        &out,
+    ]);
+    assert!(o.status.success(), "{o:?}");
+    let runs = std::fs::read_to_string(format!("{out}/compare_runs.csv")).expect("runs csv");
+    assert_eq!(runs.lines().count(), 1 + 2 * 2 * 2, "{runs}");
+    // Equal env steps give equal updates for both replays in the sync engine.
+    let sync_updates: Vec<&str> = runs
+        .lines()
+        .filter(|l| l.contains(",sync,"))
+        .map(|l| l.split(',').nth(4).expect("updates column"))
+        .collect();
+    assert_eq!(sync_updates.len(), 4);
+    assert!(sync_updates.iter().all(|u| *u == sync_updates[0]), "{runs}");
+    let md = std::fs::read_to_string(format!("{out}/compare.md")).expect("compare.md");
+    assert_eq!(
+        md.lines().filter(|l| l.starts_with("| 2000 ")).count(),
+        2,
+        "{md}"
+    );
+    assert_png(&Path::new(&out).join("compare.png"));
+}
