@@ -5,7 +5,7 @@
 mod ports;
 
 use dqn_common::clock::monotonic_ns;
-use dqn_common::messages::{BatchHeader, LAYOUT_VERSION};
+use dqn_common::messages::{BatchHeader, LAYOUT_VERSION, MAX_ACTORS};
 use dqn_common::seed::{self, Rng, Stream};
 use dqn_common::{Activations, CartPole, CartPoleError, NetShape, QNetwork, Schedule, Transition};
 use std::time::Duration;
@@ -19,6 +19,9 @@ pub struct ActorConfig {
     pub run: String,
     /// This actor's index (its identity in every message).
     pub index: u32,
+    /// Incarnation in its slot, given by the learner (0 first, new for each respawn); its
+    /// random streams derive from it so that a respawn does not replay its predecessor.
+    pub generation: u32,
     /// Exploration schedule over this actor's own env steps.
     pub schedule: Schedule,
     /// Root seed; this actor's streams are derived from it and `index`.
@@ -79,8 +82,18 @@ pub struct ActorReport {
     pub env_steps: u64,
     /// Weight versions applied.
     pub weight_updates: u64,
+    /// Transitions refused for non-finite values (never sent).
+    pub rejected: u64,
     /// Version of the last weights applied.
     pub policy_version: u64,
+}
+
+/// Consecutive refused transitions after which the env counts as broken.
+const MAX_CONSECUTIVE_REJECTS: u32 = 1000;
+
+/// The stream index of actor `index` in incarnation `generation`: distinct for every pair.
+fn stream_index(index: u32, generation: u32) -> u64 {
+    u64::from(generation) * MAX_ACTORS as u64 + u64::from(index) + 1
 }
 
 /// The env loop of one actor, independent of transport.
@@ -91,25 +104,46 @@ struct Stepper {
     explore_rng: Rng,
     schedule: Schedule,
     steps: u64,
+    rejected: u64,
 }
 
 impl Stepper {
     fn new(cfg: &ActorConfig) -> Self {
+        let stream = stream_index(cfg.index, cfg.generation);
         let mut env = CartPole::new();
-        let mut reset_rng = seed::rng(cfg.seed, Stream::EnvReset, u64::from(cfg.index) + 1);
+        let mut reset_rng = seed::rng(cfg.seed, Stream::EnvReset, stream);
         let obs = env.reset(&mut reset_rng);
         Self {
             env,
             obs,
             reset_rng,
-            explore_rng: seed::rng(cfg.seed, Stream::Explore, u64::from(cfg.index) + 1),
+            explore_rng: seed::rng(cfg.seed, Stream::Explore, stream),
             schedule: cfg.schedule,
             steps: 0,
+            rejected: 0,
         }
     }
 
-    /// One epsilon-greedy step; resets the env when the episode ends.
+    /// The next storable transition. One with a NaN or infinite value is counted and
+    /// dropped, and its episode abandoned (the env is reset): it never reaches the learner.
     fn step(
+        &mut self,
+        net: &QNetwork,
+        acts: &mut Activations,
+    ) -> Result<Transition, CartPoleError> {
+        for _ in 0..MAX_CONSECUTIVE_REJECTS {
+            let t = self.step_once(net, acts)?;
+            if t.is_valid() {
+                return Ok(t);
+            }
+            self.rejected += 1;
+            self.obs = self.env.reset(&mut self.reset_rng);
+        }
+        Err(CartPoleError::NonFinite(MAX_CONSECUTIVE_REJECTS))
+    }
+
+    /// One epsilon-greedy step; resets the env when the episode ends.
+    fn step_once(
         &mut self,
         net: &QNetwork,
         acts: &mut Activations,
@@ -153,6 +187,7 @@ impl ports::BatchSource for Acting<'_> {
 
     fn finish(&mut self, header: &mut BatchHeader) {
         header.env_steps = self.stepper.steps;
+        header.rejected = self.stepper.rejected;
         header.epsilon = self.stepper.schedule.epsilon(self.stepper.steps);
         header.send_time_ns = monotonic_ns();
     }
@@ -192,6 +227,7 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
         let mut header = BatchHeader {
             layout: LAYOUT_VERSION,
             actor: cfg.index,
+            generation: cfg.generation,
             seq: report.batches_sent,
             policy_version: report.policy_version,
             weight_staleness_ns: staleness_ns,
@@ -211,10 +247,88 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
         staleness_ns = 0;
         report.batches_sent += 1;
         report.env_steps = stepper.steps;
+        report.rejected = stepper.rejected;
         if !delivered {
             report.batches_undelivered += 1;
         }
     }
-    ports.send_last(cfg.index, report.batches_sent, stepper.steps)?;
+    ports.send_last(&BatchHeader {
+        layout: LAYOUT_VERSION,
+        actor: cfg.index,
+        generation: cfg.generation,
+        seq: report.batches_sent,
+        env_steps: stepper.steps,
+        rejected: stepper.rejected,
+        last: 1,
+        ..BatchHeader::default()
+    })?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(generation: u32) -> ActorConfig {
+        ActorConfig {
+            run: "test".into(),
+            index: 1,
+            generation,
+            schedule: "const:1".parse().expect("schedule"),
+            seed: 5,
+            batch_size: 8,
+            hidden: vec![8],
+            connect_timeout: Duration::ZERO,
+            send_timeout: Duration::ZERO,
+        }
+    }
+
+    fn net() -> (QNetwork, Activations) {
+        let shape = NetShape::cartpole(&[8]).expect("shape");
+        let acts = Activations::new(&shape, 1);
+        (
+            QNetwork::init(shape, &mut seed::rng(0, Stream::NetInit, 0)),
+            acts,
+        )
+    }
+
+    #[test]
+    fn a_non_finite_transition_is_counted_and_never_returned() {
+        let (net, mut acts) = net();
+        let mut s = Stepper::new(&config(0));
+        s.env.set_state([f64::NAN, 0.0, 0.0, 0.0]);
+        for _ in 0..50 {
+            let t = s.step(&net, &mut acts).expect("steps");
+            assert!(t.is_valid(), "{t:?}");
+        }
+        assert_eq!(s.rejected, 1);
+        s.env.set_state([0.0, f64::INFINITY, 0.0, 0.0]);
+        assert!(s.step(&net, &mut acts).expect("steps").is_valid());
+        assert_eq!(s.rejected, 2);
+    }
+
+    #[test]
+    fn a_respawned_actor_does_not_replay_its_predecessor() {
+        let (net, mut acts) = net();
+        let first: Vec<Transition> = {
+            let mut s = Stepper::new(&config(0));
+            (0..20)
+                .map(|_| s.step(&net, &mut acts).expect("steps"))
+                .collect()
+        };
+        let again: Vec<Transition> = {
+            let mut s = Stepper::new(&config(0));
+            (0..20)
+                .map(|_| s.step(&net, &mut acts).expect("steps"))
+                .collect()
+        };
+        let respawned: Vec<Transition> = {
+            let mut s = Stepper::new(&config(1));
+            (0..20)
+                .map(|_| s.step(&net, &mut acts).expect("steps"))
+                .collect()
+        };
+        assert_eq!(first, again);
+        assert_ne!(first, respawned);
+    }
 }

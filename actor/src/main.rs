@@ -16,6 +16,9 @@ struct Args {
     /// This actor's index, unique within the run.
     #[arg(long)]
     index: u32,
+    /// Incarnation in its slot (the learner gives each respawn a new one).
+    #[arg(long, default_value_t = 0)]
+    generation: u32,
     /// Epsilon schedule over this actor's env steps.
     #[arg(long, default_value = "linear:4000,end=0.02")]
     schedule: Schedule,
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         (Ok(connect_timeout), Ok(send_timeout)) => actor::ActorConfig {
             run: args.run,
             index: args.index,
+            generation: args.generation,
             schedule: args.schedule,
             seed: args.seed,
             batch_size: args.batch_size,
@@ -66,11 +70,12 @@ fn main() -> ExitCode {
     match actor::run(&cfg) {
         Ok(r) => {
             eprintln!(
-                "actor {}: {} batches sent ({} undelivered), {} env steps, {} weight updates, last policy version {}",
+                "actor {}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
                 cfg.index,
                 r.batches_sent,
                 r.batches_undelivered,
                 r.env_steps,
+                r.rejected,
                 r.weight_updates,
                 r.policy_version
             );

@@ -327,15 +327,8 @@ impl Ports {
     }
 
     /// Sends the final message: no transitions, `seq` = batches sent.
-    pub fn send_last(&self, actor: u32, batches: u64, env_steps: u64) -> Result<(), ActorError> {
-        let mut header = BatchHeader {
-            layout: LAYOUT_VERSION,
-            actor,
-            seq: batches,
-            env_steps,
-            last: 1,
-            ..BatchHeader::default()
-        };
+    pub fn send_last(&self, header: &BatchHeader) -> Result<(), ActorError> {
+        let mut header = *header;
         self.send_batch(0, &mut header, &mut Farewell)?;
         Ok(())
     }

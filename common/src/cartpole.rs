@@ -68,6 +68,9 @@ pub enum CartPoleError {
     /// `step` was called before the first reset.
     #[error("step called before reset")]
     NotReset,
+    /// Steps kept producing NaN or infinite values, even from fresh resets.
+    #[error("{0} transitions in a row had non-finite values")]
+    NonFinite(u32),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,6 +120,14 @@ impl CartPole {
         self.steps = 0;
         self.phase = Phase::Running;
         observe(&state)
+    }
+
+    /// Continues a running episode from `state` with `steps` already taken (a checkpoint's
+    /// environment, restored).
+    pub fn resume(&mut self, state: State, steps: u32) -> Observation {
+        let obs = self.reset_to(state);
+        self.steps = steps;
+        obs
     }
 
     /// Overwrites the physical state without touching the step counter or the episode phase.

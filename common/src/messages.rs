@@ -8,7 +8,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// Header of one batch of transitions from one actor.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -18,8 +18,15 @@ pub struct BatchHeader {
     pub layout: u32,
     /// Index of the sending actor.
     pub actor: u32,
-    /// 0, 1, 2, ... per actor: a gap means lost batches.
+    /// Incarnation of the actor: 0 for the first process in its slot, a new number for
+    /// every respawn (its sequence numbers start again at 0).
+    pub generation: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// 0, 1, 2, ... per actor incarnation: a gap means lost batches.
     pub seq: u64,
+    /// Transitions the actor refused to send so far (non-finite values).
+    pub rejected: u64,
     /// Version of the weights the actor acted with (0: its initial weights).
     pub policy_version: u64,
     /// [`crate::clock::monotonic_ns`] when the batch was sent.

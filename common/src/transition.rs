@@ -32,4 +32,42 @@ impl Transition {
     pub fn is_finite(&self) -> bool {
         self.obs.iter().chain(&self.next_obs).all(|v| v.is_finite()) && self.reward.is_finite()
     }
+
+    /// True when the transition may be stored: finite, a CartPole action, 0/1 flags.
+    pub fn is_valid(&self) -> bool {
+        self.is_finite()
+            && (self.action as usize) < crate::cartpole::NUM_ACTIONS
+            && self.terminated <= 1
+            && self.truncated <= 1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_values_and_bad_actions_are_invalid() {
+        let ok = Transition {
+            action: 1,
+            reward: 1.0,
+            ..Transition::default()
+        };
+        assert!(ok.is_valid());
+        let mut t = ok;
+        t.obs[2] = f32::NAN;
+        assert!(!t.is_valid());
+        let mut t = ok;
+        t.next_obs[0] = f32::INFINITY;
+        assert!(!t.is_valid());
+        let mut t = ok;
+        t.reward = f32::NEG_INFINITY;
+        assert!(!t.is_valid());
+        let mut t = ok;
+        t.action = 2;
+        assert!(!t.is_valid());
+        let mut t = ok;
+        t.terminated = 7;
+        assert!(!t.is_valid());
+    }
 }

@@ -46,6 +46,8 @@ pub struct IpcConfig {
     pub credit_window: u64,
     /// While training-bound, grant the next batch once this few owed updates remain.
     pub credit_lead: u64,
+    /// Times each actor slot is respawned after its process dies mid-run.
+    pub actor_restarts: u32,
 }
 
 impl Default for IpcConfig {
@@ -63,6 +65,7 @@ impl Default for IpcConfig {
             queue_depth: 8,
             credit_window: 2,
             credit_lead: 2,
+            actor_restarts: 3,
         }
     }
 }

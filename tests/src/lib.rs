@@ -68,9 +68,14 @@ impl Drop for KillOnDrop {
 
 /// Sends SIGINT to `pid`, as Ctrl-C in a terminal would.
 pub fn interrupt(pid: u32) {
+    signal(pid, libc::SIGINT);
+}
+
+/// Sends signal `sig` to `pid`.
+pub fn signal(pid: u32, sig: libc::c_int) {
     // SAFETY: kill(2) with a pid we spawned and a valid signal number.
     unsafe {
-        libc::kill(pid as libc::pid_t, libc::SIGINT);
+        libc::kill(pid as libc::pid_t, sig);
     }
 }
 
@@ -105,6 +110,16 @@ pub fn actors_of(run: &str) -> Vec<u32> {
         })
         .filter(|pid| *pid != std::process::id())
         .collect()
+}
+
+/// The actor process of run `run` in slot `index`, if one is running.
+pub fn actor_of(run: &str, index: u32) -> Option<u32> {
+    let needle = format!("--index\0{index}\0");
+    actors_of(run).into_iter().find(|pid| {
+        std::fs::read(format!("/proc/{pid}/cmdline"))
+            .map(|c| String::from_utf8_lossy(&c).contains(&needle))
+            .unwrap_or(false)
+    })
 }
 
 /// A run id unique to this test process and call.

@@ -1,7 +1,7 @@
 //! The multi-process engine with real `learner` and `actor` processes over iceoryx2.
 
 use integration_tests::{
-    KillOnDrop, Scratch, actors_of, bin, interrupt, learner, new_shm_files, shm_files,
+    KillOnDrop, Scratch, actor_of, actors_of, bin, learner, new_shm_files, shm_files, signal,
     unique_run_id,
 };
 use serde_json::Value;
@@ -20,19 +20,17 @@ fn metrics(dir: &str) -> Value {
 /// Starts a learner with 2 actors and an endless budget, and waits until it is training
 /// (episodes are being recorded).
 fn start_endless_run(run: &str, dir: &str) -> KillOnDrop {
+    start_run(run, dir, &["--max-env-steps", "100000000"])
+}
+
+/// Starts a learner with 2 actors and `extra` flags, and waits until it is training.
+fn start_run(run: &str, dir: &str, extra: &[&str]) -> KillOnDrop {
     let child = Command::new(bin("learner"))
-        .args([
-            "train",
-            "--engine",
-            "ipc",
-            "--actors",
-            "2",
-            "--max-env-steps",
-            "100000000",
-        ])
+        .args(["train", "--engine", "ipc", "--actors", "2"])
+        .args(extra)
         .args(["--run-id", run, "--out", dir])
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("learner starts");
     let mut child = KillOnDrop(child);
@@ -162,26 +160,46 @@ fn two_actors_train_losslessly_and_leave_nothing_behind() {
     );
 }
 
+/// Waits for `child` to exit (bounded, so that a hang fails instead of hanging).
+fn wait_exit(child: &mut KillOnDrop, what: &str) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(s) = child.0.try_wait().expect("wait") {
+            return s;
+        }
+        assert!(start.elapsed() < Duration::from_secs(120), "{what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The learner's stderr, once it has exited.
+fn stderr_of(child: &mut KillOnDrop) -> String {
+    let mut text = String::new();
+    if let Some(mut e) = child.0.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut text);
+    }
+    text
+}
+
 #[test]
 fn ctrl_c_stops_learner_and_actors_and_keeps_the_results() {
+    stops_cleanly_on(libc::SIGINT, "sigint");
+}
+
+#[test]
+fn sigterm_stops_learner_and_actors_and_keeps_the_results() {
+    stops_cleanly_on(libc::SIGTERM, "sigterm");
+}
+
+fn stops_cleanly_on(sig: libc::c_int, tag: &str) {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let shm_before = shm_files();
-    let tmp = Scratch::new("ipc-sigint");
+    let tmp = Scratch::new(tag);
     let dir = tmp.join("run");
-    let run = unique_run_id("sigint");
+    let run = unique_run_id(tag);
     let mut child = start_endless_run(&run, &dir);
-    let start = Instant::now();
-    interrupt(child.0.id());
-    let status = loop {
-        if let Some(s) = child.0.try_wait().expect("wait") {
-            break s;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(90),
-            "learner ignored SIGINT"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    signal(child.0.id(), sig);
+    let status = wait_exit(&mut child, "learner ignored the signal");
     assert_eq!(status.code(), Some(130), "interrupted runs exit 130");
     let m = metrics(&dir);
     assert_eq!(m["stop_reason"], "interrupted");
@@ -204,6 +222,7 @@ fn ctrl_c_stops_learner_and_actors_and_keeps_the_results() {
 #[test]
 fn actors_exit_when_the_learner_is_killed() {
     let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let shm_before = shm_files();
     let tmp = Scratch::new("ipc-kill");
     let dir = tmp.join("run");
     let run = unique_run_id("kill");
@@ -212,7 +231,7 @@ fn actors_exit_when_the_learner_is_killed() {
     child.0.wait().expect("reap the learner");
     let killed = Instant::now();
     // Actors check the learner's pid at every wait and every batch: they exit within
-    // milliseconds; the bound here only keeps a hung actor from hanging the test.
+    // milliseconds (the issue asks for 2 s).
     while !actors_of(&run).is_empty() {
         assert!(
             killed.elapsed() < Duration::from_secs(30),
@@ -220,11 +239,181 @@ fn actors_exit_when_the_learner_is_killed() {
         );
         std::thread::sleep(Duration::from_millis(10));
     }
+    let took = killed.elapsed();
     for i in 0..2 {
         let log = std::fs::read_to_string(format!("{dir}/actor-{i}.log")).expect("actor log");
         assert!(
             log.contains("learner gone: learner process"),
             "actor {i}: {log}"
         );
+    }
+    eprintln!("actors exited {took:?} after the learner was killed");
+    // The exiting actors' iceoryx2 nodes clean up the dead learner's resources.
+    assert_eq!(new_shm_files(&shm_before), Vec::<String>::new());
+}
+
+#[test]
+fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let shm_before = shm_files();
+    let tmp = Scratch::new("ipc-stale");
+    let dir = tmp.join("run");
+    let run = unique_run_id("stale");
+    let mut child = start_endless_run(&run, &dir);
+    // The whole run dies at once: actors frozen, learner and actors killed.
+    let actors = actors_of(&run);
+    for &a in &actors {
+        signal(a, libc::SIGSTOP);
+    }
+    child.0.kill().expect("SIGKILL the learner");
+    child.0.wait().expect("reap the learner");
+    for &a in &actors {
+        signal(a, libc::SIGKILL);
+    }
+    let start = Instant::now();
+    while !actors_of(&run).is_empty() {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "actors survived SIGKILL"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(
+        !new_shm_files(&shm_before).is_empty(),
+        "a crashed run leaves its shared memory (else this test checks nothing)"
+    );
+    let next = learner(&[
+        "train",
+        "--engine",
+        "ipc",
+        "--max-env-steps",
+        "3000",
+        "--learning-starts",
+        "500",
+        "--final-eval-episodes",
+        "2",
+        "--run-id",
+        &unique_run_id("after-crash"),
+        "--out",
+        &tmp.join("next"),
+    ]);
+    let stderr = String::from_utf8_lossy(&next.stderr);
+    assert!(next.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("removed the stale shared-memory resources"),
+        "{stderr}"
+    );
+    assert_eq!(
+        new_shm_files(&shm_before),
+        Vec::<String>::new(),
+        "stale shared memory survived the next run"
+    );
+}
+
+#[test]
+fn a_killed_actor_is_respawned_and_nothing_is_lost() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let shm_before = shm_files();
+    let tmp = Scratch::new("ipc-actor-kill");
+    let dir = tmp.join("run");
+    let run = unique_run_id("actor-kill");
+    let mut child = start_run(&run, &dir, &["--max-env-steps", "40000"]);
+    let victim = actor_of(&run, 0).expect("actor 0 runs");
+    signal(victim, libc::SIGKILL);
+    let status = wait_exit(&mut child, "run did not finish after an actor was killed");
+    let stderr = stderr_of(&mut child);
+    assert!(status.success(), "{stderr}");
+    assert!(stderr.contains("respawned it"), "{stderr}");
+    let m = metrics(&dir);
+    assert_eq!(m["env_steps"], 40000);
+    assert_eq!(m["actor_restarts"], 1);
+    assert_eq!(m["transitions_dropped"], 0);
+    assert_eq!(m["transitions_rejected"], 0);
+    assert_eq!(m["transitions_sent"], m["transitions_received"]);
+    let actors = m["actors"].as_array().expect("actors");
+    assert_eq!(actors.len(), 3, "two first incarnations and one respawn");
+    let dead: Vec<_> = actors.iter().filter(|a| !a["crashed"].is_null()).collect();
+    assert_eq!(dead.len(), 1);
+    assert_eq!(dead[0]["index"], 0);
+    assert!(
+        dead[0]["crashed"]
+            .as_str()
+            .expect("how")
+            .contains("signal 9")
+    );
+    let respawn = actors
+        .iter()
+        .find(|a| a["index"] == 0 && a["generation"] != 0)
+        .expect("respawned incarnation");
+    assert!(respawn["batches_received"].as_u64().expect("received") > 0);
+    assert_eq!(respawn["finished"], true);
+    assert!(actors_of(&run).is_empty(), "orphaned actors");
+    assert_eq!(new_shm_files(&shm_before), Vec::<String>::new());
+}
+
+#[test]
+fn with_no_restarts_left_the_run_goes_on_with_the_other_actor() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = Scratch::new("ipc-no-restart");
+    let dir = tmp.join("run");
+    let run = unique_run_id("no-restart");
+    let mut child = start_run(
+        &run,
+        &dir,
+        &["--max-env-steps", "30000", "--actor-restarts", "0"],
+    );
+    signal(actor_of(&run, 1).expect("actor 1 runs"), libc::SIGKILL);
+    let status = wait_exit(&mut child, "run did not finish without its actor");
+    let stderr = stderr_of(&mut child);
+    assert!(status.success(), "{stderr}");
+    assert!(stderr.contains("restart limit 0 reached"), "{stderr}");
+    let m = metrics(&dir);
+    assert_eq!(m["env_steps"], 30000);
+    assert_eq!(m["actor_restarts"], 0);
+    assert_eq!(m["transitions_dropped"], 0);
+}
+
+#[test]
+fn two_concurrent_runs_never_see_each_others_data() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = Scratch::new("ipc-isolation");
+    let (run_a, run_b) = (unique_run_id("iso-a"), unique_run_id("iso-b"));
+    let (dir_a, dir_b) = (tmp.join("a"), tmp.join("b"));
+    let mut a = start_run(
+        &run_a,
+        &dir_a,
+        &["--max-env-steps", "100000", "--seed", "1"],
+    );
+    let mut b = start_run(&run_b, &dir_b, &["--max-env-steps", "80000", "--seed", "2"]);
+    // A third learner with a run id in use is refused, and disturbs neither.
+    let clash = learner(&[
+        "train",
+        "--engine",
+        "ipc",
+        "--run-id",
+        &run_a,
+        "--out",
+        &tmp.join("clash"),
+    ]);
+    assert!(!clash.status.success());
+    assert!(
+        String::from_utf8_lossy(&clash.stderr).contains("another learner using this run id"),
+        "{clash:?}"
+    );
+    for (child, dir, steps) in [(&mut a, &dir_a, 100000), (&mut b, &dir_b, 80000)] {
+        let status = wait_exit(child, "concurrent run did not finish");
+        assert!(status.success(), "{}", stderr_of(child));
+        let m = metrics(dir);
+        assert_eq!(m["env_steps"], steps);
+        assert_eq!(m["transitions_dropped"], 0);
+        assert_eq!(m["batches_bad_layout"], 0);
+        let actors = m["actors"].as_array().expect("actors");
+        assert_eq!(actors.len(), 2, "only this run's two actors: {actors:?}");
+        let received: u64 = actors
+            .iter()
+            .map(|x| x["transitions_received"].as_u64().expect("received"))
+            .sum();
+        assert_eq!(received, m["transitions_received"].as_u64().expect("total"));
+        assert_eq!(m["transitions_sent"], m["transitions_received"]);
     }
 }

@@ -122,6 +122,9 @@ pub struct TrainArgs {
     /// ipc: while training-bound, grant the next batch when this few owed updates remain.
     #[arg(long)]
     credit_lead: Option<u64>,
+    /// ipc: times each actor is respawned after its process dies mid-run.
+    #[arg(long)]
+    actor_restarts: Option<u32>,
     /// ipc: run id used in every service name (default: derived from pid and time).
     #[arg(long)]
     run_id: Option<String>,
@@ -202,6 +205,9 @@ impl TrainArgs {
         }
         if let Some(v) = self.credit_lead {
             c.ipc.credit_lead = v;
+        }
+        if let Some(v) = self.actor_restarts {
+            c.ipc.actor_restarts = v;
         }
         if self.run_id.is_some() {
             c.ipc.run_id = self.run_id;

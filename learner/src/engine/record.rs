@@ -174,6 +174,15 @@ impl Recorder {
         ));
     }
 
+    /// Prints a line above the progress bar.
+    pub fn println(&self, line: String) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
     /// Seconds spent in periodic evaluations so far.
     pub fn eval_seconds(&self) -> f64 {
         self.eval_seconds

@@ -25,19 +25,49 @@ pub fn actor_binary(cfg: &TrainConfig) -> Result<PathBuf, crate::Error> {
     }
 }
 
+/// One spawned actor process.
+#[derive(Debug)]
+struct Spawned {
+    index: usize,
+    generation: u32,
+    child: Child,
+}
+
+/// An actor process that ended before it was told to stop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Exited {
+    /// Its slot.
+    pub index: usize,
+    /// Its incarnation.
+    pub generation: u32,
+    /// How it ended, e.g. "killed by signal 9".
+    pub how: String,
+}
+
+/// How a process ended, in words.
+fn describe(status: std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with code {code}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        (None, None) => format!("ended ({status})"),
+    }
+}
+
 /// Spawned actors, killed on drop if still running.
 #[derive(Debug, Default)]
 pub struct Actors {
-    children: Vec<(usize, Child)>,
+    children: Vec<Spawned>,
 }
 
 impl Actors {
-    /// Spawns actor `index` of run `run`, its stderr going to `log`.
+    /// Spawns incarnation `generation` of actor `index` of run `run`, its stderr going to
+    /// `log`.
     pub fn spawn(
         &mut self,
         bin: &Path,
         run: &str,
-        index: usize,
+        (index, generation): (usize, u32),
         cfg: &TrainConfig,
         log: &Path,
     ) -> Result<(), crate::Error> {
@@ -46,6 +76,7 @@ impl Actors {
         let stderr = File::create(log)?;
         let child = Command::new(bin)
             .args(["--run", run, "--index", &index.to_string()])
+            .args(["--generation", &generation.to_string()])
             .args([
                 "--schedule",
                 &schedule.to_string(),
@@ -66,7 +97,11 @@ impl Actors {
             .process_group(0)
             .spawn()
             .map_err(|e| crate::Error::Actors(format!("cannot start {}: {e}", bin.display())))?;
-        self.children.push((index, child));
+        self.children.push(Spawned {
+            index,
+            generation,
+            child,
+        });
         Ok(())
     }
 
@@ -74,8 +109,34 @@ impl Actors {
     pub fn running(&mut self) -> usize {
         self.children
             .iter_mut()
-            .map(|(_, c)| usize::from(matches!(c.try_wait(), Ok(None))))
+            .map(|s| usize::from(matches!(s.child.try_wait(), Ok(None))))
             .sum()
+    }
+
+    /// The actors that have exited since the last call (while the run goes on, every
+    /// exit is a crash), removed from the set.
+    pub fn reap(&mut self) -> Vec<Exited> {
+        let mut gone = Vec::new();
+        self.children.retain_mut(|s| match s.child.try_wait() {
+            Ok(None) => true,
+            Ok(Some(status)) => {
+                gone.push(Exited {
+                    index: s.index,
+                    generation: s.generation,
+                    how: describe(status),
+                });
+                false
+            }
+            Err(e) => {
+                gone.push(Exited {
+                    index: s.index,
+                    generation: s.generation,
+                    how: format!("lost ({e})"),
+                });
+                false
+            }
+        });
+        gone
     }
 
     /// Waits up to `timeout` for every actor to exit, then kills the rest. Returns the
@@ -87,10 +148,12 @@ impl Actors {
             std::thread::sleep(Duration::from_millis(2));
         }
         let mut problems = Vec::new();
-        for (index, child) in &mut self.children {
+        for Spawned { index, child, .. } in &mut self.children {
             match child.try_wait() {
                 Ok(Some(status)) if status.success() => {}
-                Ok(Some(status)) => problems.push(format!("actor {index} exited with {status}")),
+                Ok(Some(status)) => {
+                    problems.push(format!("actor {index} {}", describe(status)));
+                }
                 _ => {
                     let _ = child.kill();
                     let _ = child.wait();
@@ -105,9 +168,9 @@ impl Actors {
 
 impl Drop for Actors {
     fn drop(&mut self) {
-        for (_, child) in &mut self.children {
-            let _ = child.kill();
-            let _ = child.wait();
+        for s in &mut self.children {
+            let _ = s.child.kill();
+            let _ = s.child.wait();
         }
     }
 }

@@ -65,7 +65,8 @@ pub fn run(
     let max_actors = cfg.ipc.actors + 2;
     let mut ports = LearnerPorts::create(&run_id, max_actors, cfg.ipc.queue_depth, num_params)?;
     ports.publish(core.online().params(), 0, false)?;
-    let mut ingest = Ingest::new(cfg.ipc.actors, cfg.ipc.credit_window);
+    let first_generation = 0;
+    let mut ingest = Ingest::new(cfg.ipc.actors, cfg.ipc.credit_window, first_generation);
     ports.grant(ingest.granted())?;
     if progress == Progress::Shown {
         eprintln!(
@@ -79,12 +80,19 @@ pub fn run(
         actors.spawn(
             &bin,
             &run_id,
-            i,
+            (i, first_generation),
             cfg,
-            &dir.path().join(format!("actor-{i}.log")),
+            &actor_log(dir, i, first_generation),
         )?;
     }
     let mut rec = Recorder::new(dir, cfg.max_env_steps, progress)?;
+    let mut respawner = Respawner {
+        bin: &bin,
+        run_id: &run_id,
+        dir,
+        restarts: vec![0; cfg.ipc.actors],
+        next_generation: first_generation + 1,
+    };
     let outcome = train_loop(
         cfg,
         &mut core,
@@ -92,17 +100,22 @@ pub fn run(
         &mut actors,
         &mut rec,
         &mut ingest,
+        &mut respawner,
     );
 
     // Stop the actors whatever happened, keep counting what they still send.
     let stop = ports.publish(core.online().params(), core.updates(), true);
     let problems = actors.finish(STOP_TIMEOUT, || {
         while let Ok(Some(batch)) = ports.receive() {
-            ingest.record(batch.user_header(), monotonic_ns(), ports.version());
+            if ingest.accept_layout(batch.user_header()) {
+                ingest.record(batch.user_header(), monotonic_ns(), ports.version());
+            }
         }
     });
     while let Ok(Some(batch)) = ports.receive() {
-        ingest.record(batch.user_header(), monotonic_ns(), ports.version());
+        if ingest.accept_layout(batch.user_header()) {
+            ingest.record(batch.user_header(), monotonic_ns(), ports.version());
+        }
     }
     rec.finish()?;
     let stop_reason = outcome?;
@@ -115,6 +128,122 @@ pub fn run(
     Ok((metrics, ingest.metrics()))
 }
 
+/// The run's episode budget is used up.
+fn budget_spent(cfg: &TrainConfig, rec: &Recorder) -> bool {
+    cfg.max_episodes.is_some_and(|m| rec.episodes() >= m)
+}
+
+/// Takes the next queued batch, if any, into replay; returns whether there was one.
+/// Invalid transitions (non-finite, bad action) are counted and never stored.
+fn store_next(
+    cfg: &TrainConfig,
+    core: &mut LearnerCore,
+    ports: &LearnerPorts,
+    rec: &mut Recorder,
+    ingest: &mut Ingest,
+) -> Result<bool, crate::Error> {
+    let Some(batch) = ports.receive()? else {
+        return Ok(false);
+    };
+    let h = *batch.user_header();
+    if !ingest.accept_layout(&h) {
+        return Ok(true);
+    }
+    ingest.record(&h, monotonic_ns(), ports.version());
+    if h.last != 0 {
+        return Ok(true);
+    }
+    let stats = ingest.actor(h.actor, h.generation);
+    for t in batch.payload() {
+        if core.inserted() >= cfg.max_env_steps || budget_spent(cfg, rec) {
+            break;
+        }
+        if !t.is_valid() {
+            stats.transitions_rejected_by_learner += 1;
+            continue;
+        }
+        core.insert(t);
+        stats.episode_return += f64::from(t.reward);
+        stats.episode_length += 1;
+        if t.episode_end() {
+            let (ret, len) = (stats.episode_return, stats.episode_length);
+            stats.episode_return = 0.0;
+            stats.episode_length = 0;
+            rec.episode(core.inserted(), ret, len, h.epsilon)?;
+        }
+    }
+    Ok(true)
+}
+
+/// The stderr log of an actor incarnation in the run directory.
+fn actor_log(dir: &RunDir, index: usize, generation: u32) -> std::path::PathBuf {
+    if generation == 0 {
+        dir.path().join(format!("actor-{index}.log"))
+    } else {
+        dir.path()
+            .join(format!("actor-{index}.gen{generation}.log"))
+    }
+}
+
+/// Notices actors that died mid-run and starts replacements, up to the restart limit.
+struct Respawner<'a> {
+    bin: &'a std::path::Path,
+    run_id: &'a str,
+    dir: &'a RunDir,
+    restarts: Vec<u32>,
+    next_generation: u32,
+}
+
+impl Respawner<'_> {
+    /// Reaps dead actors: takes in every batch they sent, removes their iceoryx2
+    /// resources, and respawns them while their slot has restarts left.
+    fn handle_crashes(
+        &mut self,
+        cfg: &TrainConfig,
+        core: &mut LearnerCore,
+        ports: &mut LearnerPorts,
+        actors: &mut Actors,
+        rec: &mut Recorder,
+        ingest: &mut Ingest,
+    ) -> Result<(), crate::Error> {
+        let gone = actors.reap();
+        if gone.is_empty() {
+            return Ok(());
+        }
+        // Complete batches the dead sent are still queued: keep them, then clean up.
+        while store_next(cfg, core, ports, rec, ingest)? {}
+        let cleaned = ports.cleanup_dead_nodes();
+        for g in gone {
+            ingest.crashed(g.index as u32, g.generation, g.how.clone());
+            let used = &mut self.restarts[g.index];
+            if *used >= cfg.ipc.actor_restarts {
+                rec.println(format!(
+                    "learner: actor {} {}; restart limit {} reached, going on without it",
+                    g.index, g.how, cfg.ipc.actor_restarts
+                ));
+                continue;
+            }
+            *used += 1;
+            let generation = self.next_generation;
+            self.next_generation += 1;
+            ingest.respawned(g.index as u32, generation, cfg.ipc.credit_window);
+            ports.grant(ingest.granted())?;
+            actors.spawn(
+                self.bin,
+                self.run_id,
+                (g.index, generation),
+                cfg,
+                &actor_log(self.dir, g.index, generation),
+            )?;
+            rec.println(format!(
+                "learner: actor {} {}; cleaned {cleaned} dead iceoryx2 nodes, respawned it (restart {} of {})",
+                g.index, g.how, used, cfg.ipc.actor_restarts
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Ingests and trains until the budget, a solve (with `until_solved`), a signal, or the
 /// loss of every actor (an error).
 fn train_loop(
@@ -124,6 +253,7 @@ fn train_loop(
     actors: &mut Actors,
     rec: &mut Recorder,
     ingest: &mut Ingest,
+    respawner: &mut Respawner<'_>,
 ) -> Result<StopReason, crate::Error> {
     let owed_per_insert = cfg.gradient_steps as f64 / cfg.train_frequency as f64;
     let owed = |inserted: u64| {
@@ -141,8 +271,7 @@ fn train_loop(
     loop {
         rounds += 1;
         let inserted = core.inserted();
-        let episodes_done = |rec: &Recorder| cfg.max_episodes.is_some_and(|m| rec.episodes() >= m);
-        if inserted >= cfg.max_env_steps || episodes_done(rec) {
+        if inserted >= cfg.max_env_steps || budget_spent(cfg, rec) {
             return Ok(StopReason::Budget);
         }
         let mut progressed = false;
@@ -150,28 +279,10 @@ fn train_loop(
         // Ingest, unless the learner is too far behind its updates.
         if owed(inserted).saturating_sub(core.updates()) <= cfg.ipc.rate_error_buffer {
             for _ in 0..INGEST_ROUND {
-                let Some(batch) = ports.receive()? else { break };
-                let h = *batch.user_header();
-                ingest.record(&h, monotonic_ns(), ports.version());
+                if !store_next(cfg, core, ports, rec, ingest)? {
+                    break;
+                }
                 progressed = true;
-                if h.last != 0 {
-                    continue;
-                }
-                let stats = ingest.actor(h.actor);
-                for t in batch.payload() {
-                    if core.inserted() >= cfg.max_env_steps || episodes_done(rec) {
-                        break;
-                    }
-                    core.insert(t);
-                    stats.episode_return += f64::from(t.reward);
-                    stats.episode_length += 1;
-                    if t.episode_end() {
-                        let (ret, len) = (stats.episode_return, stats.episode_length);
-                        stats.episode_return = 0.0;
-                        stats.episode_length = 0;
-                        rec.episode(core.inserted(), ret, len, h.epsilon)?;
-                    }
-                }
             }
         }
 
@@ -223,8 +334,11 @@ fn train_loop(
 
         if progressed {
             last_data = std::time::Instant::now();
-            if rounds.is_multiple_of(4096) && !ports.keep_running() {
-                return Ok(StopReason::Interrupted);
+            if rounds.is_multiple_of(4096) {
+                if !ports.keep_running() {
+                    return Ok(StopReason::Interrupted);
+                }
+                respawner.handle_crashes(cfg, core, ports, actors, rec, ingest)?;
             }
             continue;
         }
@@ -232,6 +346,7 @@ fn train_loop(
             return Ok(StopReason::Interrupted);
         }
         ports.connect_late_joiners()?;
+        respawner.handle_crashes(cfg, core, ports, actors, rec, ingest)?;
         if actors.running() == 0 && last_data.elapsed().as_secs_f64() > NO_DATA_SECS {
             return Err(crate::Error::Actors(format!(
                 "all {} spawned actors exited and no data arrived for {NO_DATA_SECS} s after {} env steps; see actor-*.log in the run directory",

@@ -61,9 +61,25 @@ impl LearnerPorts {
         queue_depth: usize,
         num_params: usize,
     ) -> Result<Self, crate::Error> {
+        // Dead nodes are cleaned below, explicitly, so that the count can be reported.
+        let mut config = iceoryx2::config::Config::global_config().clone();
+        config.global.node.cleanup_dead_nodes_on_creation = false;
         let node = NodeBuilder::new()
+            .config(&config)
             .create::<ipc::Service>()
             .map_err(ipc_err("node"))?;
+        let stale = node.try_cleanup_dead_nodes();
+        if stale.cleanups + stale.failed_cleanups > 0 {
+            eprintln!(
+                "learner: removed the stale shared-memory resources of {} dead iceoryx2 nodes (a crashed earlier run){}",
+                stale.cleanups,
+                if stale.failed_cleanups > 0 {
+                    format!("; {} could not be cleaned", stale.failed_cleanups)
+                } else {
+                    String::new()
+                }
+            );
+        }
         let name = |s: String| ServiceName::new(&s).map_err(ipc_err("service name"));
 
         let transitions = node
@@ -217,6 +233,12 @@ impl LearnerPorts {
             .timed_wait(|_| {}, timeout)
             .map_err(ipc_err("wait"))?;
         Ok(self.node.wait(Duration::ZERO).is_ok())
+    }
+
+    /// Removes the resources (ports, queues) of dead iceoryx2 nodes, e.g. a killed actor's,
+    /// so that their slots can be reused; returns how many nodes were cleaned.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
     }
 
     /// False once a termination signal (Ctrl-C, SIGTERM) arrived.
