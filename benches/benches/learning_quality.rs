@@ -29,7 +29,7 @@ fn run(cfg: &TrainConfig, name: &str) -> RunMetrics {
         .join(format!("dqn-learning-quality-{}", std::process::id()))
         .join(name);
     let rd = RunDir::create(&dir).expect("run directory");
-    let m = sync::run(cfg, &rd, Progress::Hidden).expect("run");
+    let m = sync::run(cfg, &rd, Progress::Hidden, None).expect("run");
     let _ = std::fs::remove_dir_all(&dir);
     m
 }

@@ -50,6 +50,23 @@ impl Adam {
         self.steps
     }
 
+    /// The first and second moment estimates.
+    pub fn moments(&self) -> (&[f32], &[f32]) {
+        (&self.m, &self.v)
+    }
+
+    /// Replaces the state with a checkpoint's; false (and nothing changed) when the
+    /// lengths do not match this optimiser's.
+    pub fn restore(&mut self, m: &[f32], v: &[f32], steps: u64) -> bool {
+        if m.len() != self.m.len() || v.len() != self.v.len() {
+            return false;
+        }
+        self.m.copy_from_slice(m);
+        self.v.copy_from_slice(v);
+        self.steps = steps;
+        true
+    }
+
     /// One update: `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
     pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
         assert_eq!(params.len(), self.m.len(), "adam: parameter count differs");

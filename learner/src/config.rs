@@ -6,7 +6,9 @@ use crate::trainer::Loss;
 use dqn_common::Schedule;
 
 /// Where env stepping happens.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
     /// One thread steps the env and trains in turn: deterministic for a seed.
@@ -16,13 +18,16 @@ pub enum Engine {
 }
 
 /// Settings of the multi-process engine.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct IpcConfig {
     /// Actor processes to spawn.
     pub actors: usize,
     /// Per-actor schedules (actor i gets entry i); empty: every actor uses `schedule`,
     /// unless `apex` is set.
-    #[serde(serialize_with = "crate::rundir::display_all")]
+    #[serde(
+        serialize_with = "crate::rundir::display_all",
+        deserialize_with = "crate::rundir::parse_all"
+    )]
     pub actor_schedules: Vec<Schedule>,
     /// Give actor i of N the Ape-X constant epsilon `0.4^(1 + 7 i/(N-1))`.
     pub apex: bool,
@@ -103,7 +108,7 @@ pub enum Preset {
 }
 
 /// A fully resolved DQN run.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainConfig {
     /// The preset the values started from.
     pub preset: Preset,
@@ -112,7 +117,10 @@ pub struct TrainConfig {
     /// Replay kind.
     pub replay: ReplayKind,
     /// Exploration schedule over global env steps.
-    #[serde(serialize_with = "crate::rundir::display")]
+    #[serde(
+        serialize_with = "crate::rundir::display",
+        deserialize_with = "crate::rundir::parse"
+    )]
     pub schedule: Schedule,
     /// Root seed of every random stream.
     pub seed: u64,
@@ -156,6 +164,11 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Episodes of the final evaluation.
     pub final_eval_episodes: usize,
+    /// Write a checkpoint every this many env steps and at the end (None: only when a
+    /// signal stops the run).
+    pub checkpoint_every: Option<u64>,
+    /// Include the replay buffer in checkpoints (needed for an exact resume).
+    pub checkpoint_replay: bool,
     /// Prioritized replay's parameters (used with `replay = per`).
     pub per: PerParams,
     /// The multi-process engine's settings (used with `engine = ipc`).
@@ -196,6 +209,8 @@ impl Preset {
             eval_every: 1_000,
             eval_episodes: 20,
             final_eval_episodes: 100,
+            checkpoint_every: None,
+            checkpoint_replay: true,
             per: PerParams::default(),
             ipc: IpcConfig::default(),
         };
@@ -284,6 +299,9 @@ impl TrainConfig {
             && !(m.is_finite() && m > 0.0)
         {
             return bad(format!("--max-grad-norm {m} must be > 0"));
+        }
+        if self.checkpoint_every == Some(0) {
+            return bad("--checkpoint-every must be >= 1".into());
         }
         if self.max_episodes == Some(0) {
             return bad("--max-episodes must be >= 1".into());

@@ -26,6 +26,9 @@ pub enum Error {
     /// Actor processes could not be started or all went away.
     #[error("actors: {0}")]
     Actors(String),
+    /// A checkpoint could not be read, did not fit, or could not be written.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
     /// A sweep, figure or comparison failed.
     #[error(transparent)]
     Study(#[from] crate::study::StudyError),
@@ -44,6 +47,11 @@ impl Error {
                 | Self::Net(_)
                 | Self::Grid(_)
                 | Self::Study(crate::study::StudyError::Config(_))
+                | Self::Checkpoint(
+                    crate::checkpoint::CheckpointError::Read { .. }
+                        | crate::checkpoint::CheckpointError::Format { .. }
+                        | crate::checkpoint::CheckpointError::Incompatible { .. }
+                )
         )
     }
 }

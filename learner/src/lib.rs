@@ -2,6 +2,7 @@
 //! DQN trainer, the engines, metrics and run directories.
 
 pub mod adam;
+pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod engine;
@@ -10,6 +11,7 @@ pub mod metrics;
 pub mod progress;
 pub mod replay;
 pub mod rundir;
+pub mod signal;
 pub mod study;
 pub mod tabular;
 pub mod trainer;

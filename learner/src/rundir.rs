@@ -92,6 +92,54 @@ impl RunDir {
     }
 }
 
+impl RunDir {
+    /// Reopens the CSV file `name` for appending after its first `rows` data rows (later
+    /// rows are cut); the file must exist with exactly `header`.
+    pub fn csv_continue(
+        &self,
+        name: &str,
+        header: &[&str],
+        rows: u64,
+    ) -> std::io::Result<CsvWriter> {
+        let path = self.path.join(name);
+        let text = fs::read_to_string(&path)?;
+        let mut lines = text.lines();
+        let want = header.join(",");
+        if lines.next() != Some(want.as_str()) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{} does not start with the header {want}", path.display()),
+            ));
+        }
+        let kept: Vec<&str> = lines.take(rows as usize).collect();
+        if (kept.len() as u64) < rows {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!(
+                    "{} has {} rows, the checkpoint counted {rows}",
+                    path.display(),
+                    kept.len()
+                ),
+            ));
+        }
+        let tmp = self.path.join(format!(".{name}.tmp"));
+        {
+            let mut f = BufWriter::new(File::create(&tmp)?);
+            writeln!(f, "{want}")?;
+            for line in kept {
+                writeln!(f, "{line}")?;
+            }
+            f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        }
+        fs::rename(&tmp, &path)?;
+        let file = fs::OpenOptions::new().append(true).open(&path)?;
+        Ok(CsvWriter {
+            out: BufWriter::new(file),
+            columns: header.len(),
+        })
+    }
+}
+
 /// A buffered CSV file of numeric rows.
 #[derive(Debug)]
 pub struct CsvWriter {

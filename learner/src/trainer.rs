@@ -6,11 +6,13 @@ use crate::adam::{Adam, AdamParams};
 use crate::replay::Batch;
 use dqn_common::linalg::{self, MatRef};
 use dqn_common::qnet::argmax;
-use dqn_common::{Activations, QNetwork};
+use dqn_common::{Activations, NetError, QNetwork};
 use nalgebra::{DMatrix, DMatrixViewMut};
 
 /// The regression loss on TD errors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Loss {
     /// Huber with delta 1 (PyTorch's `smooth_l1_loss`): quadratic near 0, linear beyond.
@@ -97,6 +99,32 @@ impl Trainer {
     /// Gradient steps taken.
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// The optimiser.
+    pub fn adam(&self) -> &Adam {
+        &self.adam
+    }
+
+    /// Puts a checkpoint's networks, optimiser state and update count in place.
+    pub fn restore(
+        &mut self,
+        online: &[f32],
+        target: &[f32],
+        adam: (&[f32], &[f32], u64),
+        updates: u64,
+    ) -> Result<(), NetError> {
+        self.online.load_params(online)?;
+        self.target.load_params(target)?;
+        if !self.adam.restore(adam.0, adam.1, adam.2) {
+            return Err(NetError::ParamCount {
+                expected: self.online.params().len(),
+                got: adam.0.len().min(adam.1.len()),
+                shape: format!("{:?} (Adam moments)", self.online.shape().sizes()),
+            });
+        }
+        self.updates = updates;
+        Ok(())
     }
 
     /// TD errors `Q(s, a) - y` of the last batch, in batch order (for priority updates).

@@ -203,6 +203,10 @@ fn stops_cleanly_on(sig: libc::c_int, tag: &str) {
     assert_eq!(status.code(), Some(130), "interrupted runs exit 130");
     let m = metrics(&dir);
     assert_eq!(m["stop_reason"], "interrupted");
+    assert!(
+        std::path::Path::new(&format!("{dir}/checkpoint.safetensors")).is_file(),
+        "a signal-stopped run writes a checkpoint"
+    );
     assert_eq!(m["transitions_dropped"], 0);
     for a in m["actors"].as_array().expect("actors") {
         assert_eq!(

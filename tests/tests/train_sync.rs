@@ -128,6 +128,13 @@ fn bad_input_exits_2_with_a_clear_message() {
         (vec!["--preset", "nope"], "invalid value"),
         (vec!["--replay", "fancy"], "invalid value"),
         (vec!["--learning-rate", "-1"], "--learning-rate"),
+        (vec!["--buffer-size", "0"], "--buffer-size"),
+        (vec!["--checkpoint-every", "0"], "--checkpoint-every"),
+        (vec!["--max-episodes", "0"], "--max-episodes"),
+        (vec!["--actors", "0"], "--actors"),
+        (vec!["--max-seconds", "nan"], "--max-seconds"),
+        (vec!["--gamma", "1.5"], "--gamma"),
+        (vec!["--tau", "0"], "--tau"),
     ] {
         let mut full = vec!["train", "--out", out_dir.as_str()];
         full.extend(args.iter().copied());

@@ -91,7 +91,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), crate::Error> {
             cfg.final_eval_episodes = 1;
             cfg.validate()?;
             let dir = RunDir::create(&scratch.join(format!("{train}-{actors}")))?;
-            let (m, pm) = ipc::run(&cfg, &dir, Progress::Hidden)?;
+            let (m, pm) = ipc::run(&cfg, &dir, Progress::Hidden, None)?;
             let per_s = |v: u64| v as f64 / m.wall_seconds.max(1e-9);
             let us = |count: u64, v: f64| {
                 if count == 0 {

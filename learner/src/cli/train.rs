@@ -1,5 +1,6 @@
 //! `learner train`: a DQN run. A preset gives every value; each flag overrides one.
 
+use crate::checkpoint::Checkpoint;
 use crate::config::{Engine, Preset, TrainConfig};
 use crate::engine::ipc::{self, PipelineMetrics};
 use crate::engine::record::{RunMetrics, StopReason, print_pipeline, print_summary};
@@ -131,14 +132,119 @@ pub struct TrainArgs {
     /// ipc: path of the actor binary (default: `actor` next to this executable).
     #[arg(long)]
     actor_bin: Option<PathBuf>,
+    /// Write a checkpoint every N env steps and at the end (else only when a signal stops
+    /// the run).
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Include the replay buffer in checkpoints (true/false; needed for an exact resume).
+    #[arg(long)]
+    checkpoint_replay: Option<bool>,
+    /// Continue the run in DIR from its checkpoint. Only budgets (--max-env-steps,
+    /// --max-episodes, --max-seconds, --until-solved), --checkpoint-every and the ipc
+    /// process flags (--actor-bin, --run-id) may be given with it.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "preset"])]
+    resume: Option<PathBuf>,
     /// Run directory (default: runs/train-seed<S>-<time>).
     #[arg(long)]
     out: Option<PathBuf>,
 }
 
+/// A resolved `learner train`: what to run, where, and from which checkpoint.
+#[derive(Debug)]
+pub struct Resolved {
+    /// The config.
+    pub config: TrainConfig,
+    /// The run directory.
+    pub out: PathBuf,
+    /// The checkpoint to continue from.
+    pub resume: Option<Checkpoint>,
+}
+
 impl TrainArgs {
-    /// Applies the flags over the preset and validates the result.
-    pub fn resolve(self) -> Result<(TrainConfig, PathBuf), crate::Error> {
+    /// Flags that would change a checkpointed run's hyperparameters, if given.
+    fn hyperparameter_flags(&self) -> Vec<&'static str> {
+        let mut given = Vec::new();
+        macro_rules! check {
+            ($($field:ident => $flag:literal),*) => {
+                $( if self.$field.is_some() { given.push($flag); } )*
+            };
+        }
+        check!(
+            engine => "--engine", replay => "--replay", schedule => "--schedule",
+            hidden => "--hidden", learning_rate => "--learning-rate", gamma => "--gamma",
+            batch_size => "--batch-size", buffer_size => "--buffer-size",
+            learning_starts => "--learning-starts", train_frequency => "--train-frequency",
+            gradient_steps => "--gradient-steps", target_update => "--target-update",
+            tau => "--tau", loss => "--loss", double_dqn => "--double-dqn",
+            max_grad_norm => "--max-grad-norm", eval_every => "--eval-every",
+            eval_episodes => "--eval-episodes", final_eval_episodes => "--final-eval-episodes",
+            per_alpha => "--per-alpha", per_beta0 => "--per-beta0", actors => "--actors",
+            actor_batch => "--actor-batch", weights_every => "--weights-every",
+            rate_error_buffer => "--rate-error-buffer", queue_depth => "--queue-depth",
+            credit_window => "--credit-window", credit_lead => "--credit-lead",
+            actor_restarts => "--actor-restarts", checkpoint_replay => "--checkpoint-replay"
+        );
+        if self.seed != 0 {
+            given.push("--seed");
+        }
+        if !self.actor_schedules.is_empty() {
+            given.push("--actor-schedule");
+        }
+        if self.apex {
+            given.push("--apex");
+        }
+        given
+    }
+
+    /// Loads the checkpoint in `dir` and applies the budget flags over its config.
+    fn resolve_resume(self, dir: PathBuf) -> Result<Resolved, crate::Error> {
+        let given = self.hyperparameter_flags();
+        if !given.is_empty() {
+            return Err(crate::Error::Config(format!(
+                "{} cannot be changed when resuming: a resumed run keeps its checkpoint's hyperparameters",
+                given.join(", ")
+            )));
+        }
+        let ck = crate::checkpoint::load(&dir)?;
+        let mut c = ck.config.clone();
+        if let Some(v) = self.max_env_steps {
+            c.max_env_steps = v;
+        }
+        if self.max_episodes.is_some() {
+            c.max_episodes = self.max_episodes;
+        }
+        if self.max_seconds.is_some() {
+            c.max_seconds = self.max_seconds;
+        }
+        c.until_solved |= self.until_solved;
+        if self.checkpoint_every.is_some() {
+            c.checkpoint_every = self.checkpoint_every;
+        }
+        if self.run_id.is_some() {
+            c.ipc.run_id = self.run_id;
+        }
+        if self.actor_bin.is_some() {
+            c.ipc.actor_bin = self.actor_bin;
+        }
+        c.validate()?;
+        let out = if dir.is_dir() {
+            dir
+        } else {
+            dir.parent().map(PathBuf::from).unwrap_or_default()
+        };
+        Ok(Resolved {
+            config: c,
+            out,
+            resume: Some(ck),
+        })
+    }
+
+    /// Applies the flags over the preset (or the checkpoint, with `--resume`) and
+    /// validates the result.
+    pub fn resolve(mut self) -> Result<Resolved, crate::Error> {
+        if let Some(dir) = self.resume.take() {
+            return self.resolve_resume(dir);
+        }
         let mut c = self.preset.config();
         c.seed = self.seed;
         macro_rules! set {
@@ -175,6 +281,10 @@ impl TrainArgs {
             c.max_seconds = self.max_seconds;
         }
         c.until_solved |= self.until_solved;
+        c.checkpoint_every = self.checkpoint_every;
+        if let Some(v) = self.checkpoint_replay {
+            c.checkpoint_replay = v;
+        }
         if let Some(a) = self.per_alpha {
             c.per.alpha = a;
         }
@@ -219,19 +329,28 @@ impl TrainArgs {
         let out = self
             .out
             .unwrap_or_else(|| RunDir::default_path("train", c.seed));
-        Ok((c, out))
+        Ok(Resolved {
+            config: c,
+            out,
+            resume: None,
+        })
     }
 }
 
 /// Runs `learner train`; returns whether a termination signal cut the run short.
 pub(super) fn run(args: TrainArgs) -> Result<bool, crate::Error> {
-    let (cfg, out) = args.resolve()?;
+    let Resolved {
+        config: cfg,
+        out,
+        resume,
+    } = args.resolve()?;
     let dir = RunDir::create(&out)?;
     dir.write_json("config.json", &cfg)?;
+    let resume = resume.as_ref();
     let (metrics, pipeline) = match cfg.engine {
-        Engine::Sync => (sync::run(&cfg, &dir, Progress::Shown)?, None),
+        Engine::Sync => (sync::run(&cfg, &dir, Progress::Shown, resume)?, None),
         Engine::Ipc => {
-            let (m, p) = ipc::run(&cfg, &dir, Progress::Shown)?;
+            let (m, p) = ipc::run(&cfg, &dir, Progress::Shown, resume)?;
             (m, Some(p))
         }
     };

@@ -4,11 +4,35 @@
 use crate::adam::AdamParams;
 use crate::config::TrainConfig;
 use crate::metrics::Latency;
-use crate::replay::{Batch, ReplayBuffer, ReplayError};
+use crate::replay::{Batch, ReplayBuffer, ReplayError, ReplaySnapshot};
 use crate::trainer::{Trainer, TrainerConfig};
 use dqn_common::seed::{self, Rng, Stream};
 use dqn_common::{NetShape, QNetwork, Transition};
 use std::time::Instant;
+
+/// The learner's resumable state: networks, optimiser, counters, sampling stream and
+/// (optionally) the replay contents.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoreState {
+    /// Online network parameters (flat layout).
+    pub online: Vec<f32>,
+    /// Target network parameters.
+    pub target: Vec<f32>,
+    /// Adam's first moments.
+    pub adam_m: Vec<f32>,
+    /// Adam's second moments.
+    pub adam_v: Vec<f32>,
+    /// Adam's step count (bias correction).
+    pub adam_steps: u64,
+    /// Gradient steps taken.
+    pub updates: u64,
+    /// Transitions inserted.
+    pub inserted: u64,
+    /// The replay-sampling stream.
+    pub rng: Rng,
+    /// Replay contents (None: not saved; a resumed run refills the buffer).
+    pub replay: Option<ReplaySnapshot>,
+}
 
 /// Replay buffer, trainer and their measurements.
 #[derive(Debug)]
@@ -101,6 +125,40 @@ impl LearnerCore {
                 self.replay_update.record(t2.elapsed());
             }
         }
+        Ok(())
+    }
+
+    /// A copy of the resumable state, with the replay contents if `with_replay`.
+    pub fn state(&self, with_replay: bool) -> CoreState {
+        let (m, v) = self.trainer.adam().moments();
+        CoreState {
+            online: self.trainer.online().params().to_vec(),
+            target: self.trainer.target().params().to_vec(),
+            adam_m: m.to_vec(),
+            adam_v: v.to_vec(),
+            adam_steps: self.trainer.adam().steps(),
+            updates: self.trainer.updates(),
+            inserted: self.inserted,
+            rng: self.rng.clone(),
+            replay: with_replay.then(|| self.replay.snapshot()),
+        }
+    }
+
+    /// Puts a checkpoint's state in place of this fresh core's.
+    pub fn restore(&mut self, s: &CoreState) -> Result<(), crate::Error> {
+        self.trainer.restore(
+            &s.online,
+            &s.target,
+            (&s.adam_m, &s.adam_v, s.adam_steps),
+            s.updates,
+        )?;
+        if let Some(r) = &s.replay {
+            self.replay
+                .restore(r)
+                .map_err(|e| crate::Error::Config(format!("checkpoint: {e}")))?;
+        }
+        self.inserted = s.inserted;
+        self.rng = s.rng.clone();
         Ok(())
     }
 

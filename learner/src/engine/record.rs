@@ -73,12 +73,47 @@ pub struct Recorder {
     start: Instant,
     recent: VecDeque<f64>,
     episodes: u64,
+    evals: u64,
     solved_at: Option<Solved>,
     eval_seconds: f64,
 }
 
+/// What a recorder has counted, for checkpoints.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RecorderState {
+    /// Rows in episodes.csv.
+    pub episodes: u64,
+    /// Rows in evals.csv.
+    pub evals: u64,
+    /// Returns of the latest episodes (the live mean).
+    pub recent: Vec<f64>,
+    /// The first solving evaluation.
+    pub solved_at: Option<Solved>,
+    /// Seconds spent in evaluations.
+    pub eval_seconds: f64,
+    /// Seconds since the run started.
+    pub elapsed_seconds: f64,
+}
+
+const EPISODES_HEADER: [&str; 6] = [
+    "episode",
+    "env_step",
+    "return",
+    "length",
+    "epsilon",
+    "wall_seconds",
+];
+const EVALS_HEADER: [&str; 6] = [
+    "env_step",
+    "updates",
+    "mean_return",
+    "min_return",
+    "max_return",
+    "wall_seconds",
+];
+
 /// Where a run stood at its first solving evaluation.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Solved {
     /// Env steps taken.
     pub env_steps: u64,
@@ -92,34 +127,53 @@ impl Recorder {
     /// Opens the CSVs in `dir` and, if shown, a bar over `max_env_steps`.
     pub fn new(dir: &RunDir, max_env_steps: u64, progress: Progress) -> std::io::Result<Self> {
         Ok(Self {
-            episodes_csv: dir.csv(
-                "episodes.csv",
-                &[
-                    "episode",
-                    "env_step",
-                    "return",
-                    "length",
-                    "epsilon",
-                    "wall_seconds",
-                ],
-            )?,
-            evals_csv: dir.csv(
-                "evals.csv",
-                &[
-                    "env_step",
-                    "updates",
-                    "mean_return",
-                    "min_return",
-                    "max_return",
-                    "wall_seconds",
-                ],
-            )?,
+            episodes_csv: dir.csv("episodes.csv", &EPISODES_HEADER)?,
+            evals_csv: dir.csv("evals.csv", &EVALS_HEADER)?,
             bar: progress.bar(max_env_steps, "env steps"),
             start: Instant::now(),
             recent: VecDeque::with_capacity(10),
             episodes: 0,
+            evals: 0,
             solved_at: None,
             eval_seconds: 0.0,
+        })
+    }
+
+    /// Continues a checkpointed run in `dir`: rows written after the checkpoint are cut
+    /// from the CSVs, which are then appended to.
+    pub fn resume(
+        dir: &RunDir,
+        max_env_steps: u64,
+        progress: Progress,
+        s: &RecorderState,
+    ) -> std::io::Result<Self> {
+        let elapsed = std::time::Duration::from_secs_f64(s.elapsed_seconds.max(0.0));
+        Ok(Self {
+            episodes_csv: dir.csv_continue("episodes.csv", &EPISODES_HEADER, s.episodes)?,
+            evals_csv: dir.csv_continue("evals.csv", &EVALS_HEADER, s.evals)?,
+            bar: progress.bar(max_env_steps, "env steps"),
+            start: Instant::now()
+                .checked_sub(elapsed)
+                .unwrap_or_else(Instant::now),
+            recent: s.recent.iter().copied().collect(),
+            episodes: s.episodes,
+            evals: s.evals,
+            solved_at: s.solved_at,
+            eval_seconds: s.eval_seconds,
+        })
+    }
+
+    /// What has been counted so far; flushes the CSVs so that they hold every counted row.
+    pub fn state(&mut self) -> std::io::Result<RecorderState> {
+        self.episodes_csv.flush()?;
+        self.evals_csv.flush()?;
+        Ok(RecorderState {
+            episodes: self.episodes,
+            evals: self.evals,
+            recent: self.recent.iter().copied().collect(),
+            solved_at: self.solved_at,
+            eval_seconds: self.eval_seconds,
+            elapsed_seconds: self.elapsed(),
         })
     }
 
@@ -213,6 +267,7 @@ impl Recorder {
             &r.max,
             &format_args!("{wall:.4}"),
         ])?;
+        self.evals += 1;
         let first = r.mean >= SOLVED_RETURN && self.solved_at.is_none();
         if first {
             self.solved_at = Some(Solved {

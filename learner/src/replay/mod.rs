@@ -62,6 +62,9 @@ pub enum ReplayError {
     /// PER parameters out of range.
     #[error("PER parameter {0}")]
     BadParams(String),
+    /// A checkpoint's buffer contents do not fit this buffer.
+    #[error("replay snapshot: {0}")]
+    BadSnapshot(String),
 }
 
 /// A sampled batch in caller-owned storage, reused from one batch to the next.
@@ -136,6 +139,50 @@ impl Ring {
 
     fn len(&self) -> usize {
         self.slots.len()
+    }
+}
+
+/// Everything a buffer holds, for checkpoints: restoring it gives a buffer that samples
+/// exactly as the original would.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReplaySnapshot {
+    /// Stored transitions, in slot order.
+    pub transitions: Vec<Transition>,
+    /// Slot the next transition goes to.
+    pub next: usize,
+    /// Priority (`p^alpha`) of each slot (prioritized replay only, else empty).
+    pub priorities: Vec<f64>,
+    /// Largest raw priority seen (prioritized replay only, else 0).
+    pub max_priority: f64,
+}
+
+impl Ring {
+    fn snapshot(&self) -> ReplaySnapshot {
+        ReplaySnapshot {
+            transitions: self.slots.clone(),
+            next: self.next,
+            ..ReplaySnapshot::default()
+        }
+    }
+
+    /// Takes a snapshot's slots; refuses one that does not fit this ring.
+    fn restore(&mut self, s: &ReplaySnapshot) -> Result<(), ReplayError> {
+        let len = s.transitions.len();
+        let consistent = if len < self.capacity {
+            s.next == len
+        } else {
+            len == self.capacity && s.next < self.capacity
+        };
+        if !consistent {
+            return Err(ReplayError::BadSnapshot(format!(
+                "{len} transitions with next slot {} do not fit capacity {}",
+                s.next, self.capacity
+            )));
+        }
+        self.slots.clear();
+        self.slots.extend_from_slice(&s.transitions);
+        self.next = s.next;
+        Ok(())
     }
 }
 
@@ -217,6 +264,24 @@ impl ReplayBuffer {
         }
     }
 
+    /// A copy of everything stored.
+    pub fn snapshot(&self) -> ReplaySnapshot {
+        match self {
+            Self::None(b) => b.ring.snapshot(),
+            Self::Uniform(b) => b.ring.snapshot(),
+            Self::Per(b) => b.snapshot(),
+        }
+    }
+
+    /// Replaces the contents with a snapshot's.
+    pub fn restore(&mut self, s: &ReplaySnapshot) -> Result<(), ReplayError> {
+        match self {
+            Self::None(b) => b.ring.restore(s),
+            Self::Uniform(b) => b.ring.restore(s),
+            Self::Per(b) => b.restore(s),
+        }
+    }
+
     /// True when the buffer uses priorities.
     pub fn is_prioritized(&self) -> bool {
         matches!(self, Self::Per(_))
@@ -232,5 +297,65 @@ pub(crate) fn transition(tag: f32) -> Transition {
         reward: 1.0,
         terminated: 0,
         truncated: 0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_restored_buffer_samples_exactly_like_the_original() {
+        for kind in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
+            let mut a = ReplayBuffer::new(kind, 37, 8, PerParams::default()).expect("buffer");
+            for i in 0..50 {
+                a.push(&transition(i as f32));
+            }
+            let mut rng = dqn_common::seed::rng(1, dqn_common::seed::Stream::Replay, 0);
+            let mut batch = Batch::with_capacity(8);
+            assert!(a.sample(8, &mut rng, &mut batch));
+            let td: Vec<f32> = (0..8).map(|i| i as f32 * 0.3).collect();
+            a.update_priorities(&batch.indices, &td)
+                .expect("priorities");
+            let mut b = ReplayBuffer::new(kind, 37, 8, PerParams::default()).expect("buffer");
+            b.restore(&a.snapshot()).expect("restores");
+            assert_eq!(b.snapshot(), a.snapshot(), "{kind:?}");
+            let (mut ra, mut rb) = (rng.clone(), rng);
+            let (mut ba, mut bb) = (Batch::with_capacity(8), Batch::with_capacity(8));
+            for _ in 0..5 {
+                assert!(a.sample(8, &mut ra, &mut ba) && b.sample(8, &mut rb, &mut bb));
+                assert_eq!(ba.indices, bb.indices, "{kind:?}");
+                assert_eq!(ba.weights, bb.weights, "{kind:?}");
+                a.push(&transition(99.0));
+                b.push(&transition(99.0));
+            }
+        }
+    }
+
+    #[test]
+    fn a_snapshot_that_does_not_fit_is_refused() {
+        let mut small =
+            ReplayBuffer::new(ReplayKind::Uniform, 4, 1, PerParams::default()).expect("buffer");
+        let big = ReplaySnapshot {
+            transitions: vec![transition(0.0); 5],
+            next: 0,
+            ..ReplaySnapshot::default()
+        };
+        assert!(matches!(
+            small.restore(&big),
+            Err(ReplayError::BadSnapshot(_))
+        ));
+        let mut per =
+            ReplayBuffer::new(ReplayKind::Per, 4, 1, PerParams::default()).expect("buffer");
+        let nan = ReplaySnapshot {
+            transitions: vec![transition(0.0); 2],
+            next: 2,
+            priorities: vec![1.0, f64::NAN],
+            max_priority: 1.0,
+        };
+        assert!(matches!(
+            per.restore(&nan),
+            Err(ReplayError::BadPriority { index: 1, .. })
+        ));
     }
 }

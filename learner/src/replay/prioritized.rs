@@ -6,13 +6,13 @@
 //! `w_i = (N P(i))^-beta / max_j w_j`, the max over the whole buffer (from the min tree),
 //! and beta is annealed linearly from `beta0` to 1 over the run.
 
-use super::{Batch, ReplayError, Ring, SumMinTree};
+use super::{Batch, ReplayError, ReplaySnapshot, Ring, SumMinTree};
 use dqn_common::Transition;
 use dqn_common::seed::Rng;
 use rand::RngExt;
 
 /// PER hyperparameters.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PerParams {
     /// Priority exponent: 0 is uniform, 1 fully proportional.
     pub alpha: f64,
@@ -69,6 +69,47 @@ pub struct Prioritized {
 }
 
 impl Prioritized {
+    /// Slots, priorities and the running maximum, for checkpoints.
+    pub fn snapshot(&self) -> ReplaySnapshot {
+        ReplaySnapshot {
+            priorities: (0..self.ring.len()).map(|i| self.tree.get(i)).collect(),
+            max_priority: self.max_priority,
+            ..self.ring.snapshot()
+        }
+    }
+
+    /// Replaces the contents with a snapshot's, priorities checked like updates.
+    pub fn restore(&mut self, s: &ReplaySnapshot) -> Result<(), ReplayError> {
+        if s.priorities.len() != s.transitions.len() {
+            return Err(ReplayError::BadSnapshot(format!(
+                "{} priorities for {} transitions",
+                s.priorities.len(),
+                s.transitions.len()
+            )));
+        }
+        if let Some((index, &value)) = s
+            .priorities
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !(p.is_finite() && **p >= 0.0))
+        {
+            return Err(ReplayError::BadPriority { index, value });
+        }
+        if !(s.max_priority.is_finite() && s.max_priority > 0.0) {
+            return Err(ReplayError::BadSnapshot(format!(
+                "max priority {} is not > 0",
+                s.max_priority
+            )));
+        }
+        self.ring.restore(s)?;
+        self.tree = SumMinTree::new(self.ring.capacity);
+        for (i, &p) in s.priorities.iter().enumerate() {
+            self.tree.set(i, p);
+        }
+        self.max_priority = s.max_priority;
+        Ok(())
+    }
+
     /// A buffer of `capacity` transitions.
     pub fn new(capacity: usize, params: PerParams) -> Result<Self, ReplayError> {
         params.validate()?;

@@ -6,7 +6,7 @@ use dqn_common::Transition;
 /// Keeps the newest `capacity` transitions; a batch is the newest `size` of them.
 #[derive(Debug, Clone)]
 pub struct Recent {
-    ring: Ring,
+    pub(super) ring: Ring,
 }
 
 impl Recent {

@@ -8,7 +8,7 @@ use rand::RngExt;
 /// A ring buffer sampled uniformly with replacement.
 #[derive(Debug, Clone)]
 pub struct Uniform {
-    ring: Ring,
+    pub(super) ring: Ring,
 }
 
 impl Uniform {

@@ -215,8 +215,8 @@ pub fn run(
                     )))?;
                     dir.write_json("config.json", &cfg)?;
                     let m = match engine {
-                        Engine::Sync => sync::run(&cfg, &dir, Progress::Hidden)?,
-                        Engine::Ipc => ipc::run(&cfg, &dir, Progress::Hidden)?.0,
+                        Engine::Sync => sync::run(&cfg, &dir, Progress::Hidden, None)?,
+                        Engine::Ipc => ipc::run(&cfg, &dir, Progress::Hidden, None)?.0,
                     };
                     dir.write_json("metrics.json", &m)?;
                     let measured = Measured::from_metrics((capacity, engine, replay, seed), &m);

@@ -65,7 +65,7 @@ fn run_job(spec: &SweepSpec, root: &Path, job: &Job) -> Result<(), crate::Error>
         } => {
             let cfg = spec.train_config(schedule, replay, seed);
             dir.write_json("config.json", &cfg)?;
-            let m = sync::run(&cfg, &dir, Progress::Hidden)?;
+            let m = sync::run(&cfg, &dir, Progress::Hidden, None)?;
             dir.write_json("metrics.json", &m)?;
         }
         Job::QLearn { seed } => {

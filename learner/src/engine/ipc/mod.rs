@@ -22,6 +22,7 @@ mod stats;
 pub use launcher::actor_binary;
 pub use stats::{ActorStats, PipelineMetrics};
 
+use crate::checkpoint::{self, Checkpoint, EngineState, IpcState};
 use crate::config::TrainConfig;
 use crate::engine::core::LearnerCore;
 use crate::engine::record::{Recorder, RunMetrics, StopReason};
@@ -56,16 +57,29 @@ pub fn run(
     cfg: &TrainConfig,
     dir: &RunDir,
     progress: Progress,
+    resume: Option<&Checkpoint>,
 ) -> Result<(RunMetrics, PipelineMetrics), crate::Error> {
     let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
     let bin = actor_binary(cfg)?;
     let mut core = LearnerCore::new(cfg)?;
+    let first_generation = match resume {
+        None => 0,
+        Some(ck) => {
+            let EngineState::Ipc(s) = &ck.engine else {
+                return Err(crate::Error::Config(
+                    "the checkpoint was written by the sync engine; resume it with --engine sync"
+                        .into(),
+                ));
+            };
+            core.restore(&ck.core)?;
+            s.next_generation
+        }
+    };
     let num_params = core.online().params().len();
     // Room for two actors started by hand beside the spawned ones.
     let max_actors = cfg.ipc.actors + 2;
     let mut ports = LearnerPorts::create(&run_id, max_actors, cfg.ipc.queue_depth, num_params)?;
     ports.publish(core.online().params(), 0, false)?;
-    let first_generation = 0;
     let mut ingest = Ingest::new(cfg.ipc.actors, cfg.ipc.credit_window, first_generation);
     ports.grant(ingest.granted())?;
     if progress == Progress::Shown {
@@ -85,7 +99,10 @@ pub fn run(
             &actor_log(dir, i, first_generation),
         )?;
     }
-    let mut rec = Recorder::new(dir, cfg.max_env_steps, progress)?;
+    let mut rec = match resume {
+        Some(ck) => Recorder::resume(dir, cfg.max_env_steps, progress, &ck.recorder)?,
+        None => Recorder::new(dir, cfg.max_env_steps, progress)?,
+    };
     let mut respawner = Respawner {
         bin: &bin,
         run_id: &run_id,
@@ -117,8 +134,11 @@ pub fn run(
             ingest.record(batch.user_header(), monotonic_ns(), ports.version());
         }
     }
-    rec.finish()?;
     let stop_reason = outcome?;
+    if cfg.checkpoint_every.is_some() || stop_reason == StopReason::Interrupted {
+        write_checkpoint(cfg, &core, &mut rec, respawner.next_generation, dir)?;
+    }
+    rec.finish()?;
     stop?;
     let env_steps = core.inserted();
     for p in &problems {
@@ -126,6 +146,33 @@ pub fn run(
     }
     let metrics = super::final_metrics(cfg, &core, &rec, stop_reason, env_steps);
     Ok((metrics, ingest.metrics()))
+}
+
+/// Writes the learner's state; actors are not part of it (they start afresh on resume).
+fn write_checkpoint(
+    cfg: &TrainConfig,
+    core: &LearnerCore,
+    rec: &mut Recorder,
+    next_generation: u32,
+    dir: &RunDir,
+) -> Result<(), crate::Error> {
+    let ck = Checkpoint {
+        config: cfg.clone(),
+        core: core.state(cfg.checkpoint_replay),
+        recorder: rec.state()?,
+        engine: EngineState::Ipc(IpcState { next_generation }),
+    };
+    checkpoint::write(dir.path(), &ck)?;
+    Ok(())
+}
+
+/// The first multiple of `every` (offset by `start`) above `now`.
+fn next_after(now: u64, start: u64, every: u64) -> u64 {
+    if now < start {
+        start + every
+    } else {
+        start + ((now - start) / every + 1) * every
+    }
 }
 
 /// The run's episode budget is used up.
@@ -263,8 +310,12 @@ fn train_loop(
             0
         }
     };
-    let mut next_target = cfg.learning_starts + cfg.target_update;
-    let mut next_eval = cfg.eval_every;
+    let resumed_at = core.inserted();
+    let mut next_target = next_after(resumed_at, cfg.learning_starts, cfg.target_update);
+    let mut next_eval = next_after(resumed_at, 0, cfg.eval_every);
+    let mut next_checkpoint = cfg
+        .checkpoint_every
+        .map_or(u64::MAX, |n| next_after(resumed_at, 0, n));
     let mut next_tick = 0;
     let mut last_data = std::time::Instant::now();
     let mut rounds: u64 = 0;
@@ -323,6 +374,10 @@ fn train_loop(
             if rec.evaluate(core.online(), cfg, inserted, core.updates())? && cfg.until_solved {
                 return Ok(StopReason::Solved);
             }
+        }
+        if inserted >= next_checkpoint {
+            next_checkpoint = next_after(inserted, 0, cfg.checkpoint_every.unwrap_or(u64::MAX));
+            write_checkpoint(cfg, core, rec, respawner.next_generation, respawner.dir)?;
         }
         if inserted >= next_tick {
             next_tick = inserted + 1024;

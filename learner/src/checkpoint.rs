@@ -1,0 +1,464 @@
+//! Checkpoints: everything a run needs to continue, in one safetensors file
+//! (`checkpoint.safetensors` in the run directory), written atomically (write, sync, then
+//! rename over the previous one).
+//!
+//! Tensors (little-endian, row-major):
+//! - `online.<k>.weight` `[out, in]` and `online.<k>.bias` `[out]` (f32) for k = 0, 2, 4, ...:
+//!   exactly the `state_dict` of PyTorch's `nn.Sequential(Linear, ReLU, ..., Linear)`, with
+//!   the prefix `online.`; `target.*` likewise for the target network;
+//! - `adam.m`, `adam.v` `[P]` (f32): Adam's moments over the flat parameter vector;
+//! - optionally `replay.obs`, `replay.next_obs` `[N, 4]` (f32), `replay.action` `[N]` (u32),
+//!   `replay.reward` `[N]` (f32), `replay.terminated`, `replay.truncated` `[N]` (u8) and,
+//!   for prioritized replay, `replay.priority` `[N]` (f64, the stored `p^alpha`).
+//!
+//! The metadata holds `format` (`dqn-shm-checkpoint`), `format_version` and `state`: a JSON
+//! object with the resolved config, counters, random-generator states and the engine's
+//! own state (see [`CheckpointState`]).
+
+use crate::config::TrainConfig;
+use crate::engine::core::CoreState;
+use crate::engine::record::RecorderState;
+use crate::replay::{ReplayKind, ReplaySnapshot};
+use dqn_common::seed::Rng;
+use dqn_common::{NetShape, QNetwork, Transition};
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The checkpoint's file name inside a run directory.
+pub const FILE_NAME: &str = "checkpoint.safetensors";
+/// The metadata `format` value.
+pub const FORMAT: &str = "dqn-shm-checkpoint";
+/// The metadata `format_version` this build reads and writes.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Why a checkpoint could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// The file could not be read (missing, unreadable).
+    #[error(
+        "cannot read checkpoint {path}: {source}; give a run directory written with --checkpoint-every (or stopped by a signal)"
+    )]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is not a checkpoint of this program, or is damaged.
+    #[error("{path} is not a usable checkpoint: {msg}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        msg: String,
+    },
+    /// The checkpoint is valid but does not fit (another version, network shape, ...).
+    #[error("incompatible checkpoint {path}: {msg}")]
+    Incompatible {
+        /// The file.
+        path: PathBuf,
+        /// What does not fit.
+        msg: String,
+    },
+    /// Writing failed.
+    #[error("writing checkpoint {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+/// The sync engine's own state: its environment and random streams.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SyncState {
+    /// CartPole's f64 state.
+    pub env_state: [f64; 4],
+    /// Steps of the running episode.
+    pub episode_steps: u32,
+    /// Return of the running episode so far.
+    pub episode_return: f64,
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Reset stream.
+    pub reset_rng: Rng,
+    /// Exploration stream.
+    pub explore_rng: Rng,
+}
+
+/// The multi-process engine's own state (actors start afresh on resume).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IpcState {
+    /// The next unused actor incarnation number, so that resumed actors explore anew.
+    pub next_generation: u32,
+}
+
+/// Which engine wrote the checkpoint, with its state.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EngineState {
+    /// The sync engine.
+    Sync(SyncState),
+    /// The ipc engine.
+    Ipc(IpcState),
+}
+
+/// The metadata `state` object.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CheckpointState {
+    /// The run's resolved config.
+    pub config: TrainConfig,
+    /// Gradient steps taken.
+    pub updates: u64,
+    /// Transitions inserted into replay.
+    pub inserted: u64,
+    /// Adam's step count.
+    pub adam_steps: u64,
+    /// The replay-sampling stream.
+    pub replay_rng: Rng,
+    /// Replay contents were saved.
+    pub replay_saved: bool,
+    /// The slot the next transition goes to.
+    pub replay_next: usize,
+    /// PER's running maximum priority.
+    pub replay_max_priority: f64,
+    /// The recorder's counts.
+    pub recorder: RecorderState,
+    /// The engine's own state.
+    pub engine: EngineState,
+}
+
+/// A whole checkpoint in memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Checkpoint {
+    /// The run's resolved config.
+    pub config: TrainConfig,
+    /// Networks, optimiser, counters, replay.
+    pub core: CoreState,
+    /// The recorder's counts.
+    pub recorder: RecorderState,
+    /// The engine's own state.
+    pub engine: EngineState,
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn f64_bytes(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn u32_bytes(v: impl Iterator<Item = u32>) -> Vec<u8> {
+    v.flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// One tensor to write: name, dtype, shape, bytes.
+type Owned = (String, Dtype, Vec<usize>, Vec<u8>);
+
+fn net_tensors(prefix: &str, shape: &NetShape, params: &[f32], out: &mut Vec<Owned>) {
+    for (l, layer) in shape.layers().iter().enumerate() {
+        let k = 2 * l;
+        out.push((
+            format!("{prefix}.{k}.weight"),
+            Dtype::F32,
+            vec![layer.fan_out, layer.fan_in],
+            f32_bytes(&params[layer.weights()]),
+        ));
+        out.push((
+            format!("{prefix}.{k}.bias"),
+            Dtype::F32,
+            vec![layer.fan_out],
+            f32_bytes(&params[layer.bias()]),
+        ));
+    }
+}
+
+fn replay_tensors(r: &ReplaySnapshot, prioritized: bool, out: &mut Vec<Owned>) {
+    let t = &r.transitions;
+    let n = t.len();
+    let obs = |f: fn(&Transition) -> &[f32; 4]| -> Vec<u8> {
+        t.iter()
+            .flat_map(|x| f(x).iter().flat_map(|v| v.to_le_bytes()))
+            .collect()
+    };
+    out.push(("replay.obs".into(), Dtype::F32, vec![n, 4], obs(|x| &x.obs)));
+    out.push((
+        "replay.next_obs".into(),
+        Dtype::F32,
+        vec![n, 4],
+        obs(|x| &x.next_obs),
+    ));
+    out.push((
+        "replay.action".into(),
+        Dtype::U32,
+        vec![n],
+        u32_bytes(t.iter().map(|x| x.action)),
+    ));
+    out.push((
+        "replay.reward".into(),
+        Dtype::F32,
+        vec![n],
+        f32_bytes(&t.iter().map(|x| x.reward).collect::<Vec<_>>()),
+    ));
+    let flag = |v: u32| u8::from(v != 0);
+    out.push((
+        "replay.terminated".into(),
+        Dtype::U8,
+        vec![n],
+        t.iter().map(|x| flag(x.terminated)).collect(),
+    ));
+    out.push((
+        "replay.truncated".into(),
+        Dtype::U8,
+        vec![n],
+        t.iter().map(|x| flag(x.truncated)).collect(),
+    ));
+    if prioritized {
+        out.push((
+            "replay.priority".into(),
+            Dtype::F64,
+            vec![n],
+            f64_bytes(&r.priorities),
+        ));
+    }
+}
+
+/// Writes `ck` into `dir` atomically; returns the file's path.
+pub fn write(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
+    let path = dir.join(FILE_NAME);
+    let write_err = |source| CheckpointError::Write {
+        path: path.clone(),
+        source,
+    };
+    let shape = NetShape::cartpole(&ck.config.hidden)
+        .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
+    let mut owned = Vec::new();
+    net_tensors("online", &shape, &ck.core.online, &mut owned);
+    net_tensors("target", &shape, &ck.core.target, &mut owned);
+    let p = ck.core.adam_m.len();
+    owned.push((
+        "adam.m".into(),
+        Dtype::F32,
+        vec![p],
+        f32_bytes(&ck.core.adam_m),
+    ));
+    owned.push((
+        "adam.v".into(),
+        Dtype::F32,
+        vec![p],
+        f32_bytes(&ck.core.adam_v),
+    ));
+    if let Some(r) = &ck.core.replay {
+        replay_tensors(r, ck.config.replay == ReplayKind::Per, &mut owned);
+    }
+    let state = CheckpointState {
+        config: ck.config.clone(),
+        updates: ck.core.updates,
+        inserted: ck.core.inserted,
+        adam_steps: ck.core.adam_steps,
+        replay_rng: ck.core.rng.clone(),
+        replay_saved: ck.core.replay.is_some(),
+        replay_next: ck.core.replay.as_ref().map_or(0, |r| r.next),
+        replay_max_priority: ck.core.replay.as_ref().map_or(0.0, |r| r.max_priority),
+        recorder: ck.recorder.clone(),
+        engine: ck.engine.clone(),
+    };
+    let meta = HashMap::from([
+        ("format".to_string(), FORMAT.to_string()),
+        ("format_version".to_string(), FORMAT_VERSION.to_string()),
+        (
+            "state".to_string(),
+            serde_json::to_string(&state).map_err(|e| write_err(std::io::Error::other(e)))?,
+        ),
+    ]);
+    let views = owned
+        .iter()
+        .map(|(name, dtype, shape, data)| {
+            TensorView::new(*dtype, shape.clone(), data).map(|v| (name.clone(), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
+    let bytes = safetensors::serialize(views, Some(meta))
+        .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
+    let tmp = dir.join(format!(".{FILE_NAME}.tmp"));
+    (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(&bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, &path)?;
+        std::fs::File::open(dir)?.sync_all()
+    })()
+    .map_err(write_err)?;
+    Ok(path)
+}
+
+/// Decodes little-endian values of `N` bytes each.
+fn le_values<T, const N: usize>(bytes: &[u8], from: fn([u8; N]) -> T) -> Vec<T> {
+    bytes
+        .chunks_exact(N)
+        .map(|c| {
+            let mut a = [0u8; N];
+            a.copy_from_slice(c);
+            from(a)
+        })
+        .collect()
+}
+
+/// Reads the checkpoint in run directory `dir` (or the file `dir` itself).
+pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
+    let path = if dir.is_dir() {
+        dir.join(FILE_NAME)
+    } else {
+        dir.to_path_buf()
+    };
+    let bytes = std::fs::read(&path).map_err(|source| CheckpointError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    let format = |msg: String| CheckpointError::Format {
+        path: path.clone(),
+        msg,
+    };
+    let incompatible = |msg: String| CheckpointError::Incompatible {
+        path: path.clone(),
+        msg,
+    };
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
+    let meta = header
+        .metadata()
+        .clone()
+        .ok_or_else(|| format("no metadata".into()))?;
+    if meta.get("format").map(String::as_str) != Some(FORMAT) {
+        return Err(format(format!("metadata format is not {FORMAT}")));
+    }
+    let version = meta.get("format_version").cloned().unwrap_or_default();
+    if version != FORMAT_VERSION.to_string() {
+        return Err(incompatible(format!(
+            "format version {version}, this build reads {FORMAT_VERSION}"
+        )));
+    }
+    let state: CheckpointState = serde_json::from_str(
+        meta.get("state")
+            .ok_or_else(|| format("no state in the metadata".into()))?,
+    )
+    .map_err(|e| format(format!("state: {e}")))?;
+    let cfg = &state.config;
+    cfg.validate()
+        .map_err(|e| incompatible(format!("its config: {e}")))?;
+    let shape = NetShape::cartpole(&cfg.hidden).map_err(|e| incompatible(e.to_string()))?;
+
+    let tensor = |name: &str, dtype: Dtype, dims: &[usize]| -> Result<&[u8], CheckpointError> {
+        let t = st
+            .tensor(name)
+            .map_err(|_| format(format!("tensor {name} is missing")))?;
+        if t.dtype() != dtype || t.shape() != dims {
+            return Err(incompatible(format!(
+                "tensor {name} is {:?} {:?}, the config's network (hidden {:?}) needs {dtype:?} {dims:?}",
+                t.dtype(),
+                t.shape(),
+                cfg.hidden
+            )));
+        }
+        Ok(t.data())
+    };
+    let net = |prefix: &str| -> Result<Vec<f32>, CheckpointError> {
+        let mut params = vec![0.0f32; shape.num_params()];
+        for (l, layer) in shape.layers().iter().enumerate() {
+            let k = 2 * l;
+            let w = tensor(
+                &format!("{prefix}.{k}.weight"),
+                Dtype::F32,
+                &[layer.fan_out, layer.fan_in],
+            )?;
+            params[layer.weights()].copy_from_slice(&le_values(w, f32::from_le_bytes));
+            let b = tensor(&format!("{prefix}.{k}.bias"), Dtype::F32, &[layer.fan_out])?;
+            params[layer.bias()].copy_from_slice(&le_values(b, f32::from_le_bytes));
+        }
+        QNetwork::from_params(shape.clone(), params.clone())
+            .map_err(|e| format(format!("{prefix} network: {e}")))?;
+        Ok(params)
+    };
+    let p = shape.num_params();
+    let online = net("online")?;
+    let target = net("target")?;
+    let adam_m = le_values(tensor("adam.m", Dtype::F32, &[p])?, f32::from_le_bytes);
+    let adam_v = le_values(tensor("adam.v", Dtype::F32, &[p])?, f32::from_le_bytes);
+    let replay = if state.replay_saved {
+        let n = st
+            .tensor("replay.action")
+            .map_err(|_| format("tensor replay.action is missing".into()))?
+            .shape()
+            .first()
+            .copied()
+            .unwrap_or(0);
+        let obs = le_values(
+            tensor("replay.obs", Dtype::F32, &[n, 4])?,
+            f32::from_le_bytes,
+        );
+        let next = le_values(
+            tensor("replay.next_obs", Dtype::F32, &[n, 4])?,
+            f32::from_le_bytes,
+        );
+        let action = le_values(
+            tensor("replay.action", Dtype::U32, &[n])?,
+            u32::from_le_bytes,
+        );
+        let reward = le_values(
+            tensor("replay.reward", Dtype::F32, &[n])?,
+            f32::from_le_bytes,
+        );
+        let term = tensor("replay.terminated", Dtype::U8, &[n])?;
+        let trunc = tensor("replay.truncated", Dtype::U8, &[n])?;
+        let row = |v: &[f32], i: usize| [v[4 * i], v[4 * i + 1], v[4 * i + 2], v[4 * i + 3]];
+        let transitions: Vec<Transition> = (0..n)
+            .map(|i| Transition {
+                obs: row(&obs, i),
+                next_obs: row(&next, i),
+                action: action[i],
+                reward: reward[i],
+                terminated: u32::from(term[i]),
+                truncated: u32::from(trunc[i]),
+            })
+            .collect();
+        if let Some(i) = transitions.iter().position(|t| !t.is_valid()) {
+            return Err(format(format!("replay transition {i} is invalid")));
+        }
+        let priorities = if cfg.replay == ReplayKind::Per {
+            le_values(
+                tensor("replay.priority", Dtype::F64, &[n])?,
+                f64::from_le_bytes,
+            )
+        } else {
+            Vec::new()
+        };
+        Some(ReplaySnapshot {
+            transitions,
+            next: state.replay_next,
+            priorities,
+            max_priority: state.replay_max_priority,
+        })
+    } else {
+        None
+    };
+    Ok(Checkpoint {
+        config: state.config,
+        core: CoreState {
+            online,
+            target,
+            adam_m,
+            adam_v,
+            adam_steps: state.adam_steps,
+            updates: state.updates,
+            inserted: state.inserted,
+            rng: state.replay_rng,
+            replay,
+        },
+        recorder: state.recorder,
+        engine: state.engine,
+    })
+}

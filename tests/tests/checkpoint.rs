@@ -1,0 +1,258 @@
+//! Checkpoints and `learner train --resume`, with the real binaries.
+
+use integration_tests::{Scratch, episodes_without_wall, learner, signal};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The tensor bytes of a safetensors file (everything after its JSON header), which hold
+/// the networks, the optimiser and the replay buffer.
+fn tensor_bytes(dir: &str) -> Vec<u8> {
+    let bytes = std::fs::read(format!("{dir}/checkpoint.safetensors")).expect("checkpoint");
+    let mut len = [0u8; 8];
+    len.copy_from_slice(&bytes[..8]);
+    let n = u64::from_le_bytes(len) as usize;
+    bytes[8 + n..].to_vec()
+}
+
+fn sync_args<'a>(replay: &'a str, dir: &'a str) -> Vec<&'a str> {
+    vec![
+        "train",
+        "--engine",
+        "sync",
+        "--replay",
+        replay,
+        "--seed",
+        "3",
+        "--max-env-steps",
+        "9000",
+        "--learning-starts",
+        "500",
+        "--eval-every",
+        "1500",
+        "--eval-episodes",
+        "3",
+        "--final-eval-episodes",
+        "3",
+        "--checkpoint-every",
+        "1500",
+        "--out",
+        dir,
+    ]
+}
+
+fn ok(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn a_stopped_sync_run_resumes_bit_identically() {
+    let tmp = Scratch::new("resume");
+    for replay in ["uniform", "per", "none"] {
+        let (a, b) = (
+            tmp.join(&format!("{replay}-a")),
+            tmp.join(&format!("{replay}-b")),
+        );
+        ok(&learner(&sync_args(replay, &a)));
+        // B stops early at its time budget (with a checkpoint), then resumes to the end.
+        let mut stopped = sync_args(replay, &b);
+        stopped.extend(["--max-seconds", "0.000001"]);
+        ok(&learner(&stopped));
+        let partial = episodes_without_wall(&b).len();
+        assert!(
+            partial < episodes_without_wall(&a).len(),
+            "{replay}: did not stop early"
+        );
+        let resumed = learner(&["train", "--resume", &b, "--max-seconds", "100000"]);
+        ok(&resumed);
+        assert_eq!(
+            episodes_without_wall(&a),
+            episodes_without_wall(&b),
+            "{replay}: episodes differ"
+        );
+        assert!(
+            tensor_bytes(&a) == tensor_bytes(&b),
+            "{replay}: final networks, optimiser or replay differ"
+        );
+    }
+}
+
+#[test]
+fn a_killed_sync_run_resumes_from_its_last_checkpoint_bit_identically() {
+    let tmp = Scratch::new("resume-kill");
+    let (a, b) = (tmp.join("a"), tmp.join("b"));
+    let long = |dir: &str| {
+        let mut args = sync_args("per", dir);
+        let at = args.iter().position(|x| *x == "9000").expect("budget");
+        args[at] = "60000";
+        args.iter().map(ToString::to_string).collect::<Vec<_>>()
+    };
+    ok(&learner(
+        &long(&a).iter().map(String::as_str).collect::<Vec<_>>(),
+    ));
+    let mut child = Command::new(integration_tests::bin("learner"))
+        .args(long(&b))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("learner starts");
+    let ckpt = format!("{b}/checkpoint.safetensors");
+    let start = Instant::now();
+    while !std::path::Path::new(&ckpt).exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "no checkpoint");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().expect("SIGKILL");
+    let status = child.wait().expect("reap");
+    assert!(!status.success(), "the run finished before it was killed");
+    ok(&learner(&["train", "--resume", &b]));
+    assert_eq!(episodes_without_wall(&a), episodes_without_wall(&b));
+    assert!(tensor_bytes(&a) == tensor_bytes(&b));
+}
+
+#[test]
+fn sigterm_on_a_sync_run_writes_a_checkpoint_that_resumes() {
+    let tmp = Scratch::new("resume-term");
+    let dir = tmp.join("run");
+    let mut child = Command::new(integration_tests::bin("learner"))
+        .args([
+            "train",
+            "--engine",
+            "sync",
+            "--max-env-steps",
+            "100000000",
+            "--out",
+            &dir,
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("learner starts");
+    let episodes = format!("{dir}/episodes.csv");
+    let start = Instant::now();
+    while std::fs::metadata(&episodes).map(|m| m.len()).unwrap_or(0) < 2000 {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "run never got going"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    signal(child.id(), libc::SIGTERM);
+    let status = child.wait().expect("reap");
+    assert_eq!(status.code(), Some(130));
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics"),
+    )
+    .expect("json");
+    assert_eq!(m["stop_reason"], "interrupted");
+    let stopped_at = m["env_steps"].as_u64().expect("steps");
+    let resumed = learner(&[
+        "train",
+        "--resume",
+        &dir,
+        "--max-env-steps",
+        &(stopped_at + 1000).to_string(),
+    ]);
+    ok(&resumed);
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics"),
+    )
+    .expect("json");
+    assert_eq!(m["env_steps"].as_u64(), Some(stopped_at + 1000));
+    assert_eq!(m["stop_reason"], "budget");
+}
+
+#[test]
+fn an_ipc_run_resumes_with_new_actors() {
+    let tmp = Scratch::new("resume-ipc");
+    let dir = tmp.join("run");
+    let first = learner(&[
+        "train",
+        "--engine",
+        "ipc",
+        "--max-env-steps",
+        "6000",
+        "--learning-starts",
+        "500",
+        "--checkpoint-every",
+        "3000",
+        "--final-eval-episodes",
+        "2",
+        "--out",
+        &dir,
+    ]);
+    ok(&first);
+    let before = episodes_without_wall(&dir).len();
+    ok(&learner(&[
+        "train",
+        "--resume",
+        &dir,
+        "--max-env-steps",
+        "12000",
+    ]));
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics"),
+    )
+    .expect("json");
+    assert_eq!(m["env_steps"], 12000);
+    assert_eq!(m["transitions_dropped"], 0);
+    let rows = episodes_without_wall(&dir);
+    assert!(rows.len() > before);
+    // Episode numbers run on from the checkpoint without a gap or a repeat.
+    for (i, row) in rows.iter().skip(1).enumerate() {
+        assert!(row.starts_with(&format!("{i},")), "row {i}: {row}");
+    }
+    // The resumed actors are new incarnations, exploring with new streams.
+    let generations: Vec<u64> = m["actors"]
+        .as_array()
+        .expect("actors")
+        .iter()
+        .map(|a| a["generation"].as_u64().expect("generation"))
+        .collect();
+    assert!(generations.iter().all(|g| *g > 0), "{generations:?}");
+}
+
+#[test]
+fn bad_resume_input_is_a_usage_error() {
+    let tmp = Scratch::new("resume-bad");
+    let dir = tmp.join("run");
+    ok(&learner(&sync_args("uniform", &dir)));
+    let ckpt = format!("{dir}/checkpoint.safetensors");
+    let run = |args: &[&str], needle: &str| {
+        let out = learner(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    };
+    run(
+        &["train", "--resume", &tmp.join("missing")],
+        "cannot read checkpoint",
+    );
+    run(
+        &["train", "--resume", &dir, "--hidden", "128"],
+        "--hidden cannot be changed when resuming",
+    );
+    run(
+        &["train", "--resume", &dir, "--out", &tmp.join("x")],
+        "cannot be used with",
+    );
+    // A different network shape in the metadata than in the tensors.
+    let good = std::fs::read(&ckpt).expect("read");
+    let text = String::from_utf8_lossy(&good).into_owned();
+    // The state is a JSON string inside the JSON header: its quotes are escaped.
+    let (from, to) = (r#"\"hidden\":[64,64]"#, r#"\"hidden\":[64,65]"#);
+    let at = text.find(from).expect("hidden in the metadata");
+    let mut shape = good.clone();
+    shape[at..at + from.len()].copy_from_slice(to.as_bytes());
+    std::fs::write(&ckpt, &shape).expect("write");
+    run(&["train", "--resume", &dir], "incompatible checkpoint");
+    // A damaged file.
+    std::fs::write(&ckpt, &good[..good.len() / 2]).expect("write");
+    run(&["train", "--resume", &dir], "not a usable checkpoint");
+    std::fs::write(&ckpt, b"not a checkpoint at all").expect("write");
+    run(&["train", "--resume", &dir], "not a usable checkpoint");
+}
