@@ -10,19 +10,7 @@ use learner::engine::sync;
 use learner::progress::Progress;
 use learner::replay::ReplayKind;
 use learner::rundir::RunDir;
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
-}
+use learner::study::aggregate::median;
 
 fn run(cfg: &TrainConfig, name: &str) -> RunMetrics {
     let dir = std::env::temp_dir()
@@ -73,9 +61,9 @@ fn main() {
             "{:<8} {:>5}/{seeds:<2} {:>18} {:>18} {:>12.0}",
             format!("{replay:?}").to_lowercase(),
             steps.len(),
-            fmt(median(steps.clone()), 0),
-            fmt(median(secs.clone()), 2),
-            median(ups).unwrap_or(0.0)
+            fmt(median(&steps), 0),
+            fmt(median(&secs), 2),
+            median(&ups).unwrap_or(0.0)
         );
     }
     let zoo = Preset::Zoo.config();

@@ -53,6 +53,12 @@ pub fn episodes_without_wall(dir: &str) -> Vec<String> {
         .collect()
 }
 
+/// `dir/metrics.json`, parsed.
+pub fn metrics(dir: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics.json");
+    serde_json::from_str(&text).expect("metrics.json is valid JSON")
+}
+
 /// A child process killed (with its process group) if the test ends before it does.
 #[derive(Debug)]
 pub struct KillOnDrop(pub std::process::Child);

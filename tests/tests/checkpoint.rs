@@ -1,6 +1,6 @@
 //! Checkpoints and `learner train --resume`, with the real binaries.
 
-use integration_tests::{Scratch, episodes_without_wall, learner, signal};
+use integration_tests::{Scratch, episodes_without_wall, learner, metrics, signal};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -143,10 +143,7 @@ fn sigterm_on_a_sync_run_writes_a_checkpoint_that_resumes() {
     signal(child.id(), libc::SIGTERM);
     let status = child.wait().expect("reap");
     assert_eq!(status.code(), Some(130));
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics"),
-    )
-    .expect("json");
+    let m = metrics(&dir);
     assert_eq!(m["stop_reason"], "interrupted");
     let stopped_at = m["env_steps"].as_u64().expect("steps");
     let resumed = learner(&[
@@ -157,10 +154,7 @@ fn sigterm_on_a_sync_run_writes_a_checkpoint_that_resumes() {
         &(stopped_at + 1000).to_string(),
     ]);
     ok(&resumed);
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics"),
-    )
-    .expect("json");
+    let m = metrics(&dir);
     assert_eq!(m["env_steps"].as_u64(), Some(stopped_at + 1000));
     assert_eq!(m["stop_reason"], "budget");
 }
@@ -193,10 +187,7 @@ fn an_ipc_run_resumes_with_new_actors() {
         "--max-env-steps",
         "12000",
     ]));
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics"),
-    )
-    .expect("json");
+    let m = metrics(&dir);
     assert_eq!(m["env_steps"], 12000);
     assert_eq!(m["transitions_dropped"], 0);
     let rows = episodes_without_wall(&dir);

@@ -1,21 +1,15 @@
 //! The multi-process engine with real `learner` and `actor` processes over iceoryx2.
 
 use integration_tests::{
-    KillOnDrop, Scratch, actor_of, actors_of, bin, learner, new_shm_files, shm_files, signal,
-    unique_run_id,
+    KillOnDrop, Scratch, actor_of, actors_of, bin, learner, metrics, new_shm_files, shm_files,
+    signal, unique_run_id,
 };
-use serde_json::Value;
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// Tests here check /dev/shm before and after, so they must not overlap.
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn metrics(dir: &str) -> Value {
-    let text = std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics.json");
-    serde_json::from_str(&text).expect("valid JSON")
-}
 
 /// Starts a learner with 2 actors and an endless budget, and waits until it is training
 /// (episodes are being recorded).

@@ -4,6 +4,7 @@
 use super::StudyError;
 use super::aggregate::Band;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -54,6 +55,20 @@ fn draw_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> StudyError + '_ 
         path: path.to_path_buf(),
         msg: e.to_string(),
     }
+}
+
+/// The legend box, top left, as every figure here draws it.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    path: &Path,
+) -> Result<(), StudyError> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_err(path))
 }
 
 fn draw_panel(
@@ -125,13 +140,7 @@ fn draw_panel(
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(&err)?;
+    draw_legend(&mut chart, path)?;
     Ok(())
 }
 
@@ -236,13 +245,7 @@ pub fn bar_chart(
             .label(format!("target {r}"))
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(&err)?;
+    draw_legend(&mut chart, path)?;
     root.present().map_err(&err)?;
     Ok(())
 }
