@@ -211,7 +211,11 @@ impl ReplayBuffer {
         Ok(match kind {
             ReplayKind::None => Self::None(Recent::new(capacity)?),
             ReplayKind::Uniform => Self::Uniform(Uniform::new(capacity)?),
-            ReplayKind::Per => Self::Per(Prioritized::new(capacity, per)?),
+            ReplayKind::Per => {
+                let mut p = Prioritized::new(capacity, per)?;
+                p.reserve(batch);
+                Self::Per(p)
+            }
         })
     }
 

@@ -66,6 +66,10 @@ pub struct Prioritized {
     beta: f64,
     /// Largest raw priority `|TD| + eps` seen, given to new transitions.
     max_priority: f64,
+    /// `max_priority^alpha`, what a new transition's leaf is set to.
+    max_leaf: f64,
+    /// Scratch for batched tree updates.
+    dirty: Vec<usize>,
 }
 
 impl Prioritized {
@@ -107,6 +111,7 @@ impl Prioritized {
             self.tree.set(i, p);
         }
         self.max_priority = s.max_priority;
+        self.max_leaf = s.max_priority.powf(self.params.alpha);
         Ok(())
     }
 
@@ -119,14 +124,20 @@ impl Prioritized {
             params,
             beta: params.beta0,
             max_priority: 1.0,
+            max_leaf: 1.0,
+            dirty: Vec::new(),
         })
+    }
+
+    /// Makes room for priority updates of `batch` slots, so that they never allocate.
+    pub fn reserve(&mut self, batch: usize) {
+        self.dirty.reserve(batch);
     }
 
     /// Stores one transition at the current maximum priority.
     pub fn push(&mut self, t: &Transition) {
         let slot = self.ring.push(t);
-        self.tree
-            .set(slot, self.max_priority.powf(self.params.alpha));
+        self.tree.set(slot, self.max_leaf);
     }
 
     /// Transitions stored.
@@ -169,7 +180,10 @@ impl Prioritized {
                 value: priority,
             });
         }
-        self.max_priority = self.max_priority.max(priority);
+        if priority > self.max_priority {
+            self.max_priority = priority;
+            self.max_leaf = priority.powf(self.params.alpha);
+        }
         self.tree.set(index, priority.powf(self.params.alpha));
         Ok(())
     }
@@ -183,9 +197,23 @@ impl Prioritized {
                 value: f64::from(*v),
             });
         }
-        for (&i, &d) in indices.iter().zip(td) {
-            self.set_priority(i, f64::from(d.abs()) + self.params.eps)?;
+        let len = self.ring.len();
+        if let Some(&index) = indices.iter().find(|&&i| i >= len) {
+            return Err(ReplayError::BadIndex { index, len });
         }
+        let (eps, alpha) = (self.params.eps, self.params.alpha);
+        for &d in td {
+            let priority = f64::from(d.abs()) + eps;
+            if priority > self.max_priority {
+                self.max_priority = priority;
+                self.max_leaf = priority.powf(alpha);
+            }
+        }
+        let leaves = indices
+            .iter()
+            .zip(td)
+            .map(|(&i, &d)| (i, (f64::from(d.abs()) + eps).powf(alpha)));
+        self.tree.set_many(leaves, &mut self.dirty);
         Ok(())
     }
 

@@ -5,9 +5,11 @@
 //! (a binary tree is 20). Every level is padded to a whole number of nodes with empty
 //! slots (0 in the sum tree, +inf in the min tree), which makes any capacity work.
 //!
-//! Drift: an update recomputes each ancestor from its children instead of adding a delta,
-//! so a node is always the rounded sum of its current children and errors never
-//! accumulate over updates.
+//! Drift: an update recomputes each sum ancestor from its children instead of adding a
+//! delta, so a node is always the rounded sum of its current children and errors never
+//! accumulate over updates. Minima are exact, so the min tree stops climbing as soon as
+//! an ancestor's value does not change, and recomputes a node only when the child that
+//! held its minimum grew.
 
 /// Children per node.
 pub const FANOUT: usize = 16;
@@ -53,19 +55,75 @@ impl SumMinTree {
     pub fn set(&mut self, i: usize, value: f64) {
         debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
         self.sum[0][i] = value;
-        self.min[0][i] = value;
         let mut node = i;
         for k in 1..self.sum.len() {
             let parent = node / FANOUT;
             let first = parent * FANOUT;
             let (below, above) = self.sum.split_at_mut(k);
             above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| a + b);
-            let (below, above) = self.min.split_at_mut(k);
-            // Leaves are never NaN (checked before they reach the tree), so a plain
-            // compare is an exact minimum.
-            above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| {
-                if b < a { b } else { a }
-            });
+            node = parent;
+        }
+        self.set_min(i, value);
+    }
+
+    /// Sets several leaves (a later entry for the same leaf wins), recomputing each sum
+    /// ancestor once however many of its leaves changed: the same tree as setting them
+    /// one by one, with less work near the root. `dirty` is scratch space.
+    pub fn set_many(
+        &mut self,
+        leaves: impl IntoIterator<Item = (usize, f64)>,
+        dirty: &mut Vec<usize>,
+    ) {
+        dirty.clear();
+        for (i, value) in leaves {
+            debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
+            self.sum[0][i] = value;
+            self.set_min(i, value);
+            dirty.push(i / FANOUT);
+        }
+        dirty.sort_unstable();
+        dirty.dedup();
+        for k in 1..self.sum.len() {
+            let (below, above) = self.sum.split_at_mut(k);
+            for &parent in dirty.iter() {
+                let first = parent * FANOUT;
+                above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| a + b);
+            }
+            for p in dirty.iter_mut() {
+                *p /= FANOUT;
+            }
+            dirty.dedup();
+        }
+    }
+
+    /// The min-tree half of [`Self::set`]. Leaves are never NaN (checked before they reach
+    /// the tree), so plain compares give exact minima.
+    #[inline]
+    fn set_min(&mut self, i: usize, value: f64) {
+        let mut old_child = self.min[0][i];
+        let mut new_child = value;
+        self.min[0][i] = value;
+        let mut node = i;
+        for k in 1..self.min.len() {
+            let parent = node / FANOUT;
+            let current = self.min[k][parent];
+            let updated = if new_child <= current {
+                new_child
+            } else if old_child > current {
+                // Neither the old nor the new value is this node's minimum.
+                return;
+            } else {
+                // The child that held the minimum grew: look at all of them.
+                let first = parent * FANOUT;
+                reduce(&self.min[k - 1][first..first + FANOUT], |a, b| {
+                    if b < a { b } else { a }
+                })
+            };
+            if updated == current {
+                return;
+            }
+            self.min[k][parent] = updated;
+            (old_child, new_child) = (current, updated);
             node = parent;
         }
     }
@@ -155,6 +213,50 @@ mod tests {
             for (i, h) in hits.iter().enumerate() {
                 assert_eq!(*h, i + 1, "n={n} leaf {i}");
             }
+        }
+    }
+
+    #[test]
+    fn the_min_stays_exact_under_random_growth_and_shrinkage() {
+        use rand::RngExt;
+        let mut rng = dqn_common::seed::rng(9, dqn_common::seed::Stream::Replay, 0);
+        for n in [1usize, 16, 17, 300, 5000] {
+            let mut t = SumMinTree::new(n);
+            let mut leaves = vec![f64::INFINITY; n];
+            for step in 0..20_000 {
+                let i = rng.random_range(0..n);
+                // Mostly small moves, sometimes jumps, sometimes zero.
+                let v = match step % 7 {
+                    0 => 0.0,
+                    1 => rng.random::<f64>() * 100.0,
+                    _ => rng.random::<f64>(),
+                };
+                t.set(i, v);
+                leaves[i] = v;
+                let want = leaves.iter().copied().fold(f64::INFINITY, f64::min);
+                assert_eq!(t.min(), want, "n {n}, step {step}");
+            }
+        }
+    }
+
+    #[test]
+    fn setting_many_leaves_at_once_gives_the_same_tree_as_one_by_one() {
+        use rand::RngExt;
+        let mut rng = dqn_common::seed::rng(4, dqn_common::seed::Stream::Replay, 0);
+        let n = 3000;
+        let (mut one, mut many) = (SumMinTree::new(n), SumMinTree::new(n));
+        let mut dirty = Vec::new();
+        for _ in 0..200 {
+            // Repeats included: the later value must win in both.
+            let batch: Vec<(usize, f64)> = (0..64)
+                .map(|_| (rng.random_range(0..n), rng.random::<f64>()))
+                .collect();
+            for &(i, v) in &batch {
+                one.set(i, v);
+            }
+            many.set_many(batch.iter().copied(), &mut dirty);
+            assert_eq!(one.sum, many.sum);
+            assert_eq!(one.min, many.min);
         }
     }
 
