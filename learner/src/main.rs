@@ -10,6 +10,10 @@ fn main() -> ExitCode {
     match learner::cli::run(cli) {
         Ok(learner::cli::Outcome::Done) => ExitCode::SUCCESS,
         Ok(learner::cli::Outcome::Interrupted) => ExitCode::from(130),
+        Err(learner::Error::Study(learner::study::StudyError::Interrupted)) => {
+            eprintln!("{}", learner::study::StudyError::Interrupted);
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(if e.is_usage() { 2 } else { 1 })

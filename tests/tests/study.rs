@@ -1,6 +1,6 @@
 //! `learner sweep`, `learner plot` and `learner compare-replay`, run as real processes.
 
-use integration_tests::{Scratch, episodes_without_wall, learner};
+use integration_tests::{Scratch, bin, episodes_without_wall, learner, signal};
 use std::path::Path;
 
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
@@ -154,4 +154,81 @@ fn compare_replay_pairs_uniform_and_per_in_both_engines() {
         "{md}"
     );
     assert_png(&Path::new(&out).join("compare.png"));
+}
+
+/// Finished DQN runs under a sweep directory (those with metrics.json).
+fn finished_runs(root: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.join("dqn")];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n == "metrics.json") {
+                out.push(d.clone());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn an_interrupted_sweep_keeps_only_whole_runs_and_resumes() {
+    let tmp = Scratch::new("sweep-int");
+    let out = tmp.join("s");
+    // Six PER runs of about 2 s each: the signal lands while runs are in flight.
+    let args = [
+        "sweep",
+        "--out",
+        &out,
+        "--seeds",
+        "3",
+        "--episodes",
+        "500",
+        "--schedule",
+        "exp:0.999",
+        "--schedule",
+        "log:10",
+        "--replays",
+        "per",
+        "--no-qlearn",
+        "--jobs",
+        "2",
+    ];
+    let mut child = std::process::Command::new(bin("learner"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("sweep starts");
+    let start = std::time::Instant::now();
+    while finished_runs(Path::new(&out)).is_empty() {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "no run finished"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    signal(child.id(), libc::SIGINT);
+    let status = child.wait().expect("reap");
+    assert_eq!(status.code(), Some(130), "an interrupted sweep exits 130");
+    let done = finished_runs(Path::new(&out));
+    assert!(done.len() < 6, "the sweep finished before the signal");
+    for d in &done {
+        let rows = episodes_without_wall(&d.to_string_lossy()).len();
+        assert_eq!(
+            rows,
+            501,
+            "{}: a partial run was marked finished",
+            d.display()
+        );
+    }
+    let again = learner(&args);
+    assert!(again.status.success(), "{again:?}");
+    assert!(
+        stdout(&again).contains(&format!("6 runs, {} already finished", done.len())),
+        "{}",
+        stdout(&again)
+    );
 }

@@ -219,6 +219,9 @@ pub fn run(
                         Engine::Ipc => ipc::run(&cfg, &dir, Progress::Hidden, None)?.0,
                     };
                     dir.write_json("metrics.json", &m)?;
+                    if m.stop_reason == crate::engine::record::StopReason::Interrupted {
+                        return Err(StudyError::Interrupted.into());
+                    }
                     let measured = Measured::from_metrics((capacity, engine, replay, seed), &m);
                     on_run(&measured);
                     out.push(measured);

@@ -42,6 +42,9 @@ pub enum StudyError {
         /// The first failure.
         first: String,
     },
+    /// A termination signal stopped the command; finished runs are kept.
+    #[error("stopped by a signal; finished runs are kept, and the same command resumes")]
+    Interrupted,
     /// A file could not be written.
     #[error(transparent)]
     Io(#[from] std::io::Error),

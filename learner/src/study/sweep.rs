@@ -4,6 +4,7 @@
 
 use super::StudyError;
 use super::grid::{Job, SweepSpec};
+use crate::engine::record::StopReason;
 use crate::engine::sync;
 use crate::progress::Progress;
 use crate::rundir::RunDir;
@@ -55,8 +56,14 @@ fn claim(root: &Path, spec: &SweepSpec) -> Result<RunDir, StudyError> {
     Ok(dir)
 }
 
+/// Runs one job; an interrupted run is not marked finished (no metrics.json).
 fn run_job(spec: &SweepSpec, root: &Path, job: &Job) -> Result<(), crate::Error> {
     let dir = RunDir::create(&job.dir(root))?;
+    // A run starts afresh: a checkpoint left by an interrupted attempt is stale.
+    match std::fs::remove_file(dir.path().join(crate::checkpoint::FILE_NAME)) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e.into()),
+        _ => {}
+    }
     match *job {
         Job::Dqn {
             schedule,
@@ -66,6 +73,9 @@ fn run_job(spec: &SweepSpec, root: &Path, job: &Job) -> Result<(), crate::Error>
             let cfg = spec.train_config(schedule, replay, seed);
             dir.write_json("config.json", &cfg)?;
             let m = sync::run(&cfg, &dir, Progress::Hidden, None)?;
+            if m.stop_reason == StopReason::Interrupted {
+                return Err(StudyError::Interrupted.into());
+            }
             dir.write_json("metrics.json", &m)?;
         }
         Job::QLearn { seed } => {
@@ -89,6 +99,7 @@ pub fn run(
         return Err(StudyError::Config("--jobs must be >= 1".into()));
     }
     claim(root, spec)?;
+    crate::signal::install();
     let all = spec.jobs();
     let todo: Vec<Job> = all
         .iter()
@@ -107,6 +118,9 @@ pub fn run(
             let (todo, next) = (&todo, &next);
             s.spawn(move || {
                 loop {
+                    if crate::signal::termination_requested() {
+                        break;
+                    }
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(job) = todo.get(i) else { break };
                     let result = run_job(spec, root, job).map_err(|e| e.to_string());
@@ -121,12 +135,18 @@ pub fn run(
             bar.inc(1);
             bar.set_message(format!("last: {label}"));
             if let Err(e) = result {
+                if crate::signal::termination_requested() {
+                    continue;
+                }
                 bar.println(format!("sweep: {label} failed: {e}"));
                 failures.push(format!("{label}: {e}"));
             }
         }
     });
     bar.finish_and_clear();
+    if crate::signal::termination_requested() {
+        return Err(StudyError::Interrupted);
+    }
     if let Some(first) = failures.first() {
         return Err(StudyError::Runs {
             failed: failures.len(),
