@@ -358,10 +358,11 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
             .map_err(|_| format(format!("tensor {name} is missing")))?;
         if t.dtype() != dtype || t.shape() != dims {
             return Err(incompatible(format!(
-                "tensor {name} is {:?} {:?}, the config's network (hidden {:?}) needs {dtype:?} {dims:?}",
+                "tensor {name} is {:?} {:?}, the stored config (hidden {:?}, {} replay) needs {dtype:?} {dims:?}",
                 t.dtype(),
                 t.shape(),
-                cfg.hidden
+                cfg.hidden,
+                crate::study::grid::replay_name(cfg.replay)
             )));
         }
         Ok(t.data())

@@ -334,9 +334,15 @@ pub fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
 /// Prints the transport table of an ipc run.
 pub fn print_pipeline(p: &crate::engine::ipc::PipelineMetrics) {
     println!(
-        "  transitions            {} sent, {} received, {} dropped",
-        p.transitions_sent, p.transitions_received, p.transitions_dropped
+        "  transitions            {} sent, {} received, {} dropped, {} rejected as invalid",
+        p.transitions_sent, p.transitions_received, p.transitions_dropped, p.transitions_rejected
     );
+    if p.actor_restarts > 0 || p.batches_bad_layout > 0 {
+        println!(
+            "  actor restarts         {} (batches of another layout refused: {})",
+            p.actor_restarts, p.batches_bad_layout
+        );
+    }
     println!(
         "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14}",
         "actor", "sent", "received", "dropped", "env steps", "env steps/s"
