@@ -7,7 +7,7 @@ use dqn_common::messages::{
 };
 use dqn_common::{QNetwork, Transition};
 use iceoryx2::node::Node;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -232,9 +232,14 @@ impl Ports {
                     "no credit granted within the send timeout".into(),
                 ));
             }
-            self.credits_ready
+            // A signal cutting the sleep short is not a failure: the loop looks again.
+            match self
+                .credits_ready
                 .timed_wait(|_| {}, Duration::from_millis(10))
-                .map_err(ipc("credits wait"))?;
+            {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(ipc("credits wait")(e)),
+            }
         }
     }
 

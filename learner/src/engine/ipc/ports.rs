@@ -6,7 +6,7 @@ use dqn_common::messages::{
 };
 use dqn_common::{Transition, clock::monotonic_ns};
 use iceoryx2::node::Node;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -227,11 +227,13 @@ impl LearnerPorts {
     }
 
     /// Sleeps until an actor signals new data or `timeout` passes; then clears the
-    /// signals. Returns false when a termination signal (Ctrl-C, SIGTERM) arrived.
+    /// signals. Returns false when a termination signal (Ctrl-C, SIGTERM) arrived, which
+    /// may also cut the sleep short.
     pub fn wait_for_data(&self, timeout: Duration) -> Result<bool, crate::Error> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map_err(ipc_err("wait"))?;
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(crate::Error::Ipc(format!("wait: {e:?}"))),
+        }
         Ok(self.node.wait(Duration::ZERO).is_ok())
     }
 
