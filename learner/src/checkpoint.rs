@@ -19,6 +19,7 @@ use crate::config::TrainConfig;
 use crate::engine::core::CoreState;
 use crate::engine::record::RecorderState;
 use crate::replay::{ReplayKind, ReplaySnapshot};
+use crate::rundir::RunDir;
 use dqn_common::seed::Rng;
 use dqn_common::{NetShape, QNetwork, Transition};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
@@ -227,9 +228,9 @@ fn replay_tensors(r: &ReplaySnapshot, prioritized: bool, out: &mut Vec<Owned>) {
     }
 }
 
-/// Writes `ck` into `dir` atomically; returns the file's path.
-pub fn write(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
-    let path = dir.join(FILE_NAME);
+/// Writes `ck` into the run directory `dir` atomically; returns the file's path.
+pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
+    let path = dir.path().join(FILE_NAME);
     let write_err = |source| CheckpointError::Write {
         path: path.clone(),
         source,
@@ -284,16 +285,8 @@ pub fn write(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
         .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
     let bytes = safetensors::serialize(views, Some(meta))
         .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
-    let tmp = dir.join(format!(".{FILE_NAME}.tmp"));
-    (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, &path)?;
-        std::fs::File::open(dir)?.sync_all()
-    })()
-    .map_err(write_err)?;
-    Ok(path)
+    dir.write_atomically(FILE_NAME, |f| f.write_all(&bytes))
+        .map_err(write_err)
 }
 
 /// Decodes little-endian values of `N` bytes each.
@@ -362,7 +355,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
                 t.dtype(),
                 t.shape(),
                 cfg.hidden,
-                crate::study::grid::replay_name(cfg.replay)
+                cfg.replay.name()
             )));
         }
         Ok(t.data())

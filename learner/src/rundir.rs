@@ -71,14 +71,31 @@ impl RunDir {
         &self.path
     }
 
-    /// Writes `value` as pretty JSON to `name`, atomically (write then rename).
-    pub fn write_json<T: serde::Serialize>(&self, name: &str, value: &T) -> std::io::Result<()> {
+    /// Writes the file `name` atomically: `fill` writes a temporary file, which is synced
+    /// and renamed over `name`, and the directory is synced; a crash leaves the old file or
+    /// the new one, never a mix. Returns the file's path.
+    pub fn write_atomically(
+        &self,
+        name: &str,
+        fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+    ) -> std::io::Result<PathBuf> {
         let tmp = self.path.join(format!(".{name}.tmp"));
+        let path = self.path.join(name);
         let mut f = BufWriter::new(File::create(&tmp)?);
-        serde_json::to_writer_pretty(&mut f, value).map_err(std::io::Error::other)?;
-        f.write_all(b"\n")?;
+        fill(&mut f)?;
         f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        fs::rename(tmp, self.path.join(name))
+        fs::rename(&tmp, &path)?;
+        File::open(&self.path)?.sync_all()?;
+        Ok(path)
+    }
+
+    /// Writes `value` as pretty JSON to `name`, atomically.
+    pub fn write_json<T: serde::Serialize>(&self, name: &str, value: &T) -> std::io::Result<()> {
+        self.write_atomically(name, |f| {
+            serde_json::to_writer_pretty(&mut *f, value).map_err(std::io::Error::other)?;
+            f.write_all(b"\n")
+        })?;
+        Ok(())
     }
 
     /// Creates the CSV file `name` with the given header row.
@@ -122,16 +139,10 @@ impl RunDir {
                 ),
             ));
         }
-        let tmp = self.path.join(format!(".{name}.tmp"));
-        {
-            let mut f = BufWriter::new(File::create(&tmp)?);
+        self.write_atomically(name, |f| {
             writeln!(f, "{want}")?;
-            for line in kept {
-                writeln!(f, "{line}")?;
-            }
-            f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        }
-        fs::rename(&tmp, &path)?;
+            kept.iter().try_for_each(|line| writeln!(f, "{line}"))
+        })?;
         let file = fs::OpenOptions::new().append(true).open(&path)?;
         Ok(CsvWriter {
             out: BufWriter::new(file),

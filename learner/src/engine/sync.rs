@@ -81,7 +81,7 @@ impl Loop {
                 explore_rng: self.explore_rng.clone(),
             }),
         };
-        checkpoint::write(dir.path(), &ck)?;
+        checkpoint::write(dir, &ck)?;
         Ok(())
     }
 }

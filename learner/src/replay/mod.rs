@@ -29,6 +29,17 @@ pub enum ReplayKind {
     Per,
 }
 
+impl ReplayKind {
+    /// The lower-case name used on the command line, in directory names and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Uniform => "uniform",
+            Self::Per => "per",
+        }
+    }
+}
+
 /// Why a replay operation was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReplayError {

@@ -190,7 +190,7 @@ pub fn run_config(
         "cmp{}-{}-{}-{seed}-{capacity}",
         std::process::id(),
         engine_name(engine),
-        super::grid::replay_name(replay)
+        replay.name()
     ));
     c
 }
@@ -211,7 +211,7 @@ pub fn run(
                     let dir = RunDir::create(&root.join(format!(
                         "{}/cap{capacity}/{}/seed{seed}",
                         engine_name(engine),
-                        super::grid::replay_name(replay)
+                        replay.name()
                     )))?;
                     dir.write_json("config.json", &cfg)?;
                     let m = match engine {
@@ -283,7 +283,7 @@ pub fn write(
             "{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
             m.capacity,
             engine_name(m.engine),
-            super::grid::replay_name(m.replay),
+            m.replay.name(),
             m.seed,
             m.updates,
             m.train_seconds,

@@ -4,7 +4,7 @@
 
 use super::StudyError;
 use super::aggregate::{Band, cumulative, moving_average};
-use super::grid::{SweepSpec, replay_name};
+use super::grid::SweepSpec;
 use super::load::{self, RunResult};
 use super::plot::{Line, Panel, line_panels};
 use crate::replay::ReplayKind;
@@ -115,7 +115,7 @@ impl Figures<'_> {
             }
         }
         let panel = Panel {
-            title: format!("epsilon = B^t, {} replay", replay_name(replay)),
+            title: format!("epsilon = B^t, {} replay", replay.name()),
             x_label: "episode".into(),
             y_label: "cumulative reward".into(),
             lines,
@@ -150,7 +150,7 @@ impl Figures<'_> {
                     Vec::new()
                 } else {
                     vec![Line {
-                        label: format!("{} replay", replay_name(replay)),
+                        label: format!("{} replay", replay.name()),
                         band,
                     }]
                 },

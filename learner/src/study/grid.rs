@@ -74,19 +74,10 @@ pub fn schedule_slug(s: &Schedule) -> String {
         .collect()
 }
 
-/// A replay kind's lower-case name.
-pub fn replay_name(r: ReplayKind) -> &'static str {
-    match r {
-        ReplayKind::None => "none",
-        ReplayKind::Uniform => "uniform",
-        ReplayKind::Per => "per",
-    }
-}
-
 /// Where the runs of one (replay, schedule) cell live under `root`.
 pub fn cell_dir(root: &Path, replay: ReplayKind, schedule: &Schedule) -> PathBuf {
     root.join("dqn")
-        .join(replay_name(replay))
+        .join(replay.name())
         .join(schedule_slug(schedule))
 }
 
@@ -183,7 +174,7 @@ impl Job {
                 schedule,
                 replay,
                 seed,
-            } => format!("{} {schedule} seed {seed}", replay_name(*replay)),
+            } => format!("{} {schedule} seed {seed}", replay.name()),
             Self::QLearn { seed } => format!("qlearn seed {seed}"),
         }
     }

@@ -3,7 +3,7 @@
 
 use super::StudyError;
 use super::aggregate::{mean_std, median};
-use super::grid::{SweepSpec, replay_name};
+use super::grid::SweepSpec;
 use super::load::{self, RunResult};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -58,7 +58,7 @@ pub fn rows(root: &Path, spec: &SweepSpec) -> Result<Vec<Row>, StudyError> {
         for &r in &spec.replays {
             let runs = load::dqn_cell(root, spec, r, s)?;
             if !runs.is_empty() {
-                out.push(row(s.to_string(), replay_name(r).into(), &runs));
+                out.push(row(s.to_string(), r.name().into(), &runs));
             }
         }
     }

@@ -162,7 +162,7 @@ fn write_checkpoint(
         recorder: rec.state()?,
         engine: EngineState::Ipc(IpcState { next_generation }),
     };
-    checkpoint::write(dir.path(), &ck)?;
+    checkpoint::write(dir, &ck)?;
     Ok(())
 }
 
