@@ -1,8 +1,9 @@
 //! `actor`: join a running learner's run and stream transitions to it until told to stop.
 
-use anyhow::Context;
+use actor::{ActorConfig, ActorError, ConfigError};
 use clap::Parser;
 use dqn_common::Schedule;
+use dqn_common::launch::ActorArgs;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -39,39 +40,50 @@ struct Args {
     send_timeout: f64,
 }
 
-fn seconds(flag: &str, v: f64) -> anyhow::Result<Duration> {
-    Duration::try_from_secs_f64(v)
-        .with_context(|| format!("{flag} {v} must be a number of seconds >= 0"))
+impl Args {
+    /// The validated config, or a usage message naming the flag.
+    fn resolve(self) -> Result<ActorConfig, String> {
+        let seconds = |flag: &str, v: f64| {
+            Duration::try_from_secs_f64(v)
+                .map_err(|_| format!("{flag} {v} must be a number of seconds >= 0"))
+        };
+        let cfg = ActorConfig {
+            connect_timeout: seconds("--connect-timeout", self.connect_timeout)?,
+            send_timeout: seconds("--send-timeout", self.send_timeout)?,
+            args: ActorArgs {
+                run: self.run,
+                index: self.index,
+                generation: self.generation,
+                schedule: self.schedule,
+                seed: self.seed,
+                batch_size: self.batch_size,
+                hidden: self.hidden,
+            },
+        };
+        cfg.validate().map_err(|e| match e {
+            ConfigError::RunId(e) => format!("--run: {e}"),
+            ConfigError::Index(_) => format!("--index: {e}"),
+            ConfigError::BatchSize => "--batch-size must be >= 1".into(),
+            ConfigError::Shape(e) => format!("--hidden: {e}"),
+        })?;
+        Ok(cfg)
+    }
 }
 
 fn main() -> ExitCode {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let args = Args::parse();
-    let cfg = match (
-        seconds("--connect-timeout", args.connect_timeout),
-        seconds("--send-timeout", args.send_timeout),
-    ) {
-        (Ok(connect_timeout), Ok(send_timeout)) => actor::ActorConfig {
-            run: args.run,
-            index: args.index,
-            generation: args.generation,
-            schedule: args.schedule,
-            seed: args.seed,
-            batch_size: args.batch_size,
-            hidden: args.hidden,
-            connect_timeout,
-            send_timeout,
-        },
-        (Err(e), _) | (_, Err(e)) => {
-            eprintln!("error: {e:#}");
+    let cfg = match Args::parse().resolve() {
+        Ok(cfg) => cfg,
+        Err(msg) => {
+            eprintln!("error: {msg}");
             return ExitCode::from(2);
         }
     };
+    let index = cfg.args.index;
     match actor::run(&cfg) {
         Ok(r) => {
             eprintln!(
-                "actor {}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
-                cfg.index,
+                "actor {index}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
                 r.batches_sent,
                 r.batches_undelivered,
                 r.env_steps,
@@ -82,12 +94,36 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("actor {}: error: {e}", cfg.index);
-            ExitCode::from(if matches!(e, actor::ActorError::Config(_)) {
+            eprintln!("actor {index}: error: {e}");
+            ExitCode::from(if matches!(e, ActorError::Config(_)) {
                 2
             } else {
                 1
             })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_learners_command_line_parses_back_to_the_same_arguments() {
+        let spawned = ActorArgs {
+            run: "r1".into(),
+            index: 3,
+            generation: 7,
+            schedule: "linear:8000,end=0.04".parse().expect("schedule"),
+            seed: 11,
+            batch_size: 32,
+            hidden: vec![16, 8],
+        };
+        let argv = std::iter::once("actor".to_string()).chain(spawned.to_args());
+        let cfg = Args::try_parse_from(argv)
+            .expect("the actor parses what the learner writes")
+            .resolve()
+            .expect("valid");
+        assert_eq!(cfg.args, spawned);
     }
 }

@@ -5,19 +5,24 @@
 //! `cargo bench -p dqn-benches --bench learning_quality [-- --seeds N]`
 
 use learner::config::{Engine, Preset, TrainConfig};
-use learner::engine::record::RunMetrics;
-use learner::engine::sync;
+use learner::engine::{self, RunMetrics, RunOptions};
 use learner::progress::Progress;
 use learner::replay::ReplayKind;
 use learner::rundir::RunDir;
 use learner::study::aggregate::median;
+use std::path::PathBuf;
+
+/// Where the runs go while they last (removed at the end).
+fn scratch() -> PathBuf {
+    std::env::temp_dir().join(format!("dqn-learning-quality-{}", std::process::id()))
+}
 
 fn run(cfg: &TrainConfig, name: &str) -> RunMetrics {
-    let dir = std::env::temp_dir()
-        .join(format!("dqn-learning-quality-{}", std::process::id()))
-        .join(name);
+    let dir = scratch().join(name);
     let rd = RunDir::create(&dir).expect("run directory");
-    let m = sync::run(cfg, &rd, Progress::Hidden, None).expect("run");
+    let m = engine::run(cfg, &rd, RunOptions::new(Progress::Hidden), None)
+        .expect("run")
+        .metrics;
     let _ = std::fs::remove_dir_all(&dir);
     m
 }
@@ -42,13 +47,11 @@ fn main() {
         let mut secs = Vec::new();
         let mut ups = Vec::new();
         for seed in 0..seeds {
-            let cfg = TrainConfig {
-                engine: Engine::Sync,
-                replay,
-                seed,
-                until_solved: true,
-                ..Preset::Default.config()
-            };
+            let mut cfg = Preset::Default.config();
+            cfg.hyper.engine = Engine::Sync;
+            cfg.hyper.replay = replay;
+            cfg.hyper.seed = seed;
+            cfg.budget.until_solved = true;
             let m = run(&cfg, &format!("{replay:?}-{seed}"));
             if let (Some(s), Some(t)) = (m.env_steps_to_solve, m.seconds_to_solve) {
                 steps.push(s as f64);
@@ -66,8 +69,10 @@ fn main() {
             median(&ups).unwrap_or(0.0)
         );
     }
-    let zoo = Preset::Zoo.config();
+    let mut zoo = Preset::Zoo.config();
+    zoo.hyper.engine = Engine::Sync;
     let m = run(&zoo, "zoo");
+    let _ = std::fs::remove_dir_all(scratch());
     println!(
         "\nzoo preset, seed 0: {} env steps, {} updates in {:.1} s ({:.0} updates/s), final eval {:.1}, solved: {}",
         m.env_steps,

@@ -1,16 +1,20 @@
 //! What the actor and learner processes share: CartPole-v1 exactly as Gymnasium runs it,
-//! epsilon schedules, the Q-network's parameter layout and forward pass, and seeding.
+//! epsilon schedules, the Q-network's parameter layout and forward pass, seeding, the
+//! stepping of an environment into transitions, and the wire protocol between them.
 
 pub mod cartpole;
 pub mod clock;
+pub mod launch;
 pub mod linalg;
-pub mod messages;
 pub mod qnet;
 pub mod schedule;
 pub mod seed;
+pub mod stepper;
 pub mod transition;
+pub mod wire;
 
 pub use cartpole::{CartPole, CartPoleError, Observation, State, StepOutcome};
 pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
 pub use schedule::{Decay, Schedule, ScheduleError};
+pub use stepper::{Episode, Step, Stepper, StepperState};
 pub use transition::Transition;

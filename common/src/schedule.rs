@@ -269,6 +269,20 @@ impl fmt::Display for Schedule {
     }
 }
 
+/// A schedule is stored (config.json, checkpoints) as its spec string.
+impl serde::Serialize for Schedule {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Schedule {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let spec = <String as serde::Deserialize>::deserialize(d)?;
+        spec.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 fn positional<const N: usize>(
     schedule: &'static str,
     given: &[&str],
@@ -429,6 +443,15 @@ mod tests {
             assert_eq!(s.to_string(), spec);
             assert_eq!(s.to_string().parse::<Schedule>(), Ok(s));
         }
+    }
+
+    #[test]
+    fn serde_uses_the_spec_string() {
+        let s: Schedule = "linear:8000,end=0.04".parse().expect("spec");
+        let json = serde_json::to_string(&s).expect("serialises");
+        assert_eq!(json, "\"linear:8000,end=0.04\"");
+        assert_eq!(serde_json::from_str::<Schedule>(&json).expect("parses"), s);
+        assert!(serde_json::from_str::<Schedule>("\"cosine\"").is_err());
     }
 
     fn err(spec: &str) -> ScheduleError {

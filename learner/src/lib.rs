@@ -2,11 +2,9 @@
 //! DQN trainer, the engines, metrics and run directories.
 
 pub mod adam;
-pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod engine;
-mod error;
 pub mod metrics;
 pub mod progress;
 pub mod replay;
@@ -15,5 +13,3 @@ pub mod signal;
 pub mod study;
 pub mod tabular;
 pub mod trainer;
-
-pub use error::Error;

@@ -5,18 +5,16 @@ use clap::Parser;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    // First, so that a signal arriving at any later moment is seen by every wait.
+    learner::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = learner::cli::Cli::parse();
     match learner::cli::run(cli) {
         Ok(learner::cli::Outcome::Done) => ExitCode::SUCCESS,
         Ok(learner::cli::Outcome::Interrupted) => ExitCode::from(130),
-        Err(learner::Error::Study(learner::study::StudyError::Interrupted)) => {
-            eprintln!("{}", learner::study::StudyError::Interrupted);
-            ExitCode::from(130)
-        }
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(if e.is_usage() { 2 } else { 1 })
+            ExitCode::from(e.exit_code())
         }
     }
 }

@@ -5,41 +5,41 @@ use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-/// Serialises a value through its `Display` form (used for schedule specs in JSON).
-pub fn display<T: std::fmt::Display, S: serde::Serializer>(v: &T, s: S) -> Result<S::Ok, S::Error> {
-    s.collect_str(v)
+/// A file-system operation that failed, with the path it failed on.
+#[derive(Debug, thiserror::Error)]
+#[error("{action} {}: {source}", path.display())]
+pub struct IoError {
+    /// What was being done ("creating", "writing", ...).
+    pub action: &'static str,
+    /// The file or directory.
+    pub path: PathBuf,
+    /// The operating system's error.
+    #[source]
+    pub source: std::io::Error,
 }
 
-/// Serialises a list through each item's `Display` form.
-pub fn display_all<T: std::fmt::Display, S: serde::Serializer>(
-    v: &[T],
-    s: S,
-) -> Result<S::Ok, S::Error> {
-    s.collect_seq(v.iter().map(ToString::to_string))
+impl IoError {
+    /// A failure of `action` on `path`.
+    pub fn new(action: &'static str, path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self {
+            action,
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// A maker of failures of `action` on `path`, for `map_err`.
+    pub fn at<'a>(
+        action: &'static str,
+        path: &'a Path,
+    ) -> impl FnOnce(std::io::Error) -> Self + 'a {
+        move |source| Self::new(action, path, source)
+    }
 }
 
-/// Deserialises a value from its `FromStr` form (the inverse of [`display`]).
-pub fn parse<'de, T, D>(d: D) -> Result<T, D::Error>
-where
-    T: std::str::FromStr,
-    T::Err: std::fmt::Display,
-    D: serde::Deserializer<'de>,
-{
-    let s = <String as serde::Deserialize>::deserialize(d)?;
-    s.parse().map_err(serde::de::Error::custom)
-}
-
-/// Deserialises a list from each item's `FromStr` form (the inverse of [`display_all`]).
-pub fn parse_all<'de, T, D>(d: D) -> Result<Vec<T>, D::Error>
-where
-    T: std::str::FromStr,
-    T::Err: std::fmt::Display,
-    D: serde::Deserializer<'de>,
-{
-    let v = <Vec<String> as serde::Deserialize>::deserialize(d)?;
-    v.iter()
-        .map(|s| s.parse().map_err(serde::de::Error::custom))
-        .collect()
+/// Writes `contents` to `path` (a report beside the runs, rewritten whole each time).
+pub fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), IoError> {
+    fs::write(path, contents).map_err(IoError::at("writing", path))
 }
 
 /// An open run directory.
@@ -50,8 +50,8 @@ pub struct RunDir {
 
 impl RunDir {
     /// Creates `path` (and its parents) and returns it as a run directory.
-    pub fn create(path: &Path) -> std::io::Result<Self> {
-        fs::create_dir_all(path)?;
+    pub fn create(path: &Path) -> Result<Self, IoError> {
+        fs::create_dir_all(path).map_err(IoError::at("creating the run directory", path))?;
         Ok(Self {
             path: path.to_path_buf(),
         })
@@ -78,19 +78,24 @@ impl RunDir {
         &self,
         name: &str,
         fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-    ) -> std::io::Result<PathBuf> {
+    ) -> Result<PathBuf, IoError> {
         let tmp = self.path.join(format!(".{name}.tmp"));
         let path = self.path.join(name);
-        let mut f = BufWriter::new(File::create(&tmp)?);
-        fill(&mut f)?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        fs::rename(&tmp, &path)?;
-        File::open(&self.path)?.sync_all()?;
+        let written = (|| {
+            let mut f = BufWriter::new(File::create(&tmp)?);
+            fill(&mut f)?;
+            f.into_inner().map_err(|e| e.into_error())?.sync_all()
+        })();
+        written.map_err(IoError::at("writing", &tmp))?;
+        fs::rename(&tmp, &path).map_err(IoError::at("renaming into place", &path))?;
+        File::open(&self.path)
+            .and_then(|d| d.sync_all())
+            .map_err(IoError::at("syncing", &self.path))?;
         Ok(path)
     }
 
     /// Writes `value` as pretty JSON to `name`, atomically.
-    pub fn write_json<T: serde::Serialize>(&self, name: &str, value: &T) -> std::io::Result<()> {
+    pub fn write_json<T: serde::Serialize>(&self, name: &str, value: &T) -> Result<(), IoError> {
         self.write_atomically(name, |f| {
             serde_json::to_writer_pretty(&mut *f, value).map_err(std::io::Error::other)?;
             f.write_all(b"\n")
@@ -99,17 +104,18 @@ impl RunDir {
     }
 
     /// Creates the CSV file `name` with the given header row.
-    pub fn csv(&self, name: &str, header: &[&str]) -> std::io::Result<CsvWriter> {
-        let mut out = BufWriter::new(File::create(self.path.join(name))?);
-        writeln!(out, "{}", header.join(","))?;
+    pub fn csv(&self, name: &str, header: &[&str]) -> Result<CsvWriter, IoError> {
+        let path = self.path.join(name);
+        let file = File::create(&path).map_err(IoError::at("creating", &path))?;
+        let mut out = BufWriter::new(file);
+        writeln!(out, "{}", header.join(",")).map_err(IoError::at("writing", &path))?;
         Ok(CsvWriter {
             out,
+            path,
             columns: header.len(),
         })
     }
-}
 
-impl RunDir {
     /// Reopens the CSV file `name` for appending after its first `rows` data rows (later
     /// rows are cut); the file must exist with exactly `header`.
     pub fn csv_continue(
@@ -117,35 +123,39 @@ impl RunDir {
         name: &str,
         header: &[&str],
         rows: u64,
-    ) -> std::io::Result<CsvWriter> {
+    ) -> Result<CsvWriter, IoError> {
         let path = self.path.join(name);
-        let text = fs::read_to_string(&path)?;
+        let bad = |msg: String| {
+            IoError::new(
+                "continuing",
+                &path,
+                std::io::Error::new(std::io::ErrorKind::InvalidData, msg),
+            )
+        };
+        let text = fs::read_to_string(&path).map_err(IoError::at("reading", &path))?;
         let mut lines = text.lines();
         let want = header.join(",");
         if lines.next() != Some(want.as_str()) {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("{} does not start with the header {want}", path.display()),
-            ));
+            return Err(bad(format!("it does not start with the header {want}")));
         }
-        let kept: Vec<&str> = lines.take(rows as usize).collect();
+        let kept: Vec<&str> = lines.take(rows.min(usize::MAX as u64) as usize).collect();
         if (kept.len() as u64) < rows {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!(
-                    "{} has {} rows, the checkpoint counted {rows}",
-                    path.display(),
-                    kept.len()
-                ),
-            ));
+            return Err(bad(format!(
+                "it has {} rows, the checkpoint counted {rows}",
+                kept.len()
+            )));
         }
         self.write_atomically(name, |f| {
             writeln!(f, "{want}")?;
             kept.iter().try_for_each(|line| writeln!(f, "{line}"))
         })?;
-        let file = fs::OpenOptions::new().append(true).open(&path)?;
+        let file = fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .map_err(IoError::at("opening", &path))?;
         Ok(CsvWriter {
             out: BufWriter::new(file),
+            path,
             columns: header.len(),
         })
     }
@@ -155,24 +165,29 @@ impl RunDir {
 #[derive(Debug)]
 pub struct CsvWriter {
     out: BufWriter<File>,
+    path: PathBuf,
     columns: usize,
 }
 
 impl CsvWriter {
     /// Appends one row; every field is written with its `Display` form.
-    pub fn row(&mut self, fields: &[&dyn std::fmt::Display]) -> std::io::Result<()> {
+    pub fn row(&mut self, fields: &[&dyn std::fmt::Display]) -> Result<(), IoError> {
         debug_assert_eq!(fields.len(), self.columns);
-        for (i, f) in fields.iter().enumerate() {
-            if i > 0 {
-                self.out.write_all(b",")?;
+        let out = &mut self.out;
+        (|| {
+            for (i, f) in fields.iter().enumerate() {
+                if i > 0 {
+                    out.write_all(b",")?;
+                }
+                write!(out, "{f}")?;
             }
-            write!(self.out, "{f}")?;
-        }
-        self.out.write_all(b"\n")
+            out.write_all(b"\n")
+        })()
+        .map_err(IoError::at("writing", &self.path))
     }
 
     /// Flushes buffered rows to disk.
-    pub fn flush(&mut self) -> std::io::Result<()> {
-        self.out.flush()
+    pub fn flush(&mut self) -> Result<(), IoError> {
+        self.out.flush().map_err(IoError::at("writing", &self.path))
     }
 }

@@ -1,5 +1,7 @@
-//! Termination requests (SIGINT from Ctrl-C, SIGTERM) for loops that have no iceoryx2 node
-//! to ask: the handler only sets a flag, and the loop stops at its next check.
+//! Termination requests (SIGINT from Ctrl-C, SIGTERM): this process's one owner of both
+//! signals. The handler only sets a flag, and every loop and wait stops at its next check.
+//! iceoryx2 nodes are created with iceoryx2's own handling disabled, so nothing else
+//! installs a handler over this one.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 

@@ -1,7 +1,7 @@
 //! Tabular Q-learning on a discretised CartPole state: the study's baseline (its Section 3).
 
 use crate::progress::Progress;
-use crate::rundir::RunDir;
+use crate::rundir::{IoError, RunDir};
 use dqn_common::cartpole::{NUM_ACTIONS, OBS_DIM};
 use dqn_common::seed::{self, Stream};
 use dqn_common::{CartPole, Schedule};
@@ -36,6 +36,27 @@ pub enum DiscretiserError {
     /// More cells than a table should hold.
     #[error("{0} cells is too many for a Q-table (limit 10^7)")]
     TooManyCells(u128),
+}
+
+/// Why a tabular run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TabularError {
+    /// The grid was refused.
+    #[error(transparent)]
+    Grid(#[from] DiscretiserError),
+    /// The environment was misused (a bug, reported instead of hidden).
+    #[error("environment: {0}")]
+    Env(#[from] dqn_common::CartPoleError),
+    /// Writing the run directory failed.
+    #[error(transparent)]
+    Io(#[from] IoError),
+}
+
+impl TabularError {
+    /// True when the error is the user's input (exit code 2).
+    pub fn is_usage(&self) -> bool {
+        matches!(self, Self::Grid(_))
+    }
 }
 
 /// Maps an observation to one cell of a grid: each component is clipped to its range and
@@ -97,7 +118,6 @@ pub struct QLearnConfig {
     /// Episodes to run.
     pub episodes: u64,
     /// Exploration schedule over global env steps.
-    #[serde(serialize_with = "crate::rundir::display")]
     pub schedule: Schedule,
     /// Learning rate of the Bellman update.
     pub alpha: f64,
@@ -199,8 +219,8 @@ impl TabularAgent {
 /// Runs tabular Q-learning, calling `on_episode` after every episode.
 pub fn run(
     cfg: &QLearnConfig,
-    mut on_episode: impl FnMut(&EpisodeRecord) -> std::io::Result<()>,
-) -> Result<TabularAgent, crate::Error> {
+    mut on_episode: impl FnMut(&EpisodeRecord) -> Result<(), IoError>,
+) -> Result<TabularAgent, TabularError> {
     let grid = Discretiser::new(&cfg.bins, &cfg.ranges)?;
     let mut agent = TabularAgent::new(grid);
     let mut env = CartPole::new();
@@ -246,7 +266,7 @@ pub fn run(
 }
 
 /// Summary of a tabular run, written as `metrics.json`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct QLearnSummary {
     /// Episodes run.
     pub episodes: u64,
@@ -269,7 +289,7 @@ pub fn run_in_dir(
     cfg: &QLearnConfig,
     dir: &RunDir,
     progress: Progress,
-) -> Result<QLearnSummary, crate::Error> {
+) -> Result<QLearnSummary, TabularError> {
     dir.write_json("config.json", &cfg)?;
     let mut csv = dir.csv("episodes.csv", &["episode", "return", "length", "epsilon"])?;
     let bar = progress.bar(cfg.episodes, "episodes");

@@ -229,7 +229,7 @@ fn actors_exit_when_the_learner_is_killed() {
     child.0.wait().expect("reap the learner");
     let killed = Instant::now();
     // Actors check the learner's pid at every wait and every batch: they exit within
-    // milliseconds (the issue asks for 2 s).
+    // milliseconds, well inside the 2 s a user can expect.
     while !actors_of(&run).is_empty() {
         assert!(
             killed.elapsed() < Duration::from_secs(30),

@@ -1,6 +1,6 @@
 //! `learner sweep`, `learner plot` and `learner compare-replay`, run as real processes.
 
-use integration_tests::{Scratch, bin, episodes_without_wall, learner, signal};
+use integration_tests::{KillOnDrop, Scratch, bin, episodes_without_wall, learner, signal};
 use std::path::Path;
 
 const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
@@ -156,7 +156,8 @@ fn compare_replay_pairs_uniform_and_per_in_both_engines() {
     assert_png(&Path::new(&out).join("compare.png"));
 }
 
-/// Finished DQN runs under a sweep directory (those with metrics.json).
+/// Finished DQN runs under a sweep directory: those whose metrics.json does not say a
+/// signal stopped them.
 fn finished_runs(root: &Path) -> Vec<std::path::PathBuf> {
     let mut out = Vec::new();
     let mut stack = vec![root.join("dqn")];
@@ -165,7 +166,10 @@ fn finished_runs(root: &Path) -> Vec<std::path::PathBuf> {
             let p = e.path();
             if p.is_dir() {
                 stack.push(p);
-            } else if p.file_name().is_some_and(|n| n == "metrics.json") {
+            } else if p.file_name().is_some_and(|n| n == "metrics.json")
+                && !std::fs::read_to_string(&p)
+                    .is_ok_and(|t| t.contains("\"stop_reason\": \"interrupted\""))
+            {
                 out.push(d.clone());
             }
         }
@@ -230,5 +234,87 @@ fn an_interrupted_sweep_keeps_only_whole_runs_and_resumes() {
         stdout(&again).contains(&format!("6 runs, {} already finished", done.len())),
         "{}",
         stdout(&again)
+    );
+}
+
+/// Processes whose command line holds `--run <prefix>...`: actors of matching runs.
+fn processes_with_run_prefix(prefix: &str) -> Vec<u32> {
+    let needle = format!("--run\0{prefix}");
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()))
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&needle))
+        })
+        .collect()
+}
+
+/// compare-replay runs sync and ipc runs in turn in one process; a Ctrl-C during an ipc
+/// run that follows an earlier ipc run and a later sync run stops it at once.
+#[test]
+fn ctrl_c_during_compare_replays_second_ipc_phase_stops_it_at_once() {
+    let tmp = Scratch::new("compare-int");
+    let out = tmp.join("c");
+    let mut child = KillOnDrop(
+        std::process::Command::new(bin("learner"))
+            .args([
+                "compare-replay",
+                "--seeds",
+                "1",
+                "--capacities",
+                "2000,10000",
+                "--max-env-steps",
+                "60000",
+                "--out",
+                &out,
+            ])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("compare-replay starts"),
+    );
+    let ipc_episodes = format!("{out}/ipc/cap10000/uniform/seed0/episodes.csv");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&ipc_episodes).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(300),
+            "the second ipc phase never started"
+        );
+        assert!(
+            matches!(child.0.try_wait(), Ok(None)),
+            "compare-replay ended before its second ipc phase"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    for earlier in ["ipc/cap2000/per/seed0", "sync/cap10000/per/seed0"] {
+        let m = integration_tests::metrics(&format!("{out}/{earlier}"));
+        assert_eq!(m["stop_reason"], "budget", "{earlier} ran to its end first");
+    }
+    signal(child.0.id(), libc::SIGINT);
+    let signalled = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.0.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(
+            signalled.elapsed() < std::time::Duration::from_secs(60),
+            "compare-replay ignored Ctrl-C during its ipc runs"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    let took = signalled.elapsed();
+    eprintln!("compare-replay exited {took:?} after Ctrl-C");
+    assert_eq!(status.code(), Some(130));
+    assert!(
+        took < std::time::Duration::from_secs(3),
+        "took {took:?} to stop"
+    );
+    let prefix = format!("cmp{}-", child.0.id());
+    assert!(
+        processes_with_run_prefix(&prefix).is_empty(),
+        "actors outlived compare-replay"
     );
 }

@@ -1,8 +1,9 @@
 //! `learner bench pipeline`: the multi-process engine for a fixed time at several actor
 //! counts, ingest-only and with training, so users see how cost grows with actors.
 
+use super::Error;
 use crate::config::{Engine, Preset, TrainConfig};
-use crate::engine::ipc;
+use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
 
@@ -46,13 +47,10 @@ struct PipelineArgs {
     actor_batch: usize,
 }
 
-pub(super) fn run(args: BenchArgs) -> Result<(), crate::Error> {
+pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     let BenchWhat::Pipeline(p) = args.what;
     if !(p.seconds.is_finite() && p.seconds > 0.0) {
-        return Err(crate::Error::Config(format!(
-            "--seconds {} must be > 0",
-            p.seconds
-        )));
+        return Err(Error::Usage(format!("--seconds {} must be > 0", p.seconds)));
     }
     let loads: &[bool] = match p.load {
         Load::Ingest => &[false],
@@ -81,17 +79,23 @@ pub(super) fn run(args: BenchArgs) -> Result<(), crate::Error> {
     for &train in loads {
         for &actors in &p.actors {
             let mut cfg: TrainConfig = Preset::Default.config();
-            cfg.engine = Engine::Ipc;
+            cfg.hyper.engine = Engine::Ipc;
             cfg.ipc.actors = actors;
-            cfg.ipc.train = train;
             cfg.ipc.actor_batch = p.actor_batch;
-            cfg.max_env_steps = u64::MAX / 4;
-            cfg.max_seconds = Some(p.seconds);
-            cfg.eval_every = u64::MAX / 4;
-            cfg.final_eval_episodes = 1;
-            cfg.validate()?;
+            cfg.budget.max_env_steps = u64::MAX / 4;
+            cfg.budget.max_seconds = Some(p.seconds);
+            cfg.hyper.eval_every = u64::MAX / 4;
+            cfg.hyper.final_eval_episodes = 1;
             let dir = RunDir::create(&scratch.join(format!("{train}-{actors}")))?;
-            let (m, pm) = ipc::run(&cfg, &dir, Progress::Hidden, None)?;
+            let opts = RunOptions {
+                progress: Progress::Hidden,
+                learn: train,
+            };
+            let outcome = engine::run(&cfg, &dir, opts, None)?;
+            let m = &outcome.metrics;
+            let Some(pm) = outcome.pipeline else {
+                continue;
+            };
             let per_s = |v: u64| v as f64 / m.wall_seconds.max(1e-9);
             let us = |count: u64, v: f64| {
                 if count == 0 {

@@ -1,5 +1,7 @@
 //! `learner compare-replay`: PER's wall-clock cost against uniform replay, run for run.
 
+use super::Error;
+use super::flags::flag_of;
 use crate::config::{Engine, Preset};
 use crate::study::compare::{self, CompareSpec, TARGET_RATIO};
 use std::path::PathBuf;
@@ -30,8 +32,8 @@ pub struct CompareArgs {
     out: PathBuf,
 }
 
-pub(super) fn run(args: CompareArgs) -> Result<(), crate::Error> {
-    let bad = |m: String| Err(crate::Error::Config(m));
+pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
+    let bad = |m: String| Err(Error::Usage(m));
     if args.seeds == 0 {
         return bad("--seeds must be >= 1".into());
     }
@@ -49,14 +51,18 @@ pub(super) fn run(args: CompareArgs) -> Result<(), crate::Error> {
     // Every config is checked before the first run starts.
     for &cap in &spec.capacities {
         for &e in &spec.engines {
-            compare::run_config(&spec, cap, e, crate::replay::ReplayKind::Per, 0).validate()?;
+            compare::run_config(&spec, cap, e, crate::replay::ReplayKind::Per, 0)
+                .validate()
+                .map_err(|e| {
+                    Error::Usage(format!("invalid configuration: {}", e.describe(&flag_of)))
+                })?;
         }
     }
     let root = crate::rundir::RunDir::create(&args.out)?;
     root.write_json("compare.json", &spec)?;
     let total = spec.capacities.len() * spec.engines.len() * spec.seeds as usize * 2;
     let bar = crate::progress::bar(total as u64, "runs");
-    let runs = compare::run(&spec, root.path(), |m| {
+    let runs = compare::run(&spec, root.path(), |m, _| {
         bar.inc(1);
         bar.set_message(format!(
             "cap {} {:?} {:?} seed {}: {:.3} s/1k updates",

@@ -2,9 +2,14 @@
 
 mod bench;
 mod compare;
+mod error;
+mod flags;
 mod qlearn;
+mod report;
 mod sweep;
 mod train;
+
+pub use error::Error;
 
 use clap::{Parser, Subcommand};
 
@@ -50,7 +55,7 @@ pub enum Outcome {
 }
 
 /// Runs the parsed command line.
-pub fn run(cli: Cli) -> Result<Outcome, crate::Error> {
+pub fn run(cli: Cli) -> Result<Outcome, Error> {
     match cli.command {
         Command::Qlearn(args) => qlearn::run(args).map(|()| Outcome::Done),
         Command::Bench(args) => bench::run(args).map(|()| Outcome::Done),

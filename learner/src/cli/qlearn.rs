@@ -1,5 +1,6 @@
 //! `learner qlearn`: the tabular Q-learning baseline.
 
+use super::Error;
 use crate::progress::Progress;
 use crate::rundir::RunDir;
 use crate::tabular::{self, QLearnConfig};
@@ -43,24 +44,25 @@ pub struct QLearnArgs {
 }
 
 impl QLearnArgs {
-    fn validate(self) -> Result<(QLearnConfig, PathBuf), crate::Error> {
+    fn validate(self) -> Result<(QLearnConfig, PathBuf), Error> {
         if self.episodes == 0 {
-            return Err(crate::Error::Config("--episodes must be >= 1".into()));
+            return Err(Error::Usage("--episodes must be >= 1".into()));
         }
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
-            return Err(crate::Error::Config(format!(
+            return Err(Error::Usage(format!(
                 "--alpha {} must be in (0, 1]",
                 self.alpha
             )));
         }
         if !(0.0..=1.0).contains(&self.gamma) {
-            return Err(crate::Error::Config(format!(
+            return Err(Error::Usage(format!(
                 "--gamma {} must be in [0, 1]",
                 self.gamma
             )));
         }
         // Checks bins and ranges now, before a run directory is made.
-        tabular::Discretiser::new(&self.bins, &self.ranges)?;
+        tabular::Discretiser::new(&self.bins, &self.ranges)
+            .map_err(|e| Error::Usage(e.to_string()))?;
         let out = self
             .out
             .unwrap_or_else(|| RunDir::default_path("qlearn", self.seed));
@@ -77,7 +79,7 @@ impl QLearnArgs {
     }
 }
 
-pub(super) fn run(args: QLearnArgs) -> Result<(), crate::Error> {
+pub(super) fn run(args: QLearnArgs) -> Result<(), Error> {
     let (cfg, out) = args.validate()?;
     let dir = RunDir::create(&out)?;
     let summary = tabular::run_in_dir(&cfg, &dir, Progress::Shown)?;

@@ -1,6 +1,7 @@
 //! `learner sweep` (the study's grid on every core, resumable) and `learner plot` (its
 //! figures and summary table, redrawn from the run directories).
 
+use super::Error;
 use crate::config::Preset;
 use crate::progress::Progress;
 use crate::replay::ReplayKind;
@@ -57,12 +58,12 @@ pub struct PlotArgs {
 }
 
 impl SweepArgs {
-    fn resolve(self) -> Result<(SweepSpec, PathBuf, usize), crate::Error> {
+    fn resolve(self) -> Result<(SweepSpec, PathBuf, usize), Error> {
         let schedules = if self.schedules.is_empty() {
             STUDY_SCHEDULES
                 .iter()
-                .map(|s| s.parse())
-                .collect::<Result<_, _>>()?
+                .map(|s| s.parse().expect("the study's schedules are valid"))
+                .collect()
         } else {
             self.schedules
         };
@@ -87,7 +88,7 @@ impl SweepArgs {
 }
 
 /// Draws the figures and writes the summary of the sweep in `root`; prints where.
-fn report(root: &Path, spec: &SweepSpec) -> Result<(), crate::Error> {
+fn report(root: &Path, spec: &SweepSpec) -> Result<(), Error> {
     let rows = table::rows(root, spec)?;
     let md = table::write(root, &rows)?;
     print!("{md}");
@@ -101,7 +102,7 @@ fn report(root: &Path, spec: &SweepSpec) -> Result<(), crate::Error> {
     Ok(())
 }
 
-pub(super) fn run_sweep(args: SweepArgs) -> Result<(), crate::Error> {
+pub(super) fn run_sweep(args: SweepArgs) -> Result<(), Error> {
     let (spec, root, jobs) = args.resolve()?;
     let r = sweep::run(&spec, &root, jobs, Progress::Shown)?;
     println!(
@@ -114,15 +115,17 @@ pub(super) fn run_sweep(args: SweepArgs) -> Result<(), crate::Error> {
     report(&root, &spec)
 }
 
-pub(super) fn run_plot(args: PlotArgs) -> Result<(), crate::Error> {
+pub(super) fn run_plot(args: PlotArgs) -> Result<(), Error> {
     let path = args.dir.join("sweep.json");
     let text = std::fs::read_to_string(&path).map_err(|e| {
-        StudyError::Config(format!(
+        Error::Usage(format!(
             "{}: {e}; give the directory of a `learner sweep`",
             path.display()
         ))
     })?;
-    let spec: SweepSpec = serde_json::from_str(&text)
-        .map_err(|e| StudyError::Config(format!("{}: {e}", path.display())))?;
+    let spec: SweepSpec = serde_json::from_str(&text).map_err(|e| StudyError::Load {
+        path: path.clone(),
+        msg: e.to_string(),
+    })?;
     report(&args.dir, &spec)
 }

@@ -1,53 +1,52 @@
-//! Engines: the loops that connect environment stepping to the learner. They share the
-//! learner core, the evaluator and the recorder.
+//! Engines: the loops that bring transitions to the learner. Both run one
+//! [`session::Session`], which owns the run's policy; they differ only in where
+//! transitions come from (in-process stepping, or actor processes over the transport).
 
-pub mod core;
+pub mod agent;
+pub mod checkpoint;
+mod error;
 pub mod eval;
 pub mod ipc;
-pub mod record;
+pub mod outcome;
+pub mod recorder;
+pub mod session;
+pub mod state;
 pub mod sync;
 
-use crate::config::TrainConfig;
-use core::LearnerCore;
-use record::{Recorder, RunMetrics, StopReason};
+pub use error::RunError;
+pub use outcome::{Outcome, RunMetrics, StopReason};
+pub use session::RunOptions;
 
-/// Index offset of the final evaluation's episodes in the `Eval` stream, apart from the
-/// periodic evaluations'.
-const FINAL_EVAL_INDEX: u64 = 1 << 32;
+use crate::config::{Engine, TrainConfig};
+use crate::engine::checkpoint::Checkpoint;
+use crate::rundir::RunDir;
+use session::Session;
 
-/// The end-of-run metrics of either engine, after the final greedy evaluation.
-pub(crate) fn final_metrics(
+/// Runs `cfg` in `dir`, fresh or continuing `resume`: writes `config.json`, runs the
+/// engine the config names, writes `metrics.json` (also when a signal stopped the run:
+/// its `stop_reason` says so) and returns what it wrote.
+pub fn run(
     cfg: &TrainConfig,
-    core: &LearnerCore,
-    rec: &Recorder,
-    stop_reason: StopReason,
-    env_steps: u64,
-) -> RunMetrics {
-    let wall_seconds = rec.elapsed();
-    let final_eval = eval::evaluate(
-        core.online(),
-        cfg.final_eval_episodes,
-        cfg.seed,
-        FINAL_EVAL_INDEX,
-    );
-    let solved = rec.solved_at();
-    RunMetrics {
-        stop_reason,
-        solved: solved.is_some(),
-        env_steps,
-        updates: core.updates(),
-        episodes: rec.episodes(),
-        wall_seconds,
-        eval_seconds: rec.eval_seconds(),
-        env_steps_to_solve: solved.map(|s| s.env_steps),
-        episodes_to_solve: solved.map(|s| s.episodes),
-        seconds_to_solve: solved.map(|s| s.seconds),
-        final_eval_mean_return: final_eval.mean,
-        final_eval_episodes: cfg.final_eval_episodes,
-        updates_per_second: core.updates() as f64 / wall_seconds.max(1e-9),
-        env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
-        train_step: core.train_step.percentiles(),
-        replay_sample: core.replay_sample.percentiles(),
-        replay_update: core.replay_update.percentiles(),
-    }
+    dir: &RunDir,
+    opts: RunOptions,
+    resume: Option<&Checkpoint>,
+) -> Result<Outcome, RunError> {
+    cfg.validate()?;
+    dir.write_json("config.json", cfg)?;
+    let (session, resumed) = Session::open(cfg, dir, opts, resume)?;
+    let outcome = match cfg.hyper.engine {
+        Engine::Sync => Outcome {
+            metrics: sync::run(session, resumed)?,
+            pipeline: None,
+        },
+        Engine::Ipc => {
+            let (metrics, pipeline) = ipc::run(session, dir, resumed)?;
+            Outcome {
+                metrics,
+                pipeline: Some(pipeline),
+            }
+        }
+    };
+    dir.write_json("metrics.json", &outcome)?;
+    Ok(outcome)
 }

@@ -3,15 +3,14 @@
 //! capacity, run one after another on an otherwise idle machine, and compared seed by
 //! seed.
 
-use super::StudyError;
 use super::aggregate::median;
 use super::plot::{BarGroup, bar_chart};
+use super::{StudyError, is_finished};
 use crate::config::{Engine, Preset, TrainConfig};
-use crate::engine::record::RunMetrics;
-use crate::engine::{ipc, sync};
+use crate::engine::{self, RunMetrics, RunOptions};
 use crate::progress::Progress;
 use crate::replay::ReplayKind;
-use crate::rundir::RunDir;
+use crate::rundir::{IoError, RunDir, write_file};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -163,13 +162,6 @@ pub fn compare(capacity: usize, engine: Engine, runs: &[Measured]) -> Option<Com
     })
 }
 
-fn engine_name(e: Engine) -> &'static str {
-    match e {
-        Engine::Sync => "sync",
-        Engine::Ipc => "ipc",
-    }
-}
-
 /// The config of one run.
 pub fn run_config(
     spec: &CompareSpec,
@@ -179,57 +171,83 @@ pub fn run_config(
     seed: u64,
 ) -> TrainConfig {
     let mut c = spec.preset.config();
-    c.engine = engine;
-    c.replay = replay;
-    c.buffer_size = capacity;
-    c.seed = seed;
-    c.max_env_steps = spec.max_env_steps;
-    c.until_solved = false;
+    c.hyper.engine = engine;
+    c.hyper.replay = replay;
+    c.hyper.buffer_size = capacity;
+    c.hyper.seed = seed;
+    c.budget.max_env_steps = spec.max_env_steps;
+    c.budget.until_solved = false;
     c.ipc.actors = spec.actors;
     c.ipc.run_id = Some(format!(
         "cmp{}-{}-{}-{seed}-{capacity}",
         std::process::id(),
-        engine_name(engine),
+        engine.name(),
         replay.name()
     ));
     c
 }
 
-/// Runs the whole comparison under `root`, one run at a time; `on_run` hears of each.
+/// The run directory of one run under `root`.
+pub fn run_dir(
+    root: &Path,
+    capacity: usize,
+    engine: Engine,
+    replay: ReplayKind,
+    seed: u64,
+) -> PathBuf {
+    root.join(format!(
+        "{}/cap{capacity}/{}/seed{seed}",
+        engine.name(),
+        replay.name()
+    ))
+}
+
+/// Runs the whole comparison under `root`, one run at a time; a run finished by an
+/// earlier call is read back instead of run again. `on_run` hears of each run and whether
+/// it was run now.
 pub fn run(
     spec: &CompareSpec,
     root: &Path,
-    mut on_run: impl FnMut(&Measured),
-) -> Result<Vec<Measured>, crate::Error> {
+    mut on_run: impl FnMut(&Measured, bool),
+) -> Result<Vec<Measured>, StudyError> {
     let mut out = Vec::new();
     for &capacity in &spec.capacities {
         for &engine in &spec.engines {
             for seed in 0..spec.seeds {
                 for replay in [ReplayKind::Uniform, ReplayKind::Per] {
-                    let cfg = run_config(spec, capacity, engine, replay, seed);
-                    cfg.validate()?;
-                    let dir = RunDir::create(&root.join(format!(
-                        "{}/cap{capacity}/{}/seed{seed}",
-                        engine_name(engine),
-                        replay.name()
-                    )))?;
-                    dir.write_json("config.json", &cfg)?;
-                    let m = match engine {
-                        Engine::Sync => sync::run(&cfg, &dir, Progress::Hidden, None)?,
-                        Engine::Ipc => ipc::run(&cfg, &dir, Progress::Hidden, None)?.0,
-                    };
-                    dir.write_json("metrics.json", &m)?;
-                    if m.stop_reason == crate::engine::record::StopReason::Interrupted {
-                        return Err(StudyError::Interrupted.into());
+                    let path = run_dir(root, capacity, engine, replay, seed);
+                    let key = (capacity, engine, replay, seed);
+                    if is_finished(&path) {
+                        let m = read_metrics(&path)?;
+                        let measured = Measured::from_metrics(key, &m);
+                        on_run(&measured, false);
+                        out.push(measured);
+                        continue;
                     }
-                    let measured = Measured::from_metrics((capacity, engine, replay, seed), &m);
-                    on_run(&measured);
+                    let cfg = run_config(spec, capacity, engine, replay, seed);
+                    let dir = RunDir::create(&path)?;
+                    let outcome = engine::run(&cfg, &dir, RunOptions::new(Progress::Hidden), None)?;
+                    if outcome.interrupted() {
+                        return Err(StudyError::Interrupted);
+                    }
+                    let measured = Measured::from_metrics(key, &outcome.metrics);
+                    on_run(&measured, true);
                     out.push(measured);
                 }
             }
         }
     }
     Ok(out)
+}
+
+/// The metrics of the finished run in `dir`.
+fn read_metrics(dir: &Path) -> Result<RunMetrics, StudyError> {
+    let path = dir.join("metrics.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| IoError::new("reading", &path, e))?;
+    serde_json::from_str(&text).map_err(|e| StudyError::Load {
+        path,
+        msg: e.to_string(),
+    })
 }
 
 fn secs(v: Option<f64>) -> String {
@@ -250,7 +268,7 @@ pub fn markdown(comparisons: &[Comparison]) -> String {
             md,
             "| {} | {} | {:.3} / {:.3} | {:.2}x ({:.2}-{:.2}) | {:.1}% / {:.1}% | {}/{n} / {}/{n} | {} / {} | {solve} |",
             c.capacity,
-            engine_name(c.engine),
+            c.engine.name(),
             c.per_1k.0,
             c.per_1k.1,
             c.per_1k_ratio.0,
@@ -282,7 +300,7 @@ pub fn write(
             csv,
             "{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
             m.capacity,
-            engine_name(m.engine),
+            m.engine.name(),
             m.replay.name(),
             m.seed,
             m.updates,
@@ -294,12 +312,12 @@ pub fn write(
                 .map_or_else(String::new, |s| format!("{s:.4}"))
         );
     }
-    std::fs::write(root.join("compare_runs.csv"), csv)?;
-    std::fs::write(root.join("compare.md"), markdown(comparisons))?;
+    write_file(&root.join("compare_runs.csv"), csv)?;
+    write_file(&root.join("compare.md"), markdown(comparisons))?;
     let groups: Vec<BarGroup> = comparisons
         .iter()
         .map(|c| BarGroup {
-            label: format!("{} {}", engine_name(c.engine), c.capacity),
+            label: format!("{} {}", c.engine.name(), c.capacity),
             bars: vec![c.per_1k_ratio, c.to_solve_ratio.unwrap_or((0.0, 0.0, 0.0))],
         })
         .collect();

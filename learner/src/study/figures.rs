@@ -191,7 +191,7 @@ impl Figures<'_> {
 /// the PNGs written.
 pub fn write_all(root: &Path, spec: &SweepSpec) -> Result<Vec<PathBuf>, StudyError> {
     let out = root.join("plots");
-    std::fs::create_dir_all(&out)?;
+    std::fs::create_dir_all(&out).map_err(crate::rundir::IoError::at("creating", &out))?;
     let mut f = Figures {
         root,
         spec,

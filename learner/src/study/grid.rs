@@ -1,6 +1,7 @@
 //! The sweep's grid: which runs it holds, where each one lives on disk, and the
 //! description stored beside them so that a resumed sweep is the same sweep.
 
+use super::StudyError;
 use crate::config::{Engine, Preset, TrainConfig};
 use crate::replay::ReplayKind;
 use crate::tabular::QLearnConfig;
@@ -30,20 +31,12 @@ pub struct SweepSpec {
     /// Seeds 0..seeds of every cell.
     pub seeds: u64,
     /// Exploration schedules.
-    #[serde(
-        serialize_with = "crate::rundir::display_all",
-        deserialize_with = "crate::rundir::parse_all"
-    )]
     pub schedules: Vec<Schedule>,
     /// Replay kinds.
     pub replays: Vec<ReplayKind>,
     /// Episodes per tabular Q-learning run (None: no tabular baseline).
     pub qlearn_episodes: Option<u64>,
     /// The tabular baseline's schedule.
-    #[serde(
-        serialize_with = "crate::rundir::display",
-        deserialize_with = "crate::rundir::parse"
-    )]
     pub qlearn_schedule: Schedule,
 }
 
@@ -87,26 +80,37 @@ pub fn qlearn_dir(root: &Path) -> PathBuf {
 }
 
 impl SweepSpec {
-    /// Checks the values, naming the flag at fault.
-    pub fn validate(&self) -> Result<(), super::StudyError> {
-        let bad = |m: &str| Err(super::StudyError::Config(m.to_string()));
+    /// Checks the values, naming the spec field at fault.
+    pub fn validate(&self) -> Result<(), StudyError> {
+        let bad = |field, problem: &str| {
+            Err(StudyError::Invalid {
+                field,
+                problem: problem.to_string(),
+            })
+        };
         if self.episodes == 0 {
-            return bad("--episodes must be >= 1");
+            return bad("episodes", "must be >= 1");
         }
         if self.max_env_steps == 0 {
-            return bad("--max-env-steps must be >= 1");
+            return bad("max_env_steps", "must be >= 1");
         }
         if self.seeds == 0 {
-            return bad("--seeds must be >= 1");
+            return bad("seeds", "must be >= 1");
         }
         if self.qlearn_episodes == Some(0) {
-            return bad("--qlearn-episodes must be >= 1 (use --no-qlearn to skip it)");
+            return bad(
+                "qlearn_episodes",
+                "must be >= 1 (or leave the tabular baseline out)",
+            );
         }
         if self.schedules.is_empty() && self.qlearn_episodes.is_none() {
-            return bad("nothing to run: give --schedules or keep the tabular baseline");
+            return bad(
+                "schedules",
+                "nothing to run: give schedules or keep the tabular baseline",
+            );
         }
         if !self.schedules.is_empty() && self.replays.is_empty() {
-            return bad("--replays is empty");
+            return bad("replays", "is empty");
         }
         Ok(())
     }
@@ -134,12 +138,12 @@ impl SweepSpec {
     /// The resolved config of a DQN job.
     pub fn train_config(&self, schedule: Schedule, replay: ReplayKind, seed: u64) -> TrainConfig {
         let mut c = self.preset.config();
-        c.engine = Engine::Sync;
-        c.schedule = schedule;
-        c.replay = replay;
-        c.seed = seed;
-        c.max_episodes = Some(self.episodes);
-        c.max_env_steps = self.max_env_steps;
+        c.hyper.engine = Engine::Sync;
+        c.hyper.schedule = schedule;
+        c.hyper.replay = replay;
+        c.hyper.seed = seed;
+        c.budget.max_episodes = Some(self.episodes);
+        c.budget.max_env_steps = self.max_env_steps;
         c
     }
 
@@ -216,10 +220,10 @@ mod tests {
     fn dqn_jobs_use_the_sync_engine_and_the_episode_budget() {
         let s = spec();
         let c = s.train_config(s.schedules[3], ReplayKind::Per, 4);
-        assert_eq!(c.engine, Engine::Sync);
-        assert_eq!(c.max_episodes, Some(10));
-        assert_eq!((c.seed, c.replay), (4, ReplayKind::Per));
-        assert_eq!(c.schedule.to_string(), "linear:25000");
+        assert_eq!(c.hyper.engine, Engine::Sync);
+        assert_eq!(c.budget.max_episodes, Some(10));
+        assert_eq!((c.hyper.seed, c.hyper.replay), (4, ReplayKind::Per));
+        assert_eq!(c.hyper.schedule.to_string(), "linear:25000");
         c.validate().expect("valid");
     }
 
@@ -232,12 +236,16 @@ mod tests {
     }
 
     #[test]
-    fn bad_specs_name_their_flag() {
+    fn bad_specs_name_their_field() {
+        let field = |s: SweepSpec| match s.validate() {
+            Err(StudyError::Invalid { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
         let mut s = spec();
         s.seeds = 0;
-        assert!(s.validate().unwrap_err().to_string().contains("--seeds"));
+        assert_eq!(field(s), "seeds");
         let mut s = spec();
         s.replays.clear();
-        assert!(s.validate().unwrap_err().to_string().contains("--replays"));
+        assert_eq!(field(s), "replays");
     }
 }

@@ -1,10 +1,11 @@
 //! Reads finished runs back from their directories: the per-episode returns and the
 //! end-of-run metrics a figure or table needs.
 
-use super::StudyError;
 use super::grid::{Job, SweepSpec, cell_dir};
-use super::sweep::is_finished;
+use super::{StudyError, is_finished};
+use crate::engine::outcome::RunMetrics;
 use crate::replay::ReplayKind;
+use crate::tabular::QLearnSummary;
 use dqn_common::Schedule;
 use std::path::Path;
 
@@ -23,23 +24,6 @@ pub struct RunResult {
     pub final_return: f64,
     /// Wall-clock seconds.
     pub wall_seconds: f64,
-}
-
-#[derive(serde::Deserialize)]
-struct DqnMetricsFile {
-    solved: bool,
-    episodes_to_solve: Option<u64>,
-    env_steps_to_solve: Option<u64>,
-    final_eval_mean_return: f64,
-    wall_seconds: f64,
-}
-
-#[derive(serde::Deserialize)]
-struct QLearnMetricsFile {
-    solved: bool,
-    episodes_to_solve: Option<u64>,
-    final_mean_return_100: f64,
-    wall_seconds: f64,
 }
 
 fn load_err(path: &Path, msg: impl std::fmt::Display) -> StudyError {
@@ -86,7 +70,7 @@ pub fn run(dir: &Path, tabular: bool) -> Result<RunResult, StudyError> {
     let returns = episode_returns(&dir.join("episodes.csv"))?;
     let metrics = dir.join("metrics.json");
     Ok(if tabular {
-        let m: QLearnMetricsFile = read_json(&metrics)?;
+        let m: QLearnSummary = read_json(&metrics)?;
         RunResult {
             returns,
             solved: m.solved,
@@ -96,7 +80,7 @@ pub fn run(dir: &Path, tabular: bool) -> Result<RunResult, StudyError> {
             wall_seconds: m.wall_seconds,
         }
     } else {
-        let m: DqnMetricsFile = read_json(&metrics)?;
+        let m: RunMetrics = read_json(&metrics)?;
         RunResult {
             returns,
             solved: m.solved,

@@ -13,11 +13,24 @@ pub mod table;
 /// Why a study command failed.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    /// A flag or stored sweep description was unusable.
-    #[error("{0}")]
-    Config(String),
+    /// A value of the study's spec is unusable (named by its spec field).
+    #[error("{field}: {problem}")]
+    Invalid {
+        /// The spec field (`episodes`, `seeds`, `schedules`, ...).
+        field: &'static str,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// The directory holds a study with other settings.
+    #[error("{} holds a study with other settings ({})", dir.display(), stored.display())]
+    Mismatch {
+        /// The study directory.
+        dir: std::path::PathBuf,
+        /// The stored description of the settings.
+        stored: std::path::PathBuf,
+    },
     /// A run directory's files could not be read back.
-    #[error("reading {path}: {msg}")]
+    #[error("reading {}: {msg}", path.display())]
     Load {
         /// The file.
         path: std::path::PathBuf,
@@ -25,14 +38,20 @@ pub enum StudyError {
         msg: String,
     },
     /// A figure could not be drawn.
-    #[error("drawing {path}: {msg}")]
+    #[error("drawing {}: {msg}", path.display())]
     Plot {
         /// The PNG being drawn.
         path: std::path::PathBuf,
         /// The plotting backend's message.
         msg: String,
     },
-    /// Some runs of a sweep failed; the others finished and are kept.
+    /// One run failed to start (its config, its directory).
+    #[error(transparent)]
+    Run(#[from] crate::engine::RunError),
+    /// A tabular run failed.
+    #[error(transparent)]
+    Tabular(#[from] crate::tabular::TabularError),
+    /// Some runs failed; the others finished and are kept.
     #[error("{failed} of {total} runs failed: {first}")]
     Runs {
         /// Runs that failed.
@@ -47,5 +66,27 @@ pub enum StudyError {
     Interrupted,
     /// A file could not be written.
     #[error(transparent)]
-    Io(#[from] std::io::Error),
+    Io(#[from] crate::rundir::IoError),
+}
+
+impl StudyError {
+    /// True when the error is the user's input (exit code 2).
+    pub fn is_usage(&self) -> bool {
+        match self {
+            Self::Invalid { .. } | Self::Mismatch { .. } => true,
+            Self::Run(e) => e.is_usage(),
+            Self::Tabular(e) => e.is_usage(),
+            _ => false,
+        }
+    }
+}
+
+/// Whether the run directory `dir` holds a finished run: its `metrics.json` exists and
+/// does not say a signal stopped it. A sweep or comparison skips finished runs on resume.
+pub fn is_finished(dir: &std::path::Path) -> bool {
+    let Ok(text) = std::fs::read_to_string(dir.join("metrics.json")) else {
+        return false;
+    };
+    serde_json::from_str::<serde_json::Value>(&text)
+        .is_ok_and(|v| v.get("stop_reason").and_then(|r| r.as_str()) != Some("interrupted"))
 }

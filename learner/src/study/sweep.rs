@@ -1,13 +1,12 @@
 //! Runs a sweep's grid on every core: each run is deterministic and independent, so runs
-//! are handed to worker threads one at a time. A run whose `metrics.json` exists is
-//! finished (it is written last, atomically) and is skipped on resume.
+//! are handed to worker threads one at a time. A finished run (see [`is_finished`]) is
+//! skipped on resume.
 
-use super::StudyError;
 use super::grid::{Job, SweepSpec};
-use crate::engine::record::StopReason;
-use crate::engine::sync;
+use super::{StudyError, is_finished};
+use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
-use crate::rundir::RunDir;
+use crate::rundir::{IoError, RunDir};
 use crate::tabular;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -24,17 +23,15 @@ pub struct SweepReport {
     pub ran: usize,
 }
 
-/// Whether a run directory holds a finished run.
-pub fn is_finished(dir: &Path) -> bool {
-    dir.join("metrics.json").is_file()
-}
-
 /// Stores `spec` as `root/sweep.json`, or checks it against the one stored there, so
 /// that a resumed sweep never mixes runs of different settings.
 fn claim(root: &Path, spec: &SweepSpec) -> Result<RunDir, StudyError> {
     let dir = RunDir::create(root)?;
     let path = root.join("sweep.json");
-    let wanted = serde_json::to_value(spec).map_err(std::io::Error::other)?;
+    let wanted = serde_json::to_value(spec).map_err(|e| StudyError::Load {
+        path: path.clone(),
+        msg: e.to_string(),
+    })?;
     match std::fs::read_to_string(&path) {
         Ok(text) => {
             let stored: serde_json::Value =
@@ -43,25 +40,27 @@ fn claim(root: &Path, spec: &SweepSpec) -> Result<RunDir, StudyError> {
                     msg: e.to_string(),
                 })?;
             if stored != wanted {
-                return Err(StudyError::Config(format!(
-                    "{} holds a sweep with other settings ({}); use another --out, or the same flags to resume",
-                    root.display(),
-                    path.display()
-                )));
+                return Err(StudyError::Mismatch {
+                    dir: root.to_path_buf(),
+                    stored: path,
+                });
             }
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => dir.write_json("sweep.json", spec)?,
-        Err(e) => return Err(e.into()),
+        Err(e) => return Err(IoError::new("reading", &path, e).into()),
     }
     Ok(dir)
 }
 
-/// Runs one job; an interrupted run is not marked finished (no metrics.json).
-fn run_job(spec: &SweepSpec, root: &Path, job: &Job) -> Result<(), crate::Error> {
+/// Runs one job; an interrupted run is not finished (its metrics say so).
+fn run_job(spec: &SweepSpec, root: &Path, job: &Job) -> Result<(), StudyError> {
     let dir = RunDir::create(&job.dir(root))?;
     // A run starts afresh: a checkpoint left by an interrupted attempt is stale.
-    match std::fs::remove_file(dir.path().join(crate::checkpoint::FILE_NAME)) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e.into()),
+    let stale = dir.path().join(crate::engine::checkpoint::FILE_NAME);
+    match std::fs::remove_file(&stale) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(IoError::new("removing", &stale, e).into());
+        }
         _ => {}
     }
     match *job {
@@ -71,12 +70,10 @@ fn run_job(spec: &SweepSpec, root: &Path, job: &Job) -> Result<(), crate::Error>
             seed,
         } => {
             let cfg = spec.train_config(schedule, replay, seed);
-            dir.write_json("config.json", &cfg)?;
-            let m = sync::run(&cfg, &dir, Progress::Hidden, None)?;
-            if m.stop_reason == StopReason::Interrupted {
-                return Err(StudyError::Interrupted.into());
+            let outcome = engine::run(&cfg, &dir, RunOptions::new(Progress::Hidden), None)?;
+            if outcome.interrupted() {
+                return Err(StudyError::Interrupted);
             }
-            dir.write_json("metrics.json", &m)?;
         }
         Job::QLearn { seed } => {
             let episodes = spec.qlearn_episodes.unwrap_or(1);
@@ -96,10 +93,12 @@ pub fn run(
 ) -> Result<SweepReport, StudyError> {
     spec.validate()?;
     if jobs == 0 {
-        return Err(StudyError::Config("--jobs must be >= 1".into()));
+        return Err(StudyError::Invalid {
+            field: "jobs",
+            problem: "must be >= 1".into(),
+        });
     }
     claim(root, spec)?;
-    crate::signal::install();
     let all = spec.jobs();
     let todo: Vec<Job> = all
         .iter()

@@ -5,6 +5,7 @@ use super::StudyError;
 use super::aggregate::{mean_std, median};
 use super::grid::SweepSpec;
 use super::load::{self, RunResult};
+use crate::rundir::write_file;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -112,8 +113,8 @@ pub fn write(root: &Path, rows: &[Row]) -> Result<String, StudyError> {
             num(r.wall_seconds, 2)
         );
     }
-    std::fs::write(root.join("summary.csv"), csv)?;
-    std::fs::write(root.join("summary.md"), &md)?;
+    write_file(&root.join("summary.csv"), csv)?;
+    write_file(&root.join("summary.md"), &md)?;
     Ok(md)
 }
 

@@ -1,27 +1,67 @@
 //! Spawning actor processes and making sure none outlives the learner.
 
-use crate::config::TrainConfig;
+use crate::rundir::IoError;
+use dqn_common::launch::ActorArgs;
 use std::fs::File;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// The actor binary: `cfg.ipc.actor_bin`, else `actor` next to this executable.
-pub fn actor_binary(cfg: &TrainConfig) -> Result<PathBuf, crate::Error> {
-    let path = match &cfg.ipc.actor_bin {
-        Some(p) => p.clone(),
+/// Why actor processes could not be started or kept.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorsError {
+    /// There is no actor binary where it was looked for.
+    #[error("actor binary {} not found", .0.display())]
+    BinaryNotFound(PathBuf),
+    /// This executable's own path is unknown, so the actor beside it cannot be found.
+    #[error("cannot locate this executable to find the actor binary beside it: {0}")]
+    NoSelf(#[source] std::io::Error),
+    /// The binary could not be started.
+    #[error("cannot start {}: {source}", bin.display())]
+    Spawn {
+        /// The binary.
+        bin: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The actor's log file could not be created.
+    #[error(transparent)]
+    Log(#[from] IoError),
+    /// Every spawned actor is gone and no data arrives.
+    #[error(
+        "all {actors} spawned actors exited and no data arrived for {secs} s after {env_steps} env steps; see actor-*.log in the run directory"
+    )]
+    AllGone {
+        /// Actors spawned.
+        actors: usize,
+        /// Seconds without data.
+        secs: f64,
+        /// Env steps stored.
+        env_steps: u64,
+    },
+}
+
+impl ActorsError {
+    /// True when the user can fix it (a missing binary).
+    pub fn is_usage(&self) -> bool {
+        matches!(self, Self::BinaryNotFound(_))
+    }
+}
+
+/// The actor binary: `given`, else `actor` next to this executable.
+pub fn actor_binary(given: Option<&Path>) -> Result<PathBuf, ActorsError> {
+    let path = match given {
+        Some(p) => p.to_path_buf(),
         None => std::env::current_exe()
-            .map_err(|e| crate::Error::Actors(format!("cannot locate this executable: {e}")))?
+            .map_err(ActorsError::NoSelf)?
             .with_file_name("actor"),
     };
     if path.is_file() {
         Ok(path)
     } else {
-        Err(crate::Error::Config(format!(
-            "actor binary {} not found (build it with `cargo build --release -p actor`, or pass --actor-bin)",
-            path.display()
-        )))
+        Err(ActorsError::BinaryNotFound(path))
     }
 }
 
@@ -61,34 +101,11 @@ pub struct Actors {
 }
 
 impl Actors {
-    /// Spawns incarnation `generation` of actor `index` of run `run`, its stderr going to
-    /// `log`.
-    pub fn spawn(
-        &mut self,
-        bin: &Path,
-        run: &str,
-        (index, generation): (usize, u32),
-        cfg: &TrainConfig,
-        log: &Path,
-    ) -> Result<(), crate::Error> {
-        let schedule = cfg.ipc.schedule_of(index, cfg.schedule);
-        let hidden: Vec<String> = cfg.hidden.iter().map(ToString::to_string).collect();
-        let stderr = File::create(log)?;
+    /// Spawns the actor `args` describes from `bin`, its stderr going to `log`.
+    pub fn spawn(&mut self, bin: &Path, args: &ActorArgs, log: &Path) -> Result<(), ActorsError> {
+        let stderr = File::create(log).map_err(IoError::at("creating the actor log", log))?;
         let child = Command::new(bin)
-            .args(["--run", run, "--index", &index.to_string()])
-            .args(["--generation", &generation.to_string()])
-            .args([
-                "--schedule",
-                &schedule.to_string(),
-                "--seed",
-                &cfg.seed.to_string(),
-            ])
-            .args([
-                "--batch-size",
-                &cfg.ipc.actor_batch.to_string(),
-                "--hidden",
-                &hidden.join(","),
-            ])
+            .args(args.to_args())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(stderr)
@@ -96,10 +113,13 @@ impl Actors {
             // then stops its actors in order.
             .process_group(0)
             .spawn()
-            .map_err(|e| crate::Error::Actors(format!("cannot start {}: {e}", bin.display())))?;
+            .map_err(|source| ActorsError::Spawn {
+                bin: bin.to_path_buf(),
+                source,
+            })?;
         self.children.push(Spawned {
-            index,
-            generation,
+            index: args.index as usize,
+            generation: args.generation,
             child,
         });
         Ok(())
@@ -117,30 +137,24 @@ impl Actors {
     /// exit is a crash), removed from the set.
     pub fn reap(&mut self) -> Vec<Exited> {
         let mut gone = Vec::new();
-        self.children.retain_mut(|s| match s.child.try_wait() {
-            Ok(None) => true,
-            Ok(Some(status)) => {
-                gone.push(Exited {
-                    index: s.index,
-                    generation: s.generation,
-                    how: describe(status),
-                });
-                false
-            }
-            Err(e) => {
-                gone.push(Exited {
-                    index: s.index,
-                    generation: s.generation,
-                    how: format!("lost ({e})"),
-                });
-                false
-            }
+        self.children.retain_mut(|s| {
+            let how = match s.child.try_wait() {
+                Ok(None) => return true,
+                Ok(Some(status)) => describe(status),
+                Err(e) => format!("lost ({e})"),
+            };
+            gone.push(Exited {
+                index: s.index,
+                generation: s.generation,
+                how,
+            });
+            false
         });
         gone
     }
 
-    /// Waits up to `timeout` for every actor to exit, then kills the rest. Returns the
-    /// indices of actors that had to be killed or exited with an error.
+    /// Waits up to `timeout` for every actor to exit, then kills the rest. Returns what
+    /// went wrong: actors that had to be killed or exited with an error.
     pub fn finish(&mut self, timeout: Duration, mut while_waiting: impl FnMut()) -> Vec<String> {
         let start = Instant::now();
         while self.running() > 0 && start.elapsed() < timeout {

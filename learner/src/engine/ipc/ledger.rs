@@ -1,8 +1,8 @@
-//! Per-actor accounting of everything that crosses the transport: nothing is lost
-//! without being counted.
+//! Per-actor accounting of everything that crosses the transport: every header is
+//! checked before it is used, and nothing is lost without being counted.
 
 use crate::metrics::{Counts, Latency, Percentiles};
-use dqn_common::messages::{BatchHeader, MAX_ACTORS};
+use dqn_common::wire::{BatchHeader, LAYOUT_VERSION};
 
 /// What one actor process (one incarnation of an actor slot) sent and what arrived.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -62,6 +62,9 @@ pub struct PipelineMetrics {
     pub transitions_rejected: u64,
     /// Batches refused for another message layout.
     pub batches_bad_layout: u64,
+    /// Batches refused for a header that does not hold (an actor index beyond the run's
+    /// slots, a count that is not the payload's length).
+    pub batches_bad_header: u64,
     /// Actor processes respawned after dying mid-run.
     pub actor_restarts: u64,
     /// Per actor.
@@ -74,27 +77,38 @@ pub struct PipelineMetrics {
     pub policy_lag: Percentiles,
 }
 
-/// Accounting for all actors of a run.
-#[derive(Debug)]
-pub struct Ingest {
-    /// Every incarnation seen, in order of appearance.
-    actors: Vec<ActorStats>,
-    bad_layout: u64,
-    restarts: u64,
-    /// Batches each actor may have sent in total (flow-control credits).
-    granted: [u64; MAX_ACTORS],
-    /// Send -> receive latency of every batch.
-    pub transit: Latency,
-    /// Publish -> applied latency reported by actors.
-    pub staleness: Latency,
-    /// Policy lag of every batch, in versions.
-    pub lag: Counts,
+/// Whether a received batch may be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admission {
+    /// Its header holds: account for it and use it.
+    Accepted,
+    /// Another message layout: counted and dropped.
+    BadLayout,
+    /// A header that does not hold: counted and dropped.
+    BadHeader,
 }
 
-impl Ingest {
-    /// Accounting for `actors` spawned actors of incarnation `generation`; every actor
-    /// slot, including those of actors that may join by hand, starts with `window` credits.
-    pub fn new(actors: usize, window: u64, generation: u32) -> Self {
+/// Accounting for all actors of a run.
+#[derive(Debug)]
+pub struct Ledger {
+    /// Every incarnation seen, in order of appearance.
+    actors: Vec<ActorStats>,
+    slots: usize,
+    bad_layout: u64,
+    bad_header: u64,
+    restarts: u64,
+    /// Send -> receive latency of every batch.
+    transit: Latency,
+    /// Publish -> applied latency reported by actors.
+    staleness: Latency,
+    /// Policy lag of every batch, in versions.
+    lag: Counts,
+}
+
+impl Ledger {
+    /// Accounting for `actors` spawned actors of incarnation `generation` in a run with
+    /// `slots` actor slots.
+    pub fn new(actors: usize, generation: u32, slots: usize) -> Self {
         Self {
             actors: (0..actors as u32)
                 .map(|index| ActorStats {
@@ -103,13 +117,30 @@ impl Ingest {
                     ..ActorStats::default()
                 })
                 .collect(),
+            slots,
             bad_layout: 0,
+            bad_header: 0,
             restarts: 0,
-            granted: [window; MAX_ACTORS],
             transit: Latency::new(),
             staleness: Latency::new(),
             lag: Counts::new(),
         }
+    }
+
+    /// Checks a received header against its payload of `payload_len` transitions before
+    /// anything of it is used; a refusal is counted.
+    pub fn admit(&mut self, h: &BatchHeader, payload_len: usize) -> Admission {
+        if h.layout != LAYOUT_VERSION {
+            self.bad_layout += 1;
+            return Admission::BadLayout;
+        }
+        let slot_ok = h.slot().is_some_and(|s| s < self.slots);
+        let count_ok = h.count as usize == payload_len && (!h.is_last() || payload_len == 0);
+        if !(slot_ok && count_ok) {
+            self.bad_header += 1;
+            return Admission::BadHeader;
+        }
+        Admission::Accepted
     }
 
     /// The stats of incarnation `generation` of actor `index`, added on first sight (an
@@ -133,37 +164,25 @@ impl Ingest {
         &mut self.actors[pos]
     }
 
-    /// Marks incarnation `generation` of actor `index` as dead (`how` it ended): it is
-    /// granted nothing more.
+    /// Marks incarnation `generation` of actor `index` as dead (`how` it ended).
     pub fn crashed(&mut self, index: u32, generation: u32, how: String) {
         self.actor(index, generation).crashed = Some(how);
     }
 
-    /// Registers the respawn of actor `index` as `generation`, which starts its sequence
-    /// at 0 with `window` credits.
-    pub fn respawned(&mut self, index: u32, generation: u32, window: u64) {
+    /// Registers the respawn of actor `index` as `generation`, whose sequence starts at 0.
+    pub fn respawned(&mut self, index: u32, generation: u32) {
         self.restarts += 1;
         self.actor(index, generation);
-        self.granted[index as usize] = window;
     }
 
-    /// Checks one received header's layout, counting it if refused.
-    pub fn accept_layout(&mut self, h: &BatchHeader) -> bool {
-        let ok = h.layout == dqn_common::messages::LAYOUT_VERSION;
-        if !ok {
-            self.bad_layout += 1;
-        }
-        ok
-    }
-
-    /// Records one received header at `now_ns` while weights `version` are current.
+    /// Records one admitted header at `now_ns` while weights `version` are current.
     pub fn record(&mut self, h: &BatchHeader, now_ns: u64, version: u64) {
         self.transit
             .record_nanos(now_ns.saturating_sub(h.send_time_ns));
         if h.weight_staleness_ns > 0 {
             self.staleness.record_nanos(h.weight_staleness_ns);
         }
-        if h.last == 0 {
+        if !h.is_last() {
             self.lag.record(version.saturating_sub(h.policy_version));
         }
         let a = self.actor(h.actor, h.generation);
@@ -171,8 +190,8 @@ impl Ingest {
         if h.seq > a.next_seq {
             a.batches_dropped += h.seq - a.next_seq;
         }
-        a.next_seq = a.next_seq.max(h.seq + 1);
-        if h.last != 0 {
+        a.next_seq = a.next_seq.max(h.seq.saturating_add(1));
+        if h.is_last() {
             a.finished = true;
             a.batches_sent = h.seq;
             a.next_seq = h.seq;
@@ -180,7 +199,7 @@ impl Ingest {
             a.batches_received += 1;
             a.transitions_received += u64::from(h.count);
             a.batch_size = u64::from(h.count);
-            a.batches_sent = a.batches_sent.max(h.seq + 1);
+            a.batches_sent = a.batches_sent.max(h.seq.saturating_add(1));
         }
         a.env_steps = a.env_steps.max(h.env_steps);
         a.last_policy_version = a.last_policy_version.max(h.policy_version);
@@ -190,40 +209,12 @@ impl Ingest {
         a.last_ns = h.send_time_ns;
     }
 
-    /// Incarnations that may still send.
-    fn live(&self) -> impl Iterator<Item = &ActorStats> {
+    /// The incarnations that may still send, as (slot, batches received or skipped).
+    pub fn live(&self) -> impl Iterator<Item = (usize, u64)> + '_ {
         self.actors
             .iter()
             .filter(|a| !a.finished && a.crashed.is_none())
-    }
-
-    /// Batches granted to live actors and not yet received.
-    fn outstanding(&self) -> u64 {
-        self.live()
-            .map(|a| self.granted[a.index as usize].saturating_sub(a.next_seq))
-            .sum()
-    }
-
-    /// Grants batches, one at a time to the actor with the fewest grants, until `want`
-    /// are outstanding. Returns true when anything was granted.
-    pub fn top_up(&mut self, want: u64) -> bool {
-        let mut changed = false;
-        let mut outstanding = self.outstanding();
-        while outstanding < want {
-            let Some(a) = self.live().min_by_key(|a| self.granted[a.index as usize]) else {
-                break;
-            };
-            let i = a.index as usize;
-            self.granted[i] = self.granted[i].max(a.next_seq) + 1;
-            outstanding += 1;
-            changed = true;
-        }
-        changed
-    }
-
-    /// The current grants, for [`super::ports::LearnerPorts::grant`].
-    pub fn granted(&self) -> &[u64; MAX_ACTORS] {
-        &self.granted
+            .map(|a| (a.index as usize, a.next_seq))
     }
 
     /// The totals and distributions.
@@ -249,6 +240,7 @@ impl Ingest {
                 .map(|a| a.transitions_rejected_by_actor + a.transitions_rejected_by_learner)
                 .sum(),
             batches_bad_layout: self.bad_layout,
+            batches_bad_header: self.bad_header,
             actor_restarts: self.restarts,
             actors,
             batch_transit_us: self.transit.percentiles(),
@@ -264,6 +256,7 @@ mod tests {
 
     fn header(actor: u32, seq: u64, last: u32) -> BatchHeader {
         BatchHeader {
+            layout: LAYOUT_VERSION,
             actor,
             seq,
             last,
@@ -276,15 +269,15 @@ mod tests {
 
     #[test]
     fn gaps_are_counted_as_drops_and_sent_equals_received_plus_dropped() {
-        let mut ingest = Ingest::new(2, 1, 0);
+        let mut ledger = Ledger::new(2, 0, 4);
         for seq in [0, 1, 3, 4] {
-            ingest.record(&header(0, seq, 0), 5_000, 3);
+            ledger.record(&header(0, seq, 0), 5_000, 3);
         }
-        ingest.record(&header(0, 6, 1), 5_000, 3); // last message: 6 batches sent
+        ledger.record(&header(0, 6, 1), 5_000, 3); // last message: 6 batches sent
         for seq in 0..3 {
-            ingest.record(&header(1, seq, 0), 5_000, 3);
+            ledger.record(&header(1, seq, 0), 5_000, 3);
         }
-        let m = ingest.metrics();
+        let m = ledger.metrics();
         let a = &m.actors[0];
         assert_eq!(
             (a.batches_sent, a.batches_received, a.batches_dropped),
@@ -301,47 +294,18 @@ mod tests {
     }
 
     #[test]
-    fn credits_go_round_robin_up_to_the_wanted_number() {
-        let mut ingest = Ingest::new(3, 1, 0);
-        // Every actor starts with one credit: three outstanding.
-        assert!(!ingest.top_up(3));
-        ingest.record(&header(0, 0, 0), 5_000, 1);
-        ingest.record(&header(1, 0, 0), 5_000, 1);
-        assert!(ingest.top_up(3));
-        assert_eq!(&ingest.granted()[..3], &[2, 2, 1]);
-        assert!(!ingest.top_up(1), "already one outstanding");
-        ingest.record(&header(2, 0, 0), 5_000, 1);
-        ingest.record(&header(0, 1, 0), 5_000, 1);
-        ingest.record(&header(1, 1, 0), 5_000, 1);
-        assert!(
-            ingest.top_up(1),
-            "nothing outstanding: one batch is granted"
-        );
-        assert_eq!(
-            &ingest.granted()[..3],
-            &[2, 2, 2],
-            "fewest grants goes first"
-        );
-        assert!(!ingest.top_up(1));
-    }
-
-    #[test]
-    fn a_respawn_is_accounted_apart_and_a_dead_actor_gets_no_credit() {
-        let mut ingest = Ingest::new(2, 1, 0);
+    fn a_respawn_is_accounted_apart() {
+        let mut ledger = Ledger::new(2, 0, 4);
         for seq in 0..3 {
-            ingest.record(&header(0, seq, 0), 5_000, 1);
+            ledger.record(&header(0, seq, 0), 5_000, 1);
         }
-        ingest.record(&header(1, 0, 0), 5_000, 1);
-        ingest.crashed(0, 0, "killed by signal 9".into());
-        // Only actor 1 is live: its one outstanding credit satisfies the want.
-        assert!(ingest.top_up(1));
-        assert_eq!(ingest.granted()[0], 1, "the dead actor got nothing");
-        ingest.respawned(0, 7, 2);
-        assert_eq!(ingest.granted()[0], 2);
+        ledger.crashed(0, 0, "killed by signal 9".into());
+        assert_eq!(ledger.live().collect::<Vec<_>>(), vec![(1, 0)]);
+        ledger.respawned(0, 7);
         let mut h = header(0, 0, 0);
         h.generation = 7;
-        ingest.record(&h, 5_000, 1);
-        let m = ingest.metrics();
+        ledger.record(&h, 5_000, 1);
+        let m = ledger.metrics();
         assert_eq!(m.actor_restarts, 1);
         let old = m.actors.iter().find(|a| a.index == 0 && a.generation == 0);
         let new = m.actors.iter().find(|a| a.index == 0 && a.generation == 7);
@@ -349,20 +313,35 @@ mod tests {
         assert_eq!((old.batches_received, old.batches_dropped), (3, 0));
         assert_eq!(old.crashed.as_deref(), Some("killed by signal 9"));
         assert_eq!((new.batches_received, new.batches_dropped), (1, 0));
-        assert_eq!(
-            m.transitions_sent,
-            m.transitions_received + m.transitions_dropped
-        );
     }
 
     #[test]
     fn another_layout_is_refused_and_counted() {
-        let mut ingest = Ingest::new(1, 1, 0);
+        let mut ledger = Ledger::new(1, 0, 3);
         let mut h = header(0, 0, 0);
-        h.layout = dqn_common::messages::LAYOUT_VERSION;
-        assert!(ingest.accept_layout(&h));
+        assert_eq!(ledger.admit(&h, 8), Admission::Accepted);
         h.layout += 1;
-        assert!(!ingest.accept_layout(&h));
-        assert_eq!(ingest.metrics().batches_bad_layout, 1);
+        assert_eq!(ledger.admit(&h, 8), Admission::BadLayout);
+        assert_eq!(ledger.metrics().batches_bad_layout, 1);
+    }
+
+    #[test]
+    fn a_header_that_does_not_hold_is_counted_and_dropped_never_used() {
+        let mut ledger = Ledger::new(1, 0, 3);
+        for (actor, count, payload, last) in [
+            (3, 8, 8, 0),        // beyond this run's 3 slots
+            (64, 8, 8, 0),       // beyond any run's slots
+            (u32::MAX, 8, 8, 0), // would index out of every array
+            (0, 9, 8, 0),        // count is not the payload's length
+            (0, 8, 8, 1),        // a last message with transitions
+        ] {
+            let mut h = header(actor, 0, last);
+            h.count = count;
+            assert_eq!(ledger.admit(&h, payload), Admission::BadHeader, "{h:?}");
+        }
+        let m = ledger.metrics();
+        assert_eq!(m.batches_bad_header, 5);
+        assert_eq!(m.actors.len(), 1, "no stats were made for a refused header");
+        assert_eq!(m.transitions_received, 0);
     }
 }

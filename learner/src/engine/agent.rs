@@ -1,19 +1,30 @@
-//! The learner's side of every engine: replay in, gradient steps and target syncs out,
-//! with the latency of each part recorded.
+//! The DQN agent on the learner's side of every engine: replay in, gradient steps and
+//! target syncs out, with the latency of each part recorded.
 
 use crate::adam::AdamParams;
-use crate::config::TrainConfig;
+use crate::config::Hyperparameters;
 use crate::metrics::Latency;
 use crate::replay::{Batch, ReplayBuffer, ReplayError, ReplaySnapshot};
 use crate::trainer::{Trainer, TrainerConfig};
 use dqn_common::seed::{self, Rng, Stream};
-use dqn_common::{NetShape, QNetwork, Transition};
+use dqn_common::{NetError, NetShape, QNetwork, Transition};
 use std::time::Instant;
 
-/// The learner's resumable state: networks, optimiser, counters, sampling stream and
+/// Why an agent could not be built or restored.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// The network shape is unusable.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// The replay buffer could not be made or refilled.
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+}
+
+/// The agent's resumable state: networks, optimiser, counters, sampling stream and
 /// (optionally) the replay contents.
 #[derive(Debug, Clone, PartialEq)]
-pub struct CoreState {
+pub struct AgentState {
     /// Online network parameters (flat layout).
     pub online: Vec<f32>,
     /// Target network parameters.
@@ -36,7 +47,7 @@ pub struct CoreState {
 
 /// Replay buffer, trainer and their measurements.
 #[derive(Debug)]
-pub struct LearnerCore {
+pub struct Agent {
     replay: ReplayBuffer,
     trainer: Trainer,
     rng: Rng,
@@ -52,27 +63,26 @@ pub struct LearnerCore {
     pub replay_update: Latency,
 }
 
-impl LearnerCore {
-    /// A fresh learner for `cfg`: network initialised from the run seed.
-    pub fn new(cfg: &TrainConfig) -> Result<Self, crate::Error> {
-        let shape = NetShape::cartpole(&cfg.hidden)?;
-        let online = QNetwork::init(shape, &mut seed::rng(cfg.seed, Stream::NetInit, 0));
+impl Agent {
+    /// A fresh agent for `h`: network initialised from the run seed.
+    pub fn new(h: &Hyperparameters) -> Result<Self, AgentError> {
+        let shape = NetShape::cartpole(&h.hidden)?;
+        let online = QNetwork::init(shape, &mut seed::rng(h.seed, Stream::NetInit, 0));
         let trainer_cfg = TrainerConfig {
-            adam: AdamParams::with_lr(cfg.learning_rate),
-            gamma: cfg.gamma,
-            loss: cfg.loss,
-            double_dqn: cfg.double_dqn,
-            max_grad_norm: cfg.max_grad_norm,
+            adam: AdamParams::with_lr(h.learning_rate),
+            gamma: h.gamma,
+            loss: h.loss,
+            double_dqn: h.double_dqn,
+            max_grad_norm: h.max_grad_norm,
         };
-        let replay = ReplayBuffer::new(cfg.replay, cfg.buffer_size, cfg.batch_size, cfg.per)
-            .map_err(|e| crate::Error::Config(e.to_string()))?;
+        let replay = ReplayBuffer::new(h.replay, h.buffer_size, h.batch_size, h.per)?;
         Ok(Self {
             replay,
-            trainer: Trainer::new(online, trainer_cfg, cfg.batch_size),
-            rng: seed::rng(cfg.seed, Stream::Replay, 0),
-            batch: Batch::with_capacity(cfg.batch_size),
-            batch_size: cfg.batch_size,
-            tau: cfg.tau,
+            trainer: Trainer::new(online, trainer_cfg, h.batch_size),
+            rng: seed::rng(h.seed, Stream::Replay, 0),
+            batch: Batch::with_capacity(h.batch_size),
+            batch_size: h.batch_size,
+            tau: h.tau,
             inserted: 0,
             train_step: Latency::new(),
             replay_sample: Latency::new(),
@@ -92,6 +102,11 @@ impl LearnerCore {
         self.inserted
     }
 
+    /// True once replay holds a whole batch to train on.
+    pub fn can_train(&self) -> bool {
+        self.replay.len() >= self.batch_size
+    }
+
     /// Gradient steps taken so far.
     pub fn updates(&self) -> u64 {
         self.trainer.updates()
@@ -102,36 +117,34 @@ impl LearnerCore {
         self.trainer.online()
     }
 
-    /// Runs `steps` gradient steps; `progress` (0..=1) anneals PER's beta. Does nothing
-    /// while replay holds fewer than a batch.
-    pub fn train(&mut self, steps: u64, progress: f64) -> Result<(), ReplayError> {
+    /// One gradient step; `progress` (0..=1) anneals PER's beta. Returns false (and does
+    /// nothing) while replay holds fewer than a batch.
+    pub fn train_step(&mut self, progress: f64) -> Result<bool, ReplayError> {
         self.replay.set_progress(progress);
-        for _ in 0..steps {
-            let t0 = Instant::now();
-            if !self
-                .replay
-                .sample(self.batch_size, &mut self.rng, &mut self.batch)
-            {
-                return Ok(());
-            }
-            let t1 = Instant::now();
-            self.trainer.train_step(&self.batch);
-            let t2 = Instant::now();
-            self.replay_sample.record(t1 - t0);
-            self.train_step.record(t2 - t1);
-            if self.replay.is_prioritized() {
-                self.replay
-                    .update_priorities(&self.batch.indices, self.trainer.td_errors())?;
-                self.replay_update.record(t2.elapsed());
-            }
+        let t0 = Instant::now();
+        if !self
+            .replay
+            .sample(self.batch_size, &mut self.rng, &mut self.batch)
+        {
+            return Ok(false);
         }
-        Ok(())
+        let t1 = Instant::now();
+        self.trainer.train_step(&self.batch);
+        let t2 = Instant::now();
+        self.replay_sample.record(t1 - t0);
+        self.train_step.record(t2 - t1);
+        if self.replay.is_prioritized() {
+            self.replay
+                .update_priorities(&self.batch.indices, self.trainer.td_errors())?;
+            self.replay_update.record(t2.elapsed());
+        }
+        Ok(true)
     }
 
     /// A copy of the resumable state, with the replay contents if `with_replay`.
-    pub fn state(&self, with_replay: bool) -> CoreState {
+    pub fn state(&self, with_replay: bool) -> AgentState {
         let (m, v) = self.trainer.adam().moments();
-        CoreState {
+        AgentState {
             online: self.trainer.online().params().to_vec(),
             target: self.trainer.target().params().to_vec(),
             adam_m: m.to_vec(),
@@ -144,8 +157,8 @@ impl LearnerCore {
         }
     }
 
-    /// Puts a checkpoint's state in place of this fresh core's.
-    pub fn restore(&mut self, s: &CoreState) -> Result<(), crate::Error> {
+    /// Puts a checkpoint's state in place of this fresh agent's.
+    pub fn restore(&mut self, s: &AgentState) -> Result<(), AgentError> {
         self.trainer.restore(
             &s.online,
             &s.target,
@@ -153,9 +166,7 @@ impl LearnerCore {
             s.updates,
         )?;
         if let Some(r) = &s.replay {
-            self.replay
-                .restore(r)
-                .map_err(|e| crate::Error::Config(format!("checkpoint: {e}")))?;
+            self.replay.restore(r)?;
         }
         self.inserted = s.inserted;
         self.rng = s.rng.clone();

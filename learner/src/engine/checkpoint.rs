@@ -16,10 +16,11 @@
 //! own state (see [`CheckpointState`]).
 
 use crate::config::TrainConfig;
-use crate::engine::core::CoreState;
-use crate::engine::record::RecorderState;
+use crate::engine::agent::AgentState;
+use crate::engine::recorder::RecorderState;
+use crate::engine::state::EngineState;
 use crate::replay::{ReplayKind, ReplaySnapshot};
-use crate::rundir::RunDir;
+use crate::rundir::{IoError, RunDir};
 use dqn_common::seed::Rng;
 use dqn_common::{NetShape, QNetwork, Transition};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
@@ -38,9 +39,7 @@ pub const FORMAT_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// The file could not be read (missing, unreadable).
-    #[error(
-        "cannot read checkpoint {path}: {source}; give a run directory written with --checkpoint-every (or stopped by a signal)"
-    )]
+    #[error("cannot read checkpoint {}: {source}", path.display())]
     Read {
         /// The file.
         path: PathBuf,
@@ -48,7 +47,7 @@ pub enum CheckpointError {
         source: std::io::Error,
     },
     /// The file is not a checkpoint of this program, or is damaged.
-    #[error("{path} is not a usable checkpoint: {msg}")]
+    #[error("{} is not a usable checkpoint: {msg}", path.display())]
     Format {
         /// The file.
         path: PathBuf,
@@ -56,55 +55,35 @@ pub enum CheckpointError {
         msg: String,
     },
     /// The checkpoint is valid but does not fit (another version, network shape, ...).
-    #[error("incompatible checkpoint {path}: {msg}")]
+    #[error("incompatible checkpoint {}: {msg}", path.display())]
     Incompatible {
         /// The file.
         path: PathBuf,
         /// What does not fit.
         msg: String,
     },
-    /// Writing failed.
-    #[error("writing checkpoint {path}: {source}")]
-    Write {
+    /// Encoding the checkpoint failed.
+    #[error("encoding checkpoint {}: {msg}", path.display())]
+    Encode {
         /// The file.
         path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
+        /// What failed.
+        msg: String,
     },
+    /// Writing failed.
+    #[error("writing the checkpoint: {0}")]
+    Write(#[from] IoError),
 }
 
-/// The sync engine's own state: its environment and random streams.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct SyncState {
-    /// CartPole's f64 state.
-    pub env_state: [f64; 4],
-    /// Steps of the running episode.
-    pub episode_steps: u32,
-    /// Return of the running episode so far.
-    pub episode_return: f64,
-    /// Env steps taken.
-    pub env_steps: u64,
-    /// Reset stream.
-    pub reset_rng: Rng,
-    /// Exploration stream.
-    pub explore_rng: Rng,
-}
-
-/// The multi-process engine's own state (actors start afresh on resume).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct IpcState {
-    /// The next unused actor incarnation number, so that resumed actors explore anew.
-    pub next_generation: u32,
-}
-
-/// Which engine wrote the checkpoint, with its state.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum EngineState {
-    /// The sync engine.
-    Sync(SyncState),
-    /// The ipc engine.
-    Ipc(IpcState),
+impl CheckpointError {
+    /// True when the checkpoint given is the problem (missing, damaged, does not fit),
+    /// not the writing of one.
+    pub fn is_usage(&self) -> bool {
+        matches!(
+            self,
+            Self::Read { .. } | Self::Format { .. } | Self::Incompatible { .. }
+        )
+    }
 }
 
 /// The metadata `state` object.
@@ -130,6 +109,9 @@ pub struct CheckpointState {
     pub recorder: RecorderState,
     /// The engine's own state.
     pub engine: EngineState,
+    /// Updates that were due and not yet done.
+    #[serde(default)]
+    pub updates_owed: u64,
 }
 
 /// A whole checkpoint in memory.
@@ -138,11 +120,13 @@ pub struct Checkpoint {
     /// The run's resolved config.
     pub config: TrainConfig,
     /// Networks, optimiser, counters, replay.
-    pub core: CoreState,
+    pub agent: AgentState,
     /// The recorder's counts.
     pub recorder: RecorderState,
     /// The engine's own state.
     pub engine: EngineState,
+    /// Updates that were due and not yet done.
+    pub updates_owed: u64,
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
@@ -231,49 +215,49 @@ fn replay_tensors(r: &ReplaySnapshot, prioritized: bool, out: &mut Vec<Owned>) {
 /// Writes `ck` into the run directory `dir` atomically; returns the file's path.
 pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
     let path = dir.path().join(FILE_NAME);
-    let write_err = |source| CheckpointError::Write {
+    let encode = |msg: String| CheckpointError::Encode {
         path: path.clone(),
-        source,
+        msg,
     };
-    let shape = NetShape::cartpole(&ck.config.hidden)
-        .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
+    let shape = NetShape::cartpole(&ck.config.hyper.hidden).map_err(|e| encode(e.to_string()))?;
     let mut owned = Vec::new();
-    net_tensors("online", &shape, &ck.core.online, &mut owned);
-    net_tensors("target", &shape, &ck.core.target, &mut owned);
-    let p = ck.core.adam_m.len();
+    net_tensors("online", &shape, &ck.agent.online, &mut owned);
+    net_tensors("target", &shape, &ck.agent.target, &mut owned);
+    let p = ck.agent.adam_m.len();
     owned.push((
         "adam.m".into(),
         Dtype::F32,
         vec![p],
-        f32_bytes(&ck.core.adam_m),
+        f32_bytes(&ck.agent.adam_m),
     ));
     owned.push((
         "adam.v".into(),
         Dtype::F32,
         vec![p],
-        f32_bytes(&ck.core.adam_v),
+        f32_bytes(&ck.agent.adam_v),
     ));
-    if let Some(r) = &ck.core.replay {
-        replay_tensors(r, ck.config.replay == ReplayKind::Per, &mut owned);
+    if let Some(r) = &ck.agent.replay {
+        replay_tensors(r, ck.config.hyper.replay == ReplayKind::Per, &mut owned);
     }
     let state = CheckpointState {
         config: ck.config.clone(),
-        updates: ck.core.updates,
-        inserted: ck.core.inserted,
-        adam_steps: ck.core.adam_steps,
-        replay_rng: ck.core.rng.clone(),
-        replay_saved: ck.core.replay.is_some(),
-        replay_next: ck.core.replay.as_ref().map_or(0, |r| r.next),
-        replay_max_priority: ck.core.replay.as_ref().map_or(0.0, |r| r.max_priority),
+        updates: ck.agent.updates,
+        inserted: ck.agent.inserted,
+        adam_steps: ck.agent.adam_steps,
+        replay_rng: ck.agent.rng.clone(),
+        replay_saved: ck.agent.replay.is_some(),
+        replay_next: ck.agent.replay.as_ref().map_or(0, |r| r.next),
+        replay_max_priority: ck.agent.replay.as_ref().map_or(0.0, |r| r.max_priority),
         recorder: ck.recorder.clone(),
         engine: ck.engine.clone(),
+        updates_owed: ck.updates_owed,
     };
     let meta = HashMap::from([
         ("format".to_string(), FORMAT.to_string()),
         ("format_version".to_string(), FORMAT_VERSION.to_string()),
         (
             "state".to_string(),
-            serde_json::to_string(&state).map_err(|e| write_err(std::io::Error::other(e)))?,
+            serde_json::to_string(&state).map_err(|e| encode(e.to_string()))?,
         ),
     ]);
     let views = owned
@@ -282,11 +266,9 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
             TensorView::new(*dtype, shape.clone(), data).map(|v| (name.clone(), v))
         })
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
-    let bytes = safetensors::serialize(views, Some(meta))
-        .map_err(|e| write_err(std::io::Error::other(e.to_string())))?;
-    dir.write_atomically(FILE_NAME, |f| f.write_all(&bytes))
-        .map_err(write_err)
+        .map_err(|e| encode(e.to_string()))?;
+    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| encode(e.to_string()))?;
+    Ok(dir.write_atomically(FILE_NAME, |f| f.write_all(&bytes))?)
 }
 
 /// Decodes little-endian values of `N` bytes each.
@@ -343,7 +325,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
     let cfg = &state.config;
     cfg.validate()
         .map_err(|e| incompatible(format!("its config: {e}")))?;
-    let shape = NetShape::cartpole(&cfg.hidden).map_err(|e| incompatible(e.to_string()))?;
+    let shape = NetShape::cartpole(&cfg.hyper.hidden).map_err(|e| incompatible(e.to_string()))?;
 
     let tensor = |name: &str, dtype: Dtype, dims: &[usize]| -> Result<&[u8], CheckpointError> {
         let t = st
@@ -354,8 +336,8 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
                 "tensor {name} is {:?} {:?}, the stored config (hidden {:?}, {} replay) needs {dtype:?} {dims:?}",
                 t.dtype(),
                 t.shape(),
-                cfg.hidden,
-                cfg.replay.name()
+                cfg.hyper.hidden,
+                cfg.hyper.replay.name()
             )));
         }
         Ok(t.data())
@@ -422,7 +404,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         if let Some(i) = transitions.iter().position(|t| !t.is_valid()) {
             return Err(format(format!("replay transition {i} is invalid")));
         }
-        let priorities = if cfg.replay == ReplayKind::Per {
+        let priorities = if cfg.hyper.replay == ReplayKind::Per {
             le_values(
                 tensor("replay.priority", Dtype::F64, &[n])?,
                 f64::from_le_bytes,
@@ -441,7 +423,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
     };
     Ok(Checkpoint {
         config: state.config,
-        core: CoreState {
+        agent: AgentState {
             online,
             target,
             adam_m,
@@ -454,5 +436,6 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         },
         recorder: state.recorder,
         engine: state.engine,
+        updates_owed: state.updates_owed,
     })
 }

@@ -1,0 +1,261 @@
+//! One stream of experience: an environment, an epsilon schedule and a policy in,
+//! storable transitions out, with the episode bookkeeping. The actor process and the
+//! synchronous engine both step through this, so they act the same way.
+
+use crate::cartpole::{CartPole, CartPoleError, Observation, State};
+use crate::qnet::{Activations, QNetwork};
+use crate::schedule::Schedule;
+use crate::seed::{self, Rng, Stream};
+use crate::transition::Transition;
+
+/// Consecutive refused transitions after which the env counts as broken.
+const MAX_CONSECUTIVE_REJECTS: u32 = 1000;
+
+/// The stream index of actor `index` in incarnation `generation`: distinct for every pair,
+/// and never 0, which the synchronous engine's single stream uses.
+pub fn actor_stream(index: u32, generation: u32) -> u64 {
+    u64::from(generation) * crate::wire::MAX_ACTORS as u64 + u64::from(index) + 1
+}
+
+/// An episode that a step ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Episode {
+    /// Sum of its rewards.
+    pub ret: f64,
+    /// Its steps.
+    pub length: u32,
+}
+
+/// What one [`Stepper::step`] produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// The transition to store.
+    pub transition: Transition,
+    /// Epsilon the action was chosen with.
+    pub epsilon: f64,
+    /// The episode this step ended, if it ended one.
+    pub episode: Option<Episode>,
+}
+
+/// Everything a stepper carries, for checkpoints: restoring it continues exactly.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StepperState {
+    /// CartPole's f64 state.
+    pub env_state: State,
+    /// Steps of the running episode.
+    pub episode_steps: u32,
+    /// Return of the running episode so far.
+    pub episode_return: f64,
+    /// Env steps taken (the schedule's t).
+    pub env_steps: u64,
+    /// Reset stream.
+    pub reset_rng: Rng,
+    /// Exploration stream.
+    pub explore_rng: Rng,
+}
+
+/// An environment stepped epsilon-greedily.
+#[derive(Debug, Clone)]
+pub struct Stepper {
+    env: CartPole,
+    obs: Observation,
+    reset_rng: Rng,
+    explore_rng: Rng,
+    schedule: Schedule,
+    steps: u64,
+    rejected: u64,
+    episode_return: f64,
+}
+
+impl Stepper {
+    /// A stepper whose reset and exploration streams are number `stream` under `seed`,
+    /// its env already reset.
+    pub fn new(schedule: Schedule, seed: u64, stream: u64) -> Self {
+        let mut env = CartPole::new();
+        let mut reset_rng = seed::rng(seed, Stream::EnvReset, stream);
+        let obs = env.reset(&mut reset_rng);
+        Self {
+            env,
+            obs,
+            reset_rng,
+            explore_rng: seed::rng(seed, Stream::Explore, stream),
+            schedule,
+            steps: 0,
+            rejected: 0,
+            episode_return: 0.0,
+        }
+    }
+
+    /// A stepper continuing from `state`.
+    pub fn restore(schedule: Schedule, state: &StepperState) -> Self {
+        let mut env = CartPole::new();
+        let obs = env.resume(state.env_state, state.episode_steps);
+        Self {
+            env,
+            obs,
+            reset_rng: state.reset_rng.clone(),
+            explore_rng: state.explore_rng.clone(),
+            schedule,
+            steps: state.env_steps,
+            rejected: 0,
+            episode_return: state.episode_return,
+        }
+    }
+
+    /// What to save to continue later.
+    pub fn state(&self) -> StepperState {
+        StepperState {
+            env_state: self.env.state(),
+            episode_steps: self.env.episode_steps(),
+            episode_return: self.episode_return,
+            env_steps: self.steps,
+            reset_rng: self.reset_rng.clone(),
+            explore_rng: self.explore_rng.clone(),
+        }
+    }
+
+    /// Env steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Transitions refused for non-finite values so far.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Epsilon at the next step.
+    pub fn epsilon(&self) -> f64 {
+        self.schedule.epsilon(self.steps)
+    }
+
+    /// The next storable transition. One with a NaN or infinite value is counted and
+    /// dropped, and its episode abandoned (the env is reset): it never reaches replay.
+    pub fn step(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, CartPoleError> {
+        for _ in 0..MAX_CONSECUTIVE_REJECTS {
+            let step = self.step_once(net, acts)?;
+            if step.transition.is_valid() {
+                return Ok(step);
+            }
+            self.rejected += 1;
+            self.episode_return = 0.0;
+            self.obs = self.env.reset(&mut self.reset_rng);
+        }
+        Err(CartPoleError::NonFinite(MAX_CONSECUTIVE_REJECTS))
+    }
+
+    /// One epsilon-greedy step; resets the env when the episode ends.
+    fn step_once(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, CartPoleError> {
+        let epsilon = self.schedule.epsilon(self.steps);
+        let action = net.epsilon_greedy(&self.obs, epsilon, &mut self.explore_rng, acts);
+        let out = self.env.step(action)?;
+        let transition = Transition {
+            obs: self.obs,
+            next_obs: out.obs,
+            action,
+            reward: out.reward,
+            terminated: u32::from(out.terminated),
+            truncated: u32::from(out.truncated),
+        };
+        self.steps += 1;
+        self.episode_return += f64::from(out.reward);
+        let episode = if transition.episode_end() {
+            let ended = Episode {
+                ret: self.episode_return,
+                length: self.env.episode_steps(),
+            };
+            self.episode_return = 0.0;
+            self.obs = self.env.reset(&mut self.reset_rng);
+            Some(ended)
+        } else {
+            self.obs = out.obs;
+            None
+        };
+        Ok(Step {
+            transition,
+            epsilon,
+            episode,
+        })
+    }
+
+    /// Overwrites the env's physical state (tests use it to force non-finite values).
+    pub fn set_env_state(&mut self, state: State) {
+        self.env.set_state(state);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::NetShape;
+
+    fn net() -> (QNetwork, Activations) {
+        let shape = NetShape::cartpole(&[8]).expect("shape");
+        let acts = Activations::new(&shape, 1);
+        (
+            QNetwork::init(shape, &mut seed::rng(0, Stream::NetInit, 0)),
+            acts,
+        )
+    }
+
+    fn random() -> Schedule {
+        "const:1".parse().expect("schedule")
+    }
+
+    #[test]
+    fn a_non_finite_transition_is_counted_and_never_returned() {
+        let (net, mut acts) = net();
+        let mut s = Stepper::new(random(), 5, actor_stream(1, 0));
+        s.set_env_state([f64::NAN, 0.0, 0.0, 0.0]);
+        for _ in 0..50 {
+            let t = s.step(&net, &mut acts).expect("steps").transition;
+            assert!(t.is_valid(), "{t:?}");
+        }
+        assert_eq!(s.rejected(), 1);
+        s.set_env_state([0.0, f64::INFINITY, 0.0, 0.0]);
+        assert!(
+            s.step(&net, &mut acts)
+                .expect("steps")
+                .transition
+                .is_valid()
+        );
+        assert_eq!(s.rejected(), 2);
+    }
+
+    #[test]
+    fn a_respawned_actor_does_not_replay_its_predecessor() {
+        let (net, acts) = net();
+        let run = |generation| -> Vec<Transition> {
+            let mut acts = acts.clone();
+            let mut s = Stepper::new(random(), 5, actor_stream(1, generation));
+            (0..20)
+                .map(|_| s.step(&net, &mut acts).expect("steps").transition)
+                .collect()
+        };
+        assert_eq!(run(0), run(0));
+        assert_ne!(run(0), run(1));
+    }
+
+    #[test]
+    fn episodes_are_counted_and_a_restored_stepper_continues_exactly() {
+        let (net, mut acts) = net();
+        let mut a = Stepper::new(random(), 9, 0);
+        let mut lengths = 0u64;
+        for _ in 0..300 {
+            if let Some(e) = a.step(&net, &mut acts).expect("steps").episode {
+                assert!(e.length > 0 && (e.ret - f64::from(e.length)).abs() < 1e-9);
+                lengths += u64::from(e.length);
+            }
+        }
+        assert!(lengths > 0 && lengths <= 300);
+        let mut b = Stepper::restore(random(), &a.state());
+        for _ in 0..100 {
+            let (x, y) = (
+                a.step(&net, &mut acts).expect("a"),
+                b.step(&net, &mut acts).expect("b"),
+            );
+            assert_eq!(x, y);
+        }
+        assert_eq!(a.steps(), 400);
+    }
+}

@@ -1,0 +1,334 @@
+//! An actor's end of the wire: it opens the learner's services and holds the actor-side
+//! ports: transitions out, weights and credits in, a wake-up event each way.
+
+use super::error::{WireError, io};
+use super::liveness::process_alive;
+use super::messages::{BatchHeader, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+use super::services::{Ipc, credits, events, transitions, weights};
+use crate::{QNetwork, Transition};
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use std::cell::Cell;
+use std::time::{Duration, Instant};
+
+/// Why an actor's link to its learner failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The learner's services did not appear in time.
+    #[error("no learner for run '{run}' within {secs:.1} s: {detail}")]
+    NoLearner {
+        /// Run id.
+        run: String,
+        /// Seconds waited.
+        secs: f64,
+        /// What was missing.
+        detail: String,
+    },
+    /// The learner died or stopped consuming.
+    #[error("learner gone: {0}")]
+    LearnerGone(String),
+    /// The learner speaks another message layout or has another network shape.
+    #[error("incompatible learner: {0}")]
+    Incompatible(String),
+    /// The actor slot does not exist.
+    #[error("actor index {0} is not below {MAX_ACTORS}")]
+    BadIndex(u32),
+    /// A transport operation failed.
+    #[error(transparent)]
+    Wire(#[from] WireError),
+}
+
+/// What a weights poll found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WeightsPoll {
+    /// Nothing newer.
+    Unchanged,
+    /// Newer weights, now loaded.
+    Applied(WeightsHeader),
+    /// The learner asked the actor to finish.
+    Stop,
+}
+
+/// Where an actor connects and how patient it is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkConfig {
+    /// Run id of the learner.
+    pub run: String,
+    /// This actor's slot.
+    pub index: u32,
+    /// Transitions per batch.
+    pub batch_size: usize,
+    /// How long to wait for the learner's services and first weights.
+    pub connect_timeout: Duration,
+    /// How long a send may wait on a full queue, or an actor on a credit, before the
+    /// learner counts as gone.
+    pub send_timeout: Duration,
+}
+
+/// The open ports of one actor.
+pub struct ActorLink {
+    batches: transitions::Sender,
+    weights: weights::Receiver,
+    data_ready: Notifier<Ipc>,
+    credits: credits::Receiver,
+    credits_ready: Listener<Ipc>,
+    granted: Cell<u64>,
+    index: usize,
+    run: String,
+    connect_timeout: Duration,
+    /// The learner's pid, from its weights (0 until the first weights arrive).
+    learner_pid: Cell<u32>,
+    _node: Node<Ipc>,
+}
+
+impl std::fmt::Debug for ActorLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ActorLink")
+            .field("run", &self.run)
+            .field("index", &self.index)
+            .finish()
+    }
+}
+
+/// Retries `open` until it succeeds or `timeout` (counted from `start`) passes.
+fn open_until<T>(
+    cfg: &LinkConfig,
+    start: Instant,
+    what: &str,
+    mut open: impl FnMut() -> Result<T, WireError>,
+) -> Result<T, LinkError> {
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) if start.elapsed() >= cfg.connect_timeout => {
+                return Err(LinkError::NoLearner {
+                    run: cfg.run.clone(),
+                    secs: start.elapsed().as_secs_f64(),
+                    detail: format!("{what}: {e}"),
+                });
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+}
+
+impl ActorLink {
+    /// Opens the learner's services of `cfg.run`, waiting up to `cfg.connect_timeout`.
+    pub fn connect(cfg: &LinkConfig) -> Result<Self, LinkError> {
+        super::validate_run_id(&cfg.run).map_err(WireError::from)?;
+        if cfg.index as usize >= MAX_ACTORS {
+            return Err(LinkError::BadIndex(cfg.index));
+        }
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| WireError::Node(Box::new(e)))?;
+        let start = Instant::now();
+        let run = cfg.run.as_str();
+        let t_service = open_until(cfg, start, "transitions service", || {
+            transitions::open(&node, run)
+        })?;
+        let w_service = open_until(cfg, start, "weights service", || weights::open(&node, run))?;
+        let data = open_until(cfg, start, "data-ready service", || {
+            events::open_data_ready(&node, run)
+        })?;
+        let c_service = open_until(cfg, start, "credits service", || credits::open(&node, run))?;
+        let c_ready = open_until(cfg, start, "credits-ready service", || {
+            events::open_credits_ready(&node, run)
+        })?;
+        let link = Self {
+            batches: transitions::publisher(&t_service, cfg.batch_size, cfg.send_timeout)?,
+            weights: weights::subscriber(&w_service)?,
+            data_ready: events::notifier(&data, "data-ready")?,
+            credits: credits::subscriber(&c_service)?,
+            credits_ready: events::listener(&c_ready, "credits-ready")?,
+            granted: Cell::new(0),
+            index: cfg.index as usize,
+            run: cfg.run.clone(),
+            connect_timeout: cfg.connect_timeout,
+            learner_pid: Cell::new(0),
+            _node: node,
+        };
+        // A publisher delivers nothing until it is connected to the subscriber: wait for
+        // the learner's subscriber before the first send.
+        open_until(cfg, start, "learner subscriber", || {
+            if t_service.dynamic_config().number_of_subscribers() > 0 {
+                Ok(())
+            } else {
+                Err(WireError::Io {
+                    service: "transitions",
+                    op: "finding the learner's subscriber",
+                    source: "none yet".into(),
+                })
+            }
+        })?;
+        Ok(link)
+    }
+
+    /// Fails once the learner process is gone (known from its weights).
+    pub fn check_learner(&self) -> Result<(), LinkError> {
+        let pid = self.learner_pid.get();
+        if pid != 0 && !process_alive(pid) {
+            return Err(LinkError::LearnerGone(format!(
+                "learner process {pid} exited"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Reads the newest credits; returns how many batches this actor may have sent.
+    fn refresh_credits(&self) -> Result<u64, LinkError> {
+        while let Some(sample) = self.credits.receive().map_err(io("credits", "receiving"))? {
+            if sample.layout != LAYOUT_VERSION {
+                return Err(LinkError::Incompatible(format!(
+                    "learner sends credit layout {}, this actor speaks {LAYOUT_VERSION}",
+                    sample.layout
+                )));
+            }
+            self.granted.set(sample.granted[self.index]);
+        }
+        Ok(self.granted.get())
+    }
+
+    /// Waits, asleep on the learner's credits event, until batch `seq` may be produced.
+    /// Returns false when new weights or a stop order should be looked at first, so the
+    /// caller polls weights between waits.
+    pub fn wait_for_credit(&self, seq: u64, timeout: Duration) -> Result<bool, LinkError> {
+        let start = Instant::now();
+        loop {
+            if seq < self.refresh_credits()? {
+                return Ok(true);
+            }
+            if self
+                .weights
+                .has_samples()
+                .map_err(io("weights", "polling"))?
+            {
+                return Ok(false);
+            }
+            self.check_learner()?;
+            if start.elapsed() >= timeout {
+                return Err(LinkError::LearnerGone(
+                    "no credit granted within the send timeout".into(),
+                ));
+            }
+            // A signal cutting the sleep short is not a failure: the loop looks again.
+            match self
+                .credits_ready
+                .timed_wait(|_| {}, Duration::from_millis(10))
+            {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(io("credits-ready", "waiting")(e).into()),
+            }
+        }
+    }
+
+    /// Blocks until the learner's first weights arrive and loads them into `net`.
+    pub fn wait_for_weights(&self, net: &mut QNetwork) -> Result<WeightsHeader, LinkError> {
+        let start = Instant::now();
+        loop {
+            match self.poll_weights(net, 0)? {
+                WeightsPoll::Applied(h) => return Ok(h),
+                WeightsPoll::Stop => {
+                    return Err(LinkError::LearnerGone(format!(
+                        "run '{}' was stopping when this actor joined",
+                        self.run
+                    )));
+                }
+                WeightsPoll::Unchanged if start.elapsed() >= self.connect_timeout => {
+                    return Err(LinkError::NoLearner {
+                        run: self.run.clone(),
+                        secs: start.elapsed().as_secs_f64(),
+                        detail: "no weights published".into(),
+                    });
+                }
+                WeightsPoll::Unchanged => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+    }
+
+    /// Loads the newest published weights into `net` if they are newer than `current`.
+    pub fn poll_weights(&self, net: &mut QNetwork, current: u64) -> Result<WeightsPoll, LinkError> {
+        let mut newest = None;
+        while let Some(sample) = self.weights.receive().map_err(io("weights", "receiving"))? {
+            newest = Some(sample);
+        }
+        let Some(sample) = newest else {
+            return Ok(WeightsPoll::Unchanged);
+        };
+        let h = *sample.user_header();
+        if h.layout != LAYOUT_VERSION {
+            return Err(LinkError::Incompatible(format!(
+                "learner sends message layout {}, this actor speaks {LAYOUT_VERSION}",
+                h.layout
+            )));
+        }
+        self.learner_pid.set(h.learner_pid);
+        if h.stop != 0 {
+            return Ok(WeightsPoll::Stop);
+        }
+        if h.version <= current {
+            return Ok(WeightsPoll::Unchanged);
+        }
+        net.load_params(sample.payload())
+            .map_err(|e| LinkError::Incompatible(e.to_string()))?;
+        Ok(WeightsPoll::Applied(h))
+    }
+
+    /// Loans a batch, writes `count` transitions from `source` straight into shared
+    /// memory, lets the source complete the header, sends it and wakes the learner.
+    /// Returns false when no subscriber received it.
+    pub fn send_batch(
+        &self,
+        count: usize,
+        header: &mut BatchHeader,
+        source: &mut dyn BatchSource,
+    ) -> Result<bool, LinkError> {
+        let sample = self
+            .batches
+            .loan_slice_uninit(count)
+            .map_err(io("transitions", "loaning"))?;
+        let mut sample = sample.write_from_fn(|_| source.next());
+        source.finish(header);
+        *sample.user_header_mut() = *header;
+        let Ok(receivers) = sample.send() else {
+            return Err(LinkError::LearnerGone(
+                "its transitions queue stayed full for the send timeout".into(),
+            ));
+        };
+        self.data_ready
+            .notify()
+            .map_err(io("data-ready", "notifying"))?;
+        Ok(receivers > 0)
+    }
+
+    /// Sends the final message: no transitions, `seq` = batches sent.
+    pub fn send_last(&self, header: &BatchHeader) -> Result<(), LinkError> {
+        let mut header = *header;
+        self.send_batch(0, &mut header, &mut Farewell)?;
+        Ok(())
+    }
+}
+
+/// Produces the transitions of one batch, then completes its header once they are written.
+pub trait BatchSource {
+    /// The next transition of the batch.
+    fn next(&mut self) -> Transition;
+    /// Fills the header fields known only after the batch (env steps, epsilon, send time).
+    fn finish(&mut self, header: &mut BatchHeader);
+}
+
+/// The empty source of the final message.
+struct Farewell;
+
+impl BatchSource for Farewell {
+    fn next(&mut self) -> Transition {
+        Transition::default()
+    }
+
+    fn finish(&mut self, header: &mut BatchHeader) {
+        header.send_time_ns = crate::clock::monotonic_ns();
+    }
+}

@@ -1,0 +1,167 @@
+//! The learner's end of the wire: it creates the run's services and holds their
+//! learner-side ports.
+
+use super::error::{WireError, io};
+use super::messages::{BatchHeader, Credits, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+use super::services::{Ipc, Settings, credits, events, transitions, weights};
+use crate::Transition;
+use crate::clock::monotonic_ns;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use std::time::Duration;
+
+/// One received batch, still in shared memory.
+pub type BatchSample = Sample<Ipc, [Transition], BatchHeader>;
+
+/// The shared memory of dead iceoryx2 nodes (a crashed earlier run) found and removed
+/// when the learner's node was created.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StaleCleanup {
+    /// Dead nodes whose resources were removed.
+    pub cleaned: u64,
+    /// Dead nodes whose resources could not be removed (e.g. another user's).
+    pub failed: u64,
+}
+
+/// The learner's ports of one run.
+pub struct LearnerLink {
+    batches: transitions::Receiver,
+    weights: weights::Sender,
+    data_ready: Listener<Ipc>,
+    credits: credits::Sender,
+    credits_ready: Notifier<Ipc>,
+    _transitions: transitions::Service,
+    node: Node<Ipc>,
+    version: u64,
+}
+
+impl std::fmt::Debug for LearnerLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnerLink")
+            .field("version", &self.version)
+            .finish()
+    }
+}
+
+impl LearnerLink {
+    /// Creates the services of run `run`. Fails with [`WireError::Create`] when they
+    /// already exist: another learner runs with the same run id. The process's own
+    /// signal handler is left in place (iceoryx2's is disabled).
+    pub fn create(run: &str, settings: &Settings) -> Result<(Self, StaleCleanup), WireError> {
+        super::validate_run_id(run)?;
+        // Dead nodes are cleaned below, explicitly, so that the count can be reported.
+        let mut config = iceoryx2::config::Config::global_config().clone();
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        let node = NodeBuilder::new()
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| WireError::Node(Box::new(e)))?;
+        let stale = node.try_cleanup_dead_nodes();
+        let stale = StaleCleanup {
+            cleaned: stale.cleanups,
+            failed: stale.failed_cleanups,
+        };
+        let t_service = transitions::create(&node, run, settings)?;
+        let w_service = weights::create(&node, run, settings)?;
+        let data = events::create_data_ready(&node, run, settings)?;
+        let c_service = credits::create(&node, run, settings)?;
+        let c_ready = events::create_credits_ready(&node, run, settings)?;
+        let link = Self {
+            batches: transitions::subscriber(&t_service, settings.queue_depth)?,
+            weights: weights::publisher(&w_service, settings.num_params)?,
+            data_ready: events::listener(&data, "data-ready")?,
+            credits: credits::publisher(&c_service)?,
+            credits_ready: events::notifier(&c_ready, "credits-ready")?,
+            _transitions: t_service,
+            node,
+            version: 0,
+        };
+        Ok((link, stale))
+    }
+
+    /// The next batch, if one is queued.
+    #[inline]
+    pub fn receive(&self) -> Result<Option<BatchSample>, WireError> {
+        self.batches
+            .receive()
+            .map_err(io("transitions", "receiving"))
+    }
+
+    /// Version of the last weights published (0: none yet).
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Publishes `params` as the next weights version (or a stop order) and wakes the
+    /// actors; returns the version.
+    pub fn publish(&mut self, params: &[f32], updates: u64, stop: bool) -> Result<u64, WireError> {
+        self.version += 1;
+        let sample = self
+            .weights
+            .loan_slice_uninit(params.len())
+            .map_err(io("weights", "loaning"))?;
+        let mut sample = sample.write_from_slice(params);
+        *sample.user_header_mut() = WeightsHeader {
+            layout: LAYOUT_VERSION,
+            stop: u32::from(stop),
+            learner_pid: std::process::id(),
+            reserved: 0,
+            version: self.version,
+            updates,
+            publish_time_ns: monotonic_ns(),
+        };
+        sample.send().map_err(io("weights", "sending"))?;
+        self.wake_actors()?;
+        Ok(self.version)
+    }
+
+    /// Grants actor `i` permission to have sent `granted[i]` batches, and wakes actors.
+    pub fn grant(&self, granted: &[u64; MAX_ACTORS]) -> Result<(), WireError> {
+        self.credits
+            .send_copy(Credits {
+                layout: LAYOUT_VERSION,
+                reserved: 0,
+                granted: *granted,
+            })
+            .map_err(io("credits", "sending"))?;
+        self.wake_actors()
+    }
+
+    fn wake_actors(&self) -> Result<(), WireError> {
+        self.credits_ready
+            .notify()
+            .map(|_| ())
+            .map_err(io("credits-ready", "notifying"))
+    }
+
+    /// Delivers the latest weights and credits to actors that joined since the last send.
+    pub fn connect_late_joiners(&self) -> Result<(), WireError> {
+        self.weights
+            .update_connections()
+            .map_err(io("weights", "connecting late joiners"))?;
+        self.credits
+            .update_connections()
+            .map_err(io("credits", "connecting late joiners"))
+    }
+
+    /// Sleeps until an actor signals new data or `timeout` passes, then clears the
+    /// signals. A signal delivered to this process may cut the sleep short; the caller
+    /// checks its own flag.
+    pub fn wait_for_data(&self, timeout: Duration) -> Result<(), WireError> {
+        match self.data_ready.timed_wait(|_| {}, timeout) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(io("data-ready", "waiting")(e)),
+        }
+    }
+
+    /// Removes the resources (ports, queues) of dead iceoryx2 nodes, e.g. a killed
+    /// actor's, so that their slots can be reused; returns how many nodes were cleaned.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+}

@@ -1,0 +1,311 @@
+//! The run's five iceoryx2 services: their names, their settings (defined here once, for
+//! both sides), and the constructors of each role's port, named as iceoryx2 names its
+//! examples (`transitions::publisher` is the actor's end, `transitions::subscriber` the
+//! learner's).
+//!
+//! | service | pattern | direction | settings |
+//! |---|---|---|---|
+//! | `dqn/<run>/transitions` | publish-subscribe `[Transition]` + [`BatchHeader`] | actors -> learner | 1 subscriber, one publisher per actor slot, queue of `queue_depth` batches, no history, no overflow (a full queue makes the sender wait) |
+//! | `dqn/<run>/weights` | publish-subscribe `[f32]` + [`WeightsHeader`] | learner -> actors | 1 publisher, history 1 and overflow: latest value wins, late joiners get it |
+//! | `dqn/<run>/credits` | publish-subscribe [`Credits`] | learner -> actors | like weights |
+//! | `dqn/<run>/data-ready` | event | actors -> learner | wakes the learner after a send |
+//! | `dqn/<run>/credits-ready` | event | learner -> actors | wakes actors after grants and weights |
+
+use super::error::{WireError, io, port};
+use super::messages::{BatchHeader, Credits, WeightsHeader};
+use crate::Transition;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::time::Duration;
+
+/// The iceoryx2 service flavour: inter-process, shared memory.
+pub type Ipc = ipc::Service;
+
+/// What the learner decides about a run's services when it creates them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Settings {
+    /// Actor slots (publishers of transitions, subscribers of weights and credits).
+    pub max_actors: usize,
+    /// Batches the learner's queue holds before senders wait.
+    pub queue_depth: usize,
+    /// Length of the flat weights vector.
+    pub num_params: usize,
+}
+
+fn name(service: &'static str, run: &str, suffix: &str) -> Result<ServiceName, WireError> {
+    ServiceName::new(&format!("dqn/{run}/{suffix}")).map_err(io(service, "naming"))
+}
+
+fn created<E: std::error::Error + Send + Sync + 'static>(
+    service: &'static str,
+    run: &str,
+) -> impl FnOnce(E) -> WireError {
+    let run = run.to_string();
+    move |e| WireError::Create {
+        service,
+        run,
+        source: Box::new(e),
+    }
+}
+
+/// Transition batches, actors -> learner.
+pub mod transitions {
+    use super::*;
+
+    const SERVICE: &str = "transitions";
+
+    /// The service handle.
+    pub type Service = publish_subscribe::PortFactory<Ipc, [Transition], BatchHeader>;
+    /// The actor's end.
+    pub type Sender = Publisher<Ipc, [Transition], BatchHeader>;
+    /// The learner's end.
+    pub type Receiver = Subscriber<Ipc, [Transition], BatchHeader>;
+
+    /// Creates the service of run `run` (the learner does, once).
+    pub fn create(node: &Node<Ipc>, run: &str, s: &Settings) -> Result<Service, WireError> {
+        node.service_builder(&name(SERVICE, run, "transitions")?)
+            .publish_subscribe::<[Transition]>()
+            .user_header::<BatchHeader>()
+            .max_publishers(s.max_actors)
+            .max_subscribers(1)
+            .subscriber_max_buffer_size(s.queue_depth)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .create()
+            .map_err(created(SERVICE, run))
+    }
+
+    /// Opens the existing service of run `run` (an actor does).
+    pub fn open(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
+        node.service_builder(&name(SERVICE, run, "transitions")?)
+            .publish_subscribe::<[Transition]>()
+            .user_header::<BatchHeader>()
+            .open()
+            .map_err(io(SERVICE, "opening"))
+    }
+
+    /// An actor's publisher of batches of up to `batch` transitions. A full learner queue
+    /// makes a send retry (yielding, then sleeping briefly: on 2 cores a spinning sender
+    /// starves the learner it waits for) until `timeout`, then fail.
+    pub fn publisher(
+        service: &Service,
+        batch: usize,
+        timeout: Duration,
+    ) -> Result<Sender, WireError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(batch)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time >= timeout {
+                    BackpressureAction::DiscardDataAndFail
+                } else {
+                    if info.retries < YIELDS_BEFORE_SLEEP {
+                        std::thread::yield_now();
+                    } else {
+                        std::thread::sleep(RETRY_SLEEP);
+                    }
+                    BackpressureAction::Retry
+                }
+            })
+            .create()
+            .map_err(port(SERVICE, "publisher"))
+    }
+
+    /// The learner's subscriber, queueing up to `queue_depth` batches.
+    pub fn subscriber(service: &Service, queue_depth: usize) -> Result<Receiver, WireError> {
+        service
+            .subscriber_builder()
+            .buffer_size(queue_depth)
+            .create()
+            .map_err(port(SERVICE, "subscriber"))
+    }
+
+    /// Retries of a full queue that only yield the core before sleeping between retries.
+    const YIELDS_BEFORE_SLEEP: u64 = 64;
+    /// Sleep between retries once yielding has not freed the queue.
+    const RETRY_SLEEP: Duration = Duration::from_micros(50);
+}
+
+/// Weights, learner -> actors: the latest version wins.
+pub mod weights {
+    use super::*;
+
+    const SERVICE: &str = "weights";
+
+    /// The service handle.
+    pub type Service = publish_subscribe::PortFactory<Ipc, [f32], WeightsHeader>;
+    /// The learner's end.
+    pub type Sender = Publisher<Ipc, [f32], WeightsHeader>;
+    /// An actor's end.
+    pub type Receiver = Subscriber<Ipc, [f32], WeightsHeader>;
+
+    /// Creates the service of run `run`.
+    pub fn create(node: &Node<Ipc>, run: &str, s: &Settings) -> Result<Service, WireError> {
+        node.service_builder(&name(SERVICE, run, "weights")?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<WeightsHeader>()
+            .max_publishers(1)
+            .max_subscribers(s.max_actors)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(created(SERVICE, run))
+    }
+
+    /// Opens the existing service of run `run`.
+    pub fn open(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
+        node.service_builder(&name(SERVICE, run, "weights")?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<WeightsHeader>()
+            .open()
+            .map_err(io(SERVICE, "opening"))
+    }
+
+    /// The learner's publisher of `num_params` weights.
+    pub fn publisher(service: &Service, num_params: usize) -> Result<Sender, WireError> {
+        service
+            .publisher_builder()
+            .initial_max_slice_len(num_params)
+            .create()
+            .map_err(port(SERVICE, "publisher"))
+    }
+
+    /// An actor's subscriber.
+    pub fn subscriber(service: &Service) -> Result<Receiver, WireError> {
+        service
+            .subscriber_builder()
+            .create()
+            .map_err(port(SERVICE, "subscriber"))
+    }
+}
+
+/// Credits, learner -> actors: the latest grant wins.
+pub mod credits {
+    use super::*;
+
+    const SERVICE: &str = "credits";
+
+    /// The service handle.
+    pub type Service = publish_subscribe::PortFactory<Ipc, Credits, ()>;
+    /// The learner's end.
+    pub type Sender = Publisher<Ipc, Credits, ()>;
+    /// An actor's end.
+    pub type Receiver = Subscriber<Ipc, Credits, ()>;
+
+    /// Creates the service of run `run`.
+    pub fn create(node: &Node<Ipc>, run: &str, s: &Settings) -> Result<Service, WireError> {
+        node.service_builder(&name(SERVICE, run, "credits")?)
+            .publish_subscribe::<Credits>()
+            .max_publishers(1)
+            .max_subscribers(s.max_actors)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(created(SERVICE, run))
+    }
+
+    /// Opens the existing service of run `run`.
+    pub fn open(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
+        node.service_builder(&name(SERVICE, run, "credits")?)
+            .publish_subscribe::<Credits>()
+            .open()
+            .map_err(io(SERVICE, "opening"))
+    }
+
+    /// The learner's publisher.
+    pub fn publisher(service: &Service) -> Result<Sender, WireError> {
+        service
+            .publisher_builder()
+            .create()
+            .map_err(port(SERVICE, "publisher"))
+    }
+
+    /// An actor's subscriber.
+    pub fn subscriber(service: &Service) -> Result<Receiver, WireError> {
+        service
+            .subscriber_builder()
+            .create()
+            .map_err(port(SERVICE, "subscriber"))
+    }
+}
+
+/// The two wake-up events: `data-ready` (actors notify the learner after a send) and
+/// `credits-ready` (the learner notifies actors after grants and weights).
+pub mod events {
+    use super::*;
+
+    const DATA: &str = "data-ready";
+    const CREDITS: &str = "credits-ready";
+
+    /// An event service handle.
+    pub type Service = event::PortFactory<Ipc>;
+
+    /// Creates `data-ready` of run `run`: one notifier per actor slot, one listener.
+    pub fn create_data_ready(
+        node: &Node<Ipc>,
+        run: &str,
+        s: &Settings,
+    ) -> Result<Service, WireError> {
+        node.service_builder(&name(DATA, run, DATA)?)
+            .event()
+            .max_notifiers(s.max_actors)
+            .max_listeners(1)
+            .create()
+            .map_err(created(DATA, run))
+    }
+
+    /// Creates `credits-ready` of run `run`: one notifier, one listener per actor slot.
+    pub fn create_credits_ready(
+        node: &Node<Ipc>,
+        run: &str,
+        s: &Settings,
+    ) -> Result<Service, WireError> {
+        node.service_builder(&name(CREDITS, run, CREDITS)?)
+            .event()
+            .max_notifiers(1)
+            .max_listeners(s.max_actors)
+            .create()
+            .map_err(created(CREDITS, run))
+    }
+
+    /// Opens `data-ready` of run `run`.
+    pub fn open_data_ready(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
+        node.service_builder(&name(DATA, run, DATA)?)
+            .event()
+            .open()
+            .map_err(io(DATA, "opening"))
+    }
+
+    /// Opens `credits-ready` of run `run`.
+    pub fn open_credits_ready(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
+        node.service_builder(&name(CREDITS, run, CREDITS)?)
+            .event()
+            .open()
+            .map_err(io(CREDITS, "opening"))
+    }
+
+    /// A notifier on `service` (named `what` in errors).
+    pub fn notifier(service: &Service, what: &'static str) -> Result<Notifier<Ipc>, WireError> {
+        service
+            .notifier_builder()
+            .create()
+            .map_err(port(what, "notifier"))
+    }
+
+    /// A listener on `service` (named `what` in errors).
+    pub fn listener(service: &Service, what: &'static str) -> Result<Listener<Ipc>, WireError> {
+        service
+            .listener_builder()
+            .create()
+            .map_err(port(what, "listener"))
+    }
+}

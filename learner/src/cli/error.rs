@@ -1,0 +1,101 @@
+//! What the `learner` command line reports, and its exit codes: 2 for the user's input,
+//! 1 for faults while running, 130 after a termination signal.
+
+use super::flags::flag_of;
+use crate::engine::RunError;
+use crate::engine::ipc::launcher::ActorsError;
+use crate::study::StudyError;
+use crate::tabular::TabularError;
+
+/// A failed command.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A flag value the command refuses, already phrased with its flag name.
+    #[error("{0}")]
+    Usage(String),
+    /// A run failed.
+    #[error("{}", describe_run(.0))]
+    Run(#[from] RunError),
+    /// A sweep, figure or comparison failed.
+    #[error("{}", describe_study(.0))]
+    Study(#[from] StudyError),
+    /// A tabular run failed.
+    #[error(transparent)]
+    Tabular(#[from] TabularError),
+    /// A file could not be written.
+    #[error(transparent)]
+    Io(#[from] crate::rundir::IoError),
+}
+
+impl Error {
+    /// The process exit code for this error.
+    pub fn exit_code(&self) -> u8 {
+        let usage = match self {
+            Self::Usage(_) => true,
+            Self::Run(e) => e.is_usage(),
+            Self::Study(StudyError::Interrupted) => return 130,
+            Self::Study(e) => e.is_usage(),
+            Self::Tabular(e) => e.is_usage(),
+            Self::Io(_) => false,
+        };
+        if usage { 2 } else { 1 }
+    }
+}
+
+/// A run error in the user's terms: config fields as flags, with advice where it helps.
+pub(super) fn describe_run(e: &RunError) -> String {
+    match e {
+        RunError::Config(c) => format!("invalid configuration: {}", c.describe(&flag_of)),
+        RunError::Wire(w) if w.is_usage() => {
+            format!("{w}; is another learner using this run id? (choose another with --run-id)")
+        }
+        RunError::Actors(ActorsError::BinaryNotFound(_)) => {
+            format!("{e} (build it with `cargo build --release -p actor`, or pass --actor-bin)")
+        }
+        RunError::Checkpoint(c) if c.is_usage() => format!(
+            "{c}; --resume takes a run directory written with --checkpoint-every (or stopped by a signal)"
+        ),
+        other => other.to_string(),
+    }
+}
+
+/// A study error in the user's terms.
+fn describe_study(e: &StudyError) -> String {
+    match e {
+        StudyError::Invalid { field, problem } => format!("{} {problem}", study_flag(field)),
+        StudyError::Mismatch { .. } => {
+            format!("{e}; use another --out, or the same flags to resume")
+        }
+        StudyError::Run(r) => describe_run(r),
+        other => other.to_string(),
+    }
+}
+
+/// The flag of a sweep or comparison spec field.
+fn study_flag(field: &str) -> String {
+    match field {
+        "schedules" => "--schedule".into(),
+        other => format!("--{}", other.replace('_', "-")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn study_fields_are_shown_as_their_flags() {
+        let e = Error::from(StudyError::Invalid {
+            field: "max_env_steps",
+            problem: "must be >= 1".into(),
+        });
+        assert_eq!(e.to_string(), "--max-env-steps must be >= 1");
+        assert_eq!(e.exit_code(), 2);
+        let e = Error::from(StudyError::Invalid {
+            field: "schedules",
+            problem: "x".into(),
+        });
+        assert_eq!(e.to_string(), "--schedule x");
+        assert_eq!(Error::from(StudyError::Interrupted).exit_code(), 130);
+    }
+}

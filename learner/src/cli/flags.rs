@@ -1,0 +1,257 @@
+//! The one list of `learner train` flags that override a config value: each entry is
+//! the flag (named by its field), its help, the config field it sets, whether a resumed
+//! run may change it, and how it is applied. The clap arguments, the override step, the
+//! resume check and the field -> flag names of error messages are all made from it.
+
+use crate::config::{Engine, Field, TrainConfig};
+use crate::replay::ReplayKind;
+use crate::trainer::Loss;
+use dqn_common::Schedule;
+use std::path::PathBuf;
+
+/// Whether `--resume` accepts a flag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnResume {
+    /// The checkpoint fixes the value (a hyperparameter or the actor set-up).
+    Fixed,
+    /// A resumed run may change it (budgets, checkpoint cadence, process paths).
+    Free,
+}
+
+/// `--flag-name` of a field name.
+fn kebab(field: &str) -> String {
+    format!("--{}", field.replace('_', "-"))
+}
+
+macro_rules! overrides {
+    ($(
+        $(#[$attr:meta])*
+        $flag:ident: $ty:ty => $field:path, $resume:ident, |$c:ident, $v:ident| $apply:expr;
+    )*) => {
+        /// The flags of `learner train` that override one config value each; an unset flag
+        /// keeps the preset's (or the checkpoint's) value.
+        #[derive(Debug, Default, clap::Args)]
+        pub struct Overrides {
+            $( $(#[$attr])* $flag: Option<$ty>, )*
+        }
+
+        impl Overrides {
+            /// Sets every given flag's value in `cfg`.
+            pub fn apply(self, cfg: &mut TrainConfig) {
+                $(
+                    if let Some($v) = self.$flag {
+                        let $c = &mut *cfg;
+                        $apply;
+                    }
+                )*
+            }
+
+            /// The given flags a resumed run may not change.
+            pub fn fixed_given(&self) -> Vec<String> {
+                let mut given = Vec::new();
+                $(
+                    if self.$flag.is_some() && OnResume::$resume == OnResume::Fixed {
+                        given.push(kebab(stringify!($flag)));
+                    }
+                )*
+                given
+            }
+        }
+
+        /// The command-line flag that sets `field`.
+        pub fn flag_of(field: Field) -> String {
+            match field {
+                $( $field => kebab(stringify!($flag)), )*
+            }
+        }
+    };
+}
+
+overrides! {
+    /// Engine: ipc (actor processes over shared memory) or sync (one thread, deterministic).
+    #[arg(long, value_enum)]
+    engine: Engine => Field::Engine, Fixed, |c, v| c.hyper.engine = v;
+    /// Replay: none (newest transitions only), uniform or per (prioritized).
+    #[arg(long, value_enum)]
+    replay: ReplayKind => Field::Replay, Fixed, |c, v| c.hyper.replay = v;
+    /// Epsilon schedule over an actor's env steps, e.g. exp:0.9999, linear:10000,end=0.02.
+    #[arg(long)]
+    schedule: Schedule => Field::Schedule, Fixed, |c, v| c.hyper.schedule = v;
+    /// Root seed of every random stream (default 0).
+    #[arg(long)]
+    seed: u64 => Field::Seed, Fixed, |c, v| c.hyper.seed = v;
+    /// Hidden layer widths, e.g. 64,64.
+    #[arg(long, value_delimiter = ',')]
+    hidden: Vec<usize> => Field::Hidden, Fixed, |c, v| c.hyper.hidden = v;
+    /// Adam learning rate.
+    #[arg(long)]
+    learning_rate: f32 => Field::LearningRate, Fixed, |c, v| c.hyper.learning_rate = v;
+    /// Discount factor.
+    #[arg(long)]
+    gamma: f32 => Field::Gamma, Fixed, |c, v| c.hyper.gamma = v;
+    /// Transitions per gradient step.
+    #[arg(long)]
+    batch_size: usize => Field::BatchSize, Fixed, |c, v| c.hyper.batch_size = v;
+    /// Replay capacity.
+    #[arg(long)]
+    buffer_size: usize => Field::BufferSize, Fixed, |c, v| c.hyper.buffer_size = v;
+    /// Env steps before training starts.
+    #[arg(long)]
+    learning_starts: u64 => Field::LearningStarts, Fixed, |c, v| c.hyper.learning_starts = v;
+    /// Env steps between training rounds.
+    #[arg(long)]
+    train_frequency: u64 => Field::TrainFrequency, Fixed, |c, v| c.hyper.train_frequency = v;
+    /// Gradient steps per training round.
+    #[arg(long)]
+    gradient_steps: u64 => Field::GradientSteps, Fixed, |c, v| c.hyper.gradient_steps = v;
+    /// Env steps between target-network syncs.
+    #[arg(long)]
+    target_update: u64 => Field::TargetUpdate, Fixed, |c, v| c.hyper.target_update = v;
+    /// Polyak factor per target sync (1 = hard copy).
+    #[arg(long)]
+    tau: f32 => Field::Tau, Fixed, |c, v| c.hyper.tau = v;
+    /// Loss: huber or mse.
+    #[arg(long, value_enum)]
+    loss: Loss => Field::Loss, Fixed, |c, v| c.hyper.loss = v;
+    /// Double DQN targets (true/false).
+    #[arg(long)]
+    double_dqn: bool => Field::DoubleDqn, Fixed, |c, v| c.hyper.double_dqn = v;
+    /// Global gradient-norm clip; 0 turns clipping off.
+    #[arg(long)]
+    max_grad_norm: f32 => Field::MaxGradNorm, Fixed, |c, v| c.hyper.max_grad_norm = (v != 0.0).then_some(v);
+    /// Env-step budget.
+    #[arg(long)]
+    max_env_steps: u64 => Field::MaxEnvSteps, Free, |c, v| c.budget.max_env_steps = v;
+    /// Training-episode budget (the run also stops at --max-env-steps).
+    #[arg(long)]
+    max_episodes: u64 => Field::MaxEpisodes, Free, |c, v| c.budget.max_episodes = Some(v);
+    /// Wall-clock budget in seconds.
+    #[arg(long)]
+    max_seconds: f64 => Field::MaxSeconds, Free, |c, v| c.budget.max_seconds = Some(v);
+    /// Stop at the first evaluation with mean return >= 475.
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    until_solved: bool => Field::UntilSolved, Free, |c, v| c.budget.until_solved = v;
+    /// Env steps between greedy evaluations.
+    #[arg(long)]
+    eval_every: u64 => Field::EvalEvery, Fixed, |c, v| c.hyper.eval_every = v;
+    /// Episodes per periodic evaluation.
+    #[arg(long)]
+    eval_episodes: usize => Field::EvalEpisodes, Fixed, |c, v| c.hyper.eval_episodes = v;
+    /// Episodes of the final evaluation.
+    #[arg(long)]
+    final_eval_episodes: usize => Field::FinalEvalEpisodes, Fixed, |c, v| c.hyper.final_eval_episodes = v;
+    /// Write a checkpoint every N env steps and at the end (else only when a signal stops
+    /// the run).
+    #[arg(long)]
+    checkpoint_every: u64 => Field::CheckpointEvery, Free, |c, v| c.budget.checkpoint_every = Some(v);
+    /// Include the replay buffer in checkpoints (true/false; needed for an exact resume).
+    #[arg(long)]
+    checkpoint_replay: bool => Field::CheckpointReplay, Fixed, |c, v| c.hyper.checkpoint_replay = v;
+    /// PER priority exponent alpha.
+    #[arg(long)]
+    per_alpha: f64 => Field::PerAlpha, Fixed, |c, v| c.hyper.per.alpha = v;
+    /// PER importance-sampling exponent at the start (annealed to 1).
+    #[arg(long)]
+    per_beta0: f64 => Field::PerBeta0, Fixed, |c, v| c.hyper.per.beta0 = v;
+    /// ipc: actor processes to spawn.
+    #[arg(long)]
+    actors: usize => Field::Actors, Fixed, |c, v| c.ipc.actors = v;
+    /// ipc: schedule of one actor; give it once per actor, in index order.
+    #[arg(long)]
+    actor_schedule: Vec<Schedule> => Field::ActorSchedule, Fixed, |c, v| c.ipc.actor_schedules = v;
+    /// ipc: give actor i of N the Ape-X epsilon 0.4^(1 + 7 i/(N-1)).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    apex: bool => Field::Apex, Fixed, |c, v| c.ipc.apex = v;
+    /// ipc: transitions per shared-memory batch.
+    #[arg(long)]
+    actor_batch: usize => Field::ActorBatch, Fixed, |c, v| c.ipc.actor_batch = v;
+    /// ipc: broadcast weights every K gradient steps.
+    #[arg(long)]
+    weights_every: u64 => Field::WeightsEvery, Fixed, |c, v| c.ipc.weights_every = v;
+    /// ipc: gradient steps the learner may lag its sample-to-insert ratio before actors wait.
+    #[arg(long)]
+    rate_error_buffer: u64 => Field::RateErrorBuffer, Fixed, |c, v| c.ipc.rate_error_buffer = v;
+    /// ipc: batches queued per actor before its sends wait.
+    #[arg(long)]
+    queue_depth: usize => Field::QueueDepth, Fixed, |c, v| c.ipc.queue_depth = v;
+    /// ipc: batches each actor may have in flight while the learner is not training-bound.
+    #[arg(long)]
+    credit_window: u64 => Field::CreditWindow, Fixed, |c, v| c.ipc.credit_window = v;
+    /// ipc: while training-bound, grant the next batch when this few owed updates remain.
+    #[arg(long)]
+    credit_lead: u64 => Field::CreditLead, Fixed, |c, v| c.ipc.credit_lead = v;
+    /// ipc: times each actor is respawned after its process dies mid-run.
+    #[arg(long)]
+    actor_restarts: u32 => Field::ActorRestarts, Fixed, |c, v| c.ipc.actor_restarts = v;
+    /// ipc: run id used in every service name (default: derived from pid and time).
+    #[arg(long)]
+    run_id: String => Field::RunId, Free, |c, v| c.ipc.run_id = Some(v);
+    /// ipc: path of the actor binary (default: `actor` next to this executable).
+    #[arg(long)]
+    actor_bin: PathBuf => Field::ActorBin, Free, |c, v| c.ipc.actor_bin = Some(v);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, clap::Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        flags: Overrides,
+    }
+
+    fn parse(args: &[&str]) -> Overrides {
+        Wrapper::try_parse_from(std::iter::once("train").chain(args.iter().copied()))
+            .expect("parses")
+            .flags
+    }
+
+    #[test]
+    fn flags_override_their_field_and_nothing_else() {
+        let mut c = crate::config::Preset::Default.config();
+        let before = c.clone();
+        parse(&[
+            "--batch-size",
+            "32",
+            "--until-solved",
+            "--max-grad-norm",
+            "0",
+        ])
+        .apply(&mut c);
+        assert_eq!(c.hyper.batch_size, 32);
+        assert!(c.budget.until_solved);
+        assert_eq!(c.hyper.max_grad_norm, None);
+        c.hyper.batch_size = before.hyper.batch_size;
+        c.budget.until_solved = false;
+        c.hyper.max_grad_norm = before.hyper.max_grad_norm;
+        assert_eq!(c, before);
+    }
+
+    #[test]
+    fn resume_knows_which_flags_a_checkpoint_fixes() {
+        let f = parse(&[
+            "--seed",
+            "0",
+            "--max-env-steps",
+            "9",
+            "--actor-schedule",
+            "exp",
+        ]);
+        assert_eq!(f.fixed_given(), vec!["--seed", "--actor-schedule"]);
+        assert!(
+            parse(&["--max-seconds", "3", "--run-id", "x"])
+                .fixed_given()
+                .is_empty()
+        );
+    }
+
+    #[test]
+    fn every_field_names_the_flag_that_sets_it() {
+        assert_eq!(flag_of(Field::BatchSize), "--batch-size");
+        assert_eq!(flag_of(Field::ActorSchedule), "--actor-schedule");
+        assert_eq!(flag_of(Field::PerAlpha), "--per-alpha");
+        assert_eq!(flag_of(Field::Actors), "--actors");
+    }
+}

@@ -1,0 +1,92 @@
+//! The human summaries printed at the end of a run.
+
+use crate::engine::RunMetrics;
+use crate::engine::ipc::PipelineMetrics;
+use crate::rundir::RunDir;
+
+/// Prints the human summary of a run.
+pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
+    println!("{label}");
+    println!("  stopped by             {:?}", m.stop_reason);
+    println!(
+        "  solved                 {}",
+        if m.solved { "yes" } else { "no" }
+    );
+    if let (Some(steps), Some(secs)) = (m.env_steps_to_solve, m.seconds_to_solve) {
+        println!("  to solve               {steps} env steps, {secs:.2} s");
+    }
+    println!(
+        "  env steps              {} ({:.0}/s)",
+        m.env_steps, m.env_steps_per_second
+    );
+    println!(
+        "  updates                {} ({:.0}/s)",
+        m.updates, m.updates_per_second
+    );
+    println!("  episodes               {}", m.episodes);
+    println!("  wall seconds           {:.2}", m.wall_seconds);
+    println!(
+        "  final eval             {:.1} mean return over {} greedy episodes",
+        m.final_eval_mean_return, m.final_eval_episodes
+    );
+    println!(
+        "  latency (us)           {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "p50", "p90", "p99", "p99.9", "max"
+    );
+    for (name, p) in [
+        ("train_step", &m.train_step),
+        ("replay_sample", &m.replay_sample),
+        ("replay_update", &m.replay_update),
+    ] {
+        if p.count > 0 {
+            println!(
+                "    {name:<20} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+                p.p50, p.p90, p.p99, p.p999, p.max
+            );
+        }
+    }
+    println!("  run directory          {}", dir.path().display());
+}
+
+/// Prints the transport table of an ipc run.
+pub(super) fn print_pipeline(p: &PipelineMetrics) {
+    println!(
+        "  transitions            {} sent, {} received, {} dropped, {} rejected as invalid",
+        p.transitions_sent, p.transitions_received, p.transitions_dropped, p.transitions_rejected
+    );
+    if p.actor_restarts > 0 || p.batches_bad_layout > 0 || p.batches_bad_header > 0 {
+        println!(
+            "  actor restarts         {} (batches refused: {} of another layout, {} with a bad header)",
+            p.actor_restarts, p.batches_bad_layout, p.batches_bad_header
+        );
+    }
+    println!(
+        "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14}",
+        "actor", "sent", "received", "dropped", "env steps", "env steps/s"
+    );
+    for a in &p.actors {
+        println!(
+            "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14.0}",
+            a.index,
+            a.batches_sent,
+            a.batches_received,
+            a.batches_dropped,
+            a.env_steps,
+            a.env_steps_per_second
+        );
+    }
+    println!(
+        "  {:<22} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "", "p50", "p90", "p99", "p99.9", "max"
+    );
+    for (name, q) in [
+        ("batch_transit_us", &p.batch_transit_us),
+        ("weight_staleness_us", &p.weight_staleness_us),
+        ("policy_lag (versions)", &p.policy_lag),
+    ] {
+        println!(
+            "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+            q.p50, q.p90, q.p99, q.p999, q.max
+        );
+    }
+}

@@ -1,0 +1,158 @@
+//! Why a configuration was refused, as data: the field at fault and the rule it broke.
+//! The library names fields as the config does; the command line maps each field to its
+//! flag, so no flag name lives in library code.
+
+/// A configuration value that can be refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[allow(missing_docs)]
+pub enum Field {
+    Engine,
+    Replay,
+    Schedule,
+    Seed,
+    Hidden,
+    LearningRate,
+    Gamma,
+    BatchSize,
+    BufferSize,
+    LearningStarts,
+    TrainFrequency,
+    GradientSteps,
+    TargetUpdate,
+    Tau,
+    Loss,
+    DoubleDqn,
+    MaxGradNorm,
+    MaxEnvSteps,
+    MaxEpisodes,
+    MaxSeconds,
+    UntilSolved,
+    EvalEvery,
+    EvalEpisodes,
+    FinalEvalEpisodes,
+    CheckpointEvery,
+    CheckpointReplay,
+    PerAlpha,
+    PerBeta0,
+    Actors,
+    ActorSchedule,
+    Apex,
+    ActorBatch,
+    WeightsEvery,
+    RateErrorBuffer,
+    QueueDepth,
+    CreditWindow,
+    CreditLead,
+    ActorRestarts,
+    RunId,
+    ActorBin,
+}
+
+impl Field {
+    /// The field's name in `config.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Engine => "engine",
+            Self::Replay => "replay",
+            Self::Schedule => "schedule",
+            Self::Seed => "seed",
+            Self::Hidden => "hidden",
+            Self::LearningRate => "learning_rate",
+            Self::Gamma => "gamma",
+            Self::BatchSize => "batch_size",
+            Self::BufferSize => "buffer_size",
+            Self::LearningStarts => "learning_starts",
+            Self::TrainFrequency => "train_frequency",
+            Self::GradientSteps => "gradient_steps",
+            Self::TargetUpdate => "target_update",
+            Self::Tau => "tau",
+            Self::Loss => "loss",
+            Self::DoubleDqn => "double_dqn",
+            Self::MaxGradNorm => "max_grad_norm",
+            Self::MaxEnvSteps => "max_env_steps",
+            Self::MaxEpisodes => "max_episodes",
+            Self::MaxSeconds => "max_seconds",
+            Self::UntilSolved => "until_solved",
+            Self::EvalEvery => "eval_every",
+            Self::EvalEpisodes => "eval_episodes",
+            Self::FinalEvalEpisodes => "final_eval_episodes",
+            Self::CheckpointEvery => "checkpoint_every",
+            Self::CheckpointReplay => "checkpoint_replay",
+            Self::PerAlpha => "per.alpha",
+            Self::PerBeta0 => "per.beta0",
+            Self::Actors => "ipc.actors",
+            Self::ActorSchedule => "ipc.actor_schedules",
+            Self::Apex => "ipc.apex",
+            Self::ActorBatch => "ipc.actor_batch",
+            Self::WeightsEvery => "ipc.weights_every",
+            Self::RateErrorBuffer => "ipc.rate_error_buffer",
+            Self::QueueDepth => "ipc.queue_depth",
+            Self::CreditWindow => "ipc.credit_window",
+            Self::CreditLead => "ipc.credit_lead",
+            Self::ActorRestarts => "ipc.actor_restarts",
+            Self::RunId => "ipc.run_id",
+            Self::ActorBin => "ipc.actor_bin",
+        }
+    }
+}
+
+/// The rule a value broke.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Rule {
+    /// It must be at least this.
+    AtLeast(u64),
+    /// It must be at most this.
+    AtMost(u64),
+    /// It must lie in this range, in words (e.g. "in (0, 1]").
+    Within(&'static str),
+    /// It must not exceed another field's value.
+    NotAbove(Field, String),
+    /// It must exceed another field's value.
+    Above(Field, String),
+    /// A list must have one entry per unit of another field.
+    OnePer(Field, String),
+    /// Anything else, in words.
+    Other(String),
+}
+
+/// A refused configuration value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}", self.describe(&|f: Field| f.name().to_string()))]
+pub struct ConfigError {
+    /// The field at fault.
+    pub field: Field,
+    /// Its value, as text.
+    pub value: String,
+    /// What it must be.
+    pub rule: Rule,
+}
+
+impl ConfigError {
+    /// A refusal of `field` with `value` under `rule`.
+    pub fn new(field: Field, value: impl std::fmt::Display, rule: Rule) -> Self {
+        Self {
+            field,
+            value: value.to_string(),
+            rule,
+        }
+    }
+
+    /// The message, with fields named by `name` (config names, or command-line flags).
+    pub fn describe(&self, name: &dyn Fn(Field) -> String) -> String {
+        let (me, v) = (name(self.field), &self.value);
+        match &self.rule {
+            Rule::AtLeast(n) => format!("{me} {v} must be >= {n}"),
+            Rule::AtMost(n) => format!("{me} {v} must be <= {n}"),
+            Rule::Within(range) => format!("{me} {v} must be {range}"),
+            Rule::NotAbove(other, ov) => format!("{me} {v} is larger than {} {ov}", name(*other)),
+            Rule::Above(other, ov) => format!("{me} {v} must exceed {} {ov}", name(*other)),
+            Rule::OnePer(other, ov) => {
+                format!(
+                    "{me} given {v} times for {} {ov}: give one per actor",
+                    name(*other)
+                )
+            }
+            Rule::Other(text) => format!("{me} {v}: {text}"),
+        }
+    }
+}

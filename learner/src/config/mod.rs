@@ -1,0 +1,476 @@
+//! A DQN run's configuration, in the parts that behave differently: the hyperparameters
+//! (what a checkpoint fixes), the budgets (what a resumed run may change), and the
+//! multi-process part (actors and transport; of it only the run id and the actor binary
+//! may change on resume). Written whole to `config.json`, with the parts flattened so the
+//! file reads as one table; presets give every value.
+
+mod invalid;
+
+pub use invalid::{ConfigError, Field, Rule};
+
+use crate::replay::{PerParams, ReplayKind};
+use crate::trainer::Loss;
+use dqn_common::Schedule;
+
+/// Where env stepping happens.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// One thread steps the env and trains in turn: deterministic for a seed.
+    Sync,
+    /// Actor processes step envs and stream transitions over iceoryx2 to this learner.
+    Ipc,
+}
+
+impl Engine {
+    /// The lower-case name used on the command line, in directory names and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sync => "sync",
+            Self::Ipc => "ipc",
+        }
+    }
+}
+
+/// A named starting point for the hyperparameters; flags override single fields.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// Tuned here to solve CartPole-v1 fast and reliably.
+    Default,
+    /// The study: two hidden layers of 8, MSE loss, `exp:0.9999`.
+    Paper,
+    /// rl-baselines3-zoo's CartPole-v1 DQN settings.
+    Zoo,
+}
+
+/// What a run learns with: fixed for its whole life, checkpoints included.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Hyperparameters {
+    /// The preset the values started from.
+    pub preset: Preset,
+    /// Engine.
+    pub engine: Engine,
+    /// Replay kind.
+    pub replay: ReplayKind,
+    /// Exploration schedule over an actor's env steps.
+    pub schedule: Schedule,
+    /// Root seed of every random stream.
+    pub seed: u64,
+    /// Hidden layer widths.
+    pub hidden: Vec<usize>,
+    /// Adam step size.
+    pub learning_rate: f32,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Transitions per gradient step.
+    pub batch_size: usize,
+    /// Replay capacity in transitions.
+    pub buffer_size: usize,
+    /// Env steps before the first gradient step.
+    pub learning_starts: u64,
+    /// Env steps between training rounds.
+    pub train_frequency: u64,
+    /// Gradient steps per training round.
+    pub gradient_steps: u64,
+    /// Env steps between target-network syncs (CleanRL's `target_network_frequency`).
+    pub target_update: u64,
+    /// Polyak factor at each sync: 1 is a hard copy.
+    pub tau: f32,
+    /// Regression loss.
+    pub loss: Loss,
+    /// Double DQN targets.
+    pub double_dqn: bool,
+    /// Global gradient-norm clip (None: off).
+    pub max_grad_norm: Option<f32>,
+    /// Env steps between greedy evaluations.
+    pub eval_every: u64,
+    /// Episodes per periodic evaluation.
+    pub eval_episodes: usize,
+    /// Episodes of the final evaluation.
+    pub final_eval_episodes: usize,
+    /// Include the replay buffer in checkpoints (needed for an exact resume).
+    pub checkpoint_replay: bool,
+    /// Prioritized replay's parameters (used with `replay = per`).
+    pub per: PerParams,
+}
+
+/// When a run stops and how often it saves itself: a resumed run may change these.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Budgets {
+    /// Env-step budget.
+    pub max_env_steps: u64,
+    /// Training-episode budget (None: none); the run stops after this many episodes.
+    pub max_episodes: Option<u64>,
+    /// Wall-clock budget in seconds (None: none).
+    pub max_seconds: Option<f64>,
+    /// Stop at the first evaluation whose mean return is >= [`SOLVED_RETURN`].
+    pub until_solved: bool,
+    /// Write a checkpoint every this many env steps and at the end (None: only when a
+    /// signal stops the run).
+    pub checkpoint_every: Option<u64>,
+}
+
+/// The multi-process engine's actors and transport.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct IpcConfig {
+    /// Actor processes to spawn.
+    pub actors: usize,
+    /// Per-actor schedules (actor i gets entry i); empty: every actor uses `schedule`,
+    /// unless `apex` is set.
+    pub actor_schedules: Vec<Schedule>,
+    /// Give actor i of N the Ape-X constant epsilon `0.4^(1 + 7 i/(N-1))`.
+    pub apex: bool,
+    /// Transitions per shared-memory batch.
+    pub actor_batch: usize,
+    /// Broadcast weights every this many gradient steps.
+    pub weights_every: u64,
+    /// Gradient steps the learner may fall behind the target sample-to-insert ratio
+    /// before it stops ingesting (and actors wait), like Reverb's error buffer.
+    pub rate_error_buffer: u64,
+    /// Batches each actor's queue at the learner holds before senders wait (a safety
+    /// margin above `credit_window`, which normally keeps queues from filling).
+    pub queue_depth: usize,
+    /// Batches each actor may have in flight while the learner is not training-bound.
+    pub credit_window: u64,
+    /// While training-bound, grant the next batch once this few owed updates remain.
+    pub credit_lead: u64,
+    /// Times each actor slot is respawned after its process dies mid-run.
+    pub actor_restarts: u32,
+    /// Run id in every service name (None: derived from the process id and time); may
+    /// change on resume.
+    pub run_id: Option<String>,
+    /// Path of the actor binary (None: `actor` next to the learner's executable); may
+    /// change on resume.
+    pub actor_bin: Option<std::path::PathBuf>,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            actors: 2,
+            actor_schedules: Vec::new(),
+            apex: false,
+            actor_batch: 64,
+            weights_every: 10,
+            rate_error_buffer: 250,
+            run_id: None,
+            actor_bin: None,
+            queue_depth: 8,
+            credit_window: 2,
+            credit_lead: 2,
+            actor_restarts: 3,
+        }
+    }
+}
+
+impl IpcConfig {
+    /// The schedule actor `i` explores with.
+    pub fn schedule_of(&self, i: usize, default: Schedule) -> Schedule {
+        if let Some(s) = self.actor_schedules.get(i) {
+            *s
+        } else if self.apex {
+            Schedule::apex(
+                i,
+                self.actors,
+                dqn_common::schedule::APEX_EPSILON,
+                dqn_common::schedule::APEX_ALPHA,
+            )
+        } else {
+            default
+        }
+    }
+}
+
+/// A fully resolved DQN run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainConfig {
+    /// What the run learns with.
+    #[serde(flatten)]
+    pub hyper: Hyperparameters,
+    /// When it stops.
+    #[serde(flatten)]
+    pub budget: Budgets,
+    /// The multi-process engine's settings (used with `engine = ipc`).
+    pub ipc: IpcConfig,
+}
+
+/// CartPole-v1's `reward_threshold`: a mean return at or above it counts as solved.
+pub const SOLVED_RETURN: f64 = 475.0;
+
+/// Most transitions in one shared-memory batch.
+pub const MAX_ACTOR_BATCH: usize = 4096;
+
+/// Actor slots the learner keeps free beside its spawned actors, for actors joined by hand.
+pub const SPARE_ACTOR_SLOTS: usize = 2;
+
+impl Preset {
+    /// The preset's values.
+    pub fn config(self) -> TrainConfig {
+        let schedule = |s: &str| -> Schedule { s.parse().expect("preset schedule is valid") };
+        let default = Hyperparameters {
+            preset: self,
+            engine: Engine::Ipc,
+            replay: ReplayKind::Uniform,
+            schedule: schedule("linear:4000,end=0.02"),
+            seed: 0,
+            hidden: vec![64, 64],
+            learning_rate: 3e-3,
+            gamma: 0.99,
+            batch_size: 64,
+            buffer_size: 50_000,
+            learning_starts: 1_000,
+            train_frequency: 4,
+            gradient_steps: 1,
+            target_update: 200,
+            tau: 1.0,
+            loss: Loss::Huber,
+            double_dqn: true,
+            max_grad_norm: Some(10.0),
+            eval_every: 1_000,
+            eval_episodes: 20,
+            final_eval_episodes: 100,
+            checkpoint_replay: true,
+            per: PerParams::default(),
+        };
+        let hyper = match self {
+            Self::Default => default,
+            Self::Paper => Hyperparameters {
+                hidden: vec![8, 8],
+                learning_rate: 1e-3,
+                train_frequency: 1,
+                loss: Loss::Mse,
+                schedule: schedule("exp:0.9999"),
+                double_dqn: false,
+                max_grad_norm: None,
+                buffer_size: 10_000,
+                batch_size: 32,
+                learning_starts: 32,
+                target_update: 100,
+                ..default
+            },
+            Self::Zoo => Hyperparameters {
+                hidden: vec![256, 256],
+                learning_rate: 2.3e-3,
+                batch_size: 64,
+                buffer_size: 100_000,
+                learning_starts: 1_000,
+                gamma: 0.99,
+                target_update: 10,
+                train_frequency: 256,
+                gradient_steps: 128,
+                // 1 -> 0.04 over the first 16% of 50000 steps.
+                schedule: schedule("linear:8000,end=0.04"),
+                double_dqn: false,
+                ..default
+            },
+        };
+        TrainConfig {
+            hyper,
+            budget: Budgets {
+                max_env_steps: 50_000,
+                max_episodes: None,
+                max_seconds: None,
+                until_solved: false,
+                checkpoint_every: None,
+            },
+            ipc: IpcConfig::default(),
+        }
+    }
+}
+
+fn at_least(field: Field, v: u64, min: u64) -> Result<(), ConfigError> {
+    if v < min {
+        return Err(ConfigError::new(field, v, Rule::AtLeast(min)));
+    }
+    Ok(())
+}
+
+fn unit(field: Field, v: f64) -> Result<(), ConfigError> {
+    if !(0.0..=1.0).contains(&v) {
+        return Err(ConfigError::new(field, v, Rule::Within("in [0, 1]")));
+    }
+    Ok(())
+}
+
+impl TrainConfig {
+    /// Checks every value; the error names the field at fault.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let (h, b, ipc) = (&self.hyper, &self.budget, &self.ipc);
+        if h.hidden.is_empty() || h.hidden.contains(&0) {
+            return Err(ConfigError::new(
+                Field::Hidden,
+                format!("{:?}", h.hidden),
+                Rule::Other("give one or more widths >= 1".into()),
+            ));
+        }
+        if !(h.learning_rate.is_finite() && h.learning_rate > 0.0) {
+            return Err(ConfigError::new(
+                Field::LearningRate,
+                h.learning_rate,
+                Rule::Within("finite and > 0"),
+            ));
+        }
+        unit(Field::Gamma, f64::from(h.gamma))?;
+        for (field, v) in [
+            (Field::BatchSize, h.batch_size as u64),
+            (Field::BufferSize, h.buffer_size as u64),
+            (Field::TrainFrequency, h.train_frequency),
+            (Field::GradientSteps, h.gradient_steps),
+            (Field::TargetUpdate, h.target_update),
+            (Field::MaxEnvSteps, b.max_env_steps),
+            (Field::EvalEvery, h.eval_every),
+            (Field::EvalEpisodes, h.eval_episodes as u64),
+            (Field::FinalEvalEpisodes, h.final_eval_episodes as u64),
+        ] {
+            at_least(field, v, 1)?;
+        }
+        if h.batch_size > h.buffer_size {
+            return Err(ConfigError::new(
+                Field::BatchSize,
+                h.batch_size,
+                Rule::NotAbove(Field::BufferSize, h.buffer_size.to_string()),
+            ));
+        }
+        if !(h.tau > 0.0 && h.tau <= 1.0) {
+            return Err(ConfigError::new(
+                Field::Tau,
+                h.tau,
+                Rule::Within("in (0, 1]"),
+            ));
+        }
+        if let Some(m) = h.max_grad_norm
+            && !(m.is_finite() && m > 0.0)
+        {
+            return Err(ConfigError::new(
+                Field::MaxGradNorm,
+                m,
+                Rule::Within("finite and > 0"),
+            ));
+        }
+        unit(Field::PerAlpha, h.per.alpha)?;
+        unit(Field::PerBeta0, h.per.beta0)?;
+        if let Some(n) = b.checkpoint_every {
+            at_least(Field::CheckpointEvery, n, 1)?;
+        }
+        if let Some(n) = b.max_episodes {
+            at_least(Field::MaxEpisodes, n, 1)?;
+        }
+        if let Some(s) = b.max_seconds
+            && !(s.is_finite() && s > 0.0)
+        {
+            return Err(ConfigError::new(
+                Field::MaxSeconds,
+                s,
+                Rule::Within("finite and > 0"),
+            ));
+        }
+        for (field, v) in [
+            (Field::Actors, ipc.actors as u64),
+            (Field::ActorBatch, ipc.actor_batch as u64),
+            (Field::WeightsEvery, ipc.weights_every),
+            (Field::QueueDepth, ipc.queue_depth as u64),
+            (Field::CreditWindow, ipc.credit_window),
+        ] {
+            at_least(field, v, 1)?;
+        }
+        let most = (dqn_common::wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
+        if ipc.actors as u64 > most {
+            return Err(ConfigError::new(
+                Field::Actors,
+                ipc.actors,
+                Rule::AtMost(most),
+            ));
+        }
+        if ipc.queue_depth as u64 <= ipc.credit_window {
+            return Err(ConfigError::new(
+                Field::QueueDepth,
+                ipc.queue_depth,
+                Rule::Above(Field::CreditWindow, ipc.credit_window.to_string()),
+            ));
+        }
+        if ipc.actor_batch > MAX_ACTOR_BATCH {
+            return Err(ConfigError::new(
+                Field::ActorBatch,
+                ipc.actor_batch,
+                Rule::AtMost(MAX_ACTOR_BATCH as u64),
+            ));
+        }
+        if !ipc.actor_schedules.is_empty() && ipc.actor_schedules.len() != ipc.actors {
+            return Err(ConfigError::new(
+                Field::ActorSchedule,
+                ipc.actor_schedules.len(),
+                Rule::OnePer(Field::Actors, ipc.actors.to_string()),
+            ));
+        }
+        if let Some(run) = &ipc.run_id
+            && let Err(e) = dqn_common::wire::validate_run_id(run)
+        {
+            return Err(ConfigError::new(
+                Field::RunId,
+                run,
+                Rule::Other(e.to_string()),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The actor slots the run's services are sized for: the spawned actors and room for
+    /// [`SPARE_ACTOR_SLOTS`] more joined by hand.
+    pub fn actor_slots(&self) -> usize {
+        self.ipc.actors + SPARE_ACTOR_SLOTS
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_zoo_matches_the_zoo() {
+        for p in [Preset::Default, Preset::Paper, Preset::Zoo] {
+            p.config().validate().expect("preset validates");
+        }
+        let zoo = Preset::Zoo.config().hyper;
+        assert_eq!(zoo.hidden, vec![256, 256]);
+        assert_eq!((zoo.train_frequency, zoo.gradient_steps), (256, 128));
+        assert!((zoo.schedule.epsilon(8000) - 0.04).abs() < 1e-12);
+        assert!((zoo.schedule.epsilon(0) - 1.0).abs() < 1e-12);
+        let paper = Preset::Paper.config().hyper;
+        assert_eq!((paper.hidden.clone(), paper.loss), (vec![8, 8], Loss::Mse));
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        let mut c = Preset::Default.config();
+        c.hyper.batch_size = c.hyper.buffer_size + 1;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.field, Field::BatchSize);
+        assert_eq!(
+            e.to_string(),
+            "batch_size 50001 is larger than buffer_size 50000"
+        );
+        let mut c = Preset::Default.config();
+        c.hyper.gradient_steps = 0;
+        assert_eq!(c.validate().unwrap_err().field, Field::GradientSteps);
+        let mut c = Preset::Default.config();
+        c.hyper.per.alpha = 2.0;
+        assert_eq!(c.validate().unwrap_err().field, Field::PerAlpha);
+    }
+
+    #[test]
+    fn config_json_is_one_flat_table_with_the_ipc_part_nested() {
+        let c = Preset::Default.config();
+        let v = serde_json::to_value(&c).expect("serialises");
+        assert_eq!(v["replay"], "uniform");
+        assert_eq!(v["schedule"], "linear:4000,end=0.02");
+        assert_eq!(v["max_env_steps"], 50_000);
+        assert_eq!(v["ipc"]["actors"], 2);
+        let back: TrainConfig = serde_json::from_value(v).expect("parses back");
+        assert_eq!(back, c);
+    }
+}

@@ -1,0 +1,71 @@
+//! Why a run could not start or stopped with an error, by layer: the user's input (a
+//! config value, a checkpoint that does not fit) apart from faults while running.
+
+use super::agent::AgentError;
+use super::ipc::launcher::ActorsError;
+use crate::config::{ConfigError, Engine};
+use crate::engine::checkpoint::CheckpointError;
+use crate::replay::ReplayError;
+use crate::rundir::IoError;
+use dqn_common::CartPoleError;
+use dqn_common::wire::WireError;
+
+/// Everything that can stop a run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A configuration value is invalid.
+    #[error("invalid configuration: {0}")]
+    Config(#[from] ConfigError),
+    /// The network or replay could not be built from the config.
+    #[error("invalid configuration: {0}")]
+    Agent(#[from] AgentError),
+    /// A checkpoint could not be read, did not fit, or could not be written.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The checkpoint was written by the other engine.
+    #[error("the checkpoint was written by the {written} engine, not the {asked} engine")]
+    WrongEngine {
+        /// The engine that wrote it.
+        written: &'static str,
+        /// The engine asked for.
+        asked: &'static str,
+    },
+    /// Writing the run directory failed.
+    #[error(transparent)]
+    Io(#[from] IoError),
+    /// Replay refused an update (e.g. a non-finite TD error).
+    #[error("replay: {0}")]
+    Replay(#[from] ReplayError),
+    /// The environment was misused (a bug in an engine, reported instead of hidden).
+    #[error("environment: {0}")]
+    Env(#[from] CartPoleError),
+    /// The transport failed.
+    #[error(transparent)]
+    Wire(#[from] WireError),
+    /// Actor processes could not be started or all went away.
+    #[error(transparent)]
+    Actors(#[from] ActorsError),
+}
+
+impl RunError {
+    /// The refusal of a checkpoint of engine `written` for a run of engine `asked`.
+    pub fn wrong_engine(written: Engine, asked: Engine) -> Self {
+        Self::WrongEngine {
+            written: written.name(),
+            asked: asked.name(),
+        }
+    }
+
+    /// True when the error is the user's input, not the run (exit code 2): a bad value,
+    /// a checkpoint that cannot be used, a run id another learner holds, a missing actor
+    /// binary.
+    pub fn is_usage(&self) -> bool {
+        match self {
+            Self::Config(_) | Self::Agent(_) | Self::WrongEngine { .. } => true,
+            Self::Checkpoint(e) => e.is_usage(),
+            Self::Wire(e) => e.is_usage(),
+            Self::Actors(e) => e.is_usage(),
+            Self::Io(_) | Self::Replay(_) | Self::Env(_) => false,
+        }
+    }
+}

@@ -1,0 +1,76 @@
+//! How a run ended: its stop reason and the metrics written to `metrics.json` (the one
+//! definition of that file's schema; the study reads runs back through it).
+
+use super::ipc::ledger::PipelineMetrics;
+use crate::metrics::Percentiles;
+
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// The env-step or episode budget was used up.
+    Budget,
+    /// An evaluation solved the task and `until_solved` was set.
+    Solved,
+    /// The wall-clock budget was used up.
+    TimeLimit,
+    /// A termination signal (Ctrl-C, SIGTERM) arrived.
+    Interrupted,
+}
+
+/// The end-of-run metrics of either engine.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunMetrics {
+    /// Why the run ended.
+    pub stop_reason: StopReason,
+    /// Some evaluation reached a mean return >= 475.
+    pub solved: bool,
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Gradient steps taken.
+    pub updates: u64,
+    /// Training episodes finished.
+    pub episodes: u64,
+    /// Wall-clock seconds of the run (evaluations included).
+    pub wall_seconds: f64,
+    /// Wall-clock seconds spent in periodic greedy evaluations.
+    pub eval_seconds: f64,
+    /// Env steps at the first solving evaluation.
+    pub env_steps_to_solve: Option<u64>,
+    /// Training episodes finished at the first solving evaluation.
+    pub episodes_to_solve: Option<u64>,
+    /// Wall seconds at the first solving evaluation.
+    pub seconds_to_solve: Option<f64>,
+    /// Mean return of the final greedy evaluation.
+    pub final_eval_mean_return: f64,
+    /// Episodes in the final evaluation.
+    pub final_eval_episodes: usize,
+    /// Gradient steps per wall second.
+    pub updates_per_second: f64,
+    /// Env steps per wall second.
+    pub env_steps_per_second: f64,
+    /// Latency of one gradient step, in microseconds.
+    pub train_step: Percentiles,
+    /// Latency of drawing one batch, in microseconds.
+    pub replay_sample: Percentiles,
+    /// Latency of one batch's priority update, in microseconds (PER only).
+    pub replay_update: Percentiles,
+}
+
+/// What a run produced: `metrics.json` is this, with both parts flattened into one object.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Outcome {
+    /// The run's metrics.
+    #[serde(flatten)]
+    pub metrics: RunMetrics,
+    /// The transport's accounting and latencies (ipc engine only).
+    #[serde(flatten)]
+    pub pipeline: Option<PipelineMetrics>,
+}
+
+impl Outcome {
+    /// True when a signal cut the run short.
+    pub fn interrupted(&self) -> bool {
+        self.metrics.stop_reason == StopReason::Interrupted
+    }
+}

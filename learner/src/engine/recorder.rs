@@ -1,0 +1,226 @@
+//! What a DQN run writes as it goes: episodes.csv, evals.csv and the progress bar.
+
+use super::eval::EvalResult;
+use crate::config::SOLVED_RETURN;
+use crate::progress::Progress;
+use crate::rundir::{CsvWriter, IoError, RunDir};
+use indicatif::ProgressBar;
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// Writes rows and the progress bar while a run goes.
+#[derive(Debug)]
+pub struct Recorder {
+    episodes_csv: CsvWriter,
+    evals_csv: CsvWriter,
+    bar: ProgressBar,
+    start: Instant,
+    recent: VecDeque<f64>,
+    episodes: u64,
+    evals: u64,
+    solved_at: Option<Solved>,
+    eval_seconds: f64,
+}
+
+/// What a recorder has counted, for checkpoints.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RecorderState {
+    /// Rows in episodes.csv.
+    pub episodes: u64,
+    /// Rows in evals.csv.
+    pub evals: u64,
+    /// Returns of the latest episodes (the live mean).
+    pub recent: Vec<f64>,
+    /// The first solving evaluation.
+    pub solved_at: Option<Solved>,
+    /// Seconds spent in evaluations.
+    pub eval_seconds: f64,
+    /// Seconds since the run started.
+    pub elapsed_seconds: f64,
+}
+
+const EPISODES_HEADER: [&str; 6] = [
+    "episode",
+    "env_step",
+    "return",
+    "length",
+    "epsilon",
+    "wall_seconds",
+];
+const EVALS_HEADER: [&str; 6] = [
+    "env_step",
+    "updates",
+    "mean_return",
+    "min_return",
+    "max_return",
+    "wall_seconds",
+];
+
+/// Where a run stood at its first solving evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Solved {
+    /// Env steps taken.
+    pub env_steps: u64,
+    /// Training episodes finished.
+    pub episodes: u64,
+    /// Wall seconds since the start.
+    pub seconds: f64,
+}
+
+impl Recorder {
+    /// Opens the CSVs in `dir` and, if shown, a bar over `max_env_steps`.
+    pub fn new(dir: &RunDir, max_env_steps: u64, progress: Progress) -> Result<Self, IoError> {
+        Ok(Self {
+            episodes_csv: dir.csv("episodes.csv", &EPISODES_HEADER)?,
+            evals_csv: dir.csv("evals.csv", &EVALS_HEADER)?,
+            bar: progress.bar(max_env_steps, "env steps"),
+            start: Instant::now(),
+            recent: VecDeque::with_capacity(10),
+            episodes: 0,
+            evals: 0,
+            solved_at: None,
+            eval_seconds: 0.0,
+        })
+    }
+
+    /// Continues a checkpointed run in `dir`: rows written after the checkpoint are cut
+    /// from the CSVs, which are then appended to.
+    pub fn resume(
+        dir: &RunDir,
+        max_env_steps: u64,
+        progress: Progress,
+        s: &RecorderState,
+    ) -> Result<Self, IoError> {
+        let elapsed = std::time::Duration::from_secs_f64(s.elapsed_seconds.max(0.0));
+        Ok(Self {
+            episodes_csv: dir.csv_continue("episodes.csv", &EPISODES_HEADER, s.episodes)?,
+            evals_csv: dir.csv_continue("evals.csv", &EVALS_HEADER, s.evals)?,
+            bar: progress.bar(max_env_steps, "env steps"),
+            start: Instant::now()
+                .checked_sub(elapsed)
+                .unwrap_or_else(Instant::now),
+            recent: s.recent.iter().copied().collect(),
+            episodes: s.episodes,
+            evals: s.evals,
+            solved_at: s.solved_at,
+            eval_seconds: s.eval_seconds,
+        })
+    }
+
+    /// What has been counted so far; flushes the CSVs so that they hold every counted row.
+    pub fn state(&mut self) -> Result<RecorderState, IoError> {
+        self.episodes_csv.flush()?;
+        self.evals_csv.flush()?;
+        Ok(RecorderState {
+            episodes: self.episodes,
+            evals: self.evals,
+            recent: self.recent.iter().copied().collect(),
+            solved_at: self.solved_at,
+            eval_seconds: self.eval_seconds,
+            elapsed_seconds: self.elapsed(),
+        })
+    }
+
+    /// Seconds since the run started.
+    pub fn elapsed(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Episodes recorded.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+
+    /// Where the run stood at its first solving evaluation.
+    pub fn solved_at(&self) -> Option<Solved> {
+        self.solved_at
+    }
+
+    /// Records one finished training episode.
+    pub fn episode(
+        &mut self,
+        env_step: u64,
+        ret: f64,
+        length: u32,
+        epsilon: f64,
+    ) -> Result<(), IoError> {
+        let wall = self.elapsed();
+        self.episodes_csv.row(&[
+            &self.episodes,
+            &env_step,
+            &ret,
+            &length,
+            &epsilon,
+            &format_args!("{wall:.4}"),
+        ])?;
+        self.episodes += 1;
+        if self.recent.len() == 10 {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(ret);
+        Ok(())
+    }
+
+    /// Updates the bar to `env_step` with live figures.
+    pub fn tick(&mut self, env_step: u64, epsilon: f64, updates: u64) {
+        self.bar.set_position(env_step);
+        let recent = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
+        let ups = updates as f64 / self.elapsed().max(1e-9);
+        self.bar.set_message(format!(
+            "ep {} ret10 {recent:.0} eps {epsilon:.3} upd/s {ups:.0}",
+            self.episodes
+        ));
+    }
+
+    /// Prints a line above the progress bar.
+    pub fn println(&self, line: String) {
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
+    /// Seconds spent in periodic evaluations so far.
+    pub fn eval_seconds(&self) -> f64 {
+        self.eval_seconds
+    }
+
+    /// Records one periodic evaluation that took `seconds`; returns true when it is the
+    /// first to solve.
+    pub fn eval(
+        &mut self,
+        env_step: u64,
+        updates: u64,
+        r: &EvalResult,
+        seconds: f64,
+    ) -> Result<bool, IoError> {
+        self.eval_seconds += seconds;
+        let wall = self.elapsed();
+        self.evals_csv.row(&[
+            &env_step,
+            &updates,
+            &r.mean,
+            &r.min,
+            &r.max,
+            &format_args!("{wall:.4}"),
+        ])?;
+        self.evals += 1;
+        let first = r.mean >= SOLVED_RETURN && self.solved_at.is_none();
+        if first {
+            self.solved_at = Some(Solved {
+                env_steps: env_step,
+                episodes: self.episodes,
+                seconds: wall,
+            });
+        }
+        Ok(first)
+    }
+
+    /// Flushes the CSVs and clears the bar.
+    pub fn finish(&mut self) -> Result<(), IoError> {
+        self.bar.finish_and_clear();
+        self.episodes_csv.flush()?;
+        self.evals_csv.flush()
+    }
+}

@@ -1,0 +1,317 @@
+//! A run's policy, the same for every engine: what is stored, when training is owed,
+//! when the target network syncs, when to evaluate (and stop once solved), when to
+//! checkpoint, when a budget or a signal ends the run, and the final metrics. The
+//! engines only differ in how transitions arrive; each feeds them in and asks what is due.
+//!
+//! Cadences count inserted transitions (env steps): a training round of
+//! `gradient_steps` updates comes due at every multiple of `train_frequency` past
+//! `learning_starts` (a round that finds replay smaller than a batch is skipped), the
+//! target syncs at multiples of `target_update` past `learning_starts`, evaluations at
+//! multiples of `eval_every`, checkpoints at multiples of `checkpoint_every`.
+
+use super::agent::Agent;
+use super::error::RunError;
+use super::eval;
+use super::outcome::{RunMetrics, StopReason};
+use super::recorder::Recorder;
+use super::state::EngineState;
+use crate::config::TrainConfig;
+use crate::engine::checkpoint::{self, Checkpoint};
+use crate::progress::Progress;
+use crate::rundir::RunDir;
+use dqn_common::{Episode, Transition};
+use std::time::{Duration, Instant};
+
+/// Index offset of the final evaluation's episodes in the `Eval` stream, apart from the
+/// periodic evaluations'.
+const FINAL_EVAL_INDEX: u64 = 1 << 32;
+
+/// How often the progress bar is redrawn.
+const TICK: Duration = Duration::from_millis(100);
+
+/// How a session is run, apart from its config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunOptions {
+    /// Draw the run's progress bar.
+    pub progress: Progress,
+    /// Train at all (false: an ingest-only learner, to measure the transport alone).
+    pub learn: bool,
+}
+
+impl RunOptions {
+    /// A learning run with the given progress display.
+    pub fn new(progress: Progress) -> Self {
+        Self {
+            progress,
+            learn: true,
+        }
+    }
+}
+
+/// The first multiple of `every` above `now` that is also above `floor`.
+fn next_multiple(now: u64, floor: u64, every: u64) -> u64 {
+    let from = now.max(floor);
+    (from / every).saturating_add(1).saturating_mul(every)
+}
+
+/// One run in progress.
+#[derive(Debug)]
+pub struct Session<'a> {
+    cfg: &'a TrainConfig,
+    dir: &'a RunDir,
+    learn: bool,
+    shown: bool,
+    agent: Agent,
+    rec: Recorder,
+    /// Updates due and not yet done.
+    owed: u64,
+    next_target: u64,
+    next_eval: u64,
+    next_checkpoint: u64,
+    last_tick: Instant,
+    epsilon: f64,
+}
+
+impl<'a> Session<'a> {
+    /// Opens the run in `dir`, fresh or continuing `resume`; returns the session and the
+    /// engine's own state from the checkpoint. A checkpoint of another engine is refused.
+    pub fn open(
+        cfg: &'a TrainConfig,
+        dir: &'a RunDir,
+        opts: RunOptions,
+        resume: Option<&Checkpoint>,
+    ) -> Result<(Self, Option<EngineState>), RunError> {
+        let mut agent = Agent::new(&cfg.hyper)?;
+        let max = cfg.budget.max_env_steps;
+        let (rec, owed, engine) = match resume {
+            None => (Recorder::new(dir, max, opts.progress)?, 0, None),
+            Some(ck) => {
+                let written = ck.engine.engine();
+                if written != cfg.hyper.engine {
+                    return Err(RunError::wrong_engine(written, cfg.hyper.engine));
+                }
+                agent.restore(&ck.agent)?;
+                let rec = Recorder::resume(dir, max, opts.progress, &ck.recorder)?;
+                (rec, ck.updates_owed, Some(ck.engine.clone()))
+            }
+        };
+        let (h, at) = (&cfg.hyper, agent.inserted());
+        let session = Self {
+            cfg,
+            dir,
+            learn: opts.learn,
+            shown: opts.progress == Progress::Shown,
+            owed,
+            next_target: next_multiple(at, h.learning_starts, h.target_update),
+            next_eval: next_multiple(at, 0, h.eval_every),
+            next_checkpoint: cfg
+                .budget
+                .checkpoint_every
+                .map_or(u64::MAX, |n| next_multiple(at, 0, n)),
+            last_tick: Instant::now(),
+            epsilon: 0.0,
+            agent,
+            rec,
+        };
+        Ok((session, engine))
+    }
+
+    /// The run's config.
+    pub fn config(&self) -> &'a TrainConfig {
+        self.cfg
+    }
+
+    /// The agent being trained.
+    pub fn agent(&self) -> &Agent {
+        &self.agent
+    }
+
+    /// Env steps stored so far.
+    pub fn env_steps(&self) -> u64 {
+        self.agent.inserted()
+    }
+
+    /// Updates due and not yet done.
+    pub fn owed(&self) -> u64 {
+        self.owed
+    }
+
+    /// True once the learner trains, so that every batch it takes is consumed by updates.
+    pub fn training_bound(&self) -> bool {
+        self.learn && self.agent.inserted() >= self.cfg.hyper.learning_starts
+    }
+
+    /// The budget that is used up (env steps, episodes), if one is.
+    pub fn exhausted(&self) -> Option<StopReason> {
+        let b = &self.cfg.budget;
+        let episodes_spent = b.max_episodes.is_some_and(|m| self.rec.episodes() >= m);
+        (self.agent.inserted() >= b.max_env_steps || episodes_spent).then_some(StopReason::Budget)
+    }
+
+    /// Stores one transition; a training round may come due.
+    pub fn insert(&mut self, t: &Transition) {
+        self.agent.insert(t);
+        let (h, n) = (&self.cfg.hyper, self.agent.inserted());
+        if self.learn
+            && n > h.learning_starts
+            && n.is_multiple_of(h.train_frequency)
+            && self.agent.can_train()
+        {
+            self.owed = self.owed.saturating_add(h.gradient_steps);
+        }
+    }
+
+    /// Records a finished training episode explored with `epsilon`.
+    pub fn episode(&mut self, e: Episode, epsilon: f64) -> Result<(), RunError> {
+        self.epsilon = epsilon;
+        self.rec
+            .episode(self.agent.inserted(), e.ret, e.length, epsilon)?;
+        Ok(())
+    }
+
+    /// Does up to `steps` of the owed updates; returns how many it did.
+    pub fn train(&mut self, steps: u64) -> Result<u64, RunError> {
+        let progress = self.agent.inserted() as f64 / self.cfg.budget.max_env_steps as f64;
+        let mut done = 0;
+        while done < steps.min(self.owed) {
+            if !self.agent.train_step(progress)? {
+                break;
+            }
+            done += 1;
+        }
+        self.owed -= done;
+        Ok(done)
+    }
+
+    /// Does what is due after the latest inserts and updates: target sync, evaluation,
+    /// checkpoint (with the engine's state from `state`), progress; returns a stop reason
+    /// when the run is solved (with `until_solved`), out of time, or signalled.
+    pub fn due(&mut self, state: &dyn Fn() -> EngineState) -> Result<Option<StopReason>, RunError> {
+        let (h, n) = (&self.cfg.hyper, self.agent.inserted());
+        while n >= self.next_target {
+            self.agent.sync_target();
+            self.next_target = next_multiple(self.next_target, h.learning_starts, h.target_update);
+        }
+        if n >= self.next_eval {
+            self.next_eval = next_multiple(n, 0, h.eval_every);
+            if self.evaluate()? && self.cfg.budget.until_solved {
+                return Ok(Some(StopReason::Solved));
+            }
+        }
+        if n >= self.next_checkpoint {
+            let every = self.cfg.budget.checkpoint_every.unwrap_or(u64::MAX);
+            self.next_checkpoint = next_multiple(n, 0, every);
+            self.checkpoint(state())?;
+        }
+        if self.last_tick.elapsed() >= TICK {
+            self.last_tick = Instant::now();
+            self.rec.tick(n, self.epsilon, self.agent.updates());
+        }
+        Ok(self.interruption())
+    }
+
+    /// A stop reason when the wall-clock budget is spent or a signal arrived.
+    pub fn interruption(&self) -> Option<StopReason> {
+        if crate::signal::termination_requested() {
+            return Some(StopReason::Interrupted);
+        }
+        self.cfg
+            .budget
+            .max_seconds
+            .is_some_and(|t| self.rec.elapsed() >= t)
+            .then_some(StopReason::TimeLimit)
+    }
+
+    /// Prints a line above the progress bar.
+    pub fn println(&self, line: String) {
+        self.rec.println(line);
+    }
+
+    /// Prints a line above the progress bar when the run shows its progress (a run of a
+    /// sweep does not announce itself).
+    pub fn announce(&self, line: String) {
+        if self.shown {
+            self.rec.println(line);
+        }
+    }
+
+    /// One periodic greedy evaluation, timed and recorded; true when it first solves.
+    fn evaluate(&mut self) -> Result<bool, RunError> {
+        let h = &self.cfg.hyper;
+        let t0 = Instant::now();
+        let r = eval::evaluate(self.agent.online(), h.eval_episodes, h.seed, 0);
+        let secs = t0.elapsed().as_secs_f64();
+        let (n, updates) = (self.agent.inserted(), self.agent.updates());
+        Ok(self.rec.eval(n, updates, &r, secs)?)
+    }
+
+    /// Writes the run's checkpoint.
+    fn checkpoint(&mut self, engine: EngineState) -> Result<(), RunError> {
+        let ck = Checkpoint {
+            config: self.cfg.clone(),
+            agent: self.agent.state(self.cfg.hyper.checkpoint_replay),
+            recorder: self.rec.state()?,
+            engine,
+            updates_owed: self.owed,
+        };
+        checkpoint::write(self.dir, &ck)?;
+        Ok(())
+    }
+
+    /// Ends the run stopped for `reason`: a last checkpoint (when checkpointing, or when a
+    /// signal stopped it), the final greedy evaluation and the metrics.
+    pub fn finish(
+        mut self,
+        reason: StopReason,
+        engine: EngineState,
+    ) -> Result<RunMetrics, RunError> {
+        if self.cfg.budget.checkpoint_every.is_some() || reason == StopReason::Interrupted {
+            self.checkpoint(engine)?;
+        }
+        self.rec.finish()?;
+        let h = &self.cfg.hyper;
+        let wall_seconds = self.rec.elapsed();
+        let final_eval = eval::evaluate(
+            self.agent.online(),
+            h.final_eval_episodes,
+            h.seed,
+            FINAL_EVAL_INDEX,
+        );
+        let (a, solved) = (&self.agent, self.rec.solved_at());
+        let env_steps = a.inserted();
+        Ok(RunMetrics {
+            stop_reason: reason,
+            solved: solved.is_some(),
+            env_steps,
+            updates: a.updates(),
+            episodes: self.rec.episodes(),
+            wall_seconds,
+            eval_seconds: self.rec.eval_seconds(),
+            env_steps_to_solve: solved.map(|s| s.env_steps),
+            episodes_to_solve: solved.map(|s| s.episodes),
+            seconds_to_solve: solved.map(|s| s.seconds),
+            final_eval_mean_return: final_eval.mean,
+            final_eval_episodes: h.final_eval_episodes,
+            updates_per_second: a.updates() as f64 / wall_seconds.max(1e-9),
+            env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
+            train_step: a.train_step.percentiles(),
+            replay_sample: a.replay_sample.percentiles(),
+            replay_update: a.replay_update.percentiles(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::next_multiple;
+
+    #[test]
+    fn cadences_fall_on_multiples_past_their_floor() {
+        assert_eq!(next_multiple(0, 0, 1000), 1000);
+        assert_eq!(next_multiple(999, 0, 1000), 1000);
+        assert_eq!(next_multiple(1000, 0, 1000), 2000);
+        assert_eq!(next_multiple(0, 1000, 200), 1200);
+        assert_eq!(next_multiple(1500, 1000, 200), 1600);
+        assert_eq!(next_multiple(5, 0, u64::MAX), u64::MAX);
+    }
+}
