@@ -7,21 +7,29 @@ use dqn_common::launch::ActorArgs;
 use dqn_common::seed::{self, Stream};
 use dqn_common::stepper::actor_stream;
 use dqn_common::wire::{
-    ActorLink, BatchHeader, BatchSource, LAYOUT_VERSION, LinkConfig, LinkError, MAX_ACTORS,
+    ActorLink, BatchHeader, BatchSource, Kind, LAYOUT_VERSION, LinkConfig, LinkError, MAX_ACTORS,
     RunIdError, WeightsPoll,
 };
 use dqn_common::{Activations, CartPoleError, NetError, NetShape, QNetwork, Stepper, Transition};
 use std::time::Duration;
 
+/// Most transitions in one batch (the learner's cap too).
+pub const MAX_BATCH: usize = 4096;
+
+/// Longest wait that can be asked for, in seconds (a day).
+pub const MAX_WAIT_SECS: f64 = 86_400.0;
+
 /// Everything one actor needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActorConfig {
-    /// Who it is and how it acts: run, slot, incarnation, schedule, seed, batch, network.
+    /// Who it is and how it acts: run, slot, schedule, seed, batch, network; its
+    /// `generation` is the one the learner reserved for it, or [`dqn_common::wire::ASSIGN_GENERATION`] for
+    /// an actor joined by hand.
     pub args: ActorArgs,
     /// How long to wait for the learner's services and first weights.
     pub connect_timeout: Duration,
-    /// How long a full learner queue (or a missing credit) may block the actor before the
-    /// learner counts as gone.
+    /// How long a full learner queue may block a send before the actor checks that the
+    /// learner still runs (it waits on while it does).
     pub send_timeout: Duration,
 }
 
@@ -34,9 +42,9 @@ pub enum ConfigError {
     /// The slot does not exist.
     #[error("index {0} must be below {MAX_ACTORS}")]
     Index(u32),
-    /// Batches of zero transitions.
-    #[error("batch size must be >= 1")]
-    BatchSize,
+    /// Batches of zero or too many transitions.
+    #[error("batch size {0} must be in 1..={MAX_BATCH}")]
+    BatchSize(usize),
     /// The network shape is unusable.
     #[error(transparent)]
     Shape(#[from] NetError),
@@ -71,6 +79,10 @@ pub struct ActorReport {
     pub rejected: u64,
     /// Version of the last weights applied.
     pub policy_version: u64,
+    /// The incarnation the learner gave this actor.
+    pub generation: u32,
+    /// A signal stopped the actor (it still sent its last message).
+    pub interrupted: bool,
 }
 
 impl ActorConfig {
@@ -81,10 +93,12 @@ impl ActorConfig {
         if a.index as usize >= MAX_ACTORS {
             return Err(ConfigError::Index(a.index));
         }
-        if a.batch_size == 0 {
-            return Err(ConfigError::BatchSize);
+        if !(1..=MAX_BATCH).contains(&a.batch_size) {
+            return Err(ConfigError::BatchSize(a.batch_size));
         }
-        Ok(NetShape::cartpole(&a.hidden)?)
+        let shape = NetShape::cartpole(&a.hidden)?;
+        shape.check_fits()?;
+        Ok(shape)
     }
 }
 
@@ -115,7 +129,8 @@ impl BatchSource for Acting<'_> {
     }
 }
 
-/// Runs one actor until the learner says stop.
+/// Runs one actor until the learner says stop, or a signal does (then it sends its last
+/// message first, so the learner frees its slot).
 pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
     let shape = cfg.validate()?;
     let a = &cfg.args;
@@ -133,9 +148,12 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
     let first = link.wait_for_weights(&mut net)?;
     report.policy_version = first.version;
     report.weight_updates = 1;
+    let claimed = link.claim(a.generation, a.batch_size, shape.num_params())?;
+    report.generation = claimed.generation;
     // The initial weights' publish -> apply time is process start-up, not staleness.
     let mut staleness_ns = 0;
-    let mut stepper = Stepper::new(a.schedule, a.seed, actor_stream(a.index, a.generation));
+    let stream = actor_stream(a.index, claimed.generation);
+    let mut stepper = Stepper::new(a.schedule, a.seed, stream).continuing_at(claimed.steps);
     loop {
         match link.poll_weights(&mut net, report.policy_version)? {
             WeightsPoll::Stop => break,
@@ -146,14 +164,24 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
             }
             WeightsPoll::Unchanged => {}
         }
-        link.check_learner()?;
-        if !link.wait_for_credit(report.batches_sent, cfg.send_timeout)? {
+        let credit = match link
+            .check_learner()
+            .and_then(|()| link.wait_for_credit(report.batches_sent))
+        {
+            Err(LinkError::Interrupted) => {
+                report.interrupted = true;
+                break;
+            }
+            other => other?,
+        };
+        if !credit {
             continue;
         }
         let mut header = BatchHeader {
             layout: LAYOUT_VERSION,
+            kind: Kind::Data as u32,
             actor: a.index,
-            generation: a.generation,
+            generation: claimed.generation,
             seq: report.batches_sent,
             policy_version: report.policy_version,
             weight_staleness_ns: staleness_ns,
@@ -178,14 +206,17 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
             report.batches_undelivered += 1;
         }
     }
+    if report.interrupted {
+        // The learner's death is the usual reason for the signal: say so.
+        link.check_alive()?;
+    }
     link.send_last(&BatchHeader {
         layout: LAYOUT_VERSION,
         actor: a.index,
-        generation: a.generation,
+        generation: claimed.generation,
         seq: report.batches_sent,
         env_steps: stepper.steps(),
         rejected: stepper.rejected(),
-        last: 1,
         ..BatchHeader::default()
     })?;
     Ok(report)

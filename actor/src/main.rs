@@ -4,6 +4,7 @@ use actor::{ActorConfig, ActorError, ConfigError};
 use clap::Parser;
 use dqn_common::Schedule;
 use dqn_common::launch::ActorArgs;
+use dqn_common::wire::LinkError;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -17,9 +18,10 @@ struct Args {
     /// This actor's index, unique within the run.
     #[arg(long)]
     index: u32,
-    /// Incarnation in its slot (the learner gives each respawn a new one).
-    #[arg(long, default_value_t = 0)]
-    generation: u32,
+    /// Incarnation the learner reserved for an actor it spawned (by hand: leave it out,
+    /// and the learner assigns one).
+    #[arg(long)]
+    generation: Option<u32>,
     /// Epsilon schedule over this actor's env steps.
     #[arg(long, default_value = "linear:4000,end=0.02")]
     schedule: Schedule,
@@ -35,7 +37,8 @@ struct Args {
     /// Seconds to wait for the learner to appear.
     #[arg(long, default_value_t = 10.0)]
     connect_timeout: f64,
-    /// Seconds a send may wait on a full learner queue before the learner counts as gone.
+    /// Seconds a send may wait on a full learner queue before the actor checks that the
+    /// learner still runs (it waits on while it does).
     #[arg(long, default_value_t = 5.0)]
     send_timeout: f64,
 }
@@ -44,8 +47,13 @@ impl Args {
     /// The validated config, or a usage message naming the flag.
     fn resolve(self) -> Result<ActorConfig, String> {
         let seconds = |flag: &str, v: f64| {
-            Duration::try_from_secs_f64(v)
-                .map_err(|_| format!("{flag} {v} must be a number of seconds >= 0"))
+            if !(0.0..=actor::MAX_WAIT_SECS).contains(&v) {
+                return Err(format!(
+                    "{flag} {v} must be a number of seconds in [0, {}]",
+                    actor::MAX_WAIT_SECS
+                ));
+            }
+            Ok(Duration::from_secs_f64(v))
         };
         let cfg = ActorConfig {
             connect_timeout: seconds("--connect-timeout", self.connect_timeout)?,
@@ -53,7 +61,9 @@ impl Args {
             args: ActorArgs {
                 run: self.run,
                 index: self.index,
-                generation: self.generation,
+                generation: self
+                    .generation
+                    .unwrap_or(dqn_common::wire::ASSIGN_GENERATION),
                 schedule: self.schedule,
                 seed: self.seed,
                 batch_size: self.batch_size,
@@ -63,7 +73,7 @@ impl Args {
         cfg.validate().map_err(|e| match e {
             ConfigError::RunId(e) => format!("--run: {e}"),
             ConfigError::Index(_) => format!("--index: {e}"),
-            ConfigError::BatchSize => "--batch-size must be >= 1".into(),
+            ConfigError::BatchSize(_) => format!("--batch-size: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
         })?;
         Ok(cfg)
@@ -71,6 +81,9 @@ impl Args {
 }
 
 fn main() -> ExitCode {
+    // First, so that a signal at any later moment (the learner's death sends SIGTERM to
+    // the actors it spawned) makes the actor stop cleanly.
+    dqn_common::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cfg = match Args::parse().resolve() {
         Ok(cfg) => cfg,
@@ -91,14 +104,18 @@ fn main() -> ExitCode {
                 r.weight_updates,
                 r.policy_version
             );
-            ExitCode::SUCCESS
+            if r.interrupted {
+                ExitCode::from(130)
+            } else {
+                ExitCode::SUCCESS
+            }
         }
         Err(e) => {
             eprintln!("actor {index}: error: {e}");
-            ExitCode::from(if matches!(e, ActorError::Config(_)) {
-                2
-            } else {
-                1
+            ExitCode::from(match e {
+                ActorError::Config(_) => 2,
+                ActorError::Link(LinkError::Interrupted) => 130,
+                _ => 1,
             })
         }
     }

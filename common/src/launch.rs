@@ -10,7 +10,7 @@ pub struct ActorArgs {
     pub run: String,
     /// Actor slot.
     pub index: u32,
-    /// Incarnation in the slot.
+    /// Incarnation in the slot, reserved for it by the learner.
     pub generation: u32,
     /// Exploration schedule.
     pub schedule: Schedule,

@@ -56,6 +56,17 @@ pub enum NetError {
         /// The shape, as text.
         shape: String,
     },
+    /// Widths whose parameter count does not fit in memory arithmetic at all.
+    #[error("layer widths {0:?} give more parameters than can be counted")]
+    TooLarge(Vec<usize>),
+    /// A network that does not fit in the memory available.
+    #[error("network {shape}: {source}")]
+    NoMemory {
+        /// The shape, as text.
+        shape: String,
+        /// How much it needs and how much there is.
+        source: crate::memory::MemoryError,
+    },
     /// A NaN or infinite parameter.
     #[error("parameter {index} is not finite ({value})")]
     NonFinite {
@@ -82,7 +93,29 @@ impl NetShape {
         if sizes.contains(&0) {
             return Err(NetError::ZeroWidth(sizes));
         }
+        let count = sizes.windows(2).try_fold(0usize, |acc, w| {
+            w[0].checked_mul(w[1])?.checked_add(w[1])?.checked_add(acc)
+        });
+        if count.is_none_or(|n| n.checked_mul(16).is_none()) {
+            return Err(NetError::TooLarge(sizes));
+        }
         Ok(Self { sizes })
+    }
+
+    /// Bytes of `copies` parameter vectors of this shape.
+    pub fn param_bytes(&self, copies: u64) -> u64 {
+        (self.num_params() as u64)
+            .saturating_mul(4)
+            .saturating_mul(copies)
+    }
+
+    /// Refuses a network whose working set (its parameters, the weights received, scratch)
+    /// does not fit in the memory available.
+    pub fn check_fits(&self) -> Result<(), NetError> {
+        crate::memory::ensure(self.param_bytes(4)).map_err(|source| NetError::NoMemory {
+            shape: self.to_string(),
+            source,
+        })
     }
 
     /// The CartPole shape: 4 observations in, 2 Q-values out.
@@ -478,6 +511,16 @@ mod tests {
             NetShape::cartpole(&[0]),
             Err(NetError::ZeroWidth(_))
         ));
+        assert!(matches!(
+            NetShape::cartpole(&[usize::MAX]),
+            Err(NetError::TooLarge(_))
+        ));
+        assert!(matches!(
+            NetShape::cartpole(&[1 << 40, 1 << 40]),
+            Err(NetError::TooLarge(_))
+        ));
+        let huge = NetShape::cartpole(&[100_000, 100_000]).expect("countable");
+        assert!(matches!(huge.check_fits(), Err(NetError::NoMemory { .. })));
         assert_eq!(argmax(&[1.0, f32::NAN, 3.0]), 2);
     }
 }

@@ -86,6 +86,13 @@ impl Stepper {
         }
     }
 
+    /// The same stepper with `steps` env steps already behind its schedule: a slot's new
+    /// incarnation continues the schedule where the slot left off.
+    pub fn continuing_at(mut self, steps: u64) -> Self {
+        self.steps = steps;
+        self
+    }
+
     /// A stepper continuing from `state`.
     pub fn restore(schedule: Schedule, state: &StepperState) -> Self {
         let mut env = CartPole::new();

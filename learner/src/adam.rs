@@ -68,7 +68,8 @@ impl Adam {
     }
 
     /// One update: `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
-    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+    /// Returns false when a parameter came out NaN or infinite (the run diverged).
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) -> bool {
         assert_eq!(params.len(), self.m.len(), "adam: parameter count differs");
         assert_eq!(grad.len(), self.m.len(), "adam: gradient length differs");
         self.steps += 1;
@@ -81,6 +82,7 @@ impl Adam {
         let t = self.steps as i32;
         let step_size = learning_rate / (1.0 - beta1.powi(t));
         let bc2_sqrt = (1.0 - beta2.powi(t)).sqrt();
+        let mut finite = true;
         for (((p, g), m), v) in params
             .iter_mut()
             .zip(grad)
@@ -90,7 +92,9 @@ impl Adam {
             *m = flush_subnormal(beta1 * *m + (1.0 - beta1) * g);
             *v = flush_subnormal(beta2 * *v + (1.0 - beta2) * g * g);
             *p -= step_size * *m / (v.sqrt() / bc2_sqrt + eps);
+            finite &= p.is_finite();
         }
+        finite
     }
 }
 
@@ -110,9 +114,9 @@ mod tests {
     fn decaying_moments_never_go_subnormal() {
         let mut adam = Adam::new(1, AdamParams::with_lr(1e-3));
         let mut p = [0.5f32];
-        adam.step(&mut p, &[1e-3]);
+        assert!(adam.step(&mut p, &[1e-3]));
         for _ in 0..5000 {
-            adam.step(&mut p, &[0.0]);
+            assert!(adam.step(&mut p, &[0.0]));
             assert!(!adam.m[0].is_subnormal() && !adam.v[0].is_subnormal());
         }
         assert_eq!(adam.m[0], 0.0);
@@ -128,6 +132,13 @@ mod tests {
         assert!((p[1] - 2.01).abs() < 1e-6);
         assert_eq!(p[2], 3.0);
         assert_eq!(adam.steps(), 1);
+    }
+
+    #[test]
+    fn a_step_into_infinity_is_reported() {
+        let mut adam = Adam::new(2, AdamParams::with_lr(1e38));
+        let mut p = [f32::MAX, 0.0];
+        assert!(!adam.step(&mut p, &[-1.0, 0.0]), "{p:?}");
     }
 
     #[test]

@@ -9,7 +9,6 @@ pub mod metrics;
 pub mod progress;
 pub mod replay;
 pub mod rundir;
-pub mod signal;
 pub mod study;
 pub mod tabular;
 pub mod trainer;

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     // First, so that a signal arriving at any later moment is seen by every wait.
-    learner::signal::install();
+    dqn_common::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = learner::cli::Cli::parse();
     match learner::cli::run(cli) {

@@ -3,7 +3,10 @@
 
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A file-system operation that failed, with the path it failed on.
 #[derive(Debug, thiserror::Error)]
@@ -42,19 +45,91 @@ pub fn write_file(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), IoError
     fs::write(path, contents).map_err(IoError::at("writing", path))
 }
 
-/// An open run directory.
+/// Why a run directory could not be opened for a run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunDirError {
+    /// The directory (or the file at its path) could not be made or locked.
+    #[error(transparent)]
+    Io(#[from] IoError),
+    /// It already holds a run, which a new one would overwrite.
+    #[error("{} already holds a run", .0.display())]
+    HoldsRun(PathBuf),
+    /// Another process is using it.
+    #[error("{} is in use by another process (it holds the directory's lock)", .0.display())]
+    Locked(PathBuf),
+    /// There is no run to continue.
+    #[error("{} holds no run", .0.display())]
+    Missing(PathBuf),
+}
+
+/// Files whose presence means a directory holds a run.
+const RUN_FILES: [&str; 6] = [
+    "config.json",
+    "metrics.json",
+    "episodes.csv",
+    "evals.csv",
+    "checkpoint.safetensors",
+    "sweep.json",
+];
+
+/// The lock file a directory in use holds.
+const LOCK_FILE: &str = ".lock";
+
+/// What a new run does to a directory that already holds one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Existing {
+    /// Refuse it.
+    Refuse,
+    /// Remove the old run's files first (an explicit choice of the user).
+    Replace,
+}
+
+/// An open run directory, locked (an exclusive `flock` on its `.lock` file) for as long
+/// as any clone of it lives.
 #[derive(Debug, Clone)]
 pub struct RunDir {
     path: PathBuf,
+    _lock: Arc<File>,
 }
 
 impl RunDir {
-    /// Creates `path` (and its parents) and returns it as a run directory.
-    pub fn create(path: &Path) -> Result<Self, IoError> {
+    /// Creates `path` (and its parents) and locks it: a directory whose runs are managed
+    /// by the caller (a sweep's or a comparison's, which resume run by run).
+    pub fn create(path: &Path) -> Result<Self, RunDirError> {
         fs::create_dir_all(path).map_err(IoError::at("creating the run directory", path))?;
+        let lock = lock(path)?;
         Ok(Self {
             path: path.to_path_buf(),
+            _lock: Arc::new(lock),
         })
+    }
+
+    /// Creates and locks `path` for a new run; a directory that already holds a run is
+    /// refused, or its run's files are removed first with [`Existing::Replace`].
+    pub fn create_new(path: &Path, existing: Existing) -> Result<Self, RunDirError> {
+        let dir = Self::create(path)?;
+        let held: Vec<PathBuf> = RUN_FILES
+            .iter()
+            .map(|f| path.join(f))
+            .filter(|p| p.exists())
+            .collect();
+        if !held.is_empty() {
+            if existing == Existing::Refuse {
+                return Err(RunDirError::HoldsRun(path.to_path_buf()));
+            }
+            for f in held {
+                fs::remove_file(&f).map_err(IoError::at("removing the old run's", &f))?;
+            }
+        }
+        Ok(dir)
+    }
+
+    /// Opens and locks the existing run in `path`.
+    pub fn open_existing(path: &Path) -> Result<Self, RunDirError> {
+        if !path.join("config.json").is_file() {
+            return Err(RunDirError::Missing(path.to_path_buf()));
+        }
+        Self::create(path)
     }
 
     /// A default location under `runs/` named after the command, the seed and the time.
@@ -79,15 +154,25 @@ impl RunDir {
         name: &str,
         fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
     ) -> Result<PathBuf, IoError> {
-        let tmp = self.path.join(format!(".{name}.tmp"));
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let tmp = self
+            .path
+            .join(format!(".{name}.{}.{n}.tmp", std::process::id()));
         let path = self.path.join(name);
         let written = (|| {
             let mut f = BufWriter::new(File::create(&tmp)?);
             fill(&mut f)?;
             f.into_inner().map_err(|e| e.into_error())?.sync_all()
         })();
-        written.map_err(IoError::at("writing", &tmp))?;
-        fs::rename(&tmp, &path).map_err(IoError::at("renaming into place", &path))?;
+        if let Err(e) = written {
+            let _ = fs::remove_file(&tmp);
+            return Err(IoError::new("writing", &tmp, e));
+        }
+        if let Err(e) = fs::rename(&tmp, &path) {
+            let _ = fs::remove_file(&tmp);
+            return Err(IoError::new("renaming into place", &path, e));
+        }
         File::open(&self.path)
             .and_then(|d| d.sync_all())
             .map_err(IoError::at("syncing", &self.path))?;
@@ -161,6 +246,27 @@ impl RunDir {
     }
 }
 
+/// Takes the exclusive lock of directory `path`.
+fn lock(path: &Path) -> Result<File, RunDirError> {
+    let file_path = path.join(LOCK_FILE);
+    let file = fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&file_path)
+        .map_err(IoError::at("opening the lock", &file_path))?;
+    // SAFETY: flock on the descriptor of a file this function owns.
+    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if rc != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() == std::io::ErrorKind::WouldBlock {
+            return Err(RunDirError::Locked(path.to_path_buf()));
+        }
+        return Err(IoError::new("locking", &file_path, e).into());
+    }
+    Ok(file)
+}
+
 /// A buffered CSV file of numeric rows.
 #[derive(Debug)]
 pub struct CsvWriter {
@@ -189,5 +295,62 @@ impl CsvWriter {
     /// Flushes buffered rows to disk.
     pub fn flush(&mut self) -> Result<(), IoError> {
         self.out.flush().map_err(IoError::at("writing", &self.path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(tag: &str) -> PathBuf {
+        let p = std::env::temp_dir().join(format!("dqn-rundir-{tag}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&p);
+        p
+    }
+
+    #[test]
+    fn a_directory_in_use_is_refused_until_released() {
+        let p = scratch("lock");
+        let a = RunDir::create(&p).expect("first");
+        assert!(matches!(RunDir::create(&p), Err(RunDirError::Locked(_))));
+        drop(a);
+        assert!(RunDir::create(&p).is_ok());
+        let _ = fs::remove_dir_all(&p);
+    }
+
+    #[test]
+    fn a_run_is_never_overwritten_by_accident() {
+        let p = scratch("holds");
+        let d = RunDir::create_new(&p, Existing::Refuse).expect("empty");
+        d.write_json("config.json", &1).expect("writes");
+        drop(d);
+        assert!(matches!(
+            RunDir::create_new(&p, Existing::Refuse),
+            Err(RunDirError::HoldsRun(_))
+        ));
+        let d = RunDir::create_new(&p, Existing::Replace).expect("replaced");
+        assert!(!p.join("config.json").exists());
+        drop(d);
+        assert!(matches!(
+            RunDir::open_existing(&p),
+            Err(RunDirError::Missing(_))
+        ));
+        let _ = fs::remove_dir_all(&p);
+    }
+
+    #[test]
+    fn a_failed_write_leaves_no_temporary_file() {
+        let p = scratch("tmp");
+        let d = RunDir::create(&p).expect("dir");
+        let e = d.write_atomically("x.json", |_| Err(std::io::Error::other("disk full")));
+        assert!(e.is_err());
+        let left: Vec<_> = fs::read_dir(&p)
+            .expect("listing")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n != LOCK_FILE)
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
+        let _ = fs::remove_dir_all(&p);
     }
 }

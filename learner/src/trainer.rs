@@ -43,6 +43,9 @@ pub struct StepReport {
     pub loss: f32,
     /// Global gradient norm before clipping.
     pub grad_norm: f32,
+    /// The loss, the gradient and every parameter after the update are finite; false
+    /// means the run diverged.
+    pub finite: bool,
 }
 
 /// Online and target networks with the optimiser and all scratch storage.
@@ -137,7 +140,8 @@ impl Trainer {
         &self.grad
     }
 
-    /// One full update on `batch`: gradients, clipping, Adam.
+    /// One full update on `batch`: gradients, clipping, Adam. A non-finite loss or
+    /// gradient skips the update (and is reported as not finite).
     pub fn train_step(&mut self, batch: &Batch) -> StepReport {
         let loss = self.compute_gradients(batch);
         let norm = self
@@ -146,17 +150,25 @@ impl Trainer {
             .map(|g| f64::from(*g).powi(2))
             .sum::<f64>()
             .sqrt() as f32;
+        if !(loss.is_finite() && norm.is_finite()) {
+            return StepReport {
+                loss,
+                grad_norm: norm,
+                finite: false,
+            };
+        }
         if let Some(max) = self.cfg.max_grad_norm
             && norm > max
         {
             let scale = max / (norm + 1e-6);
             self.grad.iter_mut().for_each(|g| *g *= scale);
         }
-        self.adam.step(self.online.params_mut(), &self.grad);
+        let finite = self.adam.step(self.online.params_mut(), &self.grad);
         self.updates += 1;
         StepReport {
             loss,
             grad_norm: norm,
+            finite,
         }
     }
 

@@ -196,14 +196,32 @@ fn an_ipc_run_resumes_with_new_actors() {
     for (i, row) in rows.iter().skip(1).enumerate() {
         assert!(row.starts_with(&format!("{i},")), "row {i}: {row}");
     }
-    // The resumed actors are new incarnations, exploring with new streams.
-    let generations: Vec<u64> = m["actors"]
-        .as_array()
-        .expect("actors")
+    // The metrics count the whole run: the first process's two actors and the resumed
+    // process's two, which are new incarnations (new generations, new random streams)
+    // that continue their slots' env steps.
+    let actors = m["actors"].as_array().expect("actors");
+    assert_eq!(actors.len(), 4, "{actors:?}");
+    let mut generations: Vec<u64> = actors
         .iter()
         .map(|a| a["generation"].as_u64().expect("generation"))
         .collect();
-    assert!(generations.iter().all(|g| *g > 0), "{generations:?}");
+    generations.sort_unstable();
+    generations.dedup();
+    assert_eq!(
+        generations.len(),
+        4,
+        "every incarnation has its own generation"
+    );
+    assert_eq!(m["transitions_sent"], m["transitions_received"]);
+    for slot in [0, 1] {
+        let steps: Vec<u64> = actors
+            .iter()
+            .filter(|a| a["index"] == slot)
+            .map(|a| a["env_steps"].as_u64().expect("env steps"))
+            .collect();
+        assert_eq!(steps.len(), 2);
+        assert!(steps[1] > steps[0], "slot {slot} counts on: {steps:?}");
+    }
 }
 
 #[test]

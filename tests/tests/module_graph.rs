@@ -120,17 +120,24 @@ fn expand(tree: &str) -> Vec<String> {
         .collect()
 }
 
+fn is_ident_byte(b: u8) -> bool {
+    b.is_ascii_alphanumeric() || b == b'_'
+}
+
 /// Every path the code refers to: `use` trees expanded, then inline paths.
 fn paths(code: &str) -> Vec<String> {
     let mut out = Vec::new();
     let mut rest = code.to_string();
-    while let Some(i) = rest
-        .find("use ")
-        .filter(|&i| i == 0 || !rest.as_bytes()[i - 1].is_ascii_alphanumeric())
-    {
+    let mut from = 0;
+    while let Some(i) = rest[from..].find("use ").map(|i| i + from) {
+        if i > 0 && is_ident_byte(rest.as_bytes()[i - 1]) {
+            from = i + 4;
+            continue;
+        }
         let end = i + rest[i..].find(';').expect("use ends with ;");
         out.extend(expand(&rest[i + 4..end]));
         rest.replace_range(i..=end, " ");
+        from = i;
     }
     let bytes = rest.as_bytes();
     let mut i = 0;
@@ -308,7 +315,7 @@ fn the_checker_sees_a_circle_through_use_trees_and_inline_paths() {
     assert_eq!(target("d::g", "c", &known).as_deref(), Some("c::d"));
     assert_eq!(target("std::fs::read", "a", &known), None);
     let code = code_of(
-        "use crate::{b::X};\n// crate::c::Y in a comment\nfn f() { crate::c::g(\"crate::a\"); }\n#[cfg(test)]\nmod tests { use crate::a; }\n",
+        "use crate::{b::X};\n// crate::c::Y in a comment\nfn f() { let in_use = 1; crate::c::g(\"crate::a\"); }\n#[cfg(test)]\nmod tests { use crate::a; }\n",
     );
     let seen: Vec<Option<String>> = paths(&code)
         .iter()

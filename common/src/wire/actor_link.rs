@@ -3,7 +3,10 @@
 
 use super::error::{WireError, io};
 use super::liveness::process_alive;
-use super::messages::{BatchHeader, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+use super::messages::{
+    BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, Refusal, WeightsHeader, node_of,
+    node_words,
+};
 use super::services::{Ipc, credits, events, transitions, weights};
 use crate::{QNetwork, Transition};
 use iceoryx2::node::Node;
@@ -11,6 +14,8 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 /// Why an actor's link to its learner failed.
@@ -26,9 +31,31 @@ pub enum LinkError {
         /// What was missing.
         detail: String,
     },
-    /// The learner died or stopped consuming.
+    /// The learner process is gone.
     #[error("learner gone: {0}")]
     LearnerGone(String),
+    /// The learner refused this actor's claim of its slot.
+    #[error("slot {index} refused: {reason}")]
+    Refused {
+        /// The slot.
+        index: u32,
+        /// Why, in words.
+        reason: String,
+    },
+    /// The learner gave the slot to another actor (this one was declared stalled or lost).
+    #[error("slot {0} was taken from this actor (the learner declared it stalled or lost)")]
+    SlotLost(u32),
+    /// A termination signal (SIGTERM, SIGINT) asked this actor to stop.
+    #[error("stopped by a signal")]
+    Interrupted,
+    /// Every actor slot of the run is in use.
+    #[error("run '{run}' has {slots} actor slots and all are in use")]
+    Full {
+        /// Run id.
+        run: String,
+        /// The run's actor slots.
+        slots: usize,
+    },
     /// The learner speaks another message layout or has another network shape.
     #[error("incompatible learner: {0}")]
     Incompatible(String),
@@ -62,9 +89,18 @@ pub struct LinkConfig {
     pub batch_size: usize,
     /// How long to wait for the learner's services and first weights.
     pub connect_timeout: Duration,
-    /// How long a send may wait on a full queue, or an actor on a credit, before the
-    /// learner counts as gone.
+    /// How long a send may wait on a full queue before the actor checks that the learner
+    /// still runs (it waits on while it does).
     pub send_timeout: Duration,
+}
+
+/// What the learner gave a claimant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Claimed {
+    /// The incarnation number (for the actor's random streams and the learner's books).
+    pub generation: u32,
+    /// Env steps the slot had taken: the actor's schedule continues from here.
+    pub steps: u64,
 }
 
 /// The open ports of one actor.
@@ -75,11 +111,15 @@ pub struct ActorLink {
     credits: credits::Receiver,
     credits_ready: Listener<Ipc>,
     granted: Cell<u64>,
+    owner: Cell<u128>,
+    credits_seen: Cell<bool>,
     index: usize,
     run: String,
     connect_timeout: Duration,
-    /// The learner's pid, from its weights (0 until the first weights arrive).
-    learner_pid: Cell<u32>,
+    /// The learner's pid, from its weights (0 until the first weights arrive); shared with
+    /// the send path's back-pressure handler.
+    learner_pid: Arc<AtomicU32>,
+    node_id: u128,
     _node: Node<Ipc>,
 }
 
@@ -138,17 +178,43 @@ impl ActorLink {
         let c_ready = open_until(cfg, start, "credits-ready service", || {
             events::open_credits_ready(&node, run)
         })?;
+        let slots = t_service.static_config().max_publishers();
+        let full = |e: WireError| {
+            let in_use = t_service.dynamic_config().number_of_publishers() >= slots;
+            if in_use {
+                LinkError::Full {
+                    run: cfg.run.clone(),
+                    slots,
+                }
+            } else {
+                LinkError::Wire(e)
+            }
+        };
+        let learner_pid = Arc::new(AtomicU32::new(0));
+        let pid = Arc::clone(&learner_pid);
+        let learner_alive = move || {
+            let p = pid.load(Ordering::Relaxed);
+            (p == 0 || process_alive(p)) && !crate::signal::termination_requested()
+        };
+        let batches =
+            transitions::publisher(&t_service, cfg.batch_size, cfg.send_timeout, learner_alive)
+                .map_err(full)?;
+        let weights = weights::subscriber(&w_service).map_err(full)?;
+        let credits = credits::subscriber(&c_service).map_err(full)?;
         let link = Self {
-            batches: transitions::publisher(&t_service, cfg.batch_size, cfg.send_timeout)?,
-            weights: weights::subscriber(&w_service)?,
-            data_ready: events::notifier(&data, "data-ready")?,
-            credits: credits::subscriber(&c_service)?,
-            credits_ready: events::listener(&c_ready, "credits-ready")?,
+            batches,
+            weights,
+            data_ready: events::notifier(&data, "data-ready").map_err(full)?,
+            credits,
+            credits_ready: events::listener(&c_ready, "credits-ready").map_err(full)?,
             granted: Cell::new(0),
+            owner: Cell::new(0),
+            credits_seen: Cell::new(false),
             index: cfg.index as usize,
             run: cfg.run.clone(),
             connect_timeout: cfg.connect_timeout,
-            learner_pid: Cell::new(0),
+            learner_pid,
+            node_id: node.id().value(),
             _node: node,
         };
         // A publisher delivers nothing until it is connected to the subscriber: wait for
@@ -167,9 +233,14 @@ impl ActorLink {
         Ok(link)
     }
 
+    /// This actor's identity on the wire: its iceoryx2 node id.
+    pub fn node_id(&self) -> u128 {
+        self.node_id
+    }
+
     /// Fails once the learner process is gone (known from its weights).
-    pub fn check_learner(&self) -> Result<(), LinkError> {
-        let pid = self.learner_pid.get();
+    pub fn check_alive(&self) -> Result<(), LinkError> {
+        let pid = self.learner_pid.load(Ordering::Relaxed);
         if pid != 0 && !process_alive(pid) {
             return Err(LinkError::LearnerGone(format!(
                 "learner process {pid} exited"
@@ -178,8 +249,18 @@ impl ActorLink {
         Ok(())
     }
 
-    /// Reads the newest credits; returns how many batches this actor may have sent.
-    fn refresh_credits(&self) -> Result<u64, LinkError> {
+    /// Fails once the learner process is gone, or a signal asked this actor to stop.
+    pub fn check_learner(&self) -> Result<(), LinkError> {
+        self.check_alive()?;
+        if crate::signal::termination_requested() {
+            return Err(LinkError::Interrupted);
+        }
+        Ok(())
+    }
+
+    /// Reads the newest credits, if any arrived.
+    fn newest_credits(&self) -> Result<Option<Credits>, LinkError> {
+        let mut newest = None;
         while let Some(sample) = self.credits.receive().map_err(io("credits", "receiving"))? {
             if sample.layout != LAYOUT_VERSION {
                 return Err(LinkError::Incompatible(format!(
@@ -187,18 +268,96 @@ impl ActorLink {
                     sample.layout
                 )));
             }
-            self.granted.set(sample.granted[self.index]);
+            newest = Some(*sample);
         }
-        Ok(self.granted.get())
+        if let Some(c) = &newest {
+            self.credits_seen.set(true);
+            self.granted.set(c.granted[self.index]);
+            self.owner.set(node_of(c.owner[self.index]));
+        }
+        Ok(newest)
+    }
+
+    /// Sleeps on the learner's credits event (a signal cutting it short is a wake-up).
+    fn sleep_on_credits(&self) -> Result<(), LinkError> {
+        match self
+            .credits_ready
+            .timed_wait(|_| {}, Duration::from_millis(10))
+        {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(io("credits-ready", "waiting")(e).into()),
+        }
+    }
+
+    /// Claims this actor's slot (after the first weights arrived): sends the claim and
+    /// waits up to the connect timeout for the learner's answer.
+    pub fn claim(
+        &self,
+        generation: u32,
+        batch_size: usize,
+        num_params: usize,
+    ) -> Result<Claimed, LinkError> {
+        let mut header = BatchHeader {
+            layout: LAYOUT_VERSION,
+            kind: Kind::Claim as u32,
+            actor: self.index as u32,
+            generation,
+            batch_size: batch_size as u32,
+            num_params: num_params as u64,
+            ..BatchHeader::default()
+        };
+        self.send_batch(0, &mut header, &mut Farewell)?;
+        let start = Instant::now();
+        let me = node_words(self.node_id);
+        loop {
+            if let Some(c) = self.newest_credits()? {
+                if c.owner[self.index] == me {
+                    return Ok(Claimed {
+                        generation: c.generation[self.index],
+                        steps: c.steps[self.index],
+                    });
+                }
+                if c.refused[self.index] == me {
+                    let reason = match Refusal::of(c.refusal[self.index]) {
+                        Some(Refusal::Taken) => "another live actor owns it".to_string(),
+                        Some(Refusal::BatchSize) => {
+                            "its batch size is not the run's (give the learner's --actor-batch as --batch-size)".into()
+                        }
+                        Some(Refusal::Shape) => {
+                            "its network is not the run's (give the learner's --hidden)".into()
+                        }
+                        Some(Refusal::NoSuchSlot) => "the run has no such slot".into(),
+                        None => format!("reason code {}", c.refusal[self.index]),
+                    };
+                    return Err(LinkError::Refused {
+                        index: self.index as u32,
+                        reason,
+                    });
+                }
+            }
+            self.check_learner()?;
+            if start.elapsed() >= self.connect_timeout {
+                return Err(LinkError::NoLearner {
+                    run: self.run.clone(),
+                    secs: start.elapsed().as_secs_f64(),
+                    detail: "the learner did not answer the slot claim".into(),
+                });
+            }
+            self.sleep_on_credits()?;
+        }
     }
 
     /// Waits, asleep on the learner's credits event, until batch `seq` may be produced.
     /// Returns false when new weights or a stop order should be looked at first, so the
-    /// caller polls weights between waits.
-    pub fn wait_for_credit(&self, seq: u64, timeout: Duration) -> Result<bool, LinkError> {
-        let start = Instant::now();
+    /// caller polls weights between waits. It waits as long as the learner process
+    /// lives: a learner that is busy (or paused) is not gone.
+    pub fn wait_for_credit(&self, seq: u64) -> Result<bool, LinkError> {
         loop {
-            if seq < self.refresh_credits()? {
+            self.newest_credits()?;
+            if self.credits_seen.get() && self.owner.get() != self.node_id {
+                return Err(LinkError::SlotLost(self.index as u32));
+            }
+            if seq < self.granted.get() {
                 return Ok(true);
             }
             if self
@@ -209,19 +368,7 @@ impl ActorLink {
                 return Ok(false);
             }
             self.check_learner()?;
-            if start.elapsed() >= timeout {
-                return Err(LinkError::LearnerGone(
-                    "no credit granted within the send timeout".into(),
-                ));
-            }
-            // A signal cutting the sleep short is not a failure: the loop looks again.
-            match self
-                .credits_ready
-                .timed_wait(|_| {}, Duration::from_millis(10))
-            {
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(io("credits-ready", "waiting")(e).into()),
-            }
+            self.sleep_on_credits()?;
         }
     }
 
@@ -244,7 +391,10 @@ impl ActorLink {
                         detail: "no weights published".into(),
                     });
                 }
-                WeightsPoll::Unchanged => std::thread::sleep(Duration::from_millis(1)),
+                WeightsPoll::Unchanged => {
+                    self.check_learner()?;
+                    std::thread::sleep(Duration::from_millis(1));
+                }
             }
         }
     }
@@ -265,7 +415,7 @@ impl ActorLink {
                 h.layout
             )));
         }
-        self.learner_pid.set(h.learner_pid);
+        self.learner_pid.store(h.learner_pid, Ordering::Relaxed);
         if h.stop != 0 {
             return Ok(WeightsPoll::Stop);
         }
@@ -278,8 +428,8 @@ impl ActorLink {
     }
 
     /// Loans a batch, writes `count` transitions from `source` straight into shared
-    /// memory, lets the source complete the header, sends it and wakes the learner.
-    /// Returns false when no subscriber received it.
+    /// memory, lets the source complete the header, stamps it with this actor's node id,
+    /// sends it and wakes the learner. Returns false when no subscriber received it.
     pub fn send_batch(
         &self,
         count: usize,
@@ -292,10 +442,12 @@ impl ActorLink {
             .map_err(io("transitions", "loaning"))?;
         let mut sample = sample.write_from_fn(|_| source.next());
         source.finish(header);
+        header.node = node_words(self.node_id);
         *sample.user_header_mut() = *header;
         let Ok(receivers) = sample.send() else {
+            self.check_learner()?;
             return Err(LinkError::LearnerGone(
-                "its transitions queue stayed full for the send timeout".into(),
+                "its transitions queue stayed full".into(),
             ));
         };
         self.data_ready
@@ -304,9 +456,11 @@ impl ActorLink {
         Ok(receivers > 0)
     }
 
-    /// Sends the final message: no transitions, `seq` = batches sent.
+    /// Sends the final message (no transitions; `seq` = batches sent), which frees the
+    /// slot.
     pub fn send_last(&self, header: &BatchHeader) -> Result<(), LinkError> {
         let mut header = *header;
+        header.kind = Kind::Last as u32;
         self.send_batch(0, &mut header, &mut Farewell)?;
         Ok(())
     }

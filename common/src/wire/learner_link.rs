@@ -2,16 +2,17 @@
 //! learner-side ports.
 
 use super::error::{WireError, io};
-use super::messages::{BatchHeader, Credits, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+use super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
 use super::services::{Ipc, Settings, credits, events, transitions, weights};
 use crate::Transition;
 use crate::clock::monotonic_ns;
-use iceoryx2::node::Node;
+use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use std::collections::HashSet;
 use std::time::Duration;
 
 /// One received batch, still in shared memory.
@@ -120,14 +121,12 @@ impl LearnerLink {
         Ok(self.version)
     }
 
-    /// Grants actor `i` permission to have sent `granted[i]` batches, and wakes actors.
-    pub fn grant(&self, granted: &[u64; MAX_ACTORS]) -> Result<(), WireError> {
+    /// Publishes the slots' credits and ownership, and wakes actors.
+    pub fn grant(&self, credits: &Credits) -> Result<(), WireError> {
+        let mut c = *credits;
+        c.layout = LAYOUT_VERSION;
         self.credits
-            .send_copy(Credits {
-                layout: LAYOUT_VERSION,
-                reserved: 0,
-                granted: *granted,
-            })
+            .send_copy(c)
             .map_err(io("credits", "sending"))?;
         self.wake_actors()
     }
@@ -157,6 +156,20 @@ impl LearnerLink {
             Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
             Err(e) => Err(io("data-ready", "waiting")(e)),
         }
+    }
+
+    /// The node ids of the iceoryx2 nodes that are alive on this host: a claimant whose
+    /// node is not among them has died, whatever its pid says now.
+    pub fn live_nodes(&self) -> Result<HashSet<u128>, WireError> {
+        let mut alive = HashSet::new();
+        Node::<Ipc>::list(self.node.config(), |state| {
+            if let NodeState::Alive(view) = &state {
+                alive.insert(view.id().value());
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(io("nodes", "listing"))?;
+        Ok(alive)
     }
 
     /// Removes the resources (ports, queues) of dead iceoryx2 nodes, e.g. a killed

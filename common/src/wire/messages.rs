@@ -1,50 +1,126 @@
 //! The `#[repr(C)]` zero-copy messages between actor and learner processes.
 //!
 //! Transitions travel as a slice `[Transition]` with a [`BatchHeader`]; weights as a slice
-//! `[f32]` (the flat layout of [`crate::qnet`]) with a [`WeightsHeader`]; credits as one
-//! [`Credits`] value. Every message carries [`LAYOUT_VERSION`] so that a peer built with
-//! another layout is refused.
+//! `[f32]` (the flat layout of [`crate::qnet`]) with a [`WeightsHeader`]; credits and slot
+//! ownership as one [`Credits`] value. Every message carries [`LAYOUT_VERSION`] so that a
+//! peer built with another layout is refused.
+//!
+//! The claim protocol: an actor's first message is a claim ([`Kind::Claim`]) of its slot,
+//! naming itself by its iceoryx2 node id. The learner answers in [`Credits`]: the slot's
+//! owner becomes the claimant (with the generation it is given and the env steps the slot
+//! has taken, where its epsilon schedule continues), or the claimant is named in the
+//! slot's refusal with the reason. Only the owner's batches are stored; the owner's final
+//! message ([`Kind::Last`]) frees the slot.
 
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
-/// Most actors one run can have (the size of [`Credits::granted`]).
+/// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
 pub const MAX_ACTORS: usize = 64;
 
-/// Header of one batch of transitions from one actor.
+/// A claim's generation when the actor asks the learner to assign one (an actor joined
+/// by hand); the learner gives the actors it spawns their generation.
+pub const ASSIGN_GENERATION: u32 = u32::MAX;
+
+/// What a [`BatchHeader`] introduces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Kind {
+    /// Transitions.
+    Data = 0,
+    /// A claim of the actor's slot (no transitions).
+    Claim = 1,
+    /// The actor's final message (no transitions): `seq` is the number of batches sent.
+    Last = 2,
+}
+
+impl Kind {
+    /// The kind a header's `kind` field names, if any.
+    pub fn of(raw: u32) -> Option<Self> {
+        match raw {
+            0 => Some(Self::Data),
+            1 => Some(Self::Claim),
+            2 => Some(Self::Last),
+            _ => None,
+        }
+    }
+}
+
+/// Why the learner refused a claim.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Refusal {
+    /// Another live actor owns the slot.
+    Taken = 1,
+    /// The actor's batch size is not the run's.
+    BatchSize = 2,
+    /// The actor's network has another number of parameters.
+    Shape = 3,
+    /// The run has no such slot.
+    NoSuchSlot = 4,
+}
+
+impl Refusal {
+    /// The refusal a `refusal` code names, if any.
+    pub fn of(raw: u32) -> Option<Self> {
+        match raw {
+            1 => Some(Self::Taken),
+            2 => Some(Self::BatchSize),
+            3 => Some(Self::Shape),
+            4 => Some(Self::NoSuchSlot),
+            _ => None,
+        }
+    }
+}
+
+/// An actor's identity on the wire: its iceoryx2 node id, split in two words.
+pub fn node_words(id: u128) -> [u64; 2] {
+    [id as u64, (id >> 64) as u64]
+}
+
+/// The node id that [`node_words`] split.
+pub fn node_of(words: [u64; 2]) -> u128 {
+    u128::from(words[0]) | (u128::from(words[1]) << 64)
+}
+
+/// Header of one message from one actor: a claim, a batch of transitions, or its last.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct BatchHeader {
     /// [`LAYOUT_VERSION`] of the sender.
     pub layout: u32,
-    /// Index of the sending actor.
+    /// A [`Kind`].
+    pub kind: u32,
+    /// Index of the sending actor (its slot).
     pub actor: u32,
-    /// Incarnation of the actor: 0 for the first process in its slot, a new number for
-    /// every respawn (its sequence numbers start again at 0).
+    /// Incarnation of the actor in its slot (given by the learner; in a claim, the one the
+    /// learner reserved for it, or [`ASSIGN_GENERATION`]).
     pub generation: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
+    /// The sender's iceoryx2 node id ([`node_words`]): who claims, who sends.
+    pub node: [u64; 2],
     /// 0, 1, 2, ... per actor incarnation: a gap means lost batches.
     pub seq: u64,
     /// Transitions the actor refused to send so far (non-finite values).
     pub rejected: u64,
     /// Version of the weights the actor acted with (0: its initial weights).
     pub policy_version: u64,
-    /// [`crate::clock::monotonic_ns`] when the batch was sent.
+    /// [`crate::clock::monotonic_ns`] when the message was sent.
     pub send_time_ns: u64,
     /// Publish -> applied time of the weights the actor applied since its last batch, in
     /// ns (0: none applied).
     pub weight_staleness_ns: u64,
-    /// The actor's env steps so far, this batch included.
+    /// The slot's env steps so far (all its incarnations), this batch included.
     pub env_steps: u64,
     /// Epsilon at the batch's last step.
     pub epsilon: f64,
-    /// 1 on the actor's last message: no transitions, `seq` is the number of batches sent.
-    pub last: u32,
     /// Transitions in the payload.
     pub count: u32,
+    /// Claim only: transitions per batch the actor will send.
+    pub batch_size: u32,
+    /// Claim only: parameters of the actor's network.
+    pub num_params: u64,
 }
 
 /// Header of one weights broadcast from the learner.
@@ -67,7 +143,7 @@ pub struct WeightsHeader {
     pub publish_time_ns: u64,
 }
 
-/// Flow control, learner -> actors: actor `i` may have sent `granted[i]` batches in all.
+/// Flow control and slot ownership, learner -> actors (the latest value wins).
 /// An actor steps its env only while it holds a credit, so a batch is fresh when sent
 /// and no actor can crowd the others out of the learner's queue.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -77,19 +153,88 @@ pub struct Credits {
     pub layout: u32,
     /// Padding, always 0.
     pub reserved: u32,
-    /// Batches each actor may have sent in total.
+    /// Batches each slot's owner may have sent in total.
     pub granted: [u64; MAX_ACTORS],
+    /// Node id of each slot's owner ([0, 0]: free).
+    pub owner: [[u64; 2]; MAX_ACTORS],
+    /// Generation given to each slot's owner.
+    pub generation: [u32; MAX_ACTORS],
+    /// Env steps each slot had taken when its owner claimed it.
+    pub steps: [u64; MAX_ACTORS],
+    /// Node id of the last claimant each slot refused.
+    pub refused: [[u64; 2]; MAX_ACTORS],
+    /// Why it was refused (a [`Refusal`]).
+    pub refusal: [u32; MAX_ACTORS],
+}
+
+impl Default for Credits {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT_VERSION,
+            reserved: 0,
+            granted: [0; MAX_ACTORS],
+            owner: [[0; 2]; MAX_ACTORS],
+            generation: [0; MAX_ACTORS],
+            steps: [0; MAX_ACTORS],
+            refused: [[0; 2]; MAX_ACTORS],
+            refusal: [0; MAX_ACTORS],
+        }
+    }
 }
 
 impl BatchHeader {
-    /// True for the actor's final message (no transitions).
+    /// The message's kind, if it names one.
+    pub fn kind(&self) -> Option<Kind> {
+        Kind::of(self.kind)
+    }
+
+    /// True for the actor's final message.
     pub fn is_last(&self) -> bool {
-        self.last != 0
+        self.kind == Kind::Last as u32
+    }
+
+    /// The sender's node id.
+    pub fn node_id(&self) -> u128 {
+        node_of(self.node)
     }
 
     /// The sending actor's slot, if it is one a run can have.
     pub fn slot(&self) -> Option<usize> {
         let i = self.actor as usize;
         (i < MAX_ACTORS).then_some(i)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn node_ids_survive_the_split() {
+        for id in [
+            0u128,
+            1,
+            u128::MAX,
+            0x0123_4567_89ab_cdef_fedc_ba98_7654_3210,
+        ] {
+            assert_eq!(node_of(node_words(id)), id);
+        }
+    }
+
+    #[test]
+    fn kinds_and_refusals_read_back_and_unknown_codes_do_not() {
+        for k in [Kind::Data, Kind::Claim, Kind::Last] {
+            assert_eq!(Kind::of(k as u32), Some(k));
+        }
+        assert_eq!(Kind::of(7), None);
+        for r in [
+            Refusal::Taken,
+            Refusal::BatchSize,
+            Refusal::Shape,
+            Refusal::NoSuchSlot,
+        ] {
+            assert_eq!(Refusal::of(r as u32), Some(r));
+        }
+        assert_eq!(Refusal::of(0), None);
     }
 }

@@ -14,10 +14,13 @@ pub mod liveness;
 pub mod messages;
 pub mod services;
 
-pub use actor_link::{ActorLink, BatchSource, LinkConfig, LinkError, WeightsPoll};
+pub use actor_link::{ActorLink, BatchSource, Claimed, LinkConfig, LinkError, WeightsPoll};
 pub use error::{RunIdError, WireError};
 pub use learner_link::{BatchSample, LearnerLink, StaleCleanup};
-pub use messages::{BatchHeader, Credits, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+pub use messages::{
+    ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, Refusal,
+    WeightsHeader, node_of, node_words,
+};
 pub use services::Settings;
 
 /// Checks that a run id is usable in service names: 1-64 of `[A-Za-z0-9_-]`.

@@ -92,18 +92,23 @@ pub mod transitions {
 
     /// An actor's publisher of batches of up to `batch` transitions. A full learner queue
     /// makes a send retry (yielding, then sleeping briefly: on 2 cores a spinning sender
-    /// starves the learner it waits for) until `timeout`, then fail.
+    /// starves the learner it waits for); after `timeout` it fails once `go_on` says the
+    /// learner is gone (or the actor must stop), and retries on while it lives.
     pub fn publisher(
         service: &Service,
         batch: usize,
         timeout: Duration,
+        go_on: impl Fn() -> bool + Send + 'static,
     ) -> Result<Sender, WireError> {
         service
             .publisher_builder()
             .initial_max_slice_len(batch)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .set_backpressure_handler(move |info: &BackpressureInfo| {
-                if info.elapsed_time >= timeout {
+                if info.elapsed_time >= timeout
+                    && info.retries.is_multiple_of(LIVENESS_EVERY)
+                    && !go_on()
+                {
                     BackpressureAction::DiscardDataAndFail
                 } else {
                     if info.retries < YIELDS_BEFORE_SLEEP {
@@ -131,6 +136,8 @@ pub mod transitions {
     const YIELDS_BEFORE_SLEEP: u64 = 64;
     /// Sleep between retries once yielding has not freed the queue.
     const RETRY_SLEEP: Duration = Duration::from_micros(50);
+    /// Retries between looks at the learner's liveness once the timeout has passed.
+    const LIVENESS_EVERY: u64 = 256;
 }
 
 /// Weights, learner -> actors: the latest version wins.

@@ -4,6 +4,7 @@
 use super::flags::flag_of;
 use crate::engine::RunError;
 use crate::engine::ipc::launcher::ActorsError;
+use crate::rundir::RunDirError;
 use crate::study::StudyError;
 use crate::tabular::TabularError;
 
@@ -25,6 +26,15 @@ pub enum Error {
     /// A file could not be written.
     #[error(transparent)]
     Io(#[from] crate::rundir::IoError),
+    /// The run directory cannot be used.
+    #[error("{}", describe_dir(.0))]
+    RunDir(#[from] RunDirError),
+    /// Training diverged; the run directory keeps its last finite checkpoint.
+    #[error(
+        "training diverged at update {} after {} env steps (loss {}, gradient norm {}); metrics.json says stop_reason \"diverged\", and the run keeps its last periodic checkpoint, if it wrote one; a smaller --learning-rate or a --max-grad-norm may help",
+        .0.updates, .0.env_steps, .0.loss, .0.grad_norm
+    )]
+    Diverged(crate::engine::outcome::Divergence),
 }
 
 impl Error {
@@ -36,7 +46,8 @@ impl Error {
             Self::Study(StudyError::Interrupted) => return 130,
             Self::Study(e) => e.is_usage(),
             Self::Tabular(e) => e.is_usage(),
-            Self::Io(_) => false,
+            Self::RunDir(e) => !matches!(e, RunDirError::Io(_)),
+            Self::Io(_) | Self::Diverged(_) => false,
         };
         if usage { 2 } else { 1 }
     }
@@ -59,6 +70,17 @@ pub(super) fn describe_run(e: &RunError) -> String {
     }
 }
 
+/// A run-directory error in the user's terms.
+fn describe_dir(e: &RunDirError) -> String {
+    match e {
+        RunDirError::HoldsRun(_) => format!(
+            "{e}; continue it with --resume, replace it with --overwrite, or choose another --out"
+        ),
+        RunDirError::Missing(_) => format!("{e} to resume (no config.json)"),
+        other => other.to_string(),
+    }
+}
+
 /// A study error in the user's terms.
 fn describe_study(e: &StudyError) -> String {
     match e {
@@ -67,6 +89,7 @@ fn describe_study(e: &StudyError) -> String {
             format!("{e}; use another --out, or the same flags to resume")
         }
         StudyError::Run(r) => describe_run(r),
+        StudyError::RunDir(d) => describe_dir(d),
         other => other.to_string(),
     }
 }

@@ -183,6 +183,10 @@ overrides! {
     /// ipc: times each actor is respawned after its process dies mid-run.
     #[arg(long)]
     actor_restarts: u32 => Field::ActorRestarts, Fixed, |c, v| c.ipc.actor_restarts = v;
+    /// ipc: seconds an actor may hold credit without delivering a batch before it is
+    /// declared stalled (its credit revoked, the process killed and respawned).
+    #[arg(long)]
+    actor_stall_timeout: f64 => Field::ActorStallTimeout, Free, |c, v| c.ipc.stall_timeout = v;
     /// ipc: run id used in every service name (default: derived from pid and time).
     #[arg(long)]
     run_id: String => Field::RunId, Free, |c, v| c.ipc.run_id = Some(v);

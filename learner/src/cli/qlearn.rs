@@ -2,7 +2,7 @@
 
 use super::Error;
 use crate::progress::Progress;
-use crate::rundir::RunDir;
+use crate::rundir::{Existing, RunDir};
 use crate::tabular::{self, QLearnConfig};
 use dqn_common::Schedule;
 use std::path::PathBuf;
@@ -38,13 +38,17 @@ pub struct QLearnArgs {
         default_value = "-2.4:2.4,-3:3,-0.2095:0.2095,-0.8727:0.8727"
     )]
     ranges: Vec<(f64, f64)>,
-    /// Run directory (default: runs/qlearn-seed<S>-<time>).
+    /// Run directory (default: runs/qlearn-seed<S>-<time>); one that holds a run is
+    /// refused unless --overwrite is given.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the run in --out if it holds one.
+    #[arg(long)]
+    overwrite: bool,
 }
 
 impl QLearnArgs {
-    fn validate(self) -> Result<(QLearnConfig, PathBuf), Error> {
+    fn validate(self) -> Result<(QLearnConfig, PathBuf, Existing), Error> {
         if self.episodes == 0 {
             return Err(Error::Usage("--episodes must be >= 1".into()));
         }
@@ -75,13 +79,18 @@ impl QLearnArgs {
             ranges: self.ranges,
             seed: self.seed,
         };
-        Ok((cfg, out))
+        let existing = if self.overwrite {
+            Existing::Replace
+        } else {
+            Existing::Refuse
+        };
+        Ok((cfg, out, existing))
     }
 }
 
 pub(super) fn run(args: QLearnArgs) -> Result<(), Error> {
-    let (cfg, out) = args.validate()?;
-    let dir = RunDir::create(&out)?;
+    let (cfg, out, existing) = args.validate()?;
+    let dir = RunDir::create_new(&out, existing)?;
     let summary = tabular::run_in_dir(&cfg, &dir, Progress::Shown)?;
     println!(
         "tabular Q-learning, schedule {}, seed {}",
@@ -119,7 +128,7 @@ mod tests {
     #[test]
     fn flag_defaults_are_the_library_defaults() {
         let w = Wrapper::try_parse_from(["qlearn"]).expect("no flags parse");
-        let (cfg, _) = w.args.validate().expect("defaults validate");
+        let (cfg, _, _) = w.args.validate().expect("defaults validate");
         assert_eq!(cfg, crate::tabular::QLearnConfig::default());
     }
 }

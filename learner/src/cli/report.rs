@@ -25,10 +25,14 @@ pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
     );
     println!("  episodes               {}", m.episodes);
     println!("  wall seconds           {:.2}", m.wall_seconds);
-    println!(
-        "  final eval             {:.1} mean return over {} greedy episodes",
-        m.final_eval_mean_return, m.final_eval_episodes
-    );
+    if m.final_eval_episodes == 0 {
+        println!("  final eval             none (the run diverged or was stopped first)");
+    } else {
+        println!(
+            "  final eval             {:.1} mean return over {} greedy episodes",
+            m.final_eval_mean_return, m.final_eval_episodes
+        );
+    }
     println!(
         "  latency (us)           {:>8} {:>8} {:>8} {:>8} {:>8}",
         "p50", "p90", "p99", "p99.9", "max"
@@ -51,13 +55,24 @@ pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
 /// Prints the transport table of an ipc run.
 pub(super) fn print_pipeline(p: &PipelineMetrics) {
     println!(
-        "  transitions            {} sent, {} received, {} dropped, {} rejected as invalid",
-        p.transitions_sent, p.transitions_received, p.transitions_dropped, p.transitions_rejected
+        "  transitions            {} sent, {} received ({} stored, {} discarded after the budget), {} dropped, {} rejected as invalid",
+        p.transitions_sent,
+        p.transitions_received,
+        p.transitions_stored,
+        p.transitions_discarded,
+        p.transitions_dropped,
+        p.transitions_rejected
     );
-    if p.actor_restarts > 0 || p.batches_bad_layout > 0 || p.batches_bad_header > 0 {
+    let refused = p.batches_bad_layout + p.batches_bad_header + p.batches_unclaimed;
+    if p.actor_restarts + p.actors_stalled + p.claims_refused + refused > 0 {
         println!(
-            "  actor restarts         {} (batches refused: {} of another layout, {} with a bad header)",
-            p.actor_restarts, p.batches_bad_layout, p.batches_bad_header
+            "  actors                 {} restarted, {} stalled, {} claims refused; messages refused: {} of another layout, {} with a bad header, {} from a non-owner",
+            p.actor_restarts,
+            p.actors_stalled,
+            p.claims_refused,
+            p.batches_bad_layout,
+            p.batches_bad_header,
+            p.batches_unclaimed
         );
     }
     println!(

@@ -7,7 +7,7 @@ use crate::config::{Preset, TrainConfig};
 use crate::engine::checkpoint::Checkpoint;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
-use crate::rundir::RunDir;
+use crate::rundir::{Existing, RunDir};
 use std::path::PathBuf;
 
 /// Flags of `learner train`. Unset flags take the preset's value (see README).
@@ -23,9 +23,13 @@ pub struct TrainArgs {
     /// process flags (--actor-bin, --run-id) may be given with it.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "preset"])]
     resume: Option<PathBuf>,
-    /// Run directory (default: runs/train-seed<S>-<time>).
+    /// Run directory (default: runs/train-seed<S>-<time>); one that holds a run is
+    /// refused unless --overwrite is given.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the run in --out if it holds one.
+    #[arg(long, conflicts_with = "resume")]
+    overwrite: bool,
 }
 
 /// A resolved `learner train`: what to run, where, and from which checkpoint.
@@ -37,6 +41,8 @@ pub struct Resolved {
     pub out: PathBuf,
     /// The checkpoint to continue from.
     pub resume: Option<Checkpoint>,
+    /// What to do with an old run in `out`.
+    pub existing: Existing,
 }
 
 /// A config error phrased with flag names.
@@ -59,6 +65,11 @@ impl TrainArgs {
                 config: c,
                 out,
                 resume: None,
+                existing: if self.overwrite {
+                    Existing::Replace
+                } else {
+                    Existing::Refuse
+                },
             });
         };
         let fixed = self.flags.fixed_given();
@@ -81,6 +92,7 @@ impl TrainArgs {
             config: c,
             out,
             resume: Some(ck),
+            existing: Existing::Refuse,
         })
     }
 }
@@ -91,8 +103,12 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
         config: cfg,
         out,
         resume,
+        existing,
     } = args.resolve()?;
-    let dir = RunDir::create(&out)?;
+    let dir = match resume {
+        Some(_) => RunDir::open_existing(&out)?,
+        None => RunDir::create_new(&out, existing)?,
+    };
     let outcome = engine::run(
         &cfg,
         &dir,
@@ -108,6 +124,9 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
     print_summary(&label, &outcome.metrics, &dir);
     if let Some(p) = &outcome.pipeline {
         print_pipeline(p);
+    }
+    if let Some(d) = outcome.metrics.divergence {
+        return Err(Error::Diverged(d));
     }
     Ok(outcome.interrupted())
 }

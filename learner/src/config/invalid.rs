@@ -44,6 +44,7 @@ pub enum Field {
     CreditWindow,
     CreditLead,
     ActorRestarts,
+    ActorStallTimeout,
     RunId,
     ActorBin,
 }
@@ -90,6 +91,7 @@ impl Field {
             Self::CreditWindow => "ipc.credit_window",
             Self::CreditLead => "ipc.credit_lead",
             Self::ActorRestarts => "ipc.actor_restarts",
+            Self::ActorStallTimeout => "ipc.stall_timeout",
             Self::RunId => "ipc.run_id",
             Self::ActorBin => "ipc.actor_bin",
         }
@@ -111,6 +113,11 @@ pub enum Rule {
     Above(Field, String),
     /// A list must have one entry per unit of another field.
     OnePer(Field, String),
+    /// The run would need more memory than there is.
+    Memory {
+        /// What it would need and what there is, in words.
+        detail: String,
+    },
     /// Anything else, in words.
     Other(String),
 }
@@ -152,6 +159,7 @@ impl ConfigError {
                     name(*other)
                 )
             }
+            Rule::Memory { detail } => format!("{me} {v}: the run {detail}"),
             Rule::Other(text) => format!("{me} {v}: {text}"),
         }
     }

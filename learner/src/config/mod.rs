@@ -5,6 +5,7 @@
 //! file reads as one table; presets give every value.
 
 mod invalid;
+pub mod memory;
 
 pub use invalid::{ConfigError, Field, Rule};
 
@@ -141,6 +142,10 @@ pub struct IpcConfig {
     pub credit_lead: u64,
     /// Times each actor slot is respawned after its process dies mid-run.
     pub actor_restarts: u32,
+    /// Seconds an actor may hold credit without delivering a batch (while the learner is
+    /// receiving) before it is declared stalled, its credit revoked and its slot freed.
+    #[serde(default = "default_stall_timeout")]
+    pub stall_timeout: f64,
     /// Run id in every service name (None: derived from the process id and time); may
     /// change on resume.
     pub run_id: Option<String>,
@@ -164,8 +169,13 @@ impl Default for IpcConfig {
             credit_window: 2,
             credit_lead: 2,
             actor_restarts: 3,
+            stall_timeout: default_stall_timeout(),
         }
     }
+}
+
+fn default_stall_timeout() -> f64 {
+    5.0
 }
 
 impl IpcConfig {
@@ -207,6 +217,28 @@ pub const MAX_ACTOR_BATCH: usize = 4096;
 
 /// Actor slots the learner keeps free beside its spawned actors, for actors joined by hand.
 pub const SPARE_ACTOR_SLOTS: usize = 2;
+
+/// Largest env-step count a budget or a cadence may name (10^12: weeks at a million
+/// steps per second).
+pub const MAX_STEPS: u64 = 1_000_000_000_000;
+/// Most gradient steps one training round may ask for.
+pub const MAX_GRADIENT_STEPS: u64 = 1_000_000;
+/// Most episodes one evaluation may play.
+pub const MAX_EVAL_EPISODES: usize = 100_000;
+/// Most transitions per gradient step.
+pub const MAX_BATCH_SIZE: usize = 65_536;
+/// Longest wall-clock budget, in seconds (about four months).
+pub const MAX_SECONDS: f64 = 1e7;
+/// Largest gradient-norm clip.
+pub const MAX_GRAD_NORM: f32 = 1e9;
+/// Most batches an actor's queue may hold.
+pub const MAX_QUEUE_DEPTH: usize = 1024;
+/// Largest rate-error buffer or credit lead, in updates.
+pub const MAX_LAG_UPDATES: u64 = 1_000_000_000;
+/// Most respawns per actor slot.
+pub const MAX_RESTARTS: u32 = 1_000_000;
+/// Longest stall timeout, in seconds (a day).
+pub const MAX_STALL_SECONDS: f64 = 86_400.0;
 
 impl Preset {
     /// The preset's values.
@@ -290,6 +322,14 @@ fn at_least(field: Field, v: u64, min: u64) -> Result<(), ConfigError> {
     Ok(())
 }
 
+fn between(field: Field, v: u64, min: u64, max: u64) -> Result<(), ConfigError> {
+    at_least(field, v, min)?;
+    if v > max {
+        return Err(ConfigError::new(field, v, Rule::AtMost(max)));
+    }
+    Ok(())
+}
+
 fn unit(field: Field, v: f64) -> Result<(), ConfigError> {
     if !(0.0..=1.0).contains(&v) {
         return Err(ConfigError::new(field, v, Rule::Within("in [0, 1]")));
@@ -297,8 +337,21 @@ fn unit(field: Field, v: f64) -> Result<(), ConfigError> {
     Ok(())
 }
 
+fn seconds(field: Field, v: f64, max: f64) -> Result<(), ConfigError> {
+    if !(v.is_finite() && v > 0.0 && v <= max) {
+        let range = if max == MAX_SECONDS {
+            "a number of seconds in (0, 1e7]"
+        } else {
+            "a number of seconds in (0, 86400]"
+        };
+        return Err(ConfigError::new(field, v, Rule::Within(range)));
+    }
+    Ok(())
+}
+
 impl TrainConfig {
-    /// Checks every value; the error names the field at fault.
+    /// Checks every value, then the memory the run will need against what the machine
+    /// has; the error names the field at fault (for memory, the largest consumer).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let (h, b, ipc) = (&self.hyper, &self.budget, &self.ipc);
         if h.hidden.is_empty() || h.hidden.contains(&0) {
@@ -308,6 +361,13 @@ impl TrainConfig {
                 Rule::Other("give one or more widths >= 1".into()),
             ));
         }
+        let shape = dqn_common::NetShape::cartpole(&h.hidden).map_err(|e| {
+            ConfigError::new(
+                Field::Hidden,
+                format!("{:?}", h.hidden),
+                Rule::Other(e.to_string()),
+            )
+        })?;
         if !(h.learning_rate.is_finite() && h.learning_rate > 0.0) {
             return Err(ConfigError::new(
                 Field::LearningRate,
@@ -316,18 +376,34 @@ impl TrainConfig {
             ));
         }
         unit(Field::Gamma, f64::from(h.gamma))?;
+        between(
+            Field::BatchSize,
+            h.batch_size as u64,
+            1,
+            MAX_BATCH_SIZE as u64,
+        )?;
+        at_least(Field::BufferSize, h.buffer_size as u64, 1)?;
         for (field, v) in [
-            (Field::BatchSize, h.batch_size as u64),
-            (Field::BufferSize, h.buffer_size as u64),
             (Field::TrainFrequency, h.train_frequency),
-            (Field::GradientSteps, h.gradient_steps),
             (Field::TargetUpdate, h.target_update),
             (Field::MaxEnvSteps, b.max_env_steps),
             (Field::EvalEvery, h.eval_every),
-            (Field::EvalEpisodes, h.eval_episodes as u64),
-            (Field::FinalEvalEpisodes, h.final_eval_episodes as u64),
+            (Field::WeightsEvery, ipc.weights_every),
         ] {
-            at_least(field, v, 1)?;
+            between(field, v, 1, MAX_STEPS)?;
+        }
+        between(Field::LearningStarts, h.learning_starts, 0, MAX_STEPS)?;
+        between(
+            Field::GradientSteps,
+            h.gradient_steps,
+            1,
+            MAX_GRADIENT_STEPS,
+        )?;
+        for (field, v) in [
+            (Field::EvalEpisodes, h.eval_episodes),
+            (Field::FinalEvalEpisodes, h.final_eval_episodes),
+        ] {
+            between(field, v as u64, 1, MAX_EVAL_EPISODES as u64)?;
         }
         if h.batch_size > h.buffer_size {
             return Err(ConfigError::new(
@@ -344,48 +420,40 @@ impl TrainConfig {
             ));
         }
         if let Some(m) = h.max_grad_norm
-            && !(m.is_finite() && m > 0.0)
+            && !(m.is_finite() && m > 0.0 && m <= MAX_GRAD_NORM)
         {
             return Err(ConfigError::new(
                 Field::MaxGradNorm,
                 m,
-                Rule::Within("finite and > 0"),
+                Rule::Within("in (0, 1e9]"),
             ));
         }
         unit(Field::PerAlpha, h.per.alpha)?;
         unit(Field::PerBeta0, h.per.beta0)?;
         if let Some(n) = b.checkpoint_every {
-            at_least(Field::CheckpointEvery, n, 1)?;
+            between(Field::CheckpointEvery, n, 1, MAX_STEPS)?;
         }
         if let Some(n) = b.max_episodes {
-            at_least(Field::MaxEpisodes, n, 1)?;
+            between(Field::MaxEpisodes, n, 1, MAX_STEPS)?;
         }
-        if let Some(s) = b.max_seconds
-            && !(s.is_finite() && s > 0.0)
-        {
-            return Err(ConfigError::new(
-                Field::MaxSeconds,
-                s,
-                Rule::Within("finite and > 0"),
-            ));
-        }
-        for (field, v) in [
-            (Field::Actors, ipc.actors as u64),
-            (Field::ActorBatch, ipc.actor_batch as u64),
-            (Field::WeightsEvery, ipc.weights_every),
-            (Field::QueueDepth, ipc.queue_depth as u64),
-            (Field::CreditWindow, ipc.credit_window),
-        ] {
-            at_least(field, v, 1)?;
+        if let Some(s) = b.max_seconds {
+            seconds(Field::MaxSeconds, s, MAX_SECONDS)?;
         }
         let most = (dqn_common::wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
-        if ipc.actors as u64 > most {
-            return Err(ConfigError::new(
-                Field::Actors,
-                ipc.actors,
-                Rule::AtMost(most),
-            ));
-        }
+        between(Field::Actors, ipc.actors as u64, 1, most)?;
+        between(
+            Field::ActorBatch,
+            ipc.actor_batch as u64,
+            1,
+            MAX_ACTOR_BATCH as u64,
+        )?;
+        between(
+            Field::QueueDepth,
+            ipc.queue_depth as u64,
+            2,
+            MAX_QUEUE_DEPTH as u64,
+        )?;
+        at_least(Field::CreditWindow, ipc.credit_window, 1)?;
         if ipc.queue_depth as u64 <= ipc.credit_window {
             return Err(ConfigError::new(
                 Field::QueueDepth,
@@ -393,13 +461,24 @@ impl TrainConfig {
                 Rule::Above(Field::CreditWindow, ipc.credit_window.to_string()),
             ));
         }
-        if ipc.actor_batch > MAX_ACTOR_BATCH {
-            return Err(ConfigError::new(
-                Field::ActorBatch,
-                ipc.actor_batch,
-                Rule::AtMost(MAX_ACTOR_BATCH as u64),
-            ));
-        }
+        between(
+            Field::RateErrorBuffer,
+            ipc.rate_error_buffer,
+            0,
+            MAX_LAG_UPDATES,
+        )?;
+        between(Field::CreditLead, ipc.credit_lead, 0, MAX_LAG_UPDATES)?;
+        between(
+            Field::ActorRestarts,
+            u64::from(ipc.actor_restarts),
+            0,
+            u64::from(MAX_RESTARTS),
+        )?;
+        seconds(
+            Field::ActorStallTimeout,
+            ipc.stall_timeout,
+            MAX_STALL_SECONDS,
+        )?;
         if !ipc.actor_schedules.is_empty() && ipc.actor_schedules.len() != ipc.actors {
             return Err(ConfigError::new(
                 Field::ActorSchedule,
@@ -416,7 +495,33 @@ impl TrainConfig {
                 Rule::Other(e.to_string()),
             ));
         }
-        Ok(())
+        self.check_memory(&shape)
+    }
+
+    /// Refuses a run whose estimated memory is more than is available, naming its
+    /// largest consumer.
+    fn check_memory(&self, shape: &dqn_common::NetShape) -> Result<(), ConfigError> {
+        let parts = memory::estimate(self, shape);
+        let needs = memory::total(&parts);
+        let Err(e) = dqn_common::memory::ensure(needs) else {
+            return Ok(());
+        };
+        let mut top: Vec<&memory::Part> = parts.iter().filter(|p| p.bytes > 0).collect();
+        top.sort_by_key(|p| std::cmp::Reverse(p.bytes));
+        let detail = top
+            .iter()
+            .take(3)
+            .map(|p| format!("{} {}", p.what, dqn_common::memory::human(p.bytes)))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let biggest = top.first().copied().unwrap_or(&parts[0]);
+        Err(ConfigError::new(
+            biggest.field,
+            &biggest.value,
+            Rule::Memory {
+                detail: format!("{e} ({detail})"),
+            },
+        ))
     }
 
     /// The actor slots the run's services are sized for: the spawned actors and room for

@@ -21,6 +21,22 @@ pub enum AgentError {
     Replay(#[from] ReplayError),
 }
 
+/// What one call of [`Agent::train_step`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TrainStep {
+    /// Replay holds fewer than a batch: nothing was done.
+    Skipped,
+    /// One gradient step.
+    Done,
+    /// The step produced a non-finite loss, gradient or parameter.
+    Diverged {
+        /// The batch's loss.
+        loss: f32,
+        /// The gradient's global norm.
+        grad_norm: f32,
+    },
+}
+
 /// The agent's resumable state: networks, optimiser, counters, sampling stream and
 /// (optionally) the replay contents.
 #[derive(Debug, Clone, PartialEq)]
@@ -117,28 +133,35 @@ impl Agent {
         self.trainer.online()
     }
 
-    /// One gradient step; `progress` (0..=1) anneals PER's beta. Returns false (and does
-    /// nothing) while replay holds fewer than a batch.
-    pub fn train_step(&mut self, progress: f64) -> Result<bool, ReplayError> {
+    /// One gradient step; `progress` (0..=1) anneals PER's beta. Does nothing while
+    /// replay holds fewer than a batch; reports a step that diverged (and then leaves the
+    /// priorities alone).
+    pub fn train_step(&mut self, progress: f64) -> Result<TrainStep, ReplayError> {
         self.replay.set_progress(progress);
         let t0 = Instant::now();
         if !self
             .replay
             .sample(self.batch_size, &mut self.rng, &mut self.batch)
         {
-            return Ok(false);
+            return Ok(TrainStep::Skipped);
         }
         let t1 = Instant::now();
-        self.trainer.train_step(&self.batch);
+        let report = self.trainer.train_step(&self.batch);
         let t2 = Instant::now();
         self.replay_sample.record(t1 - t0);
         self.train_step.record(t2 - t1);
+        if !report.finite {
+            return Ok(TrainStep::Diverged {
+                loss: report.loss,
+                grad_norm: report.grad_norm,
+            });
+        }
         if self.replay.is_prioritized() {
             self.replay
                 .update_priorities(&self.batch.indices, self.trainer.td_errors())?;
             self.replay_update.record(t2.elapsed());
         }
-        Ok(true)
+        Ok(TrainStep::Done)
     }
 
     /// A copy of the resumable state, with the replay contents if `with_replay`.

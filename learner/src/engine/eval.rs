@@ -7,17 +7,29 @@ use dqn_common::{Activations, CartPole, QNetwork};
 /// Returns of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EvalResult {
-    /// Mean return.
+    /// Mean return (over the episodes that finished).
     pub mean: f64,
     /// Lowest return.
     pub min: f64,
     /// Highest return.
     pub max: f64,
+    /// Episodes that finished.
+    pub episodes: usize,
+    /// `stop` cut the evaluation short.
+    pub interrupted: bool,
 }
 
 /// Plays `episodes` greedy episodes; episode `k` resets from stream `Eval` index
 /// `first_index + k` under `root`, so repeated evaluations face the same start states.
-pub fn evaluate(net: &QNetwork, episodes: usize, root: u64, first_index: u64) -> EvalResult {
+/// `stop` is asked before every step of the episodes; when it says stop, the episodes
+/// that finished make the result.
+pub fn evaluate(
+    net: &QNetwork,
+    episodes: usize,
+    root: u64,
+    first_index: u64,
+    stop: &dyn Fn() -> bool,
+) -> EvalResult {
     let mut envs: Vec<(CartPole, [f32; 4], f64)> = (0..episodes)
         .map(|k| {
             let mut env = CartPole::new();
@@ -28,7 +40,12 @@ pub fn evaluate(net: &QNetwork, episodes: usize, root: u64, first_index: u64) ->
     let mut acts = Activations::new(net.shape(), episodes);
     let mut live: Vec<usize> = (0..episodes).collect();
     let heads = net.shape().output();
+    let mut interrupted = false;
     while !live.is_empty() {
+        if stop() {
+            interrupted = true;
+            break;
+        }
         for (c, &e) in live.iter().enumerate() {
             acts.input_mut().column_mut(c).copy_from_slice(&envs[e].1);
         }
@@ -49,12 +66,23 @@ pub fn evaluate(net: &QNetwork, episodes: usize, root: u64, first_index: u64) ->
             }
         });
     }
-    let returns = envs.iter().map(|e| e.2);
-    let n = episodes.max(1) as f64;
+    let mut finished = vec![true; episodes];
+    for &e in &live {
+        finished[e] = false;
+    }
+    let returns: Vec<f64> = envs
+        .iter()
+        .zip(&finished)
+        .filter(|(_, done)| **done)
+        .map(|(e, _)| e.2)
+        .collect();
+    let n = returns.len();
     EvalResult {
-        mean: returns.clone().sum::<f64>() / n,
-        min: returns.clone().fold(f64::INFINITY, f64::min),
-        max: returns.fold(f64::NEG_INFINITY, f64::max),
+        mean: returns.iter().fold(0.0, |a, r| a + r) / n.max(1) as f64,
+        min: returns.iter().copied().fold(f64::INFINITY, f64::min),
+        max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        episodes: n,
+        interrupted,
     }
 }
 
@@ -69,8 +97,10 @@ mod tests {
             NetShape::cartpole(&[16]).expect("shape"),
             &mut seed::rng(0, Stream::NetInit, 0),
         );
-        let a = evaluate(&net, 7, 3, 0);
-        assert_eq!(a, evaluate(&net, 7, 3, 0));
+        let never = || false;
+        let a = evaluate(&net, 7, 3, 0, &never);
+        assert_eq!(a, evaluate(&net, 7, 3, 0, &never));
+        assert_eq!((a.episodes, a.interrupted), (7, false));
         assert!(a.min >= 1.0 && a.max <= 500.0 && a.min <= a.mean && a.mean <= a.max);
         // Matches playing each episode alone with single-observation forwards.
         let mut acts = Activations::new(net.shape(), 1);
@@ -90,5 +120,22 @@ mod tests {
             }
         }
         assert!((total / 7.0 - a.mean).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_stop_request_ends_the_evaluation_with_the_episodes_that_finished() {
+        let net = QNetwork::init(
+            NetShape::cartpole(&[16]).expect("shape"),
+            &mut seed::rng(0, Stream::NetInit, 0),
+        );
+        let r = evaluate(&net, 1000, 3, 0, &|| true);
+        assert!(r.interrupted);
+        assert_eq!(r.episodes, 0);
+        let steps = std::cell::Cell::new(0);
+        let r = evaluate(&net, 50, 3, 0, &|| {
+            steps.set(steps.get() + 1);
+            steps.get() > 5
+        });
+        assert!(r.interrupted && r.episodes < 50, "{r:?}");
     }
 }

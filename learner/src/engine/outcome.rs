@@ -16,6 +16,21 @@ pub enum StopReason {
     TimeLimit,
     /// A termination signal (Ctrl-C, SIGTERM) arrived.
     Interrupted,
+    /// Training produced a non-finite loss, gradient or parameter.
+    Diverged,
+}
+
+/// Where a run diverged.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Divergence {
+    /// Gradient steps completed before the step that diverged.
+    pub updates: u64,
+    /// Env steps stored by then.
+    pub env_steps: u64,
+    /// That step's loss.
+    pub loss: f32,
+    /// That step's gradient norm.
+    pub grad_norm: f32,
 }
 
 /// The end-of-run metrics of either engine.
@@ -43,8 +58,12 @@ pub struct RunMetrics {
     pub seconds_to_solve: Option<f64>,
     /// Mean return of the final greedy evaluation.
     pub final_eval_mean_return: f64,
-    /// Episodes in the final evaluation.
+    /// Episodes in the final evaluation (fewer than configured when a signal cut it
+    /// short; 0 when the run diverged).
     pub final_eval_episodes: usize,
+    /// Where training diverged (stop reason `diverged`).
+    #[serde(default)]
+    pub divergence: Option<Divergence>,
     /// Gradient steps per wall second.
     pub updates_per_second: f64,
     /// Env steps per wall second.

@@ -9,10 +9,10 @@
 //! target syncs at multiples of `target_update` past `learning_starts`, evaluations at
 //! multiples of `eval_every`, checkpoints at multiples of `checkpoint_every`.
 
-use super::agent::Agent;
+use super::agent::{Agent, TrainStep};
 use super::error::RunError;
 use super::eval;
-use super::outcome::{RunMetrics, StopReason};
+use super::outcome::{Divergence, RunMetrics, StopReason};
 use super::recorder::Recorder;
 use super::state::EngineState;
 use crate::config::TrainConfig;
@@ -70,6 +70,7 @@ pub struct Session<'a> {
     next_checkpoint: u64,
     last_tick: Instant,
     epsilon: f64,
+    divergence: Option<Divergence>,
 }
 
 impl<'a> Session<'a> {
@@ -110,6 +111,7 @@ impl<'a> Session<'a> {
                 .map_or(u64::MAX, |n| next_multiple(at, 0, n)),
             last_tick: Instant::now(),
             epsilon: 0.0,
+            divergence: None,
             agent,
             rec,
         };
@@ -141,8 +143,11 @@ impl<'a> Session<'a> {
         self.learn && self.agent.inserted() >= self.cfg.hyper.learning_starts
     }
 
-    /// The budget that is used up (env steps, episodes), if one is.
+    /// The budget that is used up (env steps, episodes), if one is, or divergence.
     pub fn exhausted(&self) -> Option<StopReason> {
+        if self.divergence.is_some() {
+            return Some(StopReason::Diverged);
+        }
         let b = &self.cfg.budget;
         let episodes_spent = b.max_episodes.is_some_and(|m| self.rec.episodes() >= m);
         (self.agent.inserted() >= b.max_env_steps || episodes_spent).then_some(StopReason::Budget)
@@ -169,15 +174,28 @@ impl<'a> Session<'a> {
         Ok(())
     }
 
-    /// Does up to `steps` of the owed updates; returns how many it did.
+    /// Does up to `steps` of the owed updates; returns how many it did. It stops early
+    /// when a signal or the time budget says so, and at a step that diverges (the run
+    /// then stops with [`StopReason::Diverged`]).
     pub fn train(&mut self, steps: u64) -> Result<u64, RunError> {
         let progress = self.agent.inserted() as f64 / self.cfg.budget.max_env_steps as f64;
         let mut done = 0;
-        while done < steps.min(self.owed) {
-            if !self.agent.train_step(progress)? {
+        while done < steps.min(self.owed) && self.divergence.is_none() {
+            if done > 0 && self.interruption().is_some() {
                 break;
             }
-            done += 1;
+            match self.agent.train_step(progress)? {
+                TrainStep::Skipped => break,
+                TrainStep::Done => done += 1,
+                TrainStep::Diverged { loss, grad_norm } => {
+                    self.divergence = Some(Divergence {
+                        updates: self.agent.updates(),
+                        env_steps: self.agent.inserted(),
+                        loss,
+                        grad_norm,
+                    });
+                }
+            }
         }
         self.owed -= done;
         Ok(done)
@@ -212,7 +230,7 @@ impl<'a> Session<'a> {
 
     /// A stop reason when the wall-clock budget is spent or a signal arrived.
     pub fn interruption(&self) -> Option<StopReason> {
-        if crate::signal::termination_requested() {
+        if dqn_common::signal::termination_requested() {
             return Some(StopReason::Interrupted);
         }
         self.cfg
@@ -236,10 +254,15 @@ impl<'a> Session<'a> {
     }
 
     /// One periodic greedy evaluation, timed and recorded; true when it first solves.
+    /// One that a signal or the time budget cuts short is not recorded.
     fn evaluate(&mut self) -> Result<bool, RunError> {
         let h = &self.cfg.hyper;
         let t0 = Instant::now();
-        let r = eval::evaluate(self.agent.online(), h.eval_episodes, h.seed, 0);
+        let stop = || self.interruption().is_some();
+        let r = eval::evaluate(self.agent.online(), h.eval_episodes, h.seed, 0, &stop);
+        if r.interrupted {
+            return Ok(false);
+        }
         let secs = t0.elapsed().as_secs_f64();
         let (n, updates) = (self.agent.inserted(), self.agent.updates());
         Ok(self.rec.eval(n, updates, &r, secs)?)
@@ -259,24 +282,43 @@ impl<'a> Session<'a> {
     }
 
     /// Ends the run stopped for `reason`: a last checkpoint (when checkpointing, or when a
-    /// signal stopped it), the final greedy evaluation and the metrics.
+    /// signal stopped it; never of a diverged network, so the last finite one is kept),
+    /// the final greedy evaluation (which a signal cuts short) and the metrics.
     pub fn finish(
         mut self,
         reason: StopReason,
         engine: EngineState,
     ) -> Result<RunMetrics, RunError> {
-        if self.cfg.budget.checkpoint_every.is_some() || reason == StopReason::Interrupted {
+        let reason = if self.divergence.is_some() {
+            StopReason::Diverged
+        } else {
+            reason
+        };
+        let checkpointing = self.cfg.budget.checkpoint_every.is_some();
+        if reason != StopReason::Diverged && (checkpointing || reason == StopReason::Interrupted) {
             self.checkpoint(engine)?;
         }
         self.rec.finish()?;
         let h = &self.cfg.hyper;
         let wall_seconds = self.rec.elapsed();
+        let episodes = if reason == StopReason::Diverged {
+            0
+        } else {
+            h.final_eval_episodes
+        };
+        let stop = dqn_common::signal::termination_requested;
         let final_eval = eval::evaluate(
             self.agent.online(),
-            h.final_eval_episodes,
+            episodes,
             h.seed,
             FINAL_EVAL_INDEX,
+            &stop,
         );
+        let reason = if final_eval.interrupted {
+            StopReason::Interrupted
+        } else {
+            reason
+        };
         let (a, solved) = (&self.agent, self.rec.solved_at());
         let env_steps = a.inserted();
         Ok(RunMetrics {
@@ -291,7 +333,8 @@ impl<'a> Session<'a> {
             episodes_to_solve: solved.map(|s| s.episodes),
             seconds_to_solve: solved.map(|s| s.seconds),
             final_eval_mean_return: final_eval.mean,
-            final_eval_episodes: h.final_eval_episodes,
+            final_eval_episodes: final_eval.episodes,
+            divergence: self.divergence,
             updates_per_second: a.updates() as f64 / wall_seconds.max(1e-9),
             env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
             train_step: a.train_step.percentiles(),

@@ -1,13 +1,21 @@
 //! Each engine's own resumable state, beside the agent's and the recorder's in a
 //! checkpoint.
 
+use super::ipc::ledger::LedgerState;
 use dqn_common::StepperState;
 
-/// The multi-process engine's own state (actors start afresh on resume).
+/// The multi-process engine's own state. Actors start afresh on resume, as new
+/// incarnations that continue their slots' schedules.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct IpcState {
     /// The next unused actor incarnation number, so that resumed actors explore anew.
     pub next_generation: u32,
+    /// Env steps each actor slot has taken (its schedule continues from there).
+    #[serde(default)]
+    pub slot_steps: Vec<u64>,
+    /// The transport's counts so far.
+    #[serde(default)]
+    pub ledger: LedgerState,
 }
 
 /// Which engine wrote a checkpoint, with its state.

@@ -67,6 +67,9 @@ pub enum StudyError {
     /// A file could not be written.
     #[error(transparent)]
     Io(#[from] crate::rundir::IoError),
+    /// A run directory could not be used (another process holds it).
+    #[error(transparent)]
+    RunDir(#[from] crate::rundir::RunDirError),
 }
 
 impl StudyError {
@@ -76,6 +79,7 @@ impl StudyError {
             Self::Invalid { .. } | Self::Mismatch { .. } => true,
             Self::Run(e) => e.is_usage(),
             Self::Tabular(e) => e.is_usage(),
+            Self::RunDir(e) => !matches!(e, crate::rundir::RunDirError::Io(_)),
             _ => false,
         }
     }

@@ -14,18 +14,33 @@ pub struct FlowControl {
     granted: [u64; MAX_ACTORS],
 }
 
+impl Default for FlowControl {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl FlowControl {
-    /// Every slot, including those of actors that may join by hand, starts with `window`
-    /// credits.
-    pub fn new(window: u64) -> Self {
+    /// No slot holds credit: a slot gets some when an actor claims it.
+    pub fn new() -> Self {
         Self {
-            granted: [window; MAX_ACTORS],
+            granted: [0; MAX_ACTORS],
         }
     }
 
-    /// Gives `slot` a fresh start of `window` credits (a respawned actor counts from 0).
+    /// Gives `slot` a fresh start of `window` credits (its new owner counts from 0).
     pub fn reset(&mut self, slot: usize, window: u64) {
         self.granted[slot] = window;
+    }
+
+    /// Takes back what `slot` was granted beyond the `used` batches it delivered.
+    pub fn revoke(&mut self, slot: usize, used: u64) {
+        self.granted[slot] = self.granted[slot].min(used);
+    }
+
+    /// Batches granted to `slot` and not yet used, when it has used `used`.
+    pub fn outstanding(&self, slot: usize, used: u64) -> u64 {
+        self.granted[slot].saturating_sub(used)
     }
 
     /// Grants batches, one at a time to the live slot with the fewest grants, until
@@ -61,7 +76,10 @@ mod tests {
 
     #[test]
     fn credits_go_round_robin_up_to_the_wanted_number() {
-        let mut fc = FlowControl::new(1);
+        let mut fc = FlowControl::new();
+        for slot in 0..3 {
+            fc.reset(slot, 1);
+        }
         // Every actor starts with one credit: three outstanding.
         assert!(!fc.top_up(3, &[(0, 0), (1, 0), (2, 0)]));
         // Actors 0 and 1 used theirs.
@@ -78,11 +96,15 @@ mod tests {
 
     #[test]
     fn a_dead_slot_gets_nothing_and_a_respawn_starts_afresh() {
-        let mut fc = FlowControl::new(1);
+        let mut fc = FlowControl::new();
+        fc.reset(0, 1);
+        fc.reset(1, 1);
         // Slot 0 died (not live): only slot 1 is granted to.
         assert!(fc.top_up(1, &[(1, 1)]));
         assert_eq!(&fc.granted()[..2], &[1, 2]);
         fc.reset(0, 2);
         assert_eq!(fc.granted()[0], 2);
+        fc.revoke(1, 1);
+        assert_eq!((fc.granted()[1], fc.outstanding(1, 1)), (1, 0));
     }
 }

@@ -94,6 +94,13 @@ fn describe(status: std::process::ExitStatus) -> String {
     }
 }
 
+/// The state letter of process `pid` in `/proc/<pid>/stat` (R, S, T, Z, ...).
+fn process_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let after = &stat[stat.rfind(')')? + 1..];
+    after.split_whitespace().next()?.chars().next()
+}
+
 /// Spawned actors, killed on drop if still running.
 #[derive(Debug, Default)]
 pub struct Actors {
@@ -101,28 +108,61 @@ pub struct Actors {
 }
 
 impl Actors {
-    /// Spawns the actor `args` describes from `bin`, its stderr going to `log`.
+    /// Spawns the actor `args` describes from `bin`, its stderr going to `log`. The
+    /// kernel sends the actor SIGTERM if the learner dies first.
     pub fn spawn(&mut self, bin: &Path, args: &ActorArgs, log: &Path) -> Result<(), ActorsError> {
         let stderr = File::create(log).map_err(IoError::at("creating the actor log", log))?;
-        let child = Command::new(bin)
+        let parent = std::process::id();
+        let mut command = Command::new(bin);
+        command
             .args(args.to_args())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(stderr)
             // Its own process group: a terminal's Ctrl-C reaches only the learner, which
             // then stops its actors in order.
-            .process_group(0)
-            .spawn()
-            .map_err(|source| ActorsError::Spawn {
-                bin: bin.to_path_buf(),
-                source,
-            })?;
+            .process_group(0);
+        // SAFETY: between fork and exec the closure only makes async-signal-safe calls
+        // (prctl, getppid, _exit) and touches no memory of the parent.
+        unsafe {
+            command.pre_exec(move || {
+                // Stop (cleanly: the actor handles SIGTERM) when the learner dies; the
+                // thread that spawns actors is the learner's main thread, which lives as
+                // long as the run. Do not start at all if the learner already died.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if libc::getppid() as u32 != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let child = command.spawn().map_err(|source| ActorsError::Spawn {
+            bin: bin.to_path_buf(),
+            source,
+        })?;
         self.children.push(Spawned {
             index: args.index as usize,
             generation: args.generation,
             child,
         });
         Ok(())
+    }
+
+    /// True while incarnation `generation` of actor `index` is one of the spawned ones.
+    pub fn has(&self, index: usize, generation: u32) -> bool {
+        self.children
+            .iter()
+            .any(|s| s.index == index && s.generation == generation)
+    }
+
+    /// Kills incarnation `generation` of actor `index` (a stalled one); the next
+    /// [`Self::reap`] reports it.
+    pub fn kill(&mut self, index: usize, generation: u32) {
+        for s in &mut self.children {
+            if s.index == index && s.generation == generation {
+                let _ = s.child.kill();
+            }
+        }
     }
 
     /// Number of spawned actors still running.
@@ -156,6 +196,12 @@ impl Actors {
     /// Waits up to `timeout` for every actor to exit, then kills the rest. Returns what
     /// went wrong: actors that had to be killed or exited with an error.
     pub fn finish(&mut self, timeout: Duration, mut while_waiting: impl FnMut()) -> Vec<String> {
+        // A stopped process (SIGSTOP) cannot answer the stop order: kill it at once.
+        for s in &mut self.children {
+            if process_state(s.child.id()) == Some('T') {
+                let _ = s.child.kill();
+            }
+        }
         let start = Instant::now();
         while self.running() > 0 && start.elapsed() < timeout {
             while_waiting();

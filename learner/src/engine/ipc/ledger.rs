@@ -2,15 +2,17 @@
 //! checked before it is used, and nothing is lost without being counted.
 
 use crate::metrics::{Counts, Latency, Percentiles};
-use dqn_common::wire::{BatchHeader, LAYOUT_VERSION};
+use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION};
 
 /// What one actor process (one incarnation of an actor slot) sent and what arrived.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ActorStats {
     /// Actor index (its slot).
     pub index: u32,
-    /// Incarnation: 0 for the first process in the slot, a new number per respawn.
+    /// Incarnation: a number the learner gives each claim of a slot.
     pub generation: u32,
+    /// The claimant's iceoryx2 node id, in hex.
+    pub node: String,
     /// Batches the actor reports it sent (from its last message; else the highest seen
     /// sequence number + 1).
     pub batches_sent: u64,
@@ -18,16 +20,23 @@ pub struct ActorStats {
     pub batches_received: u64,
     /// Batches missing from the sequence.
     pub batches_dropped: u64,
-    /// Transitions received.
+    /// Transitions received (= stored + rejected by the learner + discarded).
     pub transitions_received: u64,
+    /// Transitions stored in replay.
+    pub transitions_stored: u64,
+    /// Transitions that arrived after the run's budget was spent, discarded.
+    pub transitions_discarded: u64,
     /// The actor's env steps, from its latest header.
     pub env_steps: u64,
     /// Env steps per second between its first and latest batch.
     pub env_steps_per_second: f64,
     /// Whether its last message arrived.
     pub finished: bool,
-    /// How the process ended, when it died before being told to stop.
+    /// How the process ended, when it died (or was declared stalled or lost) before being
+    /// told to stop.
     pub crashed: Option<String>,
+    /// It held credit and delivered nothing for the stall timeout.
+    pub stalled: bool,
     /// Transitions the actor refused as non-finite (never sent).
     pub transitions_rejected_by_actor: u64,
     /// Transitions the learner refused as invalid (never stored).
@@ -41,6 +50,8 @@ pub struct ActorStats {
     #[serde(skip)]
     last_ns: u64,
     #[serde(skip)]
+    first_env_steps: Option<u64>,
+    #[serde(default)]
     batch_size: u64,
     #[serde(skip)]
     pub(crate) episode_return: f64,
@@ -60,11 +71,22 @@ pub struct PipelineMetrics {
     /// Transitions refused as invalid (non-finite values, bad action), by actors or the
     /// learner: counted, never stored.
     pub transitions_rejected: u64,
+    /// Transitions stored in replay.
+    pub transitions_stored: u64,
+    /// Transitions that arrived after the budget was spent: counted, not stored.
+    pub transitions_discarded: u64,
     /// Batches refused for another message layout.
     pub batches_bad_layout: u64,
-    /// Batches refused for a header that does not hold (an actor index beyond the run's
-    /// slots, a count that is not the payload's length).
+    /// Batches refused for a header that does not hold (an unknown kind, an actor index
+    /// beyond the run's slots, a count that is not the payload's length).
     pub batches_bad_header: u64,
+    /// Messages from an actor that does not own the slot it names (never claimed it, or
+    /// lost it): counted and dropped.
+    pub batches_unclaimed: u64,
+    /// Claims refused (the slot taken, another batch size or network).
+    pub claims_refused: u64,
+    /// Actors declared stalled (credit held, nothing delivered for the stall timeout).
+    pub actors_stalled: u64,
     /// Actor processes respawned after dying mid-run.
     pub actor_restarts: u64,
     /// Per actor.
@@ -88,6 +110,23 @@ pub enum Admission {
     BadHeader,
 }
 
+/// The counts a checkpoint keeps, so that a resumed run's metrics count the whole run.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LedgerState {
+    /// Every incarnation so far.
+    pub actors: Vec<ActorStats>,
+    /// Batches of another layout.
+    pub bad_layout: u64,
+    /// Batches with a bad header.
+    pub bad_header: u64,
+    /// Messages from non-owners.
+    pub unclaimed: u64,
+    /// Claims refused.
+    pub claims_refused: u64,
+    /// Actors respawned.
+    pub restarts: u64,
+}
+
 /// Accounting for all actors of a run.
 #[derive(Debug)]
 pub struct Ledger {
@@ -96,6 +135,8 @@ pub struct Ledger {
     slots: usize,
     bad_layout: u64,
     bad_header: u64,
+    unclaimed: u64,
+    claims_refused: u64,
     restarts: u64,
     /// Send -> receive latency of every batch.
     transit: Latency,
@@ -106,24 +147,39 @@ pub struct Ledger {
 }
 
 impl Ledger {
-    /// Accounting for `actors` spawned actors of incarnation `generation` in a run with
-    /// `slots` actor slots.
-    pub fn new(actors: usize, generation: u32, slots: usize) -> Self {
+    /// Accounting for a run with `slots` actor slots, continuing the counts of `resumed`
+    /// (its incarnations that were still running ended with their learner).
+    pub fn new(slots: usize, resumed: Option<LedgerState>) -> Self {
+        let r = resumed.unwrap_or_default();
+        let mut actors = r.actors;
+        for a in &mut actors {
+            if !a.finished && a.crashed.is_none() {
+                a.crashed = Some("ended with the learner process".into());
+            }
+        }
         Self {
-            actors: (0..actors as u32)
-                .map(|index| ActorStats {
-                    index,
-                    generation,
-                    ..ActorStats::default()
-                })
-                .collect(),
+            actors,
             slots,
-            bad_layout: 0,
-            bad_header: 0,
-            restarts: 0,
+            bad_layout: r.bad_layout,
+            bad_header: r.bad_header,
+            unclaimed: r.unclaimed,
+            claims_refused: r.claims_refused,
+            restarts: r.restarts,
             transit: Latency::new(),
             staleness: Latency::new(),
             lag: Counts::new(),
+        }
+    }
+
+    /// What a checkpoint keeps.
+    pub fn state(&self) -> LedgerState {
+        LedgerState {
+            actors: self.actors.clone(),
+            bad_layout: self.bad_layout,
+            bad_header: self.bad_header,
+            unclaimed: self.unclaimed,
+            claims_refused: self.claims_refused,
+            restarts: self.restarts,
         }
     }
 
@@ -135,12 +191,32 @@ impl Ledger {
             return Admission::BadLayout;
         }
         let slot_ok = h.slot().is_some_and(|s| s < self.slots);
-        let count_ok = h.count as usize == payload_len && (!h.is_last() || payload_len == 0);
+        let count_ok = h.count as usize == payload_len
+            && match h.kind() {
+                Some(Kind::Data) => true,
+                Some(Kind::Claim | Kind::Last) => payload_len == 0,
+                None => false,
+            };
         if !(slot_ok && count_ok) {
             self.bad_header += 1;
             return Admission::BadHeader;
         }
         Admission::Accepted
+    }
+
+    /// Counts a message from an actor that does not own its slot.
+    pub fn unclaimed(&mut self) {
+        self.unclaimed += 1;
+    }
+
+    /// Counts a refused claim.
+    pub fn claim_refused(&mut self) {
+        self.claims_refused += 1;
+    }
+
+    /// Registers the accepted claim of slot `index` by `node` as incarnation `generation`.
+    pub fn claimed(&mut self, index: u32, generation: u32, node: u128) {
+        self.actor(index, generation).node = format!("{node:x}");
     }
 
     /// The stats of incarnation `generation` of actor `index`, added on first sight (an
@@ -164,15 +240,31 @@ impl Ledger {
         &mut self.actors[pos]
     }
 
-    /// Marks incarnation `generation` of actor `index` as dead (`how` it ended).
+    /// Marks incarnation `generation` of actor `index` as dead (`how` it ended), unless
+    /// it already finished or was declared dead.
     pub fn crashed(&mut self, index: u32, generation: u32, how: String) {
-        self.actor(index, generation).crashed = Some(how);
+        let a = self.actor(index, generation);
+        if !a.finished && a.crashed.is_none() {
+            a.crashed = Some(how);
+        }
     }
 
-    /// Registers the respawn of actor `index` as `generation`, whose sequence starts at 0.
-    pub fn respawned(&mut self, index: u32, generation: u32) {
+    /// Marks incarnation `generation` of actor `index` as stalled.
+    pub fn stalled(&mut self, index: u32, generation: u32, how: String) {
+        let a = self.actor(index, generation);
+        a.stalled = true;
+        a.crashed = Some(how);
+    }
+
+    /// Batches incarnation `generation` of actor `index` has used of its credit: received,
+    /// or missing from its sequence.
+    pub fn used(&mut self, index: u32, generation: u32) -> u64 {
+        self.actor(index, generation).next_seq
+    }
+
+    /// Counts the respawn of a dead actor.
+    pub fn respawned(&mut self) {
         self.restarts += 1;
-        self.actor(index, generation);
     }
 
     /// Records one admitted header at `now_ns` while weights `version` are current.
@@ -201,6 +293,9 @@ impl Ledger {
             a.batch_size = u64::from(h.count);
             a.batches_sent = a.batches_sent.max(h.seq.saturating_add(1));
         }
+        if !h.is_last() && a.first_env_steps.is_none() {
+            a.first_env_steps = Some(h.env_steps.saturating_sub(u64::from(h.count)));
+        }
         a.env_steps = a.env_steps.max(h.env_steps);
         a.last_policy_version = a.last_policy_version.max(h.policy_version);
         if a.first_ns == 0 {
@@ -209,24 +304,15 @@ impl Ledger {
         a.last_ns = h.send_time_ns;
     }
 
-    /// The incarnations that may still send, as (slot, batches received or skipped).
-    pub fn live(&self) -> impl Iterator<Item = (usize, u64)> + '_ {
-        self.actors
-            .iter()
-            .filter(|a| !a.finished && a.crashed.is_none())
-            .map(|a| (a.index as usize, a.next_seq))
-    }
-
     /// The totals and distributions.
     pub fn metrics(&self) -> PipelineMetrics {
         let mut actors = self.actors.clone();
         for a in &mut actors {
             let secs = (a.last_ns.saturating_sub(a.first_ns)) as f64 / 1e9;
-            a.env_steps_per_second = if secs > 0.0 {
-                a.env_steps as f64 / secs
-            } else {
-                0.0
-            };
+            let steps = a.env_steps.saturating_sub(a.first_env_steps.unwrap_or(0));
+            if secs > 0.0 {
+                a.env_steps_per_second = steps as f64 / secs;
+            }
         }
         PipelineMetrics {
             transitions_sent: actors.iter().map(|a| a.batches_sent * a.batch_size).sum(),
@@ -239,8 +325,13 @@ impl Ledger {
                 .iter()
                 .map(|a| a.transitions_rejected_by_actor + a.transitions_rejected_by_learner)
                 .sum(),
+            transitions_stored: actors.iter().map(|a| a.transitions_stored).sum(),
+            transitions_discarded: actors.iter().map(|a| a.transitions_discarded).sum(),
             batches_bad_layout: self.bad_layout,
             batches_bad_header: self.bad_header,
+            batches_unclaimed: self.unclaimed,
+            claims_refused: self.claims_refused,
+            actors_stalled: actors.iter().filter(|a| a.stalled).count() as u64,
             actor_restarts: self.restarts,
             actors,
             batch_transit_us: self.transit.percentiles(),
@@ -257,9 +348,9 @@ mod tests {
     fn header(actor: u32, seq: u64, last: u32) -> BatchHeader {
         BatchHeader {
             layout: LAYOUT_VERSION,
+            kind: if last == 0 { Kind::Data } else { Kind::Last } as u32,
             actor,
             seq,
-            last,
             count: if last == 0 { 8 } else { 0 },
             send_time_ns: 1_000 + seq,
             policy_version: 1,
@@ -269,7 +360,7 @@ mod tests {
 
     #[test]
     fn gaps_are_counted_as_drops_and_sent_equals_received_plus_dropped() {
-        let mut ledger = Ledger::new(2, 0, 4);
+        let mut ledger = Ledger::new(4, None);
         for seq in [0, 1, 3, 4] {
             ledger.record(&header(0, seq, 0), 5_000, 3);
         }
@@ -295,13 +386,14 @@ mod tests {
 
     #[test]
     fn a_respawn_is_accounted_apart() {
-        let mut ledger = Ledger::new(2, 0, 4);
+        let mut ledger = Ledger::new(4, None);
         for seq in 0..3 {
             ledger.record(&header(0, seq, 0), 5_000, 1);
         }
+        ledger.record(&header(1, 0, 0), 5_000, 1);
         ledger.crashed(0, 0, "killed by signal 9".into());
-        assert_eq!(ledger.live().collect::<Vec<_>>(), vec![(1, 0)]);
-        ledger.respawned(0, 7);
+        assert_eq!(ledger.used(0, 0), 3);
+        ledger.respawned();
         let mut h = header(0, 0, 0);
         h.generation = 7;
         ledger.record(&h, 5_000, 1);
@@ -316,8 +408,25 @@ mod tests {
     }
 
     #[test]
+    fn a_resumed_ledger_continues_the_counts() {
+        let mut ledger = Ledger::new(4, None);
+        for seq in 0..3 {
+            ledger.record(&header(0, seq, 0), 5_000, 1);
+        }
+        ledger.unclaimed();
+        let resumed = Ledger::new(4, Some(ledger.state()));
+        let m = resumed.metrics();
+        assert_eq!(m.transitions_received, 24);
+        assert_eq!(m.batches_unclaimed, 1);
+        assert_eq!(
+            m.actors[0].crashed.as_deref(),
+            Some("ended with the learner process")
+        );
+    }
+
+    #[test]
     fn another_layout_is_refused_and_counted() {
-        let mut ledger = Ledger::new(1, 0, 3);
+        let mut ledger = Ledger::new(3, None);
         let mut h = header(0, 0, 0);
         assert_eq!(ledger.admit(&h, 8), Admission::Accepted);
         h.layout += 1;
@@ -327,7 +436,7 @@ mod tests {
 
     #[test]
     fn a_header_that_does_not_hold_is_counted_and_dropped_never_used() {
-        let mut ledger = Ledger::new(1, 0, 3);
+        let mut ledger = Ledger::new(3, None);
         for (actor, count, payload, last) in [
             (3, 8, 8, 0),        // beyond this run's 3 slots
             (64, 8, 8, 0),       // beyond any run's slots
@@ -339,9 +448,15 @@ mod tests {
             h.count = count;
             assert_eq!(ledger.admit(&h, payload), Admission::BadHeader, "{h:?}");
         }
+        let mut h = header(0, 0, 0);
+        h.kind = 9;
+        assert_eq!(ledger.admit(&h, 8), Admission::BadHeader, "unknown kind");
         let m = ledger.metrics();
-        assert_eq!(m.batches_bad_header, 5);
-        assert_eq!(m.actors.len(), 1, "no stats were made for a refused header");
+        assert_eq!(m.batches_bad_header, 6);
+        assert!(
+            m.actors.is_empty(),
+            "no stats were made for a refused header"
+        );
         assert_eq!(m.transitions_received, 0);
     }
 }

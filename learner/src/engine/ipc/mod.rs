@@ -10,10 +10,17 @@
 //! machine is. Flow control is by credits (see [`credits`]). When nothing is to be done
 //! the learner sleeps on an iceoryx2 event that actors notify after every send; actors
 //! sleep on one the learner notifies after granting credits.
+//!
+//! Peers are trusted by what they do: an actor's data counts only once its claim of a
+//! slot was accepted ([`slots`]); an owner that holds credit and delivers nothing for the
+//! stall timeout (while the learner is receiving) is declared stalled, its credit revoked
+//! and its slot freed, and a spawned one is killed and respawned like a crashed one; an
+//! owner joined by hand whose iceoryx2 node died loses its slot.
 
 pub mod credits;
 pub mod launcher;
 pub mod ledger;
+pub mod slots;
 
 pub use launcher::{ActorsError, actor_binary};
 pub use ledger::{ActorStats, PipelineMetrics};
@@ -27,22 +34,25 @@ use credits::FlowControl;
 use dqn_common::Episode;
 use dqn_common::clock::monotonic_ns;
 use dqn_common::launch::ActorArgs;
-use dqn_common::wire::{LearnerLink, Settings};
+use dqn_common::wire::{BatchHeader, BatchSample, Kind, LearnerLink, Settings};
 use launcher::Actors;
 use ledger::{Admission, Ledger};
-use std::path::{Path, PathBuf};
+use slots::{Decision, Expected, Slots};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// How long the learner sleeps on the data event before it re-checks its actors.
 const IDLE_WAIT: Duration = Duration::from_millis(20);
 /// How long actors get to stop after the stop order before they are killed.
 const STOP_TIMEOUT: Duration = Duration::from_secs(5);
-/// Seconds without any data, with no spawned actor alive, after which the run stops.
+/// Seconds without any data, with no actor left, after which the run stops.
 const NO_DATA_SECS: f64 = 2.0;
 /// Batches taken per ingest round before the learner looks at training again.
 const INGEST_ROUND: usize = 16;
 /// Loop rounds between looks at the actors while data keeps flowing.
 const CRASH_CHECK_ROUNDS: u64 = 4096;
+/// How often the learner looks for owners whose iceoryx2 node died.
+const LIVENESS_EVERY: Duration = Duration::from_millis(250);
 
 /// A run id for this learner: process id and start time.
 pub fn default_run_id() -> String {
@@ -61,22 +71,26 @@ pub fn run(
     resumed: Option<EngineState>,
 ) -> Result<(RunMetrics, PipelineMetrics), RunError> {
     let cfg = session.config();
-    let first_generation = match resumed {
-        None => 0,
-        Some(EngineState::Ipc(s)) => s.next_generation,
+    let resumed = match resumed {
+        None => None,
+        Some(EngineState::Ipc(s)) => Some(s),
         Some(other) => return Err(RunError::wrong_engine(other.engine(), cfg.hyper.engine)),
     };
     let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
     let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
+    let num_params = session.agent().online().params().len();
     let settings = Settings {
         max_actors: cfg.actor_slots(),
         queue_depth: cfg.ipc.queue_depth,
-        num_params: session.agent().online().params().len(),
+        num_params,
     };
     let (mut link, stale) = LearnerLink::create(&run_id, &settings)?;
     if stale.cleaned + stale.failed > 0 {
         let failed = if stale.failed > 0 {
-            format!("; {} could not be cleaned", stale.failed)
+            format!(
+                "; {} could not be cleaned (they belong to another user, or iceoryx2's files under /tmp/iceoryx2 were changed by hand)",
+                stale.failed
+            )
         } else {
             String::new()
         };
@@ -86,59 +100,57 @@ pub fn run(
         ));
     }
     link.publish(session.agent().online().params(), 0, false)?;
-    let flow = FlowControl::new(cfg.ipc.credit_window);
-    link.grant(flow.granted())?;
+    let (next_generation, slot_steps, ledger_state) = match resumed {
+        Some(s) => (s.next_generation, s.slot_steps, Some(s.ledger)),
+        None => (0, Vec::new(), None),
+    };
+    let slots = Slots::new(settings.max_actors, next_generation, &slot_steps);
+    let flow = FlowControl::new();
+    link.grant(&slots.credits(flow.granted()))?;
     session.announce(format!(
         "learner: run id {run_id}; starting {} actors",
         cfg.ipc.actors
     ));
     let mut runner = Runner {
-        ledger: Ledger::new(cfg.ipc.actors, first_generation, settings.max_actors),
+        ledger: Ledger::new(settings.max_actors, ledger_state),
         flow,
+        slots,
         actors: Actors::default(),
         spawner: Spawner {
             bin,
             run_id,
             dir: dir.path().to_path_buf(),
             restarts: vec![0; cfg.ipc.actors],
-            next_generation: first_generation + 1,
         },
+        expected: Expected {
+            batch_size: cfg.ipc.actor_batch,
+            num_params,
+        },
+        stall_timeout: Duration::from_secs_f64(cfg.ipc.stall_timeout),
+        last_liveness: Instant::now(),
         link,
         session,
     };
     for i in 0..cfg.ipc.actors {
-        runner.spawn(i, first_generation)?;
+        runner.spawn(i)?;
     }
     let outcome = runner.train_loop();
 
     // Stop the actors whatever happened, and keep counting what they still send.
-    let Runner {
-        session,
-        mut link,
-        mut actors,
-        mut ledger,
-        spawner,
-        ..
-    } = runner;
-    let stop = link.publish(
-        session.agent().online().params(),
-        session.agent().updates(),
-        true,
-    );
-    let mut drain = || {
-        while let Ok(Some(batch)) = link.receive() {
-            let h = *batch.user_header();
-            if ledger.admit(&h, batch.payload().len()) == Admission::Accepted {
-                ledger.record(&h, monotonic_ns(), link.version());
-            }
-        }
+    let stop = {
+        let agent = runner.session.agent();
+        runner
+            .link
+            .publish(agent.online().params(), agent.updates(), true)
     };
-    let problems = actors.finish(STOP_TIMEOUT, &mut drain);
-    drain();
+    let mut actors = std::mem::take(&mut runner.actors);
+    let problems = actors.finish(STOP_TIMEOUT, || runner.drain());
+    runner.drain();
     let reason = outcome?;
-    let engine = EngineState::Ipc(IpcState {
-        next_generation: spawner.next_generation,
-    });
+    let engine = runner.state();
+    let Runner {
+        session, ledger, ..
+    } = runner;
     let metrics = session.finish(reason, engine)?;
     stop?;
     for p in &problems {
@@ -147,24 +159,33 @@ pub fn run(
     Ok((metrics, ledger.metrics()))
 }
 
+/// What a checkpoint keeps of the ipc engine.
+fn engine_state(slots: &Slots, ledger: &Ledger) -> EngineState {
+    EngineState::Ipc(IpcState {
+        next_generation: slots.next_generation(),
+        slot_steps: slots.steps(),
+        ledger: ledger.state(),
+    })
+}
+
 /// Starts actor processes: their binary, run id, logs, and each slot's restarts.
 struct Spawner {
     bin: PathBuf,
     run_id: String,
     dir: PathBuf,
     restarts: Vec<u32>,
-    next_generation: u32,
 }
 
 impl Spawner {
-    /// The stderr log of an actor incarnation in the run directory.
+    /// The stderr log of an actor incarnation in the run directory: `actor-<i>.log` for
+    /// a slot's first process, `actor-<i>.gen<g>.log` for a respawn.
     fn log(&self, index: usize, generation: u32) -> PathBuf {
-        let name = if generation == 0 {
+        let name = if self.restarts.get(index).copied().unwrap_or(0) == 0 {
             format!("actor-{index}.log")
         } else {
             format!("actor-{index}.gen{generation}.log")
         };
-        Path::new(&self.dir).join(name)
+        self.dir.join(name)
     }
 }
 
@@ -175,13 +196,28 @@ struct Runner<'a> {
     actors: Actors,
     ledger: Ledger,
     flow: FlowControl,
+    slots: Slots,
     spawner: Spawner,
+    expected: Expected,
+    stall_timeout: Duration,
+    last_liveness: Instant,
 }
 
 impl Runner<'_> {
-    /// Starts incarnation `generation` of actor `index`.
-    fn spawn(&mut self, index: usize, generation: u32) -> Result<(), RunError> {
+    /// What a checkpoint keeps of this engine.
+    fn state(&self) -> EngineState {
+        engine_state(&self.slots, &self.ledger)
+    }
+
+    /// Publishes the credits and slot ownership.
+    fn publish_credits(&self) -> Result<(), RunError> {
+        Ok(self.link.grant(&self.slots.credits(self.flow.granted()))?)
+    }
+
+    /// Starts an actor in slot `index`, with a generation reserved for it.
+    fn spawn(&mut self, index: usize) -> Result<(), RunError> {
         let cfg = self.session.config();
+        let generation = self.slots.reserve(index);
         let args = ActorArgs {
             run: self.spawner.run_id.clone(),
             index: index as u32,
@@ -197,7 +233,7 @@ impl Runner<'_> {
     }
 
     /// Receives, stores and trains until a budget, a solve (with `until_solved`), the
-    /// time limit or a signal ends the run, or every actor is gone (an error).
+    /// time limit, divergence or a signal ends the run, or every actor is gone (an error).
     fn train_loop(&mut self) -> Result<StopReason, RunError> {
         let ipc = &self.session.config().ipc;
         let mut last_data = Instant::now();
@@ -208,7 +244,8 @@ impl Runner<'_> {
                 return Ok(reason);
             }
             let mut progressed = false;
-            // Receive, unless the learner is too far behind its updates.
+            // Receive, unless the learner is too far behind its updates (then actors'
+            // stall clocks stop: it is the learner that does not take their batches).
             if self.session.owed() <= ipc.rate_error_buffer {
                 for _ in 0..INGEST_ROUND {
                     if !self.store_next()? {
@@ -216,6 +253,8 @@ impl Runner<'_> {
                     }
                     progressed = true;
                 }
+            } else {
+                self.restart_stall_clocks();
             }
             self.grant_credits()?;
             if self.session.train(1)? > 0 {
@@ -231,22 +270,25 @@ impl Runner<'_> {
                         .publish(agent.online().params(), agent.updates(), false)?;
                 }
             }
-            let next_generation = self.spawner.next_generation;
-            let state = || EngineState::Ipc(IpcState { next_generation });
-            if let Some(reason) = self.session.due(&state)? {
+            let (slots, ledger) = (&self.slots, &self.ledger);
+            if let Some(reason) = self.session.due(&|| engine_state(slots, ledger))? {
                 return Ok(reason);
             }
             if progressed {
                 last_data = Instant::now();
                 if rounds.is_multiple_of(CRASH_CHECK_ROUNDS) {
                     self.handle_crashes()?;
+                    self.detect_stalls()?;
                 }
                 continue;
             }
             self.link.wait_for_data(IDLE_WAIT)?;
             self.link.connect_late_joiners()?;
             self.handle_crashes()?;
-            if self.actors.running() == 0 && last_data.elapsed().as_secs_f64() > NO_DATA_SECS {
+            self.detect_stalls()?;
+            self.detect_lost_owners()?;
+            let no_actor = self.actors.running() == 0 && self.slots.owned().next().is_none();
+            if no_actor && last_data.elapsed().as_secs_f64() > NO_DATA_SECS {
                 return Err(ActorsError::AllGone {
                     actors: ipc.actors,
                     secs: NO_DATA_SECS,
@@ -258,50 +300,104 @@ impl Runner<'_> {
     }
 
     /// Grants credits just in time: while training-bound, one batch at a time and only
-    /// when the owed updates are nearly done; otherwise a window per actor.
+    /// when the owed updates are nearly done; otherwise a window per owner.
     fn grant_credits(&mut self) -> Result<(), RunError> {
         let ipc = &self.session.config().ipc;
+        let live: Vec<(usize, u64)> = self
+            .slots
+            .owned()
+            .map(|(slot, o)| (slot, self.ledger.used(slot as u32, o.generation)))
+            .collect();
         let want = if !self.session.training_bound() {
-            ipc.credit_window * ipc.actors as u64
+            ipc.credit_window * live.len() as u64
         } else if self.session.owed() <= ipc.credit_lead {
             1
         } else {
             0
         };
-        let live: Vec<(usize, u64)> = self.ledger.live().collect();
         if self.flow.top_up(want, &live) {
-            self.link.grant(self.flow.granted())?;
+            self.publish_credits()?;
         }
         Ok(())
     }
 
-    /// Takes the next queued batch, if any, into replay; returns whether there was one.
-    /// A batch whose header does not hold is counted and dropped; invalid transitions
-    /// (non-finite, bad action) are counted and never stored.
+    /// Takes the next queued message, if any; returns whether there was one. A message
+    /// whose header does not hold, or that does not come from its slot's owner, is counted
+    /// and dropped; invalid transitions (non-finite, bad action) are counted and never
+    /// stored, and transitions past the budget are counted as discarded.
     fn store_next(&mut self) -> Result<bool, RunError> {
         let Some(batch) = self.link.receive()? else {
             return Ok(false);
         };
         let h = *batch.user_header();
-        let payload = batch.payload();
-        if self.ledger.admit(&h, payload.len()) != Admission::Accepted {
+        if self.ledger.admit(&h, batch.payload().len()) != Admission::Accepted {
             return Ok(true);
         }
-        self.ledger.record(&h, monotonic_ns(), self.link.version());
-        if h.is_last() {
-            return Ok(true);
+        match h.kind() {
+            Some(Kind::Claim) => self.on_claim(&h)?,
+            Some(Kind::Data) if self.slots.is_owner(&h) => self.on_data(&h, &batch)?,
+            Some(Kind::Last) if self.slots.is_owner(&h) => self.on_last(&h)?,
+            _ => self.ledger.unclaimed(),
+        }
+        Ok(true)
+    }
+
+    /// Answers a claim in the credits message.
+    fn on_claim(&mut self, h: &BatchHeader) -> Result<(), RunError> {
+        let slot = h.actor as usize;
+        let mut live_nodes = None;
+        let link = &self.link;
+        let mut alive = |node: u128| {
+            let nodes = live_nodes.get_or_insert_with(|| link.live_nodes().unwrap_or_default());
+            nodes.contains(&node)
+        };
+        match self.slots.decide(h, self.expected, &mut alive) {
+            Decision::Accept {
+                generation,
+                displaced,
+            } => {
+                if let Some(old) = displaced {
+                    self.lose(
+                        slot,
+                        old.generation,
+                        "its process is gone (iceoryx2 node dead)",
+                    );
+                }
+                self.ledger.claimed(h.actor, generation, h.node_id());
+                self.flow
+                    .reset(slot, self.session.config().ipc.credit_window);
+            }
+            Decision::Refuse(why) => {
+                self.ledger.claim_refused();
+                self.session.println(format!(
+                    "learner: refused a claim of actor slot {slot} ({why:?})"
+                ));
+            }
+        }
+        self.publish_credits()
+    }
+
+    /// Stores the transitions of an owner's batch.
+    fn on_data(&mut self, h: &BatchHeader, batch: &BatchSample) -> Result<(), RunError> {
+        let slot = h.actor as usize;
+        self.ledger.record(h, monotonic_ns(), self.link.version());
+        self.slots.progress(slot, h.env_steps);
+        if let Some(o) = self.slots.owner_mut(slot) {
+            o.waiting_since = None;
         }
         let (session, ledger) = (&mut self.session, &mut self.ledger);
         let stats = ledger.actor(h.actor, h.generation);
-        for t in payload {
-            if session.exhausted().is_some() {
-                break;
+        for t in batch.payload() {
+            if session.exhausted().is_some() || session.interruption().is_some() {
+                stats.transitions_discarded += 1;
+                continue;
             }
             if !t.is_valid() {
                 stats.transitions_rejected_by_learner += 1;
                 continue;
             }
             session.insert(t);
+            stats.transitions_stored += 1;
             stats.episode_return += f64::from(t.reward);
             stats.episode_length += 1;
             if t.episode_end() {
@@ -314,7 +410,143 @@ impl Runner<'_> {
                 session.episode(episode, h.epsilon)?;
             }
         }
-        Ok(true)
+        Ok(())
+    }
+
+    /// An owner's final message: it sent everything and leaves; its slot is free again.
+    fn on_last(&mut self, h: &BatchHeader) -> Result<(), RunError> {
+        let slot = h.actor as usize;
+        self.ledger.record(h, monotonic_ns(), self.link.version());
+        let used = self.ledger.used(h.actor, h.generation);
+        self.slots.free(slot);
+        self.flow.revoke(slot, used);
+        self.publish_credits()
+    }
+
+    /// Takes in what is still queued after the stop order; nothing more is stored.
+    fn drain(&mut self) {
+        while let Ok(Some(batch)) = self.link.receive() {
+            let h = *batch.user_header();
+            if self.ledger.admit(&h, batch.payload().len()) != Admission::Accepted {
+                continue;
+            }
+            if !self.slots.is_owner(&h) {
+                self.ledger.unclaimed();
+                continue;
+            }
+            self.ledger.record(&h, monotonic_ns(), self.link.version());
+            if h.kind() == Some(Kind::Data) {
+                self.ledger
+                    .actor(h.actor, h.generation)
+                    .transitions_discarded += u64::from(h.count);
+            }
+        }
+    }
+
+    /// Ends incarnation `generation`'s ownership of `slot` (`how` it was lost): its
+    /// credit is revoked and the slot freed.
+    fn lose(&mut self, slot: usize, generation: u32, how: &str) {
+        self.ledger
+            .crashed(slot as u32, generation, how.to_string());
+        let used = self.ledger.used(slot as u32, generation);
+        self.flow.revoke(slot, used);
+        if self
+            .slots
+            .owner(slot)
+            .is_some_and(|o| o.generation == generation)
+        {
+            self.slots.free(slot);
+        }
+    }
+
+    /// The learner is not receiving: nobody is waited on.
+    fn restart_stall_clocks(&mut self) {
+        let owned: Vec<usize> = self.slots.owned().map(|(s, _)| s).collect();
+        for slot in owned {
+            if let Some(o) = self.slots.owner_mut(slot) {
+                o.waiting_since = None;
+            }
+        }
+    }
+
+    /// Declares stalled every owner that has held credit for the stall timeout without
+    /// delivering: revoked, freed, and (if spawned) killed, to be respawned on reaping.
+    fn detect_stalls(&mut self) -> Result<(), RunError> {
+        let now = Instant::now();
+        let owned: Vec<_> = self.slots.owned().collect();
+        let mut changed = false;
+        for (slot, o) in owned {
+            let used = self.ledger.used(slot as u32, o.generation);
+            if self.flow.outstanding(slot, used) == 0 {
+                if let Some(o) = self.slots.owner_mut(slot) {
+                    o.waiting_since = None;
+                }
+                continue;
+            }
+            let since = o.waiting_since.unwrap_or(now);
+            if let Some(owner) = self.slots.owner_mut(slot) {
+                owner.waiting_since = Some(since);
+            }
+            if now.duration_since(since) < self.stall_timeout {
+                continue;
+            }
+            let how = format!(
+                "stalled: held credit and delivered nothing for {:.1} s",
+                self.stall_timeout.as_secs_f64()
+            );
+            self.ledger.stalled(slot as u32, o.generation, how.clone());
+            self.flow.revoke(slot, used);
+            self.slots.free(slot);
+            if self.actors.has(slot, o.generation) {
+                self.actors.kill(slot, o.generation);
+            }
+            self.session.println(format!(
+                "learner: actor {slot} {how}; its credit goes to the others"
+            ));
+            changed = true;
+        }
+        if changed {
+            self.publish_credits()?;
+        }
+        Ok(())
+    }
+
+    /// Frees the slots of owners joined by hand whose iceoryx2 node died (spawned actors
+    /// are reaped as children).
+    fn detect_lost_owners(&mut self) -> Result<(), RunError> {
+        if self.last_liveness.elapsed() < LIVENESS_EVERY {
+            return Ok(());
+        }
+        self.last_liveness = Instant::now();
+        let by_hand: Vec<_> = self
+            .slots
+            .owned()
+            .filter(|(slot, o)| !self.actors.has(*slot, o.generation))
+            .collect();
+        if by_hand.is_empty() {
+            return Ok(());
+        }
+        let alive = self.link.live_nodes()?;
+        let mut changed = false;
+        for (slot, o) in by_hand {
+            if !alive.contains(&o.node) {
+                while self.store_next()? {}
+                self.lose(
+                    slot,
+                    o.generation,
+                    "its process is gone (iceoryx2 node dead)",
+                );
+                self.session.println(format!(
+                    "learner: actor {slot} (joined by hand) is gone; its slot is free"
+                ));
+                changed = true;
+            }
+        }
+        if changed {
+            self.link.cleanup_dead_nodes();
+            self.publish_credits()?;
+        }
+        Ok(())
     }
 
     /// Reaps dead actors: takes in every batch they sent, removes their iceoryx2
@@ -329,8 +561,8 @@ impl Runner<'_> {
         let cleaned = self.link.cleanup_dead_nodes();
         let ipc = &self.session.config().ipc;
         for g in gone {
-            self.ledger
-                .crashed(g.index as u32, g.generation, g.how.clone());
+            self.lose(g.index, g.generation, &g.how);
+            self.slots.unreserve(g.index, g.generation);
             let used = &mut self.spawner.restarts[g.index];
             if *used >= ipc.actor_restarts {
                 self.session.println(format!(
@@ -341,17 +573,13 @@ impl Runner<'_> {
             }
             *used += 1;
             let used = *used;
-            let generation = self.spawner.next_generation;
-            self.spawner.next_generation += 1;
-            self.ledger.respawned(g.index as u32, generation);
-            self.flow.reset(g.index, ipc.credit_window);
-            self.link.grant(self.flow.granted())?;
-            self.spawn(g.index, generation)?;
+            self.ledger.respawned();
+            self.spawn(g.index)?;
             self.session.println(format!(
                 "learner: actor {} {}; cleaned {cleaned} dead iceoryx2 nodes, respawned it (restart {used} of {})",
                 g.index, g.how, ipc.actor_restarts
             ));
         }
-        Ok(())
+        self.publish_credits()
     }
 }

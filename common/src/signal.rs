@@ -1,7 +1,8 @@
-//! Termination requests (SIGINT from Ctrl-C, SIGTERM): this process's one owner of both
+//! Termination requests (SIGINT from Ctrl-C, SIGTERM): a process's one owner of both
 //! signals. The handler only sets a flag, and every loop and wait stops at its next check.
 //! iceoryx2 nodes are created with iceoryx2's own handling disabled, so nothing else
-//! installs a handler over this one.
+//! installs a handler over this one. The learner and the actor each install it first
+//! thing in `main`.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 

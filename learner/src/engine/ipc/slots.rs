@@ -1,0 +1,323 @@
+//! Actor slots: who owns each one (a claim the learner accepted), the generation it gave
+//! the owner, the env steps the slot has taken (where a new owner's schedule continues),
+//! and the last claim it refused. Only an owner's messages are used.
+
+use dqn_common::wire::{BatchHeader, Credits, MAX_ACTORS, Refusal, node_words};
+use std::time::Instant;
+
+/// The actor that owns a slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Owner {
+    /// Its iceoryx2 node id.
+    pub node: u128,
+    /// The generation it was given.
+    pub generation: u32,
+    /// Since when it has held credit without delivering (None: not waiting on it).
+    pub waiting_since: Option<Instant>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Slot {
+    owner: Option<Owner>,
+    /// The generation of an actor the learner spawned into this slot and that has not
+    /// claimed it yet.
+    reserved: Option<u32>,
+    steps: u64,
+    refused: u128,
+    refusal: u32,
+}
+
+/// What the learner answers a claim.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decision {
+    /// The claimant owns the slot now, as this generation. `displaced` is a previous owner
+    /// whose node was found dead, now replaced.
+    Accept {
+        /// The claimant's generation.
+        generation: u32,
+        /// The dead owner it replaces.
+        displaced: Option<Owner>,
+    },
+    /// The claim is refused.
+    Refuse(Refusal),
+}
+
+/// Every slot of a run.
+#[derive(Debug, Clone)]
+pub struct Slots {
+    slots: Vec<Slot>,
+    next_generation: u32,
+}
+
+/// What a claim must match.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Expected {
+    /// Transitions per batch.
+    pub batch_size: usize,
+    /// Parameters of the network.
+    pub num_params: usize,
+}
+
+impl Slots {
+    /// `count` free slots (at most [`MAX_ACTORS`]), whose env steps so far are `steps`
+    /// (missing entries: 0); generations are handed out from `next_generation`.
+    pub fn new(count: usize, next_generation: u32, steps: &[u64]) -> Self {
+        let slots = (0..count.min(MAX_ACTORS))
+            .map(|i| Slot {
+                steps: steps.get(i).copied().unwrap_or(0),
+                ..Slot::default()
+            })
+            .collect();
+        Self {
+            slots,
+            next_generation,
+        }
+    }
+
+    fn take_generation(&mut self) -> u32 {
+        let g = self.next_generation;
+        self.next_generation = self.next_generation.saturating_add(1);
+        g
+    }
+
+    /// Reserves slot `slot` for an actor about to be spawned; returns its generation.
+    pub fn reserve(&mut self, slot: usize) -> u32 {
+        let g = self.take_generation();
+        self.slots[slot].reserved = Some(g);
+        g
+    }
+
+    /// Drops the reservation of a spawned actor of `generation` that died before claiming.
+    pub fn unreserve(&mut self, slot: usize, generation: u32) {
+        if self.slots[slot].reserved == Some(generation) {
+            self.slots[slot].reserved = None;
+        }
+    }
+
+    /// The owner of `slot`, if any.
+    pub fn owner(&self, slot: usize) -> Option<Owner> {
+        self.slots.get(slot).and_then(|s| s.owner)
+    }
+
+    /// Mutable access to the owner of `slot` (its waiting clock).
+    pub fn owner_mut(&mut self, slot: usize) -> Option<&mut Owner> {
+        self.slots.get_mut(slot).and_then(|s| s.owner.as_mut())
+    }
+
+    /// True when `h` comes from the owner of the slot it names.
+    pub fn is_owner(&self, h: &BatchHeader) -> bool {
+        h.slot()
+            .and_then(|s| self.owner(s))
+            .is_some_and(|o| o.node == h.node_id() && o.generation == h.generation)
+    }
+
+    /// The owned slots, as (slot, owner).
+    pub fn owned(&self) -> impl Iterator<Item = (usize, Owner)> + '_ {
+        self.slots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.owner.map(|o| (i, o)))
+    }
+
+    /// Decides the claim `h` (of a slot below the slot count); `alive` says whether a node
+    /// is still alive. An accepted claim takes the slot.
+    pub fn decide(
+        &mut self,
+        h: &BatchHeader,
+        expected: Expected,
+        alive: &mut dyn FnMut(u128) -> bool,
+    ) -> Decision {
+        let slot = h.actor as usize;
+        let node = h.node_id();
+        let refuse = |s: &mut Slot, r: Refusal| {
+            s.refused = node;
+            s.refusal = r as u32;
+            Decision::Refuse(r)
+        };
+        if slot >= self.slots.len() {
+            return Decision::Refuse(Refusal::NoSuchSlot);
+        }
+        if h.batch_size as usize != expected.batch_size {
+            return refuse(&mut self.slots[slot], Refusal::BatchSize);
+        }
+        if h.num_params != expected.num_params as u64 {
+            return refuse(&mut self.slots[slot], Refusal::Shape);
+        }
+        let mut displaced = None;
+        if let Some(o) = self.slots[slot].owner {
+            if o.node == node {
+                return Decision::Accept {
+                    generation: o.generation,
+                    displaced: None,
+                };
+            }
+            if alive(o.node) {
+                return refuse(&mut self.slots[slot], Refusal::Taken);
+            }
+            displaced = Some(o);
+        }
+        let generation = match self.slots[slot].reserved {
+            Some(g) if g == h.generation => g,
+            // The slot is kept for the actor the learner spawned into it.
+            Some(_) => return refuse(&mut self.slots[slot], Refusal::Taken),
+            None => self.take_generation(),
+        };
+        let s = &mut self.slots[slot];
+        s.reserved = None;
+        s.owner = Some(Owner {
+            node,
+            generation,
+            waiting_since: None,
+        });
+        Decision::Accept {
+            generation,
+            displaced,
+        }
+    }
+
+    /// Frees `slot`; returns its owner.
+    pub fn free(&mut self, slot: usize) -> Option<Owner> {
+        self.slots.get_mut(slot).and_then(|s| s.owner.take())
+    }
+
+    /// Records the env steps the slot's owner reports.
+    pub fn progress(&mut self, slot: usize, env_steps: u64) {
+        if let Some(s) = self.slots.get_mut(slot) {
+            s.steps = s.steps.max(env_steps);
+        }
+    }
+
+    /// Env steps of every slot.
+    pub fn steps(&self) -> Vec<u64> {
+        self.slots.iter().map(|s| s.steps).collect()
+    }
+
+    /// The next generation that would be handed out.
+    pub fn next_generation(&self) -> u32 {
+        self.next_generation
+    }
+
+    /// The credits message: `granted` with every slot's ownership and last refusal.
+    pub fn credits(&self, granted: &[u64; MAX_ACTORS]) -> Credits {
+        let mut c = Credits {
+            granted: *granted,
+            ..Credits::default()
+        };
+        for (i, s) in self.slots.iter().enumerate() {
+            if let Some(o) = s.owner {
+                c.owner[i] = node_words(o.node);
+                c.generation[i] = o.generation;
+            }
+            c.steps[i] = s.steps;
+            c.refused[i] = node_words(s.refused);
+            c.refusal[i] = s.refusal;
+        }
+        c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dqn_common::wire::{ASSIGN_GENERATION, Kind, LAYOUT_VERSION, node_of};
+
+    const EXPECTED: Expected = Expected {
+        batch_size: 64,
+        num_params: 100,
+    };
+
+    fn claim(slot: u32, node: u128, generation: u32) -> BatchHeader {
+        BatchHeader {
+            layout: LAYOUT_VERSION,
+            kind: Kind::Claim as u32,
+            actor: slot,
+            generation,
+            node: node_words(node),
+            batch_size: 64,
+            num_params: 100,
+            ..BatchHeader::default()
+        }
+    }
+
+    #[test]
+    fn a_spawned_actor_gets_its_reserved_slot_and_a_taken_slot_is_refused() {
+        let mut slots = Slots::new(3, 0, &[]);
+        let g = slots.reserve(0);
+        let mut alive = |_| true;
+        // A hand-joined actor cannot take the slot kept for the spawned one.
+        assert_eq!(
+            slots.decide(&claim(0, 7, ASSIGN_GENERATION), EXPECTED, &mut alive),
+            Decision::Refuse(Refusal::Taken)
+        );
+        assert_eq!(
+            slots.decide(&claim(0, 5, g), EXPECTED, &mut alive),
+            Decision::Accept {
+                generation: g,
+                displaced: None
+            }
+        );
+        // Now owned by a live actor: refused, and the refusal names the claimant.
+        assert_eq!(
+            slots.decide(&claim(0, 9, ASSIGN_GENERATION), EXPECTED, &mut alive),
+            Decision::Refuse(Refusal::Taken)
+        );
+        let c = slots.credits(&[0; MAX_ACTORS]);
+        assert_eq!(node_of(c.owner[0]), 5);
+        assert_eq!(node_of(c.refused[0]), 9);
+        assert_eq!(c.refusal[0], Refusal::Taken as u32);
+        assert!(slots.is_owner(&BatchHeader {
+            kind: Kind::Data as u32,
+            ..claim(0, 5, g)
+        }));
+        assert!(!slots.is_owner(&claim(0, 9, g)), "another node");
+        assert!(!slots.is_owner(&claim(0, 5, g + 1)), "a stale generation");
+    }
+
+    #[test]
+    fn a_dead_owners_slot_goes_to_the_next_claimant_and_continues_its_steps() {
+        let mut slots = Slots::new(3, 4, &[0, 0, 1000]);
+        let mut alive = |n| n != 7;
+        let first = slots.decide(&claim(2, 7, ASSIGN_GENERATION), EXPECTED, &mut alive);
+        assert_eq!(
+            first,
+            Decision::Accept {
+                generation: 4,
+                displaced: None
+            }
+        );
+        slots.progress(2, 2500);
+        let second = slots.decide(&claim(2, 8, ASSIGN_GENERATION), EXPECTED, &mut alive);
+        let Decision::Accept {
+            generation,
+            displaced,
+        } = second
+        else {
+            panic!("{second:?}");
+        };
+        assert_eq!((generation, displaced.map(|o| o.node)), (5, Some(7)));
+        assert_eq!(slots.credits(&[0; MAX_ACTORS]).steps[2], 2500);
+    }
+
+    #[test]
+    fn another_batch_size_network_or_slot_is_refused() {
+        let mut slots = Slots::new(2, 0, &[]);
+        let mut alive = |_| true;
+        let mut h = claim(1, 3, ASSIGN_GENERATION);
+        h.batch_size = 32;
+        assert_eq!(
+            slots.decide(&h, EXPECTED, &mut alive),
+            Decision::Refuse(Refusal::BatchSize)
+        );
+        let mut h = claim(1, 3, ASSIGN_GENERATION);
+        h.num_params = 99;
+        assert_eq!(
+            slots.decide(&h, EXPECTED, &mut alive),
+            Decision::Refuse(Refusal::Shape)
+        );
+        assert_eq!(
+            slots.decide(&claim(2, 3, ASSIGN_GENERATION), EXPECTED, &mut alive),
+            Decision::Refuse(Refusal::NoSuchSlot)
+        );
+        assert!(slots.owner(1).is_none());
+    }
+}
