@@ -7,8 +7,8 @@ use dqn_common::launch::ActorArgs;
 use dqn_common::seed::{self, Stream};
 use dqn_common::stepper::actor_stream;
 use dqn_common::wire::{
-    ActorLink, BatchHeader, BatchSource, Kind, LAYOUT_VERSION, LinkConfig, LinkError, MAX_ACTORS,
-    RunIdError, WeightsPoll,
+    ActorLink, BatchHeader, BatchSource, Claimed, Kind, LAYOUT_VERSION, LinkConfig, LinkError,
+    MAX_ACTORS, RunIdError, WeightsPoll,
 };
 use dqn_common::{Activations, CartPoleError, NetError, NetShape, QNetwork, Stepper, Transition};
 use std::time::Duration;
@@ -130,8 +130,12 @@ impl BatchSource for Acting<'_> {
 }
 
 /// Runs one actor until the learner says stop, or a signal does (then it sends its last
-/// message first, so the learner frees its slot).
-pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
+/// message first, so the learner frees its slot). `on_claimed` hears what the learner
+/// gave it once its claim of the slot is accepted.
+pub fn run(
+    cfg: &ActorConfig,
+    on_claimed: impl FnOnce(&Claimed),
+) -> Result<ActorReport, ActorError> {
     let shape = cfg.validate()?;
     let a = &cfg.args;
     let link = ActorLink::connect(&LinkConfig {
@@ -149,6 +153,7 @@ pub fn run(cfg: &ActorConfig) -> Result<ActorReport, ActorError> {
     report.policy_version = first.version;
     report.weight_updates = 1;
     let claimed = link.claim(a.generation, a.batch_size, shape.num_params())?;
+    on_claimed(&claimed);
     report.generation = claimed.generation;
     // The initial weights' publish -> apply time is process start-up, not staleness.
     let mut staleness_ns = 0;

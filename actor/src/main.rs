@@ -93,7 +93,13 @@ fn main() -> ExitCode {
         }
     };
     let index = cfg.args.index;
-    match actor::run(&cfg) {
+    let announce = |c: &dqn_common::wire::Claimed| {
+        eprintln!(
+            "actor {index}: claimed slot {index} as generation {}; its schedule continues at env step {}",
+            c.generation, c.steps
+        );
+    };
+    match actor::run(&cfg, announce) {
         Ok(r) => {
             eprintln!(
                 "actor {index}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",

@@ -298,7 +298,14 @@ fn positional<const N: usize>(
     }
     let mut out = [0.0; N];
     for i in 0..N {
-        out[i] = match given.get(i).map(|s| s.trim()).filter(|s| !s.is_empty()) {
+        out[i] = match given.get(i).map(|s| s.trim()) {
+            // `exp:` names a parameter and gives it no value: not a silent default.
+            Some("") => {
+                return Err(ScheduleError::MissingParam {
+                    schedule,
+                    param: names[i],
+                });
+            }
             Some(text) => number(names[i], text)?,
             None => defaults[i].ok_or(ScheduleError::MissingParam {
                 schedule,
@@ -526,5 +533,11 @@ mod tests {
             err("exp,floor"),
             ScheduleError::UnknownOption("floor".into())
         );
+        for empty in ["exp:", "sin:0.9999:", "linear: ,end=0.1"] {
+            assert!(
+                matches!(err(empty), ScheduleError::MissingParam { .. }),
+                "{empty}"
+            );
+        }
     }
 }

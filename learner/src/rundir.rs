@@ -267,6 +267,22 @@ fn lock(path: &Path) -> Result<File, RunDirError> {
     Ok(file)
 }
 
+/// A float written as the shortest text that reads back to it, in scientific notation
+/// when it is very small or very large (1e-300, not three hundred zeros).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Short(pub f64);
+
+impl std::fmt::Display for Short {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let a = self.0.abs();
+        if a != 0.0 && a.is_finite() && !(1e-5..1e16).contains(&a) {
+            write!(f, "{:e}", self.0)
+        } else {
+            write!(f, "{}", self.0)
+        }
+    }
+}
+
 /// A buffered CSV file of numeric rows.
 #[derive(Debug)]
 pub struct CsvWriter {
@@ -336,6 +352,26 @@ mod tests {
             Err(RunDirError::Missing(_))
         ));
         let _ = fs::remove_dir_all(&p);
+    }
+
+    #[test]
+    fn short_floats_read_back_and_stay_short() {
+        for v in [
+            0.0,
+            1.0,
+            0.02,
+            0.36787944117144233,
+            1e-300,
+            4.9e-324,
+            123456.5,
+            1e20,
+        ] {
+            let text = Short(v).to_string();
+            assert!(text.len() <= 24, "{text}");
+            assert_eq!(text.parse::<f64>().expect("parses"), v);
+        }
+        assert_eq!(Short(0.02).to_string(), "0.02");
+        assert_eq!(Short(1e-300).to_string(), "1e-300");
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Tabular Q-learning on a discretised CartPole state: the study's baseline (its Section 3).
 
+use crate::engine::outcome::StopReason;
 use crate::progress::Progress;
-use crate::rundir::{IoError, RunDir};
+use crate::rundir::{IoError, RunDir, Short};
 use dqn_common::cartpole::{NUM_ACTIONS, OBS_DIM};
 use dqn_common::seed::{self, Stream};
 use dqn_common::{CartPole, Schedule};
@@ -84,7 +85,7 @@ impl Discretiser {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
                 return Err(DiscretiserError::BadRange { index: i, lo, hi });
             }
-            cells *= b as u128;
+            cells = cells.saturating_mul(b as u128);
         }
         if cells > 10_000_000 {
             return Err(DiscretiserError::TooManyCells(cells));
@@ -216,7 +217,8 @@ impl TabularAgent {
     }
 }
 
-/// Runs tabular Q-learning, calling `on_episode` after every episode.
+/// Runs tabular Q-learning, calling `on_episode` after every episode; a termination
+/// signal ends it after the episode in progress.
 pub fn run(
     cfg: &QLearnConfig,
     mut on_episode: impl FnMut(&EpisodeRecord) -> Result<(), IoError>,
@@ -261,6 +263,9 @@ pub fn run(
             length: env.episode_steps(),
             epsilon,
         })?;
+        if dqn_common::signal::termination_requested() {
+            break;
+        }
     }
     Ok(agent)
 }
@@ -268,6 +273,8 @@ pub fn run(
 /// Summary of a tabular run, written as `metrics.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct QLearnSummary {
+    /// Why it ended: its episode budget, or a signal.
+    pub stop_reason: StopReason,
     /// Episodes run.
     pub episodes: u64,
     /// Env steps taken.
@@ -299,8 +306,10 @@ pub fn run_in_dir(
     let mut env_steps = 0;
     let mut best = f64::MIN;
     let mut solved_at = None;
+    let mut episodes = 0;
     run(cfg, |r: &EpisodeRecord| {
-        csv.row(&[&r.episode, &r.ret, &r.length, &r.epsilon])?;
+        csv.row(&[&r.episode, &r.ret, &r.length, &Short(r.epsilon)])?;
+        episodes = r.episode + 1;
         env_steps += u64::from(r.length);
         window.push_back(r.ret);
         sum += r.ret;
@@ -323,7 +332,12 @@ pub fn run_in_dir(
     csv.flush()?;
     bar.finish_and_clear();
     let summary = QLearnSummary {
-        episodes: cfg.episodes,
+        stop_reason: if episodes < cfg.episodes {
+            StopReason::Interrupted
+        } else {
+            StopReason::Budget
+        },
+        episodes,
         env_steps,
         wall_seconds: start.elapsed().as_secs_f64(),
         final_mean_return_100: sum / window.len().max(1) as f64,

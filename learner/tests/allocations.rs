@@ -3,6 +3,8 @@
 //! The single-observation forward pass and replay sampling allocate nothing. A training
 //! step's only allocations are matrixmultiply's packing buffers, one per GEMM call
 //! (nalgebra's GEMM backend allocates them internally), all freed before it returns.
+//! Only the measuring thread's allocations are counted: the test harness's other threads
+//! allocate when they please.
 
 use dqn_common::seed::{self, Stream};
 use dqn_common::{Activations, NetShape, QNetwork, Transition};
@@ -10,23 +12,27 @@ use learner::adam::AdamParams;
 use learner::replay::{Batch, PerParams, ReplayBuffer, ReplayKind};
 use learner::trainer::{Loss, Trainer, TrainerConfig};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+use std::cell::Cell;
 
 struct Counting;
 
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static LIVE_BYTES: AtomicI64 = AtomicI64::new(0);
+thread_local! {
+    // Const-initialised, so reading them never allocates.
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+    static LIVE_BYTES: Cell<i64> = const { Cell::new(0) };
+}
 
-// SAFETY: forwards every call to the system allocator unchanged, only counting.
+// SAFETY: forwards every call to the system allocator unchanged, only counting (in
+// thread-local cells, which need no allocation).
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        LIVE_BYTES.fetch_add(layout.size() as i64, Ordering::Relaxed);
+        let _ = ALLOCS.try_with(|a| a.set(a.get() + 1));
+        let _ = LIVE_BYTES.try_with(|b| b.set(b.get() + layout.size() as i64));
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        LIVE_BYTES.fetch_sub(layout.size() as i64, Ordering::Relaxed);
+        let _ = LIVE_BYTES.try_with(|b| b.set(b.get() - layout.size() as i64));
         // SAFETY: same contract as the caller's.
         unsafe { System.dealloc(ptr, layout) }
     }
@@ -35,17 +41,11 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// (allocations, net live bytes) made by `f`.
+/// (allocations, net live bytes) this thread made in `f`.
 fn count<R>(f: impl FnOnce() -> R) -> (u64, i64, R) {
-    let (a0, b0) = (
-        ALLOCS.load(Ordering::SeqCst),
-        LIVE_BYTES.load(Ordering::SeqCst),
-    );
+    let (a0, b0) = (ALLOCS.with(Cell::get), LIVE_BYTES.with(Cell::get));
     let r = f();
-    let (a1, b1) = (
-        ALLOCS.load(Ordering::SeqCst),
-        LIVE_BYTES.load(Ordering::SeqCst),
-    );
+    let (a1, b1) = (ALLOCS.with(Cell::get), LIVE_BYTES.with(Cell::get));
     (a1 - a0, b1 - b0, r)
 }
 
@@ -61,9 +61,16 @@ fn transition(i: usize) -> Transition {
     }
 }
 
-// One test function: the counters are global, so tests must not run concurrently.
+// One test function, so that nothing else runs on its thread while it measures.
 #[test]
 fn hot_paths_do_not_allocate() {
+    let (allocs, live, v) = count(|| std::hint::black_box(vec![0u8; 16]));
+    assert_eq!(
+        (allocs, live),
+        (1, 16),
+        "the counter sees this thread's allocations"
+    );
+    drop(v);
     let shape = NetShape::cartpole(&[64, 64]).expect("shape");
     let net = QNetwork::init(shape.clone(), &mut seed::rng(0, Stream::NetInit, 0));
 

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::time::Duration;
 
 /// Path of the workspace binary `name`, built by the same `cargo test` run (it sits next
 /// to the test executable's `deps/` directory). `DQN_BIN_DIR` overrides the directory.
@@ -167,5 +168,148 @@ impl Scratch {
 impl Drop for Scratch {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.path);
+    }
+}
+
+/// Starts workspace binary `name` with `args`; its stdout is dropped, its stderr kept for
+/// [`stderr_of`].
+pub fn spawn(name: &str, args: &[&str]) -> KillOnDrop {
+    KillOnDrop(
+        Command::new(bin(name))
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{name} starts: {e}")),
+    )
+}
+
+/// Waits until `dir/episodes.csv` has `rows` data rows, while `child` runs; fails after
+/// `limit`.
+pub fn wait_for_episodes(child: &mut KillOnDrop, dir: &str, rows: usize, limit: Duration) {
+    let start = std::time::Instant::now();
+    let path = format!("{dir}/episodes.csv");
+    while std::fs::read_to_string(&path).map_or(0, |t| t.lines().count().saturating_sub(1)) < rows {
+        assert!(start.elapsed() < limit, "{rows} episodes never came");
+        assert!(
+            matches!(child.0.try_wait(), Ok(None)),
+            "the learner exited early: {}",
+            stderr_of(child)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits for `child` to exit, failing after `limit` (a hang fails instead of hanging).
+pub fn wait_exit(child: &mut KillOnDrop, limit: Duration) -> std::process::ExitStatus {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(s) = child.0.try_wait().expect("wait") {
+            return s;
+        }
+        assert!(start.elapsed() < limit, "did not exit within {limit:?}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The child's stderr, once it has exited (or all of it written so far is read).
+pub fn stderr_of(child: &mut KillOnDrop) -> String {
+    let mut text = String::new();
+    if let Some(mut e) = child.0.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut text);
+    }
+    text
+}
+
+/// Reads `child`'s stderr line by line until a line contains `needle` (returned), failing
+/// after `limit` or when the stream ends.
+pub fn wait_for_line(child: &mut KillOnDrop, needle: &str, limit: Duration) -> String {
+    use std::io::BufRead;
+    let stderr = child.0.stderr.take().expect("stderr is piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let needle = needle.to_string();
+    std::thread::spawn(move || {
+        let mut seen = String::new();
+        let mut found = false;
+        // Read to the end, so that the child never writes into a closed pipe.
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if !found {
+                seen.push_str(&line);
+                seen.push('\n');
+                if line.contains(&needle) {
+                    found = true;
+                    let _ = tx.send(Ok(line));
+                }
+            }
+        }
+        if !found {
+            let _ = tx.send(Err(seen));
+        }
+    });
+    match rx.recv_timeout(limit) {
+        Ok(Ok(line)) => line,
+        Ok(Err(seen)) => panic!("stderr ended without the line: {seen}"),
+        Err(_) => panic!("no such line within {limit:?}"),
+    }
+}
+
+/// Edits of a checkpoint file that keep its checksums valid, so that a test can reach the
+/// checks behind them.
+pub mod safetensors {
+    use serde_json::Value;
+
+    /// The JSON header and the data of a safetensors file.
+    fn split(bytes: &[u8]) -> (Value, Vec<u8>) {
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&bytes[..8]);
+        let n = u64::from_le_bytes(len) as usize;
+        let header = serde_json::from_slice(&bytes[8..8 + n]).expect("header JSON");
+        (header, bytes[8 + n..].to_vec())
+    }
+
+    /// A safetensors file of `header` and `data`.
+    fn join(header: &Value, data: &[u8]) -> Vec<u8> {
+        let mut text = serde_json::to_vec(header).expect("header");
+        while !text.len().is_multiple_of(8) {
+            text.push(b' ');
+        }
+        let mut out = (text.len() as u64).to_le_bytes().to_vec();
+        out.extend_from_slice(&text);
+        out.extend_from_slice(data);
+        out
+    }
+
+    fn crc(bytes: &[u8]) -> String {
+        format!("{:08x}", crc32c::crc32c(bytes))
+    }
+
+    /// `bytes` with tensor `name`'s data changed by `edit` and its checksum updated.
+    pub fn rewrite_tensor(bytes: &[u8], name: &str, edit: impl FnOnce(&mut [u8])) -> Vec<u8> {
+        let (mut header, mut data) = split(bytes);
+        let offsets = &header[name]["data_offsets"];
+        let (a, b) = (
+            offsets[0].as_u64().expect("start") as usize,
+            offsets[1].as_u64().expect("end") as usize,
+        );
+        edit(&mut data[a..b]);
+        let meta = &mut header["__metadata__"];
+        let mut sums: serde_json::Map<String, Value> =
+            serde_json::from_str(meta["tensor_crc32c"].as_str().expect("sums")).expect("JSON");
+        sums.insert(name.into(), Value::String(crc(&data[a..b])));
+        meta["tensor_crc32c"] = Value::String(serde_json::to_string(&sums).expect("sums"));
+        join(&header, &data)
+    }
+
+    /// `bytes` with the metadata's state text changed by `edit` and its checksum updated.
+    pub fn rewrite_state(bytes: &[u8], edit: impl FnOnce(&str) -> String) -> Vec<u8> {
+        let (mut header, data) = split(bytes);
+        let meta = &mut header["__metadata__"];
+        let state = edit(meta["state"].as_str().expect("state"));
+        meta["state_crc32c"] = Value::String(crc(state.as_bytes()));
+        meta["state"] = Value::String(state);
+        join(&header, &data)
     }
 }

@@ -249,14 +249,16 @@ fn bad_resume_input_is_a_usage_error() {
         &["train", "--resume", &dir, "--out", &tmp.join("x")],
         "cannot be used with",
     );
-    // A different network shape in the metadata than in the tensors.
+    // A different network shape in the metadata than in the tensors (checksums kept
+    // valid, so the shape check itself is reached).
     let good = std::fs::read(&ckpt).expect("read");
-    let text = String::from_utf8_lossy(&good).into_owned();
-    // The state is a JSON string inside the JSON header: its quotes are escaped.
-    let (from, to) = (r#"\"hidden\":[64,64]"#, r#"\"hidden\":[64,65]"#);
-    let at = text.find(from).expect("hidden in the metadata");
-    let mut shape = good.clone();
-    shape[at..at + from.len()].copy_from_slice(to.as_bytes());
+    let shape = integration_tests::safetensors::rewrite_state(&good, |state| {
+        assert!(
+            state.contains(r#""hidden":[64,64]"#),
+            "hidden in the metadata"
+        );
+        state.replace(r#""hidden":[64,64]"#, r#""hidden":[64,65]"#)
+    });
     std::fs::write(&ckpt, &shape).expect("write");
     run(&["train", "--resume", &dir], "incompatible checkpoint");
     // A damaged file.

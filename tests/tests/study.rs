@@ -318,3 +318,51 @@ fn ctrl_c_during_compare_replays_second_ipc_phase_stops_it_at_once() {
         "actors outlived compare-replay"
     );
 }
+
+#[test]
+fn compare_replay_resumes_and_refuses_other_settings_in_its_directory() {
+    let tmp = Scratch::new("compare-resume");
+    let out = tmp.join("c");
+    let args = [
+        "compare-replay",
+        "--seeds",
+        "1",
+        "--capacities",
+        "2000",
+        "--engines",
+        "sync",
+        "--max-env-steps",
+        "2500",
+        "--out",
+        &out,
+    ];
+    let first = learner(&args);
+    assert!(first.status.success(), "{first:?}");
+    assert!(
+        stdout(&first).contains("2 runs, 0 already finished, 2 run now"),
+        "{}",
+        stdout(&first)
+    );
+    let metrics =
+        std::fs::read(format!("{out}/sync/cap2000/per/seed0/metrics.json")).expect("finished run");
+    let again = learner(&args);
+    assert!(again.status.success(), "{again:?}");
+    assert!(
+        stdout(&again).contains("2 runs, 2 already finished, 0 run now"),
+        "{}",
+        stdout(&again)
+    );
+    assert_eq!(
+        std::fs::read(format!("{out}/sync/cap2000/per/seed0/metrics.json")).expect("kept"),
+        metrics,
+        "a finished run is kept, not run again"
+    );
+    let mut other = args.to_vec();
+    other[8] = "3000";
+    let refused = learner(&other);
+    assert_eq!(refused.status.code(), Some(2), "{refused:?}");
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("holds a study with other settings"),
+        "{refused:?}"
+    );
+}

@@ -164,7 +164,7 @@ impl ActorLink {
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
-            .map_err(|e| WireError::Node(Box::new(e)))?;
+            .map_err(super::error::node_failure)?;
         let start = Instant::now();
         let run = cfg.run.as_str();
         let t_service = open_until(cfg, start, "transitions service", || {

@@ -12,6 +12,18 @@ pub enum WireError {
     /// This process could not become an iceoryx2 node.
     #[error("creating the iceoryx2 node: {0}")]
     Node(#[source] Source),
+    /// iceoryx2's directory belongs to another user, so this process cannot use it.
+    #[error(
+        "iceoryx2 keeps its state in {dir}, which this user (uid {uid}) cannot write: it belongs to uid {owner}; run as that user, or remove {dir} (or make it writable) while no run uses it"
+    )]
+    NodeDir {
+        /// The directory.
+        dir: String,
+        /// This process's user.
+        uid: u32,
+        /// The directory's owner.
+        owner: u32,
+    },
     /// A run's service could not be created: usually another learner holds the run id.
     #[error("creating the {service} service of run '{run}': {source}")]
     Create {
@@ -53,6 +65,30 @@ impl WireError {
     pub fn is_usage(&self) -> bool {
         matches!(self, Self::RunId(_) | Self::Create { .. })
     }
+}
+
+/// The error of a failed node creation: a directory this user cannot write when that is
+/// the cause, else iceoryx2's own error.
+pub(crate) fn node_failure<E: std::error::Error + Send + Sync + 'static>(e: E) -> WireError {
+    use std::os::unix::fs::MetadataExt;
+    let root = iceoryx2::config::Config::global_config()
+        .global
+        .root_path()
+        .to_string();
+    let root = root.trim_end_matches('/').to_string();
+    // SAFETY: getuid has no preconditions.
+    let uid = unsafe { libc::getuid() };
+    if let Ok(meta) = std::fs::metadata(&root) {
+        let writable = meta.uid() == uid || meta.mode() & 0o002 != 0 || uid == 0;
+        if !writable {
+            return WireError::NodeDir {
+                dir: root,
+                uid,
+                owner: meta.uid(),
+            };
+        }
+    }
+    WireError::Node(Box::new(e))
 }
 
 /// A run id that cannot be used in service names.

@@ -61,7 +61,7 @@ impl LearnerLink {
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
-            .map_err(|e| WireError::Node(Box::new(e)))?;
+            .map_err(super::error::node_failure)?;
         let stale = node.try_cleanup_dead_nodes();
         let stale = StaleCleanup {
             cleaned: stale.cleanups,

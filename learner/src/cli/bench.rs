@@ -2,7 +2,8 @@
 //! counts, ingest-only and with training, so users see how cost grows with actors.
 
 use super::Error;
-use crate::config::{Engine, Preset, TrainConfig};
+use super::flags::flag_of;
+use crate::config::{Engine, Field, Preset, TrainConfig};
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
@@ -17,6 +18,7 @@ pub struct BenchArgs {
 #[derive(Debug, clap::Subcommand)]
 enum BenchWhat {
     /// Actors -> learner throughput and latency over iceoryx2.
+    #[command(allow_negative_numbers = true)]
     Pipeline(PipelineArgs),
 }
 
@@ -47,17 +49,49 @@ struct PipelineArgs {
     actor_batch: usize,
 }
 
+/// The scratch directory of a bench, removed when the bench ends however it ends.
+struct Scratch(std::path::PathBuf);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The run config of one row: `actors` actors, learning or ingest-only.
+fn row_config(p: &PipelineArgs, actors: usize) -> TrainConfig {
+    let mut cfg: TrainConfig = Preset::Default.config();
+    cfg.hyper.engine = Engine::Ipc;
+    cfg.ipc.actors = actors;
+    cfg.ipc.actor_batch = p.actor_batch;
+    cfg.budget.max_env_steps = crate::config::MAX_STEPS;
+    cfg.budget.max_seconds = Some(p.seconds);
+    cfg.hyper.eval_every = crate::config::MAX_STEPS;
+    cfg.hyper.final_eval_episodes = 1;
+    cfg
+}
+
 pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     let BenchWhat::Pipeline(p) = args.what;
-    if !(p.seconds.is_finite() && p.seconds > 0.0) {
-        return Err(Error::Usage(format!("--seconds {} must be > 0", p.seconds)));
+    if p.actors.is_empty() {
+        return Err(Error::Usage("--actors needs at least one count".into()));
+    }
+    // Every row is checked before the table starts.
+    for &actors in &p.actors {
+        row_config(&p, actors).validate().map_err(|e| {
+            Error::Usage(e.describe(&|f| match f {
+                Field::MaxSeconds => "--seconds".into(),
+                other => flag_of(other),
+            }))
+        })?;
     }
     let loads: &[bool] = match p.load {
         Load::Ingest => &[false],
         Load::Train => &[true],
         Load::Both => &[false, true],
     };
-    let scratch = std::env::temp_dir().join(format!("dqn-bench-pipeline-{}", std::process::id()));
+    let scratch =
+        Scratch(std::env::temp_dir().join(format!("dqn-bench-pipeline-{}", std::process::id())));
     println!(
         "pipeline: {} s per row, batches of {} transitions, default preset (2-core machine: actors and learner share the cores)",
         p.seconds, p.actor_batch
@@ -78,15 +112,8 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     );
     for &train in loads {
         for &actors in &p.actors {
-            let mut cfg: TrainConfig = Preset::Default.config();
-            cfg.hyper.engine = Engine::Ipc;
-            cfg.ipc.actors = actors;
-            cfg.ipc.actor_batch = p.actor_batch;
-            cfg.budget.max_env_steps = u64::MAX / 4;
-            cfg.budget.max_seconds = Some(p.seconds);
-            cfg.hyper.eval_every = u64::MAX / 4;
-            cfg.hyper.final_eval_episodes = 1;
-            let dir = RunDir::create(&scratch.join(format!("{train}-{actors}")))?;
+            let cfg = row_config(&p, actors);
+            let dir = RunDir::create(&scratch.0.join(format!("{train}-{actors}")))?;
             let opts = RunOptions {
                 progress: Progress::Hidden,
                 learn: train,
@@ -121,6 +148,6 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
             );
         }
     }
-    let _ = std::fs::remove_dir_all(&scratch);
+    drop(scratch);
     Ok(())
 }

@@ -1,7 +1,6 @@
 //! `learner compare-replay`: PER's wall-clock cost against uniform replay, run for run.
 
 use super::Error;
-use super::flags::flag_of;
 use crate::config::{Engine, Preset};
 use crate::study::compare::{self, CompareSpec, TARGET_RATIO};
 use std::path::PathBuf;
@@ -33,13 +32,6 @@ pub struct CompareArgs {
 }
 
 pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
-    let bad = |m: String| Err(Error::Usage(m));
-    if args.seeds == 0 {
-        return bad("--seeds must be >= 1".into());
-    }
-    if args.capacities.is_empty() || args.engines.is_empty() {
-        return bad("--capacities and --engines need at least one value".into());
-    }
     let spec = CompareSpec {
         preset: args.preset,
         seeds: args.seeds,
@@ -49,21 +41,14 @@ pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
         actors: args.actors,
     };
     // Every config is checked before the first run starts.
-    for &cap in &spec.capacities {
-        for &e in &spec.engines {
-            compare::run_config(&spec, cap, e, crate::replay::ReplayKind::Per, 0)
-                .validate()
-                .map_err(|e| {
-                    Error::Usage(format!("invalid configuration: {}", e.describe(&flag_of)))
-                })?;
-        }
-    }
-    let root = crate::rundir::RunDir::create(&args.out)?;
-    root.write_json("compare.json", &spec)?;
+    spec.validate()?;
+    let root = compare::claim(&args.out, &spec)?;
     let total = spec.capacities.len() * spec.engines.len() * spec.seeds as usize * 2;
     let bar = crate::progress::bar(total as u64, "runs");
-    let runs = compare::run(&spec, root.path(), |m, _| {
+    let mut resumed = 0;
+    let runs = compare::run(&spec, root.path(), |m, ran| {
         bar.inc(1);
+        resumed += usize::from(!ran);
         bar.set_message(format!(
             "cap {} {:?} {:?} seed {}: {:.3} s/1k updates",
             m.capacity,
@@ -74,6 +59,11 @@ pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
         ));
     })?;
     bar.finish_and_clear();
+    println!(
+        "compare-replay {}: {total} runs, {resumed} already finished, {} run now",
+        args.out.display(),
+        total - resumed
+    );
     let comparisons: Vec<_> = spec
         .capacities
         .iter()

@@ -46,7 +46,8 @@ impl Error {
             Self::Study(StudyError::Interrupted) => return 130,
             Self::Study(e) => e.is_usage(),
             Self::Tabular(e) => e.is_usage(),
-            Self::RunDir(e) => !matches!(e, RunDirError::Io(_)),
+            // The directory given cannot be used: choose another.
+            Self::RunDir(_) => true,
             Self::Io(_) | Self::Diverged(_) => false,
         };
         if usage { 2 } else { 1 }

@@ -74,7 +74,9 @@ overrides! {
     /// Replay: none (newest transitions only), uniform or per (prioritized).
     #[arg(long, value_enum)]
     replay: ReplayKind => Field::Replay, Fixed, |c, v| c.hyper.replay = v;
-    /// Epsilon schedule over an actor's env steps, e.g. exp:0.9999, linear:10000,end=0.02.
+    /// Epsilon schedule, e.g. exp:0.9999, linear:10000,end=0.02. Its step t counts the env
+    /// steps of one actor slot (all its incarnations; the sync engine has one slot): with N
+    /// actors, linear:T ends after about N*T env steps of the whole run.
     #[arg(long)]
     schedule: Schedule => Field::Schedule, Fixed, |c, v| c.hyper.schedule = v;
     /// Root seed of every random stream (default 0).

@@ -40,6 +40,7 @@ enum Command {
     /// Redraw a sweep's figures and summary table from its run directories.
     Plot(sweep::PlotArgs),
     /// PER against uniform replay: identical runs in both engines at several capacities.
+    #[command(allow_negative_numbers = true)]
     CompareReplay(compare::CompareArgs),
     /// Benchmarks that need the real processes (see also `cargo bench -p dqn-benches`).
     Bench(bench::BenchArgs),
@@ -54,21 +55,26 @@ pub enum Outcome {
     Interrupted,
 }
 
+impl Outcome {
+    /// Interrupted when a signal cut the command short, else done.
+    fn from_interrupted(interrupted: bool) -> Self {
+        if interrupted {
+            Self::Interrupted
+        } else {
+            Self::Done
+        }
+    }
+}
+
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> Result<Outcome, Error> {
     match cli.command {
-        Command::Qlearn(args) => qlearn::run(args).map(|()| Outcome::Done),
+        Command::Qlearn(args) => qlearn::run(args).map(Outcome::from_interrupted),
         Command::Bench(args) => bench::run(args).map(|()| Outcome::Done),
         Command::Sweep(args) => sweep::run_sweep(args).map(|()| Outcome::Done),
         Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
         Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),
-        Command::Train(args) => train::run(*args).map(|interrupted| {
-            if interrupted {
-                Outcome::Interrupted
-            } else {
-                Outcome::Done
-            }
-        }),
+        Command::Train(args) => train::run(*args).map(Outcome::from_interrupted),
     }
 }
 

@@ -7,6 +7,9 @@ use crate::tabular::{self, QLearnConfig};
 use dqn_common::Schedule;
 use std::path::PathBuf;
 
+/// Most episodes one tabular run may ask for.
+const MAX_EPISODES: u64 = 1_000_000_000;
+
 /// Flags of `learner qlearn`.
 #[derive(Debug, clap::Args)]
 pub struct QLearnArgs {
@@ -49,8 +52,11 @@ pub struct QLearnArgs {
 
 impl QLearnArgs {
     fn validate(self) -> Result<(QLearnConfig, PathBuf, Existing), Error> {
-        if self.episodes == 0 {
-            return Err(Error::Usage("--episodes must be >= 1".into()));
+        if !(1..=MAX_EPISODES).contains(&self.episodes) {
+            return Err(Error::Usage(format!(
+                "--episodes {} must be in 1..={MAX_EPISODES}",
+                self.episodes
+            )));
         }
         if !(self.alpha > 0.0 && self.alpha <= 1.0) {
             return Err(Error::Usage(format!(
@@ -65,8 +71,14 @@ impl QLearnArgs {
             )));
         }
         // Checks bins and ranges now, before a run directory is made.
-        tabular::Discretiser::new(&self.bins, &self.ranges)
-            .map_err(|e| Error::Usage(e.to_string()))?;
+        tabular::Discretiser::new(&self.bins, &self.ranges).map_err(|e| {
+            let flag = match e {
+                tabular::DiscretiserError::BadRange { .. } => "--ranges",
+                tabular::DiscretiserError::Arity { .. } => "--bins and --ranges",
+                _ => "--bins",
+            };
+            Error::Usage(format!("{flag}: {e}"))
+        })?;
         let out = self
             .out
             .unwrap_or_else(|| RunDir::default_path("qlearn", self.seed));
@@ -88,7 +100,8 @@ impl QLearnArgs {
     }
 }
 
-pub(super) fn run(args: QLearnArgs) -> Result<(), Error> {
+/// Runs `learner qlearn`; returns whether a termination signal cut the run short.
+pub(super) fn run(args: QLearnArgs) -> Result<bool, Error> {
     let (cfg, out, existing) = args.validate()?;
     let dir = RunDir::create_new(&out, existing)?;
     let summary = tabular::run_in_dir(&cfg, &dir, Progress::Shown)?;
@@ -112,7 +125,7 @@ pub(super) fn run(args: QLearnArgs) -> Result<(), Error> {
         None => println!("  not solved (mean100 never reached 475)"),
     }
     println!("  run directory          {}", dir.path().display());
-    Ok(())
+    Ok(summary.stop_reason == crate::engine::outcome::StopReason::Interrupted)
 }
 
 #[cfg(test)]

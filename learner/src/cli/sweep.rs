@@ -79,10 +79,10 @@ impl SweepArgs {
             qlearn_episodes: (!self.no_qlearn).then_some(self.qlearn_episodes),
             qlearn_schedule: crate::tabular::QLearnConfig::default().schedule,
         };
-        spec.validate()?;
         let jobs = self
             .jobs
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        spec.validate(jobs)?;
         Ok((spec, self.out, jobs))
     }
 }

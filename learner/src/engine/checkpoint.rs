@@ -11,9 +11,11 @@
 //!   `replay.reward` `[N]` (f32), `replay.terminated`, `replay.truncated` `[N]` (u8) and,
 //!   for prioritized replay, `replay.priority` `[N]` (f64, the stored `p^alpha`).
 //!
-//! The metadata holds `format` (`dqn-shm-checkpoint`), `format_version` and `state`: a JSON
+//! The metadata holds `format` (`dqn-shm-checkpoint`), `format_version`, `state` (a JSON
 //! object with the resolved config, counters, random-generator states and the engine's
-//! own state (see [`CheckpointState`]).
+//! own state; see [`CheckpointState`]), and checksums: `state_crc32c` (CRC-32C of the
+//! state text) and `tensor_crc32c` (a JSON object of tensor name -> CRC-32C of its bytes),
+//! both 8 hex digits, all verified on load.
 
 use crate::config::TrainConfig;
 use crate::engine::agent::AgentState;
@@ -24,7 +26,7 @@ use crate::rundir::{IoError, RunDir};
 use dqn_common::seed::Rng;
 use dqn_common::{NetShape, QNetwork, Transition};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -33,7 +35,7 @@ pub const FILE_NAME: &str = "checkpoint.safetensors";
 /// The metadata `format` value.
 pub const FORMAT: &str = "dqn-shm-checkpoint";
 /// The metadata `format_version` this build reads and writes.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Why a checkpoint could not be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -252,13 +254,20 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         engine: ck.engine.clone(),
         updates_owed: ck.updates_owed,
     };
+    let state = serde_json::to_string(&state).map_err(|e| encode(e.to_string()))?;
+    let checksums: BTreeMap<&str, String> = owned
+        .iter()
+        .map(|(name, _, _, data)| (name.as_str(), checksum(data)))
+        .collect();
     let meta = HashMap::from([
         ("format".to_string(), FORMAT.to_string()),
         ("format_version".to_string(), FORMAT_VERSION.to_string()),
+        ("state_crc32c".to_string(), checksum(state.as_bytes())),
         (
-            "state".to_string(),
-            serde_json::to_string(&state).map_err(|e| encode(e.to_string()))?,
+            "tensor_crc32c".to_string(),
+            serde_json::to_string(&checksums).map_err(|e| encode(e.to_string()))?,
         ),
+        ("state".to_string(), state),
     ]);
     let views = owned
         .iter()
@@ -269,6 +278,11 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         .map_err(|e| encode(e.to_string()))?;
     let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| encode(e.to_string()))?;
     Ok(dir.write_atomically(FILE_NAME, |f| f.write_all(&bytes))?)
+}
+
+/// The CRC-32C of `bytes`, as 8 hex digits.
+fn checksum(bytes: &[u8]) -> String {
+    format!("{:08x}", crc32c::crc32c(bytes))
 }
 
 /// Decodes little-endian values of `N` bytes each.
@@ -317,11 +331,28 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
             "format version {version}, this build reads {FORMAT_VERSION}"
         )));
     }
-    let state: CheckpointState = serde_json::from_str(
-        meta.get("state")
-            .ok_or_else(|| format("no state in the metadata".into()))?,
+    let state_text = meta
+        .get("state")
+        .ok_or_else(|| format("no state in the metadata".into()))?;
+    if meta.get("state_crc32c") != Some(&checksum(state_text.as_bytes())) {
+        return Err(format(
+            "its state fails its checksum: the file is damaged".into(),
+        ));
+    }
+    let sums: BTreeMap<String, String> = serde_json::from_str(
+        meta.get("tensor_crc32c")
+            .ok_or_else(|| format("no tensor checksums in the metadata".into()))?,
     )
-    .map_err(|e| format(format!("state: {e}")))?;
+    .map_err(|e| format(format!("tensor checksums: {e}")))?;
+    for (name, view) in st.tensors() {
+        if sums.get(&name) != Some(&checksum(view.data())) {
+            return Err(format(format!(
+                "tensor {name} fails its checksum: the file is damaged"
+            )));
+        }
+    }
+    let state: CheckpointState =
+        serde_json::from_str(state_text).map_err(|e| format(format!("state: {e}")))?;
     let cfg = &state.config;
     cfg.validate()
         .map_err(|e| incompatible(format!("its config: {e}")))?;
@@ -364,6 +395,13 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
     let target = net("target")?;
     let adam_m = le_values(tensor("adam.m", Dtype::F32, &[p])?, f32::from_le_bytes);
     let adam_v = le_values(tensor("adam.v", Dtype::F32, &[p])?, f32::from_le_bytes);
+    for (name, values) in [("adam.m", &adam_m), ("adam.v", &adam_v)] {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(format(format!(
+                "tensor {name} holds a non-finite value at {i}"
+            )));
+        }
+    }
     let replay = if state.replay_saved {
         let n = st
             .tensor("replay.action")

@@ -32,15 +32,20 @@ pub fn run(
     resume: Option<&Checkpoint>,
 ) -> Result<Outcome, RunError> {
     cfg.validate()?;
+    // What can fail before the run starts fails before anything is written.
+    let prepared = match cfg.hyper.engine {
+        Engine::Ipc => Some(ipc::Prepared::new(cfg)?),
+        Engine::Sync => None,
+    };
     dir.write_json("config.json", cfg)?;
     let (session, resumed) = Session::open(cfg, dir, opts, resume)?;
-    let outcome = match cfg.hyper.engine {
-        Engine::Sync => Outcome {
+    let outcome = match prepared {
+        None => Outcome {
             metrics: sync::run(session, resumed)?,
             pipeline: None,
         },
-        Engine::Ipc => {
-            let (metrics, pipeline) = ipc::run(session, dir, resumed)?;
+        Some(prepared) => {
+            let (metrics, pipeline) = ipc::run(session, prepared, dir, resumed)?;
             Outcome {
                 metrics,
                 pipeline: Some(pipeline),

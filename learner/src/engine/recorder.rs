@@ -3,7 +3,7 @@
 use super::eval::EvalResult;
 use crate::config::SOLVED_RETURN;
 use crate::progress::Progress;
-use crate::rundir::{CsvWriter, IoError, RunDir};
+use crate::rundir::{CsvWriter, IoError, RunDir, Short};
 use indicatif::ProgressBar;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -150,7 +150,7 @@ impl Recorder {
             &env_step,
             &ret,
             &length,
-            &epsilon,
+            &Short(epsilon),
             &format_args!("{wall:.4}"),
         ])?;
         self.episodes += 1;

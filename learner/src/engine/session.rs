@@ -205,6 +205,9 @@ impl<'a> Session<'a> {
     /// checkpoint (with the engine's state from `state`), progress; returns a stop reason
     /// when the run is solved (with `until_solved`), out of time, or signalled.
     pub fn due(&mut self, state: &dyn Fn() -> EngineState) -> Result<Option<StopReason>, RunError> {
+        if self.divergence.is_some() {
+            return Ok(Some(StopReason::Diverged));
+        }
         let (h, n) = (&self.cfg.hyper, self.agent.inserted());
         while n >= self.next_target {
             self.agent.sync_target();

@@ -6,7 +6,7 @@
 use super::aggregate::median;
 use super::plot::{BarGroup, bar_chart};
 use super::{StudyError, is_finished};
-use crate::config::{Engine, Preset, TrainConfig};
+use crate::config::{Engine, Field, Preset, TrainConfig};
 use crate::engine::{self, RunMetrics, RunOptions};
 use crate::progress::Progress;
 use crate::replay::ReplayKind;
@@ -32,6 +32,88 @@ pub struct CompareSpec {
     pub max_env_steps: u64,
     /// Actors of ipc runs.
     pub actors: usize,
+}
+
+/// Most seeds a comparison runs.
+pub const MAX_SEEDS: u64 = 10_000;
+
+impl CompareSpec {
+    /// Checks every value and each run's config (memory included), naming the spec
+    /// field at fault.
+    pub fn validate(&self) -> Result<(), StudyError> {
+        let bad = |field, problem: String| Err(StudyError::Invalid { field, problem });
+        if !(1..=MAX_SEEDS).contains(&self.seeds) {
+            return bad(
+                "seeds",
+                format!("{} must be in 1..={MAX_SEEDS}", self.seeds),
+            );
+        }
+        if self.capacities.is_empty() {
+            return bad("capacities", "needs at least one value".into());
+        }
+        if self.engines.is_empty() {
+            return bad("engines", "needs at least one value".into());
+        }
+        for (i, c) in self.capacities.iter().enumerate() {
+            if self.capacities[i + 1..].contains(c) {
+                return bad("capacities", format!("{c} is given twice"));
+            }
+        }
+        for (i, e) in self.engines.iter().enumerate() {
+            if self.engines[i + 1..].contains(e) {
+                return bad("engines", format!("{} is given twice", e.name()));
+            }
+        }
+        for &cap in &self.capacities {
+            for &engine in &self.engines {
+                let cfg = run_config(self, cap, engine, ReplayKind::Per, 0);
+                cfg.validate().map_err(|e| {
+                    let field = match e.field {
+                        Field::BufferSize | Field::BatchSize => "capacities",
+                        Field::Actors => "actors",
+                        Field::MaxEnvSteps => "max_env_steps",
+                        _ => return StudyError::Run(e.into()),
+                    };
+                    let problem = e.describe(&|f| match f {
+                        Field::BufferSize => "capacity".into(),
+                        other => other.name().into(),
+                    });
+                    StudyError::Invalid { field, problem }
+                })?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Stores `spec` as `root/spec.json`, or checks it against the one stored there, so that
+/// a resumed comparison never mixes runs of different settings; the returned directory
+/// is locked while the comparison runs.
+pub fn claim(root: &Path, spec: &CompareSpec) -> Result<RunDir, StudyError> {
+    let dir = RunDir::create(root)?;
+    let path = root.join("spec.json");
+    let wanted = serde_json::to_value(spec).map_err(|e| StudyError::Load {
+        path: path.clone(),
+        msg: e.to_string(),
+    })?;
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let stored: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| StudyError::Load {
+                    path: path.clone(),
+                    msg: e.to_string(),
+                })?;
+            if stored != wanted {
+                return Err(StudyError::Mismatch {
+                    dir: root.to_path_buf(),
+                    stored: path,
+                });
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => dir.write_json("spec.json", spec)?,
+        Err(e) => return Err(IoError::new("reading", &path, e).into()),
+    }
+    Ok(dir)
 }
 
 /// One run's figures.

@@ -40,6 +40,22 @@ pub struct SweepSpec {
     pub qlearn_schedule: Schedule,
 }
 
+/// Most training episodes per run.
+pub const MAX_EPISODES: u64 = 1_000_000_000;
+/// Most seeds per cell.
+pub const MAX_SEEDS: u64 = 10_000;
+/// Most runs at a time.
+pub const MAX_JOBS: u64 = 1024;
+
+/// The first item of `items` that appears again later, if any.
+fn first_duplicate<T: PartialEq>(items: &[T]) -> Option<&T> {
+    items
+        .iter()
+        .enumerate()
+        .find(|(i, a)| items[i + 1..].contains(a))
+        .map(|(_, a)| a)
+}
+
 /// One run of the grid.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Job {
@@ -80,38 +96,65 @@ pub fn qlearn_dir(root: &Path) -> PathBuf {
 }
 
 impl SweepSpec {
-    /// Checks the values, naming the spec field at fault.
-    pub fn validate(&self) -> Result<(), StudyError> {
-        let bad = |field, problem: &str| {
-            Err(StudyError::Invalid {
-                field,
-                problem: problem.to_string(),
-            })
+    /// Checks the values, naming the spec field at fault, then each run's config and the
+    /// memory of `jobs` runs at once.
+    pub fn validate(&self, jobs: usize) -> Result<(), StudyError> {
+        let bad = |field, problem: String| Err(StudyError::Invalid { field, problem });
+        let range = |field, v: u64, max: u64| {
+            if (1..=max).contains(&v) {
+                Ok(())
+            } else {
+                bad(field, format!("{v} must be in 1..={max}"))
+            }
         };
-        if self.episodes == 0 {
-            return bad("episodes", "must be >= 1");
-        }
-        if self.max_env_steps == 0 {
-            return bad("max_env_steps", "must be >= 1");
-        }
-        if self.seeds == 0 {
-            return bad("seeds", "must be >= 1");
-        }
-        if self.qlearn_episodes == Some(0) {
-            return bad(
-                "qlearn_episodes",
-                "must be >= 1 (or leave the tabular baseline out)",
-            );
+        range("episodes", self.episodes, MAX_EPISODES)?;
+        range(
+            "max_env_steps",
+            self.max_env_steps,
+            crate::config::MAX_STEPS,
+        )?;
+        range("seeds", self.seeds, MAX_SEEDS)?;
+        range("jobs", jobs as u64, MAX_JOBS)?;
+        if let Some(q) = self.qlearn_episodes {
+            range("qlearn_episodes", q, MAX_EPISODES)?;
         }
         if self.schedules.is_empty() && self.qlearn_episodes.is_none() {
             return bad(
                 "schedules",
-                "nothing to run: give schedules or keep the tabular baseline",
+                "nothing to run: give schedules or keep the tabular baseline".into(),
             );
         }
         if !self.schedules.is_empty() && self.replays.is_empty() {
-            return bad("replays", "is empty");
+            return bad("replays", "is empty".into());
         }
+        let specs: Vec<String> = self.schedules.iter().map(ToString::to_string).collect();
+        if let Some(d) = first_duplicate(&specs) {
+            return bad("schedules", format!("{d} is given twice"));
+        }
+        if let Some(d) = first_duplicate(&self.replays) {
+            return bad("replays", format!("{} is given twice", d.name()));
+        }
+        let mut needs = 0u64;
+        for &replay in &self.replays {
+            for &schedule in &self.schedules {
+                let cfg = self.train_config(schedule, replay, 0);
+                cfg.validate().map_err(crate::engine::RunError::from)?;
+                let shape = dqn_common::NetShape::cartpole(&cfg.hyper.hidden).map_err(|e| {
+                    StudyError::Invalid {
+                        field: "preset",
+                        problem: e.to_string(),
+                    }
+                })?;
+                needs = needs.max(crate::config::memory::total(
+                    &crate::config::memory::estimate(&cfg, &shape),
+                ));
+            }
+        }
+        let parallel = needs.saturating_mul(jobs.min(self.jobs().len()).max(1) as u64);
+        dqn_common::memory::ensure(parallel).map_err(|e| StudyError::Invalid {
+            field: "jobs",
+            problem: format!("{jobs} runs at once: {e}"),
+        })?;
         Ok(())
     }
 
@@ -237,7 +280,7 @@ mod tests {
 
     #[test]
     fn bad_specs_name_their_field() {
-        let field = |s: SweepSpec| match s.validate() {
+        let field = |s: SweepSpec| match s.validate(2) {
             Err(StudyError::Invalid { field, .. }) => field,
             other => panic!("{other:?}"),
         };
@@ -245,7 +288,16 @@ mod tests {
         s.seeds = 0;
         assert_eq!(field(s), "seeds");
         let mut s = spec();
+        s.seeds = u64::MAX;
+        assert_eq!(field(s), "seeds");
+        let mut s = spec();
         s.replays.clear();
         assert_eq!(field(s), "replays");
+        let mut s = spec();
+        s.replays = vec![ReplayKind::None, ReplayKind::None];
+        assert_eq!(field(s), "replays");
+        let mut s = spec();
+        s.schedules.push(s.schedules[0]);
+        assert_eq!(field(s), "schedules");
     }
 }

@@ -79,7 +79,7 @@ impl StudyError {
             Self::Invalid { .. } | Self::Mismatch { .. } => true,
             Self::Run(e) => e.is_usage(),
             Self::Tabular(e) => e.is_usage(),
-            Self::RunDir(e) => !matches!(e, crate::rundir::RunDirError::Io(_)),
+            Self::RunDir(_) => true,
             _ => false,
         }
     }

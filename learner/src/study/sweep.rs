@@ -91,14 +91,8 @@ pub fn run(
     jobs: usize,
     progress: Progress,
 ) -> Result<SweepReport, StudyError> {
-    spec.validate()?;
-    if jobs == 0 {
-        return Err(StudyError::Invalid {
-            field: "jobs",
-            problem: "must be >= 1".into(),
-        });
-    }
-    claim(root, spec)?;
+    spec.validate(jobs)?;
+    let _root = claim(root, spec)?;
     let all = spec.jobs();
     let todo: Vec<Job> = all
         .iter()

@@ -63,10 +63,46 @@ pub fn default_run_id() -> String {
     format!("r{}-{stamp}", std::process::id())
 }
 
-/// Runs `session` with actor processes; `resumed` is the engine state of the checkpoint
-/// it continues, if any. `dir` is the run directory (for the actors' logs).
+/// What an ipc run needs before anything is written: the actor binary and the run's
+/// services (whose creation fails when another learner holds the run id).
+#[derive(Debug)]
+pub struct Prepared {
+    run_id: String,
+    bin: PathBuf,
+    link: LearnerLink,
+    settings: Settings,
+    stale: dqn_common::wire::StaleCleanup,
+}
+
+impl Prepared {
+    /// Finds the actor binary and creates the run's services for `cfg`.
+    pub fn new(cfg: &crate::config::TrainConfig) -> Result<Self, RunError> {
+        let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
+        let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
+        let shape = dqn_common::NetShape::cartpole(&cfg.hyper.hidden)
+            .map_err(super::agent::AgentError::from)?;
+        let settings = Settings {
+            max_actors: cfg.actor_slots(),
+            queue_depth: cfg.ipc.queue_depth,
+            num_params: shape.num_params(),
+        };
+        let (link, stale) = LearnerLink::create(&run_id, &settings)?;
+        Ok(Self {
+            run_id,
+            bin,
+            link,
+            settings,
+            stale,
+        })
+    }
+}
+
+/// Runs `session` with actor processes over the prepared services; `resumed` is the
+/// engine state of the checkpoint it continues, if any. `dir` is the run directory (for
+/// the actors' logs).
 pub fn run(
     session: Session<'_>,
+    prepared: Prepared,
     dir: &RunDir,
     resumed: Option<EngineState>,
 ) -> Result<(RunMetrics, PipelineMetrics), RunError> {
@@ -76,15 +112,14 @@ pub fn run(
         Some(EngineState::Ipc(s)) => Some(s),
         Some(other) => return Err(RunError::wrong_engine(other.engine(), cfg.hyper.engine)),
     };
-    let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
-    let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
-    let num_params = session.agent().online().params().len();
-    let settings = Settings {
-        max_actors: cfg.actor_slots(),
-        queue_depth: cfg.ipc.queue_depth,
-        num_params,
-    };
-    let (mut link, stale) = LearnerLink::create(&run_id, &settings)?;
+    let Prepared {
+        run_id,
+        bin,
+        mut link,
+        settings,
+        stale,
+    } = prepared;
+    let num_params = settings.num_params;
     if stale.cleaned + stale.failed > 0 {
         let failed = if stale.failed > 0 {
             format!(
@@ -131,8 +166,11 @@ pub fn run(
         link,
         session,
     };
-    for i in 0..cfg.ipc.actors {
-        runner.spawn(i)?;
+    // A signal that came before the actors would start leaves them unstarted.
+    if runner.session.interruption().is_none() {
+        for i in 0..cfg.ipc.actors {
+            runner.spawn(i)?;
+        }
     }
     let outcome = runner.train_loop();
 
