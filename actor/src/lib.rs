@@ -7,8 +7,8 @@ use dqn_common::launch::ActorArgs;
 use dqn_common::seed::{self, Stream};
 use dqn_common::stepper::actor_stream;
 use dqn_common::wire::{
-    ActorLink, BatchHeader, BatchSource, Claimed, Kind, LAYOUT_VERSION, LinkConfig, LinkError,
-    MAX_ACTORS, RunIdError, WeightsPoll,
+    ActorLink, BatchHeader, BatchSource, Claimed, Credit, Kind, LAYOUT_VERSION, LinkConfig,
+    LinkError, MAX_ACTORS, RunIdError, WeightsPoll,
 };
 use dqn_common::{Activations, CartPoleError, NetError, NetShape, QNetwork, Stepper, Transition};
 use std::time::Duration;
@@ -155,20 +155,9 @@ pub fn run(
     let claimed = link.claim(a.generation, a.batch_size, shape.num_params())?;
     on_claimed(&claimed);
     report.generation = claimed.generation;
-    // The initial weights' publish -> apply time is process start-up, not staleness.
-    let mut staleness_ns = 0;
     let stream = actor_stream(a.index, claimed.generation);
     let mut stepper = Stepper::new(a.schedule, a.seed, stream).continuing_at(claimed.steps);
     loop {
-        match link.poll_weights(&mut net, report.policy_version)? {
-            WeightsPoll::Stop => break,
-            WeightsPoll::Applied(h) => {
-                report.policy_version = h.version;
-                report.weight_updates += 1;
-                staleness_ns = monotonic_ns().saturating_sub(h.publish_time_ns);
-            }
-            WeightsPoll::Unchanged => {}
-        }
         let credit = match link
             .check_learner()
             .and_then(|()| link.wait_for_credit(report.batches_sent))
@@ -179,8 +168,20 @@ pub fn run(
             }
             other => other?,
         };
-        if !credit {
-            continue;
+        if credit == Credit::Stop {
+            break;
+        }
+        // The newest weights, taken as the batch starts: publish -> use is the staleness.
+        // (The initial weights' wait is process start-up, not staleness.)
+        let mut staleness_ns = 0;
+        match link.poll_weights(&mut net, report.policy_version)? {
+            WeightsPoll::Stop => break,
+            WeightsPoll::Applied(h) => {
+                report.policy_version = h.version;
+                report.weight_updates += 1;
+                staleness_ns = monotonic_ns().saturating_sub(h.publish_time_ns);
+            }
+            WeightsPoll::Unchanged => {}
         }
         let mut header = BatchHeader {
             layout: LAYOUT_VERSION,
@@ -203,7 +204,6 @@ pub fn run(
         if let Some(e) = source.failure {
             return Err(e.into());
         }
-        staleness_ns = 0;
         report.batches_sent += 1;
         report.env_steps = stepper.steps();
         report.rejected = stepper.rejected();

@@ -283,6 +283,23 @@ impl std::fmt::Display for Short {
     }
 }
 
+/// Seconds with four decimals, as `{:.4}` writes them, through integer arithmetic:
+/// fixed-precision float formatting was ~5% of the learner's time when it ingests
+/// tens of thousands of short episodes a second.
+pub struct Seconds(pub f64);
+
+impl std::fmt::Display for Seconds {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self.0;
+        if (0.0..1e12).contains(&s) {
+            let tenths_of_ms = (s * 1e4).round() as u64;
+            write!(f, "{}.{:04}", tenths_of_ms / 10_000, tenths_of_ms % 10_000)
+        } else {
+            write!(f, "{s:.4}")
+        }
+    }
+}
+
 /// A buffered CSV file of numeric rows.
 #[derive(Debug)]
 pub struct CsvWriter {
@@ -372,6 +389,29 @@ mod tests {
         }
         assert_eq!(Short(0.02).to_string(), "0.02");
         assert_eq!(Short(1e-300).to_string(), "1e-300");
+    }
+
+    #[test]
+    fn seconds_are_written_as_four_decimals_would_be() {
+        for v in [
+            0.0,
+            0.00004,
+            0.00006,
+            1.5,
+            2.71234,
+            59.99996,
+            86400.123456,
+            1e13,
+            -2.5,
+        ] {
+            let ours = Seconds(v).to_string();
+            let theirs = format!("{v:.4}");
+            let diff = (ours.parse::<f64>().expect("parses") - v).abs();
+            assert!(diff <= 0.00005 + 1e-12, "{ours} for {v}");
+            assert_eq!(ours.len(), theirs.len(), "{ours} vs {theirs}");
+        }
+        assert_eq!(Seconds(1.5).to_string(), "1.5000");
+        assert_eq!(Seconds(59.99996).to_string(), "60.0000");
     }
 
     #[test]

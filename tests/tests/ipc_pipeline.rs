@@ -415,3 +415,74 @@ fn two_concurrent_runs_never_see_each_others_data() {
         assert_eq!(m["transitions_sent"], m["transitions_received"]);
     }
 }
+
+/// `(batches sent, weight updates)` from the summary line of an actor's log.
+fn actor_summary(log: &str) -> Option<(u64, u64)> {
+    let line = log.lines().find(|l| l.contains("batches sent"))?;
+    let number_before = |what: &str| -> Option<u64> {
+        let head = &line[..line.find(what)?];
+        head.split_whitespace().last()?.parse().ok()
+    };
+    Some((
+        number_before(" batches sent")?,
+        number_before(" weight updates")?,
+    ))
+}
+
+#[test]
+fn many_actors_all_deliver_and_idle_ones_sleep_through_weight_broadcasts() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = Scratch::new("ipc-many");
+    let dir = tmp.join("run");
+    let run = unique_run_id("many");
+    // More actors than iceoryx2's default of 20 nodes per service.
+    let actors = 24;
+    let out = learner(&[
+        "train",
+        "--engine",
+        "ipc",
+        "--actors",
+        &actors.to_string(),
+        "--max-env-steps",
+        "40000",
+        "--learning-starts",
+        "2000",
+        "--eval-every",
+        "100000",
+        "--final-eval-episodes",
+        "1",
+        "--run-id",
+        &run,
+        "--out",
+        &dir,
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "learner failed: {stderr}");
+    assert!(!stderr.contains("did not stop"), "{stderr}");
+    let m = metrics(&dir);
+    assert_eq!(m["transitions_dropped"], 0);
+    let published = m["weights_published"].as_u64().expect("weights_published");
+    let listed = m["actors"].as_array().expect("actors");
+    assert_eq!(listed.len(), actors, "every slot was claimed once");
+    for a in listed {
+        assert!(
+            a["batches_received"].as_u64().expect("received") > 0,
+            "actor {} delivered nothing",
+            a["index"]
+        );
+        assert_eq!(a["finished"], true, "actor {} did not finish", a["index"]);
+    }
+    for i in 0..actors {
+        let log = std::fs::read_to_string(format!("{dir}/actor-{i}.log")).expect("actor log");
+        let (batches, loads) = actor_summary(&log).unwrap_or_else(|| panic!("summary: {log}"));
+        // An actor takes the newest weights when it starts a batch, never in between.
+        assert!(
+            loads <= batches + 1,
+            "actor {i} loaded weights {loads} times for {batches} batches"
+        );
+        assert!(
+            loads < published,
+            "actor {i} loaded every one of {published} broadcasts"
+        );
+    }
+}

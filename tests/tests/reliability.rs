@@ -547,10 +547,7 @@ fn a_fourth_actor_joined_by_hand_is_told_how_many_slots_exist() {
     let status = wait_exit(&mut fourth, LONG);
     let err = stderr_of(&mut fourth);
     assert_eq!(status.code(), Some(1), "{err}");
-    assert!(
-        err.contains("has 3 actor slots and all are in use"),
-        "{err}"
-    );
+    assert!(err.contains("has 3 actor slots, 0 to 2"), "{err}");
     signal(learner_child.0.id(), libc::SIGINT);
     assert_eq!(wait_exit(&mut learner_child, LONG).code(), Some(130));
     for mut a in joined {

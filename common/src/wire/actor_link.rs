@@ -67,6 +67,18 @@ pub enum LinkError {
     Wire(#[from] WireError),
 }
 
+/// How long an idle actor sleeps before it looks at the learner's liveness again.
+const IDLE_WAIT: Duration = Duration::from_millis(500);
+
+/// What waiting for credit ended with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Credit {
+    /// The next batch may be produced.
+    Granted,
+    /// The learner asked the actor to finish.
+    Stop,
+}
+
 /// What a weights poll found.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum WeightsPoll {
@@ -112,6 +124,7 @@ pub struct ActorLink {
     credits_ready: Listener<Ipc>,
     granted: Cell<u64>,
     owner: Cell<u128>,
+    stop: Cell<bool>,
     credits_seen: Cell<bool>,
     index: usize,
     run: String,
@@ -175,10 +188,19 @@ impl ActorLink {
             events::open_data_ready(&node, run)
         })?;
         let c_service = open_until(cfg, start, "credits service", || credits::open(&node, run))?;
-        let c_ready = open_until(cfg, start, "credits-ready service", || {
-            events::open_credits_ready(&node, run)
-        })?;
         let slots = t_service.static_config().max_publishers();
+        if cfg.index as usize >= slots {
+            return Err(LinkError::Refused {
+                index: cfg.index,
+                reason: format!(
+                    "the run has {slots} actor slots, 0 to {}",
+                    slots.saturating_sub(1)
+                ),
+            });
+        }
+        let c_ready = open_until(cfg, start, "credits-ready service", || {
+            events::open_credits_ready(&node, run, cfg.index as usize)
+        })?;
         let full = |e: WireError| {
             let in_use = t_service.dynamic_config().number_of_publishers() >= slots;
             if in_use {
@@ -209,6 +231,7 @@ impl ActorLink {
             credits_ready: events::listener(&c_ready, "credits-ready").map_err(full)?,
             granted: Cell::new(0),
             owner: Cell::new(0),
+            stop: Cell::new(false),
             credits_seen: Cell::new(false),
             index: cfg.index as usize,
             run: cfg.run.clone(),
@@ -274,16 +297,18 @@ impl ActorLink {
             self.credits_seen.set(true);
             self.granted.set(c.granted[self.index]);
             self.owner.set(node_of(c.owner[self.index]));
+            self.stop.set(c.stop != 0);
+            if c.learner_pid != 0 {
+                self.learner_pid.store(c.learner_pid, Ordering::Relaxed);
+            }
         }
         Ok(newest)
     }
 
-    /// Sleeps on the learner's credits event (a signal cutting it short is a wake-up).
+    /// Sleeps on this slot's credits event (a signal cutting it short is a wake-up); it
+    /// wakes at least every [`IDLE_WAIT`] to look at the learner's liveness.
     fn sleep_on_credits(&self) -> Result<(), LinkError> {
-        match self
-            .credits_ready
-            .timed_wait(|_| {}, Duration::from_millis(10))
-        {
+        match self.credits_ready.timed_wait(|_| {}, IDLE_WAIT) {
             Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
             Err(e) => Err(io("credits-ready", "waiting")(e).into()),
         }
@@ -347,25 +372,21 @@ impl ActorLink {
         }
     }
 
-    /// Waits, asleep on the learner's credits event, until batch `seq` may be produced.
-    /// Returns false when new weights or a stop order should be looked at first, so the
-    /// caller polls weights between waits. It waits as long as the learner process
-    /// lives: a learner that is busy (or paused) is not gone.
-    pub fn wait_for_credit(&self, seq: u64) -> Result<bool, LinkError> {
+    /// Waits, asleep on this slot's credits event, until batch `seq` may be produced
+    /// ([`Credit::Granted`]) or the learner says stop ([`Credit::Stop`]). Newer weights do
+    /// not wake it: the caller takes the newest when it starts the batch. It waits as long
+    /// as the learner process lives: a learner that is busy (or paused) is not gone.
+    pub fn wait_for_credit(&self, seq: u64) -> Result<Credit, LinkError> {
         loop {
             self.newest_credits()?;
+            if self.stop.get() {
+                return Ok(Credit::Stop);
+            }
             if self.credits_seen.get() && self.owner.get() != self.node_id {
                 return Err(LinkError::SlotLost(self.index as u32));
             }
             if seq < self.granted.get() {
-                return Ok(true);
-            }
-            if self
-                .weights
-                .has_samples()
-                .map_err(io("weights", "polling"))?
-            {
-                return Ok(false);
+                return Ok(Credit::Granted);
             }
             self.check_learner()?;
             self.sleep_on_credits()?;

@@ -34,7 +34,8 @@ pub struct LearnerLink {
     weights: weights::Sender,
     data_ready: Listener<Ipc>,
     credits: credits::Sender,
-    credits_ready: Notifier<Ipc>,
+    /// One per actor slot.
+    credits_ready: Vec<Notifier<Ipc>>,
     _transitions: transitions::Service,
     node: Node<Ipc>,
     version: u64,
@@ -71,13 +72,18 @@ impl LearnerLink {
         let w_service = weights::create(&node, run, settings)?;
         let data = events::create_data_ready(&node, run, settings)?;
         let c_service = credits::create(&node, run, settings)?;
-        let c_ready = events::create_credits_ready(&node, run, settings)?;
+        let c_ready = (0..settings.max_actors)
+            .map(|slot| events::create_credits_ready(&node, run, slot))
+            .collect::<Result<Vec<_>, _>>()?;
         let link = Self {
             batches: transitions::subscriber(&t_service, settings.queue_depth)?,
             weights: weights::publisher(&w_service, settings.num_params)?,
             data_ready: events::listener(&data, "data-ready")?,
             credits: credits::publisher(&c_service)?,
-            credits_ready: events::notifier(&c_ready, "credits-ready")?,
+            credits_ready: c_ready
+                .iter()
+                .map(|e| events::notifier(e, "credits-ready"))
+                .collect::<Result<_, _>>()?,
             _transitions: t_service,
             node,
             version: 0,
@@ -98,8 +104,8 @@ impl LearnerLink {
         self.version
     }
 
-    /// Publishes `params` as the next weights version (or a stop order) and wakes the
-    /// actors; returns the version.
+    /// Publishes `params` as the next weights version (or a stop order); it wakes nobody:
+    /// an actor takes the newest weights when it starts a batch. Returns the version.
     pub fn publish(&mut self, params: &[f32], updates: u64, stop: bool) -> Result<u64, WireError> {
         self.version += 1;
         let sample = self
@@ -117,25 +123,35 @@ impl LearnerLink {
             publish_time_ns: monotonic_ns(),
         };
         sample.send().map_err(io("weights", "sending"))?;
-        self.wake_actors()?;
         Ok(self.version)
     }
 
-    /// Publishes the slots' credits and ownership, and wakes actors.
-    pub fn grant(&self, credits: &Credits) -> Result<(), WireError> {
+    /// Publishes the slots' credits, ownership and the stop order, and wakes the actors
+    /// of `wake` (all of them for a stop order).
+    pub fn grant(
+        &self,
+        credits: &Credits,
+        wake: impl IntoIterator<Item = usize>,
+    ) -> Result<(), WireError> {
         let mut c = *credits;
         c.layout = LAYOUT_VERSION;
+        c.learner_pid = std::process::id();
         self.credits
             .send_copy(c)
             .map_err(io("credits", "sending"))?;
-        self.wake_actors()
+        if c.stop != 0 {
+            return self.wake((0..self.credits_ready.len()).collect::<Vec<_>>());
+        }
+        self.wake(wake)
     }
 
-    fn wake_actors(&self) -> Result<(), WireError> {
-        self.credits_ready
-            .notify()
-            .map(|_| ())
-            .map_err(io("credits-ready", "notifying"))
+    fn wake(&self, slots: impl IntoIterator<Item = usize>) -> Result<(), WireError> {
+        for slot in slots {
+            if let Some(n) = self.credits_ready.get(slot) {
+                n.notify().map_err(io("credits-ready", "notifying"))?;
+            }
+        }
+        Ok(())
     }
 
     /// Delivers the latest weights and credits to actors that joined since the last send.

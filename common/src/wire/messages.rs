@@ -15,7 +15,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 /// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
 pub const MAX_ACTORS: usize = 64;
@@ -143,14 +143,18 @@ pub struct WeightsHeader {
     pub publish_time_ns: u64,
 }
 
-/// Flow control and slot ownership, learner -> actors (the latest value wins).
-/// An actor steps its env only while it holds a credit, so a batch is fresh when sent
-/// and no actor can crowd the others out of the learner's queue.
+/// Flow control, slot ownership and the stop order, learner -> actors (the latest value
+/// wins). An actor steps its env only while it holds a credit, so a batch is fresh when
+/// sent and no actor can crowd the others out of the learner's queue.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct Credits {
     /// [`LAYOUT_VERSION`] of the sender.
     pub layout: u32,
+    /// 1 tells every actor to finish: send its last message and exit.
+    pub stop: u32,
+    /// Process id of the learner.
+    pub learner_pid: u32,
     /// Padding, always 0.
     pub reserved: u32,
     /// Batches each slot's owner may have sent in total.
@@ -171,6 +175,8 @@ impl Default for Credits {
     fn default() -> Self {
         Self {
             layout: LAYOUT_VERSION,
+            stop: 0,
+            learner_pid: std::process::id(),
             reserved: 0,
             granted: [0; MAX_ACTORS],
             owner: [[0; 2]; MAX_ACTORS],

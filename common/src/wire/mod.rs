@@ -14,7 +14,7 @@ pub mod liveness;
 pub mod messages;
 pub mod services;
 
-pub use actor_link::{ActorLink, BatchSource, Claimed, LinkConfig, LinkError, WeightsPoll};
+pub use actor_link::{ActorLink, BatchSource, Claimed, Credit, LinkConfig, LinkError, WeightsPoll};
 pub use error::{RunIdError, WireError};
 pub use learner_link::{BatchSample, LearnerLink, StaleCleanup};
 pub use messages::{

@@ -9,7 +9,7 @@
 //! | `dqn/<run>/weights` | publish-subscribe `[f32]` + [`WeightsHeader`] | learner -> actors | 1 publisher, history 1 and overflow: latest value wins, late joiners get it |
 //! | `dqn/<run>/credits` | publish-subscribe [`Credits`] | learner -> actors | like weights |
 //! | `dqn/<run>/data-ready` | event | actors -> learner | wakes the learner after a send |
-//! | `dqn/<run>/credits-ready` | event | learner -> actors | wakes actors after grants and weights |
+//! | `dqn/<run>/credits-ready/<slot>` | event, one per slot | learner -> one slot's actor | wakes the actor of a slot whose credit, ownership or refusal changed (all of them for the stop order); weights wake nobody: an actor takes the newest when it starts a batch |
 
 use super::error::{WireError, io, port};
 use super::messages::{BatchHeader, Credits, WeightsHeader};
@@ -36,6 +36,15 @@ pub struct Settings {
     pub queue_depth: usize,
     /// Length of the flat weights vector.
     pub num_params: usize,
+}
+
+impl Settings {
+    /// Processes that may open a shared service at once: the learner, every slot's
+    /// actor, and a few claimants that come to be refused (iceoryx2's default of 20
+    /// would keep the 20th actor out).
+    fn max_nodes(&self) -> usize {
+        self.max_actors + events::SLOT_LISTENERS + 1
+    }
 }
 
 fn name(service: &'static str, run: &str, suffix: &str) -> Result<ServiceName, WireError> {
@@ -74,6 +83,7 @@ pub mod transitions {
             .user_header::<BatchHeader>()
             .max_publishers(s.max_actors)
             .max_subscribers(1)
+            .max_nodes(s.max_nodes())
             .subscriber_max_buffer_size(s.queue_depth)
             .history_size(0)
             .enable_safe_overflow(false)
@@ -160,6 +170,7 @@ pub mod weights {
             .user_header::<WeightsHeader>()
             .max_publishers(1)
             .max_subscribers(s.max_actors)
+            .max_nodes(s.max_nodes())
             .history_size(1)
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
@@ -213,6 +224,7 @@ pub mod credits {
             .publish_subscribe::<Credits>()
             .max_publishers(1)
             .max_subscribers(s.max_actors)
+            .max_nodes(s.max_nodes())
             .history_size(1)
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true)
@@ -245,13 +257,16 @@ pub mod credits {
     }
 }
 
-/// The two wake-up events: `data-ready` (actors notify the learner after a send) and
-/// `credits-ready` (the learner notifies actors after grants and weights).
+/// The wake-up events: `data-ready` (actors notify the learner after a send) and one
+/// `credits-ready/<slot>` per slot (the learner notifies the actor of a slot whose credit,
+/// ownership or refusal changed), so that an idle actor is never woken for others.
 pub mod events {
     use super::*;
 
     const DATA: &str = "data-ready";
     const CREDITS: &str = "credits-ready";
+    /// Listeners one slot's event allows: its owner and a few claimants contending for it.
+    pub const SLOT_LISTENERS: usize = 8;
 
     /// An event service handle.
     pub type Service = event::PortFactory<Ipc>;
@@ -266,20 +281,23 @@ pub mod events {
             .event()
             .max_notifiers(s.max_actors)
             .max_listeners(1)
+            .max_nodes(s.max_nodes())
             .create()
             .map_err(created(DATA, run))
     }
 
-    /// Creates `credits-ready` of run `run`: one notifier, one listener per actor slot.
+    /// Creates `credits-ready/<slot>` of run `run`: the learner's one notifier and the
+    /// listeners of the slot's actor and claimants.
     pub fn create_credits_ready(
         node: &Node<Ipc>,
         run: &str,
-        s: &Settings,
+        slot: usize,
     ) -> Result<Service, WireError> {
-        node.service_builder(&name(CREDITS, run, CREDITS)?)
+        node.service_builder(&name(CREDITS, run, &format!("{CREDITS}/{slot}"))?)
             .event()
             .max_notifiers(1)
-            .max_listeners(s.max_actors)
+            .max_listeners(SLOT_LISTENERS)
+            .max_nodes(SLOT_LISTENERS + 1)
             .create()
             .map_err(created(CREDITS, run))
     }
@@ -292,9 +310,13 @@ pub mod events {
             .map_err(io(DATA, "opening"))
     }
 
-    /// Opens `credits-ready` of run `run`.
-    pub fn open_credits_ready(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
-        node.service_builder(&name(CREDITS, run, CREDITS)?)
+    /// Opens `credits-ready/<slot>` of run `run`.
+    pub fn open_credits_ready(
+        node: &Node<Ipc>,
+        run: &str,
+        slot: usize,
+    ) -> Result<Service, WireError> {
+        node.service_builder(&name(CREDITS, run, &format!("{CREDITS}/{slot}"))?)
             .event()
             .open()
             .map_err(io(CREDITS, "opening"))

@@ -47,6 +47,150 @@ struct PipelineArgs {
     /// Transitions per shared-memory batch.
     #[arg(long, default_value_t = 64)]
     actor_batch: usize,
+    /// Draws the scaling figures (updates/s and env steps/s, transit p99, against
+    /// actors; median and range over repeated counts) into this directory.
+    #[arg(long)]
+    plot: Option<std::path::PathBuf>,
+}
+
+/// The figures of one measured row that the summary and the figures use.
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    train: bool,
+    actors: usize,
+    env_steps_per_s: f64,
+    updates_per_s: f64,
+    transit_p99_us: f64,
+}
+
+/// Median, low and high of `values` (not empty).
+fn spread(mut values: Vec<f64>) -> (f64, f64, f64) {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    let median = if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    };
+    (median, values[0], values[n - 1])
+}
+
+/// The rows of each (load, actor count), in the order they were first measured.
+fn groups(rows: &[Row]) -> Vec<(bool, usize, Vec<Row>)> {
+    let mut out: Vec<(bool, usize, Vec<Row>)> = Vec::new();
+    for r in rows {
+        match out
+            .iter_mut()
+            .find(|(t, a, _)| *t == r.train && *a == r.actors)
+        {
+            Some((_, _, v)) => v.push(*r),
+            None => out.push((r.train, r.actors, vec![*r])),
+        }
+    }
+    out
+}
+
+fn load_name(train: bool) -> &'static str {
+    if train { "train" } else { "ingest" }
+}
+
+/// Prints median [low-high] per (load, actors) when any count was measured twice.
+fn print_summary(rows: &[Row]) {
+    let groups = groups(rows);
+    if groups.iter().all(|(_, _, v)| v.len() < 2) {
+        return;
+    }
+    println!("median [low-high] over the rows of each load and actor count:");
+    for (train, actors, v) in &groups {
+        let f = |get: fn(&Row) -> f64| {
+            let (m, lo, hi) = spread(v.iter().map(get).collect());
+            format!("{m:.0} [{lo:.0}-{hi:.0}]")
+        };
+        println!(
+            "{:<7} {:>6} runs {:>2}  env steps/s {}  updates/s {}  transit99 us {}",
+            load_name(*train),
+            actors,
+            v.len(),
+            f(|r| r.env_steps_per_s),
+            f(|r| r.updates_per_s),
+            f(|r| r.transit_p99_us),
+        );
+    }
+}
+
+/// Draws the scaling figures into `dir`: throughput (updates/s with training, env
+/// steps/s ingest-only) and transit p99, one bar group per actor count.
+fn plot(dir: &std::path::Path, rows: &[Row]) -> Result<Vec<std::path::PathBuf>, Error> {
+    use crate::study::plot::{BarGroup, bar_chart};
+    let groups = groups(rows);
+    let mut written = Vec::new();
+    for (train, file, title, y, get) in [
+        (
+            true,
+            "pipeline_updates.png",
+            "Updates/s with training, against actors (2-core machine)",
+            "updates/s",
+            (|r: &Row| r.updates_per_s) as fn(&Row) -> f64,
+        ),
+        (
+            false,
+            "pipeline_ingest.png",
+            "Env steps/s ingest-only, against actors (2-core machine)",
+            "env steps/s",
+            |r: &Row| r.env_steps_per_s,
+        ),
+    ] {
+        let bars: Vec<BarGroup> = groups
+            .iter()
+            .filter(|(t, _, _)| *t == train)
+            .map(|(_, actors, v)| BarGroup {
+                label: format!("{actors} actors"),
+                bars: vec![spread(v.iter().map(get).collect())],
+            })
+            .collect();
+        if bars.is_empty() {
+            continue;
+        }
+        let path = dir.join(file);
+        bar_chart(&path, title, y, &[load_name(train)], &bars, None)?;
+        written.push(path);
+    }
+    let mut counts: Vec<usize> = groups.iter().map(|(_, a, _)| *a).collect();
+    counts.sort_unstable();
+    counts.dedup();
+    let loads: Vec<bool> = [false, true]
+        .into_iter()
+        .filter(|&t| groups.iter().any(|(g, _, _)| *g == t))
+        .collect();
+    let bars: Vec<BarGroup> = counts
+        .iter()
+        .map(|&actors| BarGroup {
+            label: format!("{actors} actors"),
+            bars: loads
+                .iter()
+                .map(|&t| {
+                    groups
+                        .iter()
+                        .find(|(g, a, _)| *g == t && *a == actors)
+                        .map_or((0.0, 0.0, 0.0), |(_, _, v)| {
+                            spread(v.iter().map(|r| r.transit_p99_us).collect())
+                        })
+                })
+                .collect(),
+        })
+        .collect();
+    let names: Vec<&str> = loads.iter().map(|&t| load_name(t)).collect();
+    let path = dir.join("pipeline_transit.png");
+    bar_chart(
+        &path,
+        "Batch transit p99 against actors (2-core machine)",
+        "transit p99 (us)",
+        &names,
+        &bars,
+        None,
+    )?;
+    written.push(path);
+    Ok(written)
 }
 
 /// The scratch directory of a bench, removed when the bench ends however it ends.
@@ -85,6 +229,12 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
             }))
         })?;
     }
+    // So is the figures' directory: a bad one fails now, not after the measurements.
+    if let Some(dir) = &p.plot {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            Error::Usage(format!("--plot {}: cannot create it: {e}", dir.display()))
+        })?;
+    }
     let loads: &[bool] = match p.load {
         Load::Ingest => &[false],
         Load::Train => &[true],
@@ -110,6 +260,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
         "lag p50",
         "dropped"
     );
+    let mut rows = Vec::new();
     for &train in loads {
         for &actors in &p.actors {
             let cfg = row_config(&p, actors);
@@ -134,7 +285,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
             let st = &pm.weight_staleness_us;
             println!(
                 "{:<7} {:>6} {:>13.0} {:>13.0} {:>10.0} {:>8.0}us {:>8.0}us {:>12} {:>12} {:>8.0} {:>8}",
-                if train { "train" } else { "ingest" },
+                load_name(train),
                 actors,
                 m.env_steps_per_second,
                 per_s(pm.transitions_received),
@@ -146,8 +297,21 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
                 pm.policy_lag.p50,
                 pm.transitions_dropped
             );
+            rows.push(Row {
+                train,
+                actors,
+                env_steps_per_s: m.env_steps_per_second,
+                updates_per_s: m.updates_per_second,
+                transit_p99_us: pm.batch_transit_us.p99,
+            });
         }
     }
     drop(scratch);
+    print_summary(&rows);
+    if let Some(dir) = &p.plot {
+        for path in plot(dir, &rows)? {
+            println!("wrote {}", path.display());
+        }
+    }
     Ok(())
 }

@@ -3,7 +3,7 @@
 use super::eval::EvalResult;
 use crate::config::SOLVED_RETURN;
 use crate::progress::Progress;
-use crate::rundir::{CsvWriter, IoError, RunDir, Short};
+use crate::rundir::{CsvWriter, IoError, RunDir, Seconds, Short};
 use indicatif::ProgressBar;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -151,7 +151,7 @@ impl Recorder {
             &ret,
             &length,
             &Short(epsilon),
-            &format_args!("{wall:.4}"),
+            &Seconds(wall),
         ])?;
         self.episodes += 1;
         if self.recent.len() == 10 {
@@ -197,14 +197,8 @@ impl Recorder {
     ) -> Result<bool, IoError> {
         self.eval_seconds += seconds;
         let wall = self.elapsed();
-        self.evals_csv.row(&[
-            &env_step,
-            &updates,
-            &r.mean,
-            &r.min,
-            &r.max,
-            &format_args!("{wall:.4}"),
-        ])?;
+        self.evals_csv
+            .row(&[&env_step, &updates, &r.mean, &r.min, &r.max, &Seconds(wall)])?;
         self.evals += 1;
         let first = r.mean >= SOLVED_RETURN && self.solved_at.is_none();
         if first {

@@ -2,7 +2,7 @@
 //! checked before it is used, and nothing is lost without being counted.
 
 use crate::metrics::{Counts, Latency, Percentiles};
-use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION};
+use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS};
 
 /// What one actor process (one incarnation of an actor slot) sent and what arrived.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -89,6 +89,14 @@ pub struct PipelineMetrics {
     pub actors_stalled: u64,
     /// Actor processes respawned after dying mid-run.
     pub actor_restarts: u64,
+    /// Weights broadcasts.
+    pub weights_published: u64,
+    /// Credit messages (grants, claims answered, the stop order).
+    pub credits_published: u64,
+    /// Times the learner found nothing to do and slept on the data event.
+    pub learner_idle_waits: u64,
+    /// Context switches of the learner process during the run (voluntary and not).
+    pub learner_context_switches: u64,
     /// Per actor.
     pub actors: Vec<ActorStats>,
     /// Actor send -> learner receive, in microseconds.
@@ -127,6 +135,19 @@ pub struct LedgerState {
     pub restarts: u64,
 }
 
+/// What the learner did for its actors, counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Work {
+    /// Weights broadcasts.
+    pub weights_published: u64,
+    /// Credit messages.
+    pub credits_published: u64,
+    /// Idle waits on the data event.
+    pub idle_waits: u64,
+    /// Context switches of the learner process.
+    pub context_switches: u64,
+}
+
 /// Accounting for all actors of a run.
 #[derive(Debug)]
 pub struct Ledger {
@@ -138,7 +159,11 @@ pub struct Ledger {
     unclaimed: u64,
     claims_refused: u64,
     restarts: u64,
-    /// Send -> receive latency of every batch.
+    /// The position in `actors` of each slot's current owner.
+    current: [Option<usize>; MAX_ACTORS],
+    /// Counters of the learner's own work.
+    pub work: Work,
+    /// Send -> receive latency of every data batch.
     transit: Latency,
     /// Publish -> applied latency reported by actors.
     staleness: Latency,
@@ -165,6 +190,8 @@ impl Ledger {
             unclaimed: r.unclaimed,
             claims_refused: r.claims_refused,
             restarts: r.restarts,
+            current: [None; MAX_ACTORS],
+            work: Work::default(),
             transit: Latency::new(),
             staleness: Latency::new(),
             lag: Counts::new(),
@@ -217,11 +244,24 @@ impl Ledger {
     /// Registers the accepted claim of slot `index` by `node` as incarnation `generation`.
     pub fn claimed(&mut self, index: u32, generation: u32, node: u128) {
         self.actor(index, generation).node = format!("{node:x}");
+        let pos = self
+            .actors
+            .iter()
+            .rposition(|a| a.index == index && a.generation == generation);
+        if let Some(slot) = self.current.get_mut(index as usize) {
+            *slot = pos;
+        }
     }
 
     /// The stats of incarnation `generation` of actor `index`, added on first sight (an
     /// actor that joined by hand, or a respawn).
     pub fn actor(&mut self, index: u32, generation: u32) -> &mut ActorStats {
+        // The slot's current owner, found at once; other incarnations by search.
+        if let Some(Some(p)) = self.current.get(index as usize)
+            && self.actors[*p].generation == generation
+        {
+            return &mut self.actors[*p];
+        }
         let pos = match self
             .actors
             .iter()
@@ -267,14 +307,16 @@ impl Ledger {
         self.restarts += 1;
     }
 
-    /// Records one admitted header at `now_ns` while weights `version` are current.
+    /// Records one admitted header at `now_ns` while weights `version` are current. The
+    /// latencies are those of data batches: an actor's last message is sent when it is
+    /// told to stop, so its transit measures the shutdown, not the pipeline.
     pub fn record(&mut self, h: &BatchHeader, now_ns: u64, version: u64) {
-        self.transit
-            .record_nanos(now_ns.saturating_sub(h.send_time_ns));
-        if h.weight_staleness_ns > 0 {
-            self.staleness.record_nanos(h.weight_staleness_ns);
-        }
         if !h.is_last() {
+            self.transit
+                .record_nanos(now_ns.saturating_sub(h.send_time_ns));
+            if h.weight_staleness_ns > 0 {
+                self.staleness.record_nanos(h.weight_staleness_ns);
+            }
             self.lag.record(version.saturating_sub(h.policy_version));
         }
         let a = self.actor(h.actor, h.generation);
@@ -333,6 +375,10 @@ impl Ledger {
             claims_refused: self.claims_refused,
             actors_stalled: actors.iter().filter(|a| a.stalled).count() as u64,
             actor_restarts: self.restarts,
+            weights_published: self.work.weights_published,
+            credits_published: self.work.credits_published,
+            learner_idle_waits: self.work.idle_waits,
+            learner_context_switches: self.work.context_switches,
             actors,
             batch_transit_us: self.transit.percentiles(),
             weight_staleness_us: self.staleness.percentiles(),

@@ -49,8 +49,9 @@ const STOP_TIMEOUT: Duration = Duration::from_secs(5);
 const NO_DATA_SECS: f64 = 2.0;
 /// Batches taken per ingest round before the learner looks at training again.
 const INGEST_ROUND: usize = 16;
-/// Loop rounds between looks at the actors while data keeps flowing.
-const CRASH_CHECK_ROUNDS: u64 = 4096;
+/// How often the learner looks at its actors (exits, stalls, late joiners): by time,
+/// not per batch or per idle wake-up, so that it costs the same with 1 actor or 64.
+const PEERS_EVERY: Duration = Duration::from_millis(10);
 /// How often the learner looks for owners whose iceoryx2 node died.
 const LIVENESS_EVERY: Duration = Duration::from_millis(250);
 
@@ -141,7 +142,8 @@ pub fn run(
     };
     let slots = Slots::new(settings.max_actors, next_generation, &slot_steps);
     let flow = FlowControl::new();
-    link.grant(&slots.credits(flow.granted()))?;
+    link.grant(&slots.credits(flow.granted()), [])?;
+    let switches_at_start = context_switches();
     session.announce(format!(
         "learner: run id {run_id}; starting {} actors",
         cfg.ipc.actors
@@ -163,6 +165,8 @@ pub fn run(
         },
         stall_timeout: Duration::from_secs_f64(cfg.ipc.stall_timeout),
         last_liveness: Instant::now(),
+        last_peers: Instant::now(),
+        producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
         link,
         session,
     };
@@ -175,26 +179,35 @@ pub fn run(
     let outcome = runner.train_loop();
 
     // Stop the actors whatever happened, and keep counting what they still send.
-    let stop = {
-        let agent = runner.session.agent();
-        runner
-            .link
-            .publish(agent.online().params(), agent.updates(), true)
-    };
+    let stop = runner.stop_actors();
     let mut actors = std::mem::take(&mut runner.actors);
     let problems = actors.finish(STOP_TIMEOUT, || runner.drain());
     runner.drain();
     let reason = outcome?;
     let engine = runner.state();
     let Runner {
-        session, ledger, ..
+        session,
+        mut ledger,
+        ..
     } = runner;
+    ledger.work.context_switches = context_switches().saturating_sub(switches_at_start);
     let metrics = session.finish(reason, engine)?;
     stop?;
     for p in &problems {
         eprintln!("learner: {p}");
     }
     Ok((metrics, ledger.metrics()))
+}
+
+/// Context switches of this process so far (voluntary and involuntary).
+fn context_switches() -> u64 {
+    // SAFETY: getrusage writes into the zeroed rusage struct it is given.
+    let usage = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut u);
+        u
+    };
+    (usage.ru_nvcsw + usage.ru_nivcsw).max(0) as u64
 }
 
 /// What a checkpoint keeps of the ipc engine.
@@ -239,6 +252,10 @@ struct Runner<'a> {
     expected: Expected,
     stall_timeout: Duration,
     last_liveness: Instant,
+    last_peers: Instant,
+    /// Owners that may produce at once while not training-bound: twice the machine's cores
+    /// (one producer per core left the learner waiting; more only queue their batches).
+    producers: usize,
 }
 
 impl Runner<'_> {
@@ -247,9 +264,26 @@ impl Runner<'_> {
         engine_state(&self.slots, &self.ledger)
     }
 
-    /// Publishes the credits and slot ownership.
-    fn publish_credits(&self) -> Result<(), RunError> {
-        Ok(self.link.grant(&self.slots.credits(self.flow.granted()))?)
+    /// Publishes the credits and slot ownership, and wakes the actors of the slots that
+    /// changed.
+    fn publish_credits(&mut self) -> Result<(), RunError> {
+        let wake = self.flow.take_changed();
+        self.ledger.work.credits_published += 1;
+        Ok(self
+            .link
+            .grant(&self.slots.credits(self.flow.granted()), wake)?)
+    }
+
+    /// Tells every actor to finish: the stop order in the credits (which wakes them all)
+    /// and in the weights.
+    fn stop_actors(&mut self) -> Result<u64, RunError> {
+        let mut credits = self.slots.credits(self.flow.granted());
+        credits.stop = 1;
+        self.link.grant(&credits, [])?;
+        let agent = self.session.agent();
+        Ok(self
+            .link
+            .publish(agent.online().params(), agent.updates(), true)?)
     }
 
     /// Starts an actor in slot `index`, with a generation reserved for it.
@@ -275,9 +309,7 @@ impl Runner<'_> {
     fn train_loop(&mut self) -> Result<StopReason, RunError> {
         let ipc = &self.session.config().ipc;
         let mut last_data = Instant::now();
-        let mut rounds: u64 = 0;
         loop {
-            rounds += 1;
             if let Some(reason) = self.session.exhausted() {
                 return Ok(reason);
             }
@@ -306,6 +338,7 @@ impl Runner<'_> {
                     let agent = self.session.agent();
                     self.link
                         .publish(agent.online().params(), agent.updates(), false)?;
+                    self.ledger.work.weights_published += 1;
                 }
             }
             let (slots, ledger) = (&self.slots, &self.ledger);
@@ -314,17 +347,14 @@ impl Runner<'_> {
             }
             if progressed {
                 last_data = Instant::now();
-                if rounds.is_multiple_of(CRASH_CHECK_ROUNDS) {
-                    self.handle_crashes()?;
-                    self.detect_stalls()?;
-                }
+            } else {
+                self.link.wait_for_data(IDLE_WAIT)?;
+                self.ledger.work.idle_waits += 1;
+            }
+            self.look_at_peers()?;
+            if progressed {
                 continue;
             }
-            self.link.wait_for_data(IDLE_WAIT)?;
-            self.link.connect_late_joiners()?;
-            self.handle_crashes()?;
-            self.detect_stalls()?;
-            self.detect_lost_owners()?;
             let no_actor = self.actors.running() == 0 && self.slots.owned().next().is_none();
             if no_actor && last_data.elapsed().as_secs_f64() > NO_DATA_SECS {
                 return Err(ActorsError::AllGone {
@@ -338,22 +368,19 @@ impl Runner<'_> {
     }
 
     /// Grants credits just in time: while training-bound, one batch at a time and only
-    /// when the owed updates are nearly done; otherwise a window per owner.
+    /// when the owed updates are nearly done; otherwise a window to twice as many owners
+    /// as there are cores (more producing at once only queue their batches: by Little's
+    /// law every batch in flight adds to the transit of all).
     fn grant_credits(&mut self) -> Result<(), RunError> {
         let ipc = &self.session.config().ipc;
-        let live: Vec<(usize, u64)> = self
-            .slots
-            .owned()
-            .map(|(slot, o)| (slot, self.ledger.used(slot as u32, o.generation)))
-            .collect();
         let want = if !self.session.training_bound() {
-            ipc.credit_window * live.len() as u64
+            ipc.credit_window * self.flow.owners().min(self.producers) as u64
         } else if self.session.owed() <= ipc.credit_lead {
             1
         } else {
             0
         };
-        if self.flow.top_up(want, &live) {
+        if self.flow.top_up(want, ipc.credit_window) {
             self.publish_credits()?;
         }
         Ok(())
@@ -402,11 +429,11 @@ impl Runner<'_> {
                     );
                 }
                 self.ledger.claimed(h.actor, generation, h.node_id());
-                self.flow
-                    .reset(slot, self.session.config().ipc.credit_window);
+                self.flow.own(slot);
             }
             Decision::Refuse(why) => {
                 self.ledger.claim_refused();
+                self.flow.touch(slot);
                 self.session.println(format!(
                     "learner: refused a claim of actor slot {slot} ({why:?})"
                 ));
@@ -419,6 +446,8 @@ impl Runner<'_> {
     fn on_data(&mut self, h: &BatchHeader, batch: &BatchSample) -> Result<(), RunError> {
         let slot = h.actor as usize;
         self.ledger.record(h, monotonic_ns(), self.link.version());
+        self.flow
+            .note_used(slot, self.ledger.used(h.actor, h.generation));
         self.slots.progress(slot, h.env_steps);
         if let Some(o) = self.slots.owner_mut(slot) {
             o.waiting_since = None;
@@ -457,7 +486,7 @@ impl Runner<'_> {
         self.ledger.record(h, monotonic_ns(), self.link.version());
         let used = self.ledger.used(h.actor, h.generation);
         self.slots.free(slot);
-        self.flow.revoke(slot, used);
+        self.flow.release(slot, used);
         self.publish_credits()
     }
 
@@ -486,13 +515,13 @@ impl Runner<'_> {
     fn lose(&mut self, slot: usize, generation: u32, how: &str) {
         self.ledger
             .crashed(slot as u32, generation, how.to_string());
-        let used = self.ledger.used(slot as u32, generation);
-        self.flow.revoke(slot, used);
         if self
             .slots
             .owner(slot)
             .is_some_and(|o| o.generation == generation)
         {
+            let used = self.ledger.used(slot as u32, generation);
+            self.flow.release(slot, used);
             self.slots.free(slot);
         }
     }
@@ -515,7 +544,8 @@ impl Runner<'_> {
         let mut changed = false;
         for (slot, o) in owned {
             let used = self.ledger.used(slot as u32, o.generation);
-            if self.flow.outstanding(slot, used) == 0 {
+            self.flow.note_used(slot, used);
+            if self.flow.outstanding(slot) == 0 {
                 if let Some(o) = self.slots.owner_mut(slot) {
                     o.waiting_since = None;
                 }
@@ -533,7 +563,7 @@ impl Runner<'_> {
                 self.stall_timeout.as_secs_f64()
             );
             self.ledger.stalled(slot as u32, o.generation, how.clone());
-            self.flow.revoke(slot, used);
+            self.flow.release(slot, used);
             self.slots.free(slot);
             if self.actors.has(slot, o.generation) {
                 self.actors.kill(slot, o.generation);
@@ -547,6 +577,19 @@ impl Runner<'_> {
             self.publish_credits()?;
         }
         Ok(())
+    }
+
+    /// Looks at the actors at most every [`PEERS_EVERY`]: connects late joiners, reaps
+    /// the dead, revokes the stalled and frees the slots of owners whose node died.
+    fn look_at_peers(&mut self) -> Result<(), RunError> {
+        if self.last_peers.elapsed() < PEERS_EVERY {
+            return Ok(());
+        }
+        self.last_peers = Instant::now();
+        self.link.connect_late_joiners()?;
+        self.handle_crashes()?;
+        self.detect_stalls()?;
+        self.detect_lost_owners()
     }
 
     /// Frees the slots of owners joined by hand whose iceoryx2 node died (spawned actors
