@@ -63,12 +63,13 @@ pub enum RunDirError {
 }
 
 /// Files whose presence means a directory holds a run.
-const RUN_FILES: [&str; 6] = [
+const RUN_FILES: [&str; 7] = [
     "config.json",
     "metrics.json",
     "episodes.csv",
     "evals.csv",
     "checkpoint.safetensors",
+    "best.safetensors",
     "sweep.json",
 ];
 

@@ -175,3 +175,125 @@ fn qlearn_writes_its_csv_and_summary() {
     assert_eq!(csv.lines().count(), 201);
     assert!(String::from_utf8_lossy(&out.stdout).contains("final mean return/100"));
 }
+
+/// The rows of `dir/evals.csv` as maps from column to value.
+fn eval_rows(dir: &str) -> Vec<std::collections::HashMap<String, f64>> {
+    let text = std::fs::read_to_string(format!("{dir}/evals.csv")).expect("evals.csv");
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(|v| v.parse::<f64>().expect("number")))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn the_best_evaluation_is_kept_and_staying_solved_is_measured() {
+    let tmp = Scratch::new("best");
+    let dir = tmp.join("run");
+    let out = learner(&[
+        "train",
+        "--engine",
+        "sync",
+        "--seed",
+        "100",
+        "--max-env-steps",
+        "40000",
+        "--final-eval-episodes",
+        "10",
+        "--out",
+        &dir,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics.json"),
+    )
+    .expect("valid JSON");
+    let rows = eval_rows(&dir);
+    assert_eq!(rows.len(), 40);
+    for r in &rows {
+        for col in ["q_mean", "q_max", "weight_norm"] {
+            assert!(r[col].is_finite() && r[col] > 0.0, "{col} in {r:?}");
+        }
+        assert!(r["q_max"] >= r["q_mean"]);
+    }
+    // The best is the first evaluation with the highest mean return.
+    let best = rows
+        .iter()
+        .fold(
+            None::<&std::collections::HashMap<String, f64>>,
+            |b, r| match b {
+                Some(b) if b["mean_return"] >= r["mean_return"] => Some(b),
+                _ => Some(r),
+            },
+        )
+        .expect("evaluations");
+    assert_eq!(
+        m["best_eval_mean_return"].as_f64(),
+        Some(best["mean_return"])
+    );
+    assert_eq!(m["best_eval_env_step"].as_f64(), Some(best["env_step"]));
+    let first = rows
+        .iter()
+        .position(|r| r["mean_return"] >= 475.0)
+        .expect("seed 100 solves within 40k env steps");
+    let after = &rows[first + 1..];
+    let kept = after.iter().filter(|r| r["mean_return"] >= 475.0).count();
+    let want = kept as f64 / after.len() as f64;
+    let got = m["evals_at_threshold_after_first_solve"]
+        .as_f64()
+        .expect("fraction");
+    assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+    assert_eq!(m["solved"], true);
+
+    let bytes = std::fs::read(format!("{dir}/best.safetensors")).expect("best.safetensors");
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("safetensors");
+    let meta = meta.metadata().clone().expect("metadata");
+    assert_eq!(meta["format"], "dqn-shm-policy");
+    assert_eq!(
+        meta["env_step"].parse::<f64>().expect("env_step"),
+        best["env_step"]
+    );
+    assert_eq!(
+        meta["eval_mean_return"].parse::<f64>().expect("return"),
+        best["mean_return"]
+    );
+    let tensors = safetensors::SafeTensors::deserialize(&bytes).expect("tensors");
+    let mut names: Vec<(String, Vec<usize>)> = tensors
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.shape().to_vec()))
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        vec![
+            ("0.bias".to_string(), vec![64]),
+            ("0.weight".to_string(), vec![64, 4]),
+            ("2.bias".to_string(), vec![64]),
+            ("2.weight".to_string(), vec![64, 64]),
+            ("4.bias".to_string(), vec![2]),
+            ("4.weight".to_string(), vec![2, 64]),
+        ],
+        "the state_dict of nn.Sequential(Linear, ReLU, Linear, ReLU, Linear)"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("best eval") && stdout.contains("stayed solved"),
+        "{stdout}"
+    );
+}

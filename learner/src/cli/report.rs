@@ -33,6 +33,15 @@ pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
             m.final_eval_mean_return, m.final_eval_episodes
         );
     }
+    if let (Some(ret), Some(step)) = (m.best_eval_mean_return, m.best_eval_env_step) {
+        println!("  best eval              {ret:.1} at env step {step} (best.safetensors)");
+    }
+    if let Some(f) = m.evals_at_threshold_after_first_solve {
+        println!(
+            "  stayed solved          {:.0}% of the evaluations after the first solve",
+            100.0 * f
+        );
+    }
     println!(
         "  latency (us)           {:>8} {:>8} {:>8} {:>8} {:>8}",
         "p50", "p90", "p99", "p99.9", "max"

@@ -19,7 +19,7 @@
 
 use crate::config::TrainConfig;
 use crate::engine::agent::AgentState;
-use crate::engine::recorder::RecorderState;
+use crate::engine::recorder::{BestEval, RecorderState};
 use crate::engine::state::EngineState;
 use crate::replay::{ReplayKind, ReplaySnapshot};
 use crate::rundir::{IoError, RunDir};
@@ -278,6 +278,58 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         .map_err(|e| encode(e.to_string()))?;
     let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| encode(e.to_string()))?;
     Ok(dir.write_atomically(FILE_NAME, |f| f.write_all(&bytes))?)
+}
+
+/// The file of the best policy inside a run directory.
+pub const BEST_FILE_NAME: &str = "best.safetensors";
+/// The metadata `format` value of a policy file.
+pub const POLICY_FORMAT: &str = "dqn-shm-policy";
+
+/// Writes the network `net` as `best.safetensors` (atomically): the tensors are the
+/// `state_dict` of PyTorch's `nn.Sequential(Linear, ReLU, ..., Linear)` without a prefix
+/// (`0.weight`, `0.bias`, `2.weight`, ...), so `load_state_dict` takes it as is; the
+/// metadata says where it came from and holds CRC-32C checksums like a checkpoint's.
+pub fn write_policy(
+    dir: &RunDir,
+    net: &QNetwork,
+    origin: &BestEval,
+) -> Result<PathBuf, CheckpointError> {
+    let path = dir.path().join(BEST_FILE_NAME);
+    let encode = |msg: String| CheckpointError::Encode {
+        path: path.clone(),
+        msg,
+    };
+    let mut owned = Vec::new();
+    net_tensors("", net.shape(), net.params(), &mut owned);
+    for t in &mut owned {
+        t.0 = t.0.trim_start_matches('.').to_string();
+    }
+    let checksums: BTreeMap<&str, String> = owned
+        .iter()
+        .map(|(name, _, _, data)| (name.as_str(), checksum(data)))
+        .collect();
+    let meta = HashMap::from([
+        ("format".to_string(), POLICY_FORMAT.to_string()),
+        ("env_step".to_string(), origin.env_step.to_string()),
+        ("updates".to_string(), origin.updates.to_string()),
+        (
+            "eval_mean_return".to_string(),
+            origin.mean_return.to_string(),
+        ),
+        (
+            "tensor_crc32c".to_string(),
+            serde_json::to_string(&checksums).map_err(|e| encode(e.to_string()))?,
+        ),
+    ]);
+    let views = owned
+        .iter()
+        .map(|(name, dtype, shape, data)| {
+            TensorView::new(*dtype, shape.clone(), data).map(|v| (name.clone(), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| encode(e.to_string()))?;
+    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| encode(e.to_string()))?;
+    Ok(dir.write_atomically(BEST_FILE_NAME, |f| f.write_all(&bytes))?)
 }
 
 /// The CRC-32C of `bytes`, as 8 hex digits.

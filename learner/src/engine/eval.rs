@@ -17,6 +17,12 @@ pub struct EvalResult {
     pub episodes: usize,
     /// `stop` cut the evaluation short.
     pub interrupted: bool,
+    /// Mean over the states visited of the greedy action's Q-value: a policy that
+    /// balances for good converges to 1 / (1 - gamma); growth far beyond it is the
+    /// overestimation that precedes a collapse.
+    pub q_mean: f64,
+    /// Largest greedy Q-value seen.
+    pub q_max: f64,
 }
 
 /// Plays `episodes` greedy episodes; episode `k` resets from stream `Eval` index
@@ -41,6 +47,7 @@ pub fn evaluate(
     let mut live: Vec<usize> = (0..episodes).collect();
     let heads = net.shape().output();
     let mut interrupted = false;
+    let (mut q_sum, mut q_max, mut q_seen) = (0.0_f64, f64::NEG_INFINITY, 0_u64);
     while !live.is_empty() {
         if stop() {
             interrupted = true;
@@ -53,7 +60,12 @@ pub fn evaluate(
         let q = acts.output().as_slice();
         let mut c = 0;
         live.retain(|&e| {
-            let action = dqn_common::qnet::argmax(&q[c * heads..(c + 1) * heads]);
+            let row = &q[c * heads..(c + 1) * heads];
+            let action = dqn_common::qnet::argmax(row);
+            let best = f64::from(row[action as usize]);
+            q_sum += best;
+            q_max = q_max.max(best);
+            q_seen += 1;
             c += 1;
             let (env, obs, ret) = &mut envs[e];
             match env.step(action) {
@@ -83,6 +95,8 @@ pub fn evaluate(
         max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         episodes: n,
         interrupted,
+        q_mean: q_sum / q_seen.max(1) as f64,
+        q_max,
     }
 }
 

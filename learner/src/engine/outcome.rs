@@ -61,6 +61,16 @@ pub struct RunMetrics {
     /// Episodes in the final evaluation (fewer than configured when a signal cut it
     /// short; 0 when the run diverged).
     pub final_eval_episodes: usize,
+    /// Mean return of the best periodic evaluation (its network is `best.safetensors`).
+    #[serde(default)]
+    pub best_eval_mean_return: Option<f64>,
+    /// Env steps at the best periodic evaluation.
+    #[serde(default)]
+    pub best_eval_env_step: Option<u64>,
+    /// Of the periodic evaluations after the first solving one, the fraction that
+    /// reached the threshold: whether the policy stayed solved (None: none came after).
+    #[serde(default)]
+    pub evals_at_threshold_after_first_solve: Option<f64>,
     /// Where training diverged (stop reason `diverged`).
     #[serde(default)]
     pub divergence: Option<Divergence>,

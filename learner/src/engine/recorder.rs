@@ -20,6 +20,47 @@ pub struct Recorder {
     evals: u64,
     solved_at: Option<Solved>,
     eval_seconds: f64,
+    standing: Standing,
+}
+
+/// The best periodic evaluation so far: the policy `best.safetensors` holds.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BestEval {
+    /// Env steps when it was evaluated.
+    pub env_step: u64,
+    /// Gradient steps when it was evaluated.
+    pub updates: u64,
+    /// Its mean return.
+    pub mean_return: f64,
+}
+
+/// How the periodic evaluations stand: the best, and whether the policy stayed solved.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Standing {
+    /// The best evaluation.
+    pub best: Option<BestEval>,
+    /// Evaluations after the first solving one.
+    pub after_first_solve: u64,
+    /// Of those, the ones that reached the threshold.
+    pub at_threshold_after_first_solve: u64,
+}
+
+impl Standing {
+    /// The fraction of evaluations after the first solve that reached the threshold
+    /// (None: there were none).
+    pub fn stayed_solved(&self) -> Option<f64> {
+        (self.after_first_solve > 0)
+            .then(|| self.at_threshold_after_first_solve as f64 / self.after_first_solve as f64)
+    }
+}
+
+/// What one evaluation changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EvalNews {
+    /// It is the first to reach the threshold.
+    pub first_solve: bool,
+    /// It is the best so far.
+    pub new_best: bool,
 }
 
 /// What a recorder has counted, for checkpoints.
@@ -37,6 +78,10 @@ pub struct RecorderState {
     pub eval_seconds: f64,
     /// Seconds since the run started.
     pub elapsed_seconds: f64,
+    /// The best evaluation and the evaluations after the first solve (absent in
+    /// checkpoints of earlier builds: counted afresh).
+    #[serde(default)]
+    pub standing: Standing,
 }
 
 const EPISODES_HEADER: [&str; 6] = [
@@ -47,13 +92,16 @@ const EPISODES_HEADER: [&str; 6] = [
     "epsilon",
     "wall_seconds",
 ];
-const EVALS_HEADER: [&str; 6] = [
+const EVALS_HEADER: [&str; 9] = [
     "env_step",
     "updates",
     "mean_return",
     "min_return",
     "max_return",
     "wall_seconds",
+    "q_mean",
+    "q_max",
+    "weight_norm",
 ];
 
 /// Where a run stood at its first solving evaluation.
@@ -80,6 +128,7 @@ impl Recorder {
             evals: 0,
             solved_at: None,
             eval_seconds: 0.0,
+            standing: Standing::default(),
         })
     }
 
@@ -104,6 +153,7 @@ impl Recorder {
             evals: s.evals,
             solved_at: s.solved_at,
             eval_seconds: s.eval_seconds,
+            standing: s.standing,
         })
     }
 
@@ -118,6 +168,7 @@ impl Recorder {
             solved_at: self.solved_at,
             eval_seconds: self.eval_seconds,
             elapsed_seconds: self.elapsed(),
+            standing: self.standing,
         })
     }
 
@@ -186,29 +237,59 @@ impl Recorder {
         self.eval_seconds
     }
 
-    /// Records one periodic evaluation that took `seconds`; returns true when it is the
-    /// first to solve.
+    /// Records one periodic evaluation that took `seconds`, of a network whose
+    /// parameters have the L2 norm `weight_norm`.
     pub fn eval(
         &mut self,
         env_step: u64,
         updates: u64,
         r: &EvalResult,
+        weight_norm: f64,
         seconds: f64,
-    ) -> Result<bool, IoError> {
+    ) -> Result<EvalNews, IoError> {
         self.eval_seconds += seconds;
         let wall = self.elapsed();
-        self.evals_csv
-            .row(&[&env_step, &updates, &r.mean, &r.min, &r.max, &Seconds(wall)])?;
+        self.evals_csv.row(&[
+            &env_step,
+            &updates,
+            &r.mean,
+            &r.min,
+            &r.max,
+            &Seconds(wall),
+            &Short(r.q_mean),
+            &Short(r.q_max),
+            &Short(weight_norm),
+        ])?;
         self.evals += 1;
-        let first = r.mean >= SOLVED_RETURN && self.solved_at.is_none();
-        if first {
+        let solved = r.mean >= SOLVED_RETURN;
+        let first_solve = solved && self.solved_at.is_none();
+        if first_solve {
             self.solved_at = Some(Solved {
                 env_steps: env_step,
                 episodes: self.episodes,
                 seconds: wall,
             });
+        } else if self.solved_at.is_some() {
+            self.standing.after_first_solve += 1;
+            self.standing.at_threshold_after_first_solve += u64::from(solved);
         }
-        Ok(first)
+        let new_best = self.standing.best.is_none_or(|b| r.mean > b.mean_return);
+        if new_best {
+            self.standing.best = Some(BestEval {
+                env_step,
+                updates,
+                mean_return: r.mean,
+            });
+        }
+        Ok(EvalNews {
+            first_solve,
+            new_best,
+        })
+    }
+
+    /// How the periodic evaluations stand.
+    pub fn standing(&self) -> Standing {
+        self.standing
     }
 
     /// Flushes the CSVs and clears the bar.

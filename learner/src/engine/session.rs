@@ -257,18 +257,32 @@ impl<'a> Session<'a> {
     }
 
     /// One periodic greedy evaluation, timed and recorded; true when it first solves.
-    /// One that a signal or the time budget cuts short is not recorded.
+    /// The best so far is kept as `best.safetensors`. One that a signal or the time
+    /// budget cuts short is not recorded.
     fn evaluate(&mut self) -> Result<bool, RunError> {
         let h = &self.cfg.hyper;
         let t0 = Instant::now();
         let stop = || self.interruption().is_some();
-        let r = eval::evaluate(self.agent.online(), h.eval_episodes, h.seed, 0, &stop);
+        let net = self.agent.online();
+        let r = eval::evaluate(net, h.eval_episodes, h.seed, 0, &stop);
         if r.interrupted {
             return Ok(false);
         }
+        let norm = net
+            .params()
+            .iter()
+            .map(|&w| f64::from(w) * f64::from(w))
+            .sum::<f64>()
+            .sqrt();
         let secs = t0.elapsed().as_secs_f64();
         let (n, updates) = (self.agent.inserted(), self.agent.updates());
-        Ok(self.rec.eval(n, updates, &r, secs)?)
+        let news = self.rec.eval(n, updates, &r, norm, secs)?;
+        if news.new_best
+            && let Some(best) = self.rec.standing().best
+        {
+            checkpoint::write_policy(self.dir, self.agent.online(), &best)?;
+        }
+        Ok(news.first_solve)
     }
 
     /// Writes the run's checkpoint.
@@ -322,7 +336,7 @@ impl<'a> Session<'a> {
         } else {
             reason
         };
-        let (a, solved) = (&self.agent, self.rec.solved_at());
+        let (a, solved, standing) = (&self.agent, self.rec.solved_at(), self.rec.standing());
         let env_steps = a.inserted();
         Ok(RunMetrics {
             stop_reason: reason,
@@ -337,6 +351,9 @@ impl<'a> Session<'a> {
             seconds_to_solve: solved.map(|s| s.seconds),
             final_eval_mean_return: final_eval.mean,
             final_eval_episodes: final_eval.episodes,
+            best_eval_mean_return: standing.best.map(|b| b.mean_return),
+            best_eval_env_step: standing.best.map(|b| b.env_step),
+            evals_at_threshold_after_first_solve: standing.stayed_solved(),
             divergence: self.divergence,
             updates_per_second: a.updates() as f64 / wall_seconds.max(1e-9),
             env_steps_per_second: env_steps as f64 / wall_seconds.max(1e-9),
