@@ -140,7 +140,7 @@ impl LearnerLink {
             .send_copy(c)
             .map_err(io("credits", "sending"))?;
         if c.stop != 0 {
-            return self.wake((0..self.credits_ready.len()).collect::<Vec<_>>());
+            return self.wake(0..self.credits_ready.len());
         }
         self.wake(wake)
     }

@@ -150,13 +150,13 @@ fn net_tensors(prefix: &str, shape: &NetShape, params: &[f32], out: &mut Vec<Own
     for (l, layer) in shape.layers().iter().enumerate() {
         let k = 2 * l;
         out.push((
-            format!("{prefix}.{k}.weight"),
+            format!("{prefix}{k}.weight"),
             Dtype::F32,
             vec![layer.fan_out, layer.fan_in],
             f32_bytes(&params[layer.weights()]),
         ));
         out.push((
-            format!("{prefix}.{k}.bias"),
+            format!("{prefix}{k}.bias"),
             Dtype::F32,
             vec![layer.fan_out],
             f32_bytes(&params[layer.bias()]),
@@ -223,8 +223,8 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
     };
     let shape = NetShape::cartpole(&ck.config.hyper.hidden).map_err(|e| encode(e.to_string()))?;
     let mut owned = Vec::new();
-    net_tensors("online", &shape, &ck.agent.online, &mut owned);
-    net_tensors("target", &shape, &ck.agent.target, &mut owned);
+    net_tensors("online.", &shape, &ck.agent.online, &mut owned);
+    net_tensors("target.", &shape, &ck.agent.target, &mut owned);
     let p = ck.agent.adam_m.len();
     owned.push((
         "adam.m".into(),
@@ -255,21 +255,36 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         updates_owed: ck.updates_owed,
     };
     let state = serde_json::to_string(&state).map_err(|e| encode(e.to_string()))?;
-    let checksums: BTreeMap<&str, String> = owned
-        .iter()
-        .map(|(name, _, _, data)| (name.as_str(), checksum(data)))
-        .collect();
     let meta = HashMap::from([
         ("format".to_string(), FORMAT.to_string()),
         ("format_version".to_string(), FORMAT_VERSION.to_string()),
         ("state_crc32c".to_string(), checksum(state.as_bytes())),
-        (
-            "tensor_crc32c".to_string(),
-            serde_json::to_string(&checksums).map_err(|e| encode(e.to_string()))?,
-        ),
         ("state".to_string(), state),
     ]);
-    let views = owned
+    write_file(dir, FILE_NAME, &owned, meta)
+}
+
+/// Writes `tensors` and `meta` (to which it adds `tensor_crc32c`) as the safetensors
+/// file `name` in `dir`, atomically.
+fn write_file(
+    dir: &RunDir,
+    name: &str,
+    tensors: &[Owned],
+    mut meta: HashMap<String, String>,
+) -> Result<PathBuf, CheckpointError> {
+    let encode = |msg: String| CheckpointError::Encode {
+        path: dir.path().join(name),
+        msg,
+    };
+    let checksums: BTreeMap<&str, String> = tensors
+        .iter()
+        .map(|(name, _, _, data)| (name.as_str(), checksum(data)))
+        .collect();
+    meta.insert(
+        "tensor_crc32c".to_string(),
+        serde_json::to_string(&checksums).map_err(|e| encode(e.to_string()))?,
+    );
+    let views = tensors
         .iter()
         .map(|(name, dtype, shape, data)| {
             TensorView::new(*dtype, shape.clone(), data).map(|v| (name.clone(), v))
@@ -277,7 +292,7 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| encode(e.to_string()))?;
     let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| encode(e.to_string()))?;
-    Ok(dir.write_atomically(FILE_NAME, |f| f.write_all(&bytes))?)
+    Ok(dir.write_atomically(name, |f| f.write_all(&bytes))?)
 }
 
 /// The file of the best policy inside a run directory.
@@ -294,20 +309,8 @@ pub fn write_policy(
     net: &QNetwork,
     origin: &BestEval,
 ) -> Result<PathBuf, CheckpointError> {
-    let path = dir.path().join(BEST_FILE_NAME);
-    let encode = |msg: String| CheckpointError::Encode {
-        path: path.clone(),
-        msg,
-    };
     let mut owned = Vec::new();
     net_tensors("", net.shape(), net.params(), &mut owned);
-    for t in &mut owned {
-        t.0 = t.0.trim_start_matches('.').to_string();
-    }
-    let checksums: BTreeMap<&str, String> = owned
-        .iter()
-        .map(|(name, _, _, data)| (name.as_str(), checksum(data)))
-        .collect();
     let meta = HashMap::from([
         ("format".to_string(), POLICY_FORMAT.to_string()),
         ("env_step".to_string(), origin.env_step.to_string()),
@@ -316,20 +319,8 @@ pub fn write_policy(
             "eval_mean_return".to_string(),
             origin.mean_return.to_string(),
         ),
-        (
-            "tensor_crc32c".to_string(),
-            serde_json::to_string(&checksums).map_err(|e| encode(e.to_string()))?,
-        ),
     ]);
-    let views = owned
-        .iter()
-        .map(|(name, dtype, shape, data)| {
-            TensorView::new(*dtype, shape.clone(), data).map(|v| (name.clone(), v))
-        })
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| encode(e.to_string()))?;
-    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| encode(e.to_string()))?;
-    Ok(dir.write_atomically(BEST_FILE_NAME, |f| f.write_all(&bytes))?)
+    write_file(dir, BEST_FILE_NAME, &owned, meta)
 }
 
 /// The CRC-32C of `bytes`, as 8 hex digits.
@@ -430,21 +421,21 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         for (l, layer) in shape.layers().iter().enumerate() {
             let k = 2 * l;
             let w = tensor(
-                &format!("{prefix}.{k}.weight"),
+                &format!("{prefix}{k}.weight"),
                 Dtype::F32,
                 &[layer.fan_out, layer.fan_in],
             )?;
             params[layer.weights()].copy_from_slice(&le_values(w, f32::from_le_bytes));
-            let b = tensor(&format!("{prefix}.{k}.bias"), Dtype::F32, &[layer.fan_out])?;
+            let b = tensor(&format!("{prefix}{k}.bias"), Dtype::F32, &[layer.fan_out])?;
             params[layer.bias()].copy_from_slice(&le_values(b, f32::from_le_bytes));
         }
         QNetwork::from_params(shape.clone(), params.clone())
-            .map_err(|e| format(format!("{prefix} network: {e}")))?;
+            .map_err(|e| format(format!("{prefix}* network: {e}")))?;
         Ok(params)
     };
     let p = shape.num_params();
-    let online = net("online")?;
-    let target = net("target")?;
+    let online = net("online.")?;
+    let target = net("target.")?;
     let adam_m = le_values(tensor("adam.m", Dtype::F32, &[p])?, f32::from_le_bytes);
     let adam_v = le_values(tensor("adam.v", Dtype::F32, &[p])?, f32::from_le_bytes);
     for (name, values) in [("adam.m", &adam_m), ("adam.v", &adam_v)] {

@@ -90,30 +90,7 @@ impl CompareSpec {
 /// a resumed comparison never mixes runs of different settings; the returned directory
 /// is locked while the comparison runs.
 pub fn claim(root: &Path, spec: &CompareSpec) -> Result<RunDir, StudyError> {
-    let dir = RunDir::create(root)?;
-    let path = root.join("spec.json");
-    let wanted = serde_json::to_value(spec).map_err(|e| StudyError::Load {
-        path: path.clone(),
-        msg: e.to_string(),
-    })?;
-    match std::fs::read_to_string(&path) {
-        Ok(text) => {
-            let stored: serde_json::Value =
-                serde_json::from_str(&text).map_err(|e| StudyError::Load {
-                    path: path.clone(),
-                    msg: e.to_string(),
-                })?;
-            if stored != wanted {
-                return Err(StudyError::Mismatch {
-                    dir: root.to_path_buf(),
-                    stored: path,
-                });
-            }
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => dir.write_json("spec.json", spec)?,
-        Err(e) => return Err(IoError::new("reading", &path, e).into()),
-    }
-    Ok(dir)
+    super::claim_dir(root, "spec.json", spec)
 }
 
 /// One run's figures.

@@ -94,3 +94,35 @@ pub fn is_finished(dir: &std::path::Path) -> bool {
     serde_json::from_str::<serde_json::Value>(&text)
         .is_ok_and(|v| v.get("stop_reason").and_then(|r| r.as_str()) != Some("interrupted"))
 }
+
+/// Creates (and locks) the study directory `root` and stores `spec` there as `file`, or
+/// checks it against the one stored there, so that a resumed study never mixes runs of
+/// different settings.
+fn claim_dir<S: serde::Serialize>(
+    root: &std::path::Path,
+    file: &str,
+    spec: &S,
+) -> Result<crate::rundir::RunDir, StudyError> {
+    let dir = crate::rundir::RunDir::create(root)?;
+    let path = root.join(file);
+    let load = |msg: String| StudyError::Load {
+        path: path.clone(),
+        msg,
+    };
+    let wanted = serde_json::to_value(spec).map_err(|e| load(e.to_string()))?;
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let stored: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| load(e.to_string()))?;
+            if stored != wanted {
+                return Err(StudyError::Mismatch {
+                    dir: root.to_path_buf(),
+                    stored: path,
+                });
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => dir.write_json(file, spec)?,
+        Err(e) => return Err(crate::rundir::IoError::new("reading", &path, e).into()),
+    }
+    Ok(dir)
+}

@@ -26,30 +26,7 @@ pub struct SweepReport {
 /// Stores `spec` as `root/sweep.json`, or checks it against the one stored there, so
 /// that a resumed sweep never mixes runs of different settings.
 fn claim(root: &Path, spec: &SweepSpec) -> Result<RunDir, StudyError> {
-    let dir = RunDir::create(root)?;
-    let path = root.join("sweep.json");
-    let wanted = serde_json::to_value(spec).map_err(|e| StudyError::Load {
-        path: path.clone(),
-        msg: e.to_string(),
-    })?;
-    match std::fs::read_to_string(&path) {
-        Ok(text) => {
-            let stored: serde_json::Value =
-                serde_json::from_str(&text).map_err(|e| StudyError::Load {
-                    path: path.clone(),
-                    msg: e.to_string(),
-                })?;
-            if stored != wanted {
-                return Err(StudyError::Mismatch {
-                    dir: root.to_path_buf(),
-                    stored: path,
-                });
-            }
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => dir.write_json("sweep.json", spec)?,
-        Err(e) => return Err(IoError::new("reading", &path, e).into()),
-    }
-    Ok(dir)
+    super::claim_dir(root, "sweep.json", spec)
 }
 
 /// Runs one job; an interrupted run is not finished (its metrics say so).

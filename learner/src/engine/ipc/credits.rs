@@ -157,9 +157,9 @@ impl FlowControl {
         Some(s)
     }
 
-    /// The slots to wake since the last call.
-    pub fn take_changed(&mut self) -> Vec<usize> {
-        std::mem::take(&mut self.changed)
+    /// The slots to wake since the last call (drained in place: no allocation per grant).
+    pub fn take_changed(&mut self) -> std::vec::Drain<'_, usize> {
+        self.changed.drain(..)
     }
 
     /// The current grants, as published to actors.
@@ -193,7 +193,7 @@ mod tests {
         for slot in 0..3 {
             fc.own(slot);
         }
-        assert_eq!(fc.take_changed(), vec![0, 1, 2]);
+        assert_eq!(fc.take_changed().collect::<Vec<_>>(), vec![0, 1, 2]);
         assert_eq!(fc.outstanding(0), 0, "a new owner holds nothing");
         let order: Vec<usize> = (0..3 * TURN).flat_map(|_| round(&mut fc, 3, 1)).collect();
         let turn = TURN as usize;

@@ -267,11 +267,9 @@ impl Runner<'_> {
     /// Publishes the credits and slot ownership, and wakes the actors of the slots that
     /// changed.
     fn publish_credits(&mut self) -> Result<(), RunError> {
-        let wake = self.flow.take_changed();
+        let credits = self.slots.credits(self.flow.granted());
         self.ledger.work.credits_published += 1;
-        Ok(self
-            .link
-            .grant(&self.slots.credits(self.flow.granted()), wake)?)
+        Ok(self.link.grant(&credits, self.flow.take_changed())?)
     }
 
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
