@@ -1,6 +1,7 @@
 //! Cross-process latency of one transition batch over iceoryx2: ping-pong between this
 //! process and a copy of itself, reporting one-way latency (half the round trip) with
-//! hdrhistogram. Waiting is either busy polling or sleeping on an iceoryx2 event, and
+//! hdrhistogram. Waiting is busy polling, sleeping on an iceoryx2 event, or sleeping on a
+//! plain pipe (the kernel's wake-up alone, without iceoryx2, as a baseline for the event);
 //! busy neighbour processes can be added to see what a loaded 2-core machine does.
 //!
 //! `cargo run --release -p dqn-benches --bin ipc_latency -- --wait event --neighbours 2`
@@ -13,6 +14,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use std::io::{Read, Write};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -22,6 +24,8 @@ enum Wait {
     Busy,
     /// Sleep on an iceoryx2 event the sender notifies.
     Event,
+    /// Sleep in `read` on a pipe the sender writes one byte to.
+    Pipe,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -51,12 +55,22 @@ struct Args {
     id: String,
 }
 
+/// How a side learns that the peer sent.
+enum Wake {
+    Busy,
+    /// Boxed: iceoryx2's ports are large and this is built once.
+    Event(Box<(Notifier<ipc::Service>, Listener<ipc::Service>)>),
+    /// One byte per message; the ping side holds the pong child's stdin and stdout.
+    Pipe {
+        tx: Box<dyn Write>,
+        rx: Box<dyn Read>,
+    },
+}
+
 struct Side {
     out: Publisher<ipc::Service, [Transition], ()>,
     inp: Subscriber<ipc::Service, [Transition], ()>,
-    notify: Notifier<ipc::Service>,
-    listen: Listener<ipc::Service>,
-    wait: Wait,
+    wake: Wake,
     batch: usize,
     _node: Node<ipc::Service>,
 }
@@ -64,7 +78,14 @@ struct Side {
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 impl Side {
-    fn open(id: &str, me: &str, peer: &str, wait: Wait, batch: usize) -> Res<Self> {
+    fn open(
+        id: &str,
+        me: &str,
+        peer: &str,
+        wait: Wait,
+        batch: usize,
+        pipe: Option<(Box<dyn Write>, Box<dyn Read>)>,
+    ) -> Res<Self> {
         let node = NodeBuilder::new().create::<ipc::Service>()?;
         let pubsub = |name: String| -> Res<_> {
             Ok(node
@@ -86,24 +107,29 @@ impl Side {
         let inp = pubsub(format!("lat/{id}/{peer}"))?
             .subscriber_builder()
             .create()?;
-        let notify = event(format!("lat/{id}/{me}-ev"))?
-            .notifier_builder()
-            .create()?;
-        let listen = event(format!("lat/{id}/{peer}-ev"))?
-            .listener_builder()
-            .create()?;
+        let wake = match (wait, pipe) {
+            (Wait::Busy, _) => Wake::Busy,
+            (Wait::Event, _) => Wake::Event(Box::new((
+                event(format!("lat/{id}/{me}-ev"))?
+                    .notifier_builder()
+                    .create()?,
+                event(format!("lat/{id}/{peer}-ev"))?
+                    .listener_builder()
+                    .create()?,
+            ))),
+            (Wait::Pipe, Some((tx, rx))) => Wake::Pipe { tx, rx },
+            (Wait::Pipe, None) => return Err("pipe waiting needs the pong child's pipes".into()),
+        };
         Ok(Self {
             out,
             inp,
-            notify,
-            listen,
-            wait,
+            wake,
             batch,
             _node: node,
         })
     }
 
-    fn send(&self, tag: u32) -> Res<usize> {
+    fn send(&mut self, tag: u32) -> Res<usize> {
         let sample = self.out.loan_slice_uninit(self.batch)?;
         let sample = sample.write_from_fn(|i| Transition {
             action: tag,
@@ -111,26 +137,45 @@ impl Side {
             ..Transition::default()
         });
         let n = sample.send()?;
-        if self.wait == Wait::Event {
-            self.notify.notify()?;
+        match &mut self.wake {
+            Wake::Busy => {}
+            Wake::Event(ports) => {
+                ports.0.notify()?;
+            }
+            Wake::Pipe { tx, .. } => {
+                if n > 0 {
+                    tx.write_all(&[1])?;
+                    tx.flush()?;
+                }
+            }
         }
         Ok(n)
     }
 
-    /// Waits for the peer's next message; returns its tag (None after `deadline`).
-    fn recv(&self, deadline: Instant) -> Res<Option<u32>> {
+    /// Waits for the peer's next message; returns its tag (None after `deadline`, or when
+    /// the peer closed its pipe).
+    fn recv(&mut self, deadline: Instant) -> Res<Option<u32>> {
         loop {
+            // A pipe byte is written after its message is sent: read it first, so every
+            // byte is consumed by the message it announces.
+            if let Wake::Pipe { rx, .. } = &mut self.wake {
+                let mut byte = [0u8];
+                if rx.read(&mut byte)? == 0 {
+                    return Ok(None);
+                }
+            }
             if let Some(s) = self.inp.receive()? {
                 return Ok(s.payload().first().map(|t| t.action));
             }
             if Instant::now() >= deadline {
                 return Ok(None);
             }
-            match self.wait {
-                Wait::Busy => std::hint::spin_loop(),
-                Wait::Event => {
-                    self.listen.timed_wait(|_| {}, Duration::from_millis(10))?;
+            match &self.wake {
+                Wake::Busy => std::hint::spin_loop(),
+                Wake::Event(ports) => {
+                    ports.1.timed_wait(|_| {}, Duration::from_millis(10))?;
                 }
+                Wake::Pipe { .. } => {}
             }
         }
     }
@@ -146,16 +191,26 @@ fn spawn_self(role: &str, args: &Args, id: &str) -> Res<Child> {
             "--batch",
             &args.batch.to_string(),
         ])
-        .args([
-            "--wait",
-            if args.wait == Wait::Busy {
-                "busy"
-            } else {
-                "event"
-            },
-        ])
-        .stdout(Stdio::null())
+        .args(["--wait", wait_name(args.wait)])
+        .stdin(if role == "pong" {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
+        .stdout(if role == "pong" {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
         .spawn()?)
+}
+
+fn wait_name(w: Wait) -> &'static str {
+    match w {
+        Wait::Busy => "busy",
+        Wait::Event => "event",
+        Wait::Pipe => "pipe",
+    }
 }
 
 fn main() -> Res<()> {
@@ -166,7 +221,9 @@ fn main() -> Res<()> {
             std::hint::spin_loop();
         },
         Role::Pong => {
-            let side = Side::open(&args.id, "pong", "ping", args.wait, args.batch)?;
+            let pipe: (Box<dyn Write>, Box<dyn Read>) =
+                (Box::new(std::io::stdout()), Box::new(std::io::stdin()));
+            let mut side = Side::open(&args.id, "pong", "ping", args.wait, args.batch, Some(pipe))?;
             // Answer until the ping side stops sending for a while.
             while let Some(tag) = side.recv(Instant::now() + Duration::from_secs(5))? {
                 while side.send(tag)? == 0 {
@@ -181,8 +238,14 @@ fn main() -> Res<()> {
 
 fn ping(args: &Args) -> Res<()> {
     let id = format!("p{}", std::process::id());
-    let side = Side::open(&id, "ping", "pong", args.wait, args.batch)?;
-    let mut children = vec![spawn_self("pong", args, &id)?];
+    let mut pong = spawn_self("pong", args, &id)?;
+    let pipe: Option<(Box<dyn Write>, Box<dyn Read>)> =
+        match (pong.stdin.take(), pong.stdout.take()) {
+            (Some(tx), Some(rx)) => Some((Box::new(tx), Box::new(rx))),
+            _ => None,
+        };
+    let mut children = vec![pong];
+    let mut side = Side::open(&id, "ping", "pong", args.wait, args.batch, pipe)?;
     for _ in 0..args.neighbours {
         children.push(spawn_self("spin", args, &id)?);
     }

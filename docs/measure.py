@@ -1,0 +1,455 @@
+"""One pass over README.md's Results: runs every measurement and rewrites its tables.
+
+Run it through `docs/measure.sh` (which builds first) on a quiet machine. Each section runs
+its commands, keeps their raw output in `docs/results/<section>.txt`, and replaces the
+text between `<!-- measure:<section> -->` and `<!-- /measure:<section> -->` in README.md
+with a line naming the command, the date and the machine, and the table. Timed figures are
+repeated (`--repeat`, default 3) and given as median [min-max] over the repeats; counts that
+do not depend on time (env steps of the deterministic sync engine) are given once.
+
+usage: python3 docs/measure.py [--repeat N] [--only a,b] [--soak-seconds S]
+sections: criterion per-ratio sweep compare learning-sync learning-ipc pipeline latency soak
+"""
+
+import argparse
+import datetime
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = ROOT / "target" / "release"
+RESULTS = ROOT / "docs" / "results"
+FIGURES = ROOT / "docs" / "figures"
+README = ROOT / "README.md"
+
+
+def cpu_times():
+    """(busy, steal, total) jiffies of all CPUs, from /proc/stat."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    idle = v[3] + v[4]
+    steal = v[7] if len(v) > 7 else 0
+    return sum(v) - idle - steal, steal, sum(v)
+
+
+def idle_check(seconds=5.0):
+    """Share of CPU time that was busy and stolen over `seconds` with nothing of ours running."""
+    a = cpu_times()
+    time.sleep(seconds)
+    busy, steal, total = (y - x for x, y in zip(a, cpu_times()))
+    return busy / max(total, 1), steal / max(total, 1)
+
+
+QUIET = ""
+
+
+class Section:
+    """Collects a section's raw output and how much CPU time the hypervisor stole meanwhile."""
+
+    def __init__(self, name):
+        self.name = name
+        self.log = []
+        self.start = cpu_times()
+
+    def run(self, cmd, **kw):
+        shown = " ".join(str(c) for c in cmd)
+        print(f"[{self.name}] $ {shown}", flush=True)
+        out = subprocess.run(
+            [str(c) for c in cmd], cwd=ROOT, capture_output=True, text=True, **kw
+        )
+        self.log.append(f"$ {shown}\n{out.stdout}{out.stderr}")
+        if out.returncode != 0:
+            sys.exit(f"[{self.name}] failed ({out.returncode}):\n{out.stdout}{out.stderr}")
+        return out.stdout
+
+    def stamp(self, cmd, times=""):
+        _, steal, total = (b - a for a, b in zip(self.start, cpu_times()))
+        day = datetime.date.today().isoformat()
+        return (
+            f"Measured {day} by `docs/measure.sh` (`{cmd}`{', ' + times if times else ''}) on this project's 2-core x86-64 VM "
+            f"({QUIET}; {100 * steal / max(total, 1):.0f}% of CPU time stolen by the hypervisor "
+            "during this section)."
+        )
+
+    def finish(self, markdown):
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / f"{self.name}.txt").write_text("\n".join(self.log))
+        splice(self.name, markdown)
+
+
+def splice(name, markdown):
+    text = README.read_text()
+    begin, end = f"<!-- measure:{name} -->", f"<!-- /measure:{name} -->"
+    pat = re.compile(re.escape(begin) + r"\n.*?" + re.escape(end), re.S)
+    if not pat.search(text):
+        sys.exit(f"README.md has no {begin} ... {end} block")
+    README.write_text(pat.sub(lambda _: f"{begin}\n{markdown.strip()}\n{end}", text))
+    print(f"[{name}] README.md updated", flush=True)
+
+
+def spread(values, fmt):
+    """median [min-max] of `values`, each formatted by `fmt`."""
+    if len(values) == 1 or min(values) == max(values):
+        return fmt(values[0])
+    return f"{fmt(statistics.median(values))} [{fmt(min(values))}-{fmt(max(values))}]"
+
+
+def si(x):
+    """1234567 -> 1.23M, 45678 -> 45.7k."""
+    for div, unit in ((1e6, "M"), (1e3, "k")):
+        if abs(x) >= div:
+            return f"{x / div:.3g}{unit}"
+    return f"{x:.3g}"
+
+
+def us(x):
+    """Microseconds, 3 significant digits (no exponent)."""
+    if x >= 1000:
+        return f"{x:,.0f} us"
+    return f"{x:.3g} us"
+
+
+def ns_as_us(x):
+    return us(x / 1e3)
+
+
+def criterion_median_ns(group, *parts, per_element=False):
+    """The median point estimate (ns) criterion saved for one benchmark (per iteration, or
+    per element of its declared throughput)."""
+    path = ROOT / "target" / "criterion" / group
+    for p in parts:
+        path = path / p
+    ns = json.loads((path / "new" / "estimates.json").read_text())["median"]["point_estimate"]
+    if per_element:
+        ns /= json.loads((path / "new" / "benchmark.json").read_text())["throughput"]["Elements"]
+    return ns
+
+
+def criterion(args):
+    s = Section("criterion")
+    cmd = "cargo bench -p dqn-benches --bench env_and_net --bench learner -- --warm-up-time 1 --measurement-time 3"
+    keys = {
+        "step": ("cartpole", "step_random_actions_with_resets"),
+        **{f"one{w}": ("qnet_forward", "one", str(w)) for w in (8, 64, 256)},
+        **{f"b64_{w}": ("qnet_forward", "batch64", str(w)) for w in (8, 64, 256)},
+        **{f"train{w}": ("train_step", "batch64", str(w)) for w in (64, 256)},
+        "push_u": ("replay", "uniform_push", "1000000"),
+        "push_p": ("replay", "per_push", "1000000"),
+    }
+    got = {k: [] for k in keys}
+    for _ in range(args.repeat):
+        s.run(cmd.split())
+        for k, parts in keys.items():
+            got[k].append(criterion_median_ns(*parts, per_element=k == "step"))
+    ns = lambda x: f"{x:.3g} ns"
+    t = lambda k, f: spread(got[k], f)
+    rate = lambda k, per: spread([per * 1e9 / x for x in got[k]], si)
+    rows = [
+        ("CartPole step, random actions, with resets", t("step", ns), rate("step", 1) + " steps/s"),
+        (
+            "Q-network forward, 1 obs, hidden 8x8 / 64x64 / 256x256",
+            " / ".join(t(f"one{w}", ns_as_us) for w in (8, 64, 256)),
+            "",
+        ),
+        (
+            "Q-network forward, batch 64, hidden 8x8 / 64x64 / 256x256",
+            " / ".join(t(f"b64_{w}", ns_as_us) for w in (8, 64, 256)),
+            "",
+        ),
+        (
+            "train step, batch 64, hidden 64x64 (Double DQN, Huber, clip, Adam)",
+            t("train64", ns_as_us),
+            rate("train64", 1) + " updates/s",
+        ),
+        (
+            "train step, batch 64, hidden 256x256",
+            t("train256", ns_as_us),
+            rate("train256", 1) + " updates/s",
+        ),
+        ("replay push, uniform / PER, capacity 1e6", f"{t('push_u', ns)} / {t('push_p', ns)}", ""),
+    ]
+    md = [s.stamp(cmd, f"{args.repeat} times") + " Median [min-max] of criterion's medians.", ""]
+    md += ["| what | time | rate |", "|---|---|---|"]
+    md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    s.finish("\n".join(md))
+
+
+def per_ratio(args):
+    s = Section("per-ratio")
+    cmd = "cargo bench -p dqn-benches --bench per_ratio"
+    got = {}
+    for _ in range(args.repeat):
+        out = s.run(cmd.split())
+        for cap, u, p in re.findall(r"^\s*(\d+)\s+([\d.]+)\s+([\d.]+)\s+[\d.]+x$", out, re.M):
+            got.setdefault(cap, []).append((float(u), float(p)))
+    md = [s.stamp(cmd, f"{args.repeat} times") + " Median [min-max] over the runs.", ""]
+    md += ["| capacity | uniform sample | PER sample + update | PER / uniform |", "|---|---|---|---|"]
+    f = lambda x: f"{x:.3g} us"
+    for cap, v in got.items():
+        md.append(
+            f"| {int(cap):.0e} | {spread([u for u, _ in v], f)} | {spread([p for _, p in v], f)} "
+            f"| {spread([p / u for u, p in v], lambda x: f'{x:.1f}x')} |".replace("e+0", "e")
+        )
+    s.finish("\n".join(md))
+
+
+def sweep(args):
+    s = Section("sweep")
+    out_dir = Path(tempfile.mkdtemp(prefix="dqn-measure-sweep-"))
+    cmd = [BIN / "learner", "sweep", "--out", out_dir / "sweep"]
+    t0 = time.monotonic()
+    s.run(cmd)
+    took = time.monotonic() - t0
+    root = out_dir / "sweep"
+    for png in (root / "plots").glob("*.png"):
+        shutil.copy(png, FIGURES / png.name)
+    table = (root / "summary.md").read_text().strip()
+    cum = {}
+    for ep in (root / "dqn").glob("*/*/seed*/episodes.csv"):
+        replay = ep.parts[-4]
+        spec = json.loads((ep.parent / "config.json").read_text())["schedule"]
+        lines = ep.read_text().splitlines()
+        col = lines[0].split(",").index("return")
+        cum.setdefault((spec, replay), []).append(sum(float(l.split(",")[col]) for l in lines[1:]))
+    scheds = list(dict.fromkeys(row.split("|")[1].strip() for row in table.splitlines()[2:]))
+    # Population standard deviation, as the summary table and the figures' bands use.
+    cell = lambda v: f"{statistics.mean(v):,.0f} ± {statistics.pstdev(v):,.0f}"
+    md = [
+        s.stamp("learner sweep --out DIR") + f" The sweep took {took:.1f} s.",
+        "",
+        table,
+        "",
+        "Mean total reward over the 500 training episodes (the end points of the cumulative figures; "
+        "mean ± sd over seeds, from the runs' `episodes.csv`):",
+        "",
+        "| schedule | none | uniform | PER |",
+        "|---|---|---|---|",
+    ]
+    wall = {}
+    for row in table.splitlines()[2:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        wall[(cells[0], cells[1])] = float(cells[-1])
+    ratios = [wall[(sc, "per")] / wall[(sc, "uniform")] for sc in scheds if (sc, "per") in wall and (sc, "uniform") in wall]
+    if ratios:
+        md[3:3] = [
+            "",
+            f"PER's wall seconds per run against uniform's, per schedule: {min(ratios):.2f}-{max(ratios):.2f}x "
+            f"(median {statistics.median(ratios):.2f}x; two runs at a time on the 2 cores).",
+        ]
+    for sc in scheds:
+        if any((sc, r) in cum for r in ("none", "uniform", "per")):
+            md.append(
+                f"| {sc} | "
+                + " | ".join(cell(cum[(sc, r)]) if (sc, r) in cum else "-" for r in ("none", "uniform", "per"))
+                + " |"
+            )
+    shutil.rmtree(out_dir)
+    s.finish("\n".join(md))
+
+
+def compare(args):
+    s = Section("compare")
+    out_dir = Path(tempfile.mkdtemp(prefix="dqn-measure-compare-"))
+    t0 = time.monotonic()
+    s.run([BIN / "learner", "compare-replay", "--out", out_dir / "c"])
+    took = time.monotonic() - t0
+    shutil.copy(out_dir / "c" / "compare.png", FIGURES / "compare_replay.png")
+    table = (out_dir / "c" / "compare.md").read_text().strip()
+    shutil.rmtree(out_dir)
+    s.finish(s.stamp("learner compare-replay --out DIR") + f" It took {took:.0f} s.\n\n" + table)
+
+
+def learning_sync(args):
+    s = Section("learning-sync")
+    cmd = "cargo bench -p dqn-benches --bench learning_quality"
+    rows, zoo = {}, []
+    for _ in range(args.repeat):
+        out = s.run(cmd.split())
+        for name, solved, steps, secs, ups in re.findall(
+            r"^(none|uniform|per)\s+(\d+/\d+)\s+(\S+)\s+(\S+)\s+(\d+)$", out, re.M
+        ):
+            rows.setdefault(name, []).append((solved, steps, secs, float(ups)))
+        m = re.search(r"zoo preset.*?: (\d+) env steps, (\d+) updates in ([\d.]+) s.*final eval ([\d.]+), solved: (\w+)", out)
+        if m:
+            zoo.append(m.groups())
+    md = [s.stamp(cmd, f"{args.repeat} times") + " Seconds and updates/s: median [min-max] over the runs.", ""]
+    md += [
+        "| replay | solved | median env steps to solve | median wall seconds to solve | updates/s |",
+        "|---|---|---|---|---|",
+    ]
+    for name, v in rows.items():
+        secs = [float(x[2]) for x in v if x[2] != "-"]
+        md.append(
+            f"| {name} | {v[0][0]} | {v[0][1]} | {spread(secs, lambda x: f'{x:.2f}') if secs else '-'} "
+            f"| {spread([x[3] for x in v], lambda x: f'{x:,.0f}')} |"
+        )
+    if zoo:
+        secs = [float(z[2]) for z in zoo]
+        md += [
+            "",
+            f"`zoo` preset, seed 0: {zoo[0][0]} env steps and {zoo[0][1]} updates in "
+            f"{spread(secs, lambda x: f'{x:.1f}')} s ({spread([float(zoo[0][1]) / x for x in secs], lambda x: f'{x:,.0f}')} updates/s); "
+            f"final 100-episode evaluation {zoo[0][3]}, solved: {zoo[0][4]}.",
+        ]
+    qcmd = [BIN / "learner", "qlearn", "--episodes", "10000", "--schedule", "exp:0.9999", "--seed", "0"]
+    q_secs, q_out = [], ""
+    for _ in range(args.repeat):
+        qdir = Path(tempfile.mkdtemp(prefix="dqn-measure-qlearn-"))
+        q_out = s.run(qcmd + ["--out", qdir / "q"])
+        q_secs.append(float(re.search(r"wall seconds\s+([\d.]+)", q_out).group(1)))
+        shutil.rmtree(qdir)
+    steps = int(re.search(r"env steps\s+(\d+)", q_out).group(1))
+    solved = re.search(r"solved \(mean100 >= 475\) (.*)", q_out)
+    md += [
+        "",
+        f"Tabular Q-learning, `learner qlearn --episodes 10000 --schedule exp:0.9999 --seed 0`: "
+        f"{steps:,} env steps in {spread(q_secs, lambda x: f'{x:.2f}')} s; the 100-episode mean "
+        f"reached 475 {solved.group(1) if solved else 'never'}.",
+    ]
+    s.finish("\n".join(md))
+
+
+def learning_ipc(args):
+    s = Section("learning-ipc")
+    md = [
+        s.stamp("learner train --engine ipc --replay R --seed S --until-solved, S in 0..9")
+        + " 2 actors, default preset, one run at a time.",
+        "",
+        "| replay | solved | median env steps to solve | median wall seconds to solve | median batch transit p99 | median weight staleness p99 | dropped |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for replay in ("uniform", "per"):
+        steps, secs, transit, stale, dropped = [], [], [], [], 0
+        for seed in range(10):
+            d = Path(tempfile.mkdtemp(prefix="dqn-measure-ipc-"))
+            s.run([BIN / "learner", "train", "--engine", "ipc", "--replay", replay, "--seed", seed,
+                   "--until-solved", "--out", d / "r"])
+            m = json.loads((d / "r" / "metrics.json").read_text())
+            shutil.rmtree(d)
+            if m["solved"]:
+                steps.append(m["env_steps_to_solve"])
+                secs.append(m["seconds_to_solve"])
+            transit.append(m["batch_transit_us"]["p99"])
+            stale.append(m["weight_staleness_us"]["p99"])
+            dropped += m["transitions_dropped"]
+        med = lambda v, f: f(statistics.median(v)) if v else "-"
+        md.append(
+            f"| {replay} | {len(steps)}/10 | {med(steps, lambda x: f'{x:,.0f}')} | {med(secs, lambda x: f'{x:.2f}')} "
+            f"| {med(transit, us)} [{us(min(transit))}-{us(max(transit))}] "
+            f"| {med(stale, us)} [{us(min(stale))}-{us(max(stale))}] | {dropped} |"
+        )
+    s.finish("\n".join(md))
+
+
+def pipeline(args):
+    s = Section("pipeline")
+    counts = ",".join(["1,2,4,8,16,32"] * args.repeat)
+    cmd = f"learner bench pipeline --actors {counts} --seconds 8 --plot docs/figures"
+    out = s.run([BIN / "learner", *cmd.split()[1:]])
+    md = [
+        s.stamp(cmd)
+        + f" Actors and learner share the 2 cores; each count measured {args.repeat} times, alternating;"
+        " median [min-max] over them.",
+        "",
+        "| load | actors | env steps/s | updates/s | transit p99 |",
+        "|---|---|---|---|---|",
+    ]
+    rows = {}
+    dropped = 0
+    for load, actors, env, _, ups, _, t99, *_, drop in re.findall(
+        r"^(ingest|train)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)us\s+(\d+)us\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)$", out, re.M
+    ):
+        rows.setdefault((load, int(actors)), []).append((float(env), float(ups), float(t99)))
+        dropped += int(drop)
+    for (load, actors), v in rows.items():
+        col = lambda i, f: spread([r[i] for r in v], f)
+        md.append(
+            f"| {load} | {actors} | {col(0, si)} | {col(1, lambda x: f'{x:,.0f}')} | {col(2, lambda x: f'{x:,.0f}')} us |"
+        )
+    md += ["", f"Transitions dropped over all {sum(len(v) for v in rows.values())} rows: {dropped}."]
+    s.finish("\n".join(md))
+
+
+def latency(args):
+    s = Section("latency")
+    exe = BIN / "ipc_latency"
+    cases = [(w, n, False) for w in ("busy", "event", "pipe") for n in (0, 2)]
+    cases += [(w, 0, True) for w in ("event", "pipe")]
+    md = [
+        s.stamp("ipc_latency --wait W --neighbours N --iterations 20000") + " The pinned rows ran under `taskset -c 0`."
+        + f" One way (half the round trip) of a 64-transition batch (3 KiB); median [min-max] over {args.repeat} runs.",
+        "",
+        "| waiting | busy neighbour processes | CPUs | p50 | p99 | p99.9 | max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    names = {"busy": "busy polling", "event": "iceoryx2 event", "pipe": "pipe (kernel wake-up only)"}
+    for wait, n, pinned in cases:
+        got = []
+        for _ in range(args.repeat):
+            cmd = [exe, "--wait", wait, "--neighbours", n, "--iterations", 20000]
+            out = s.run((["taskset", "-c", "0"] if pinned else []) + cmd)
+            m = re.search(r"p50 ([\d.]+) us\s+p90 [\d.]+ us\s+p99 ([\d.]+) us\s+p99.9 ([\d.]+) us\s+max ([\d.]+) us", out)
+            got.append([float(x) for x in m.groups()])
+        cols = [spread([g[i] for g in got], us) for i in range(4)]
+        md.append(f"| {names[wait]} | {n} | {'1 (both sides pinned to CPU 0)' if pinned else '2'} | " + " | ".join(cols) + " |")
+    s.finish("\n".join(md))
+
+
+def soak(args):
+    s = Section("soak")
+    cmd = ["cargo", "run", "--release", "-p", "dqn-benches", "--bin", "soak", "--", "--seconds", args.soak_seconds]
+    d = Path(tempfile.mkdtemp(prefix="dqn-measure-soak-"))
+    out = s.run(cmd + ["--out", d / "soak"])
+    shutil.rmtree(d)
+    # The summary is every line after the periodic samples (which start with spaces).
+    lines = out.splitlines()
+    last = max((i for i, l in enumerate(lines) if l.startswith(" ")), default=-1)
+    summary = "\n".join(lines[last + 1 :])
+    s.finish(s.stamp(" ".join(str(c) for c in cmd)) + "\n\n```text\n" + summary + "\n```")
+
+
+SECTIONS = {
+    "criterion": criterion,
+    "per-ratio": per_ratio,
+    "sweep": sweep,
+    "compare": compare,
+    "learning-sync": learning_sync,
+    "learning-ipc": learning_ipc,
+    "pipeline": pipeline,
+    "latency": latency,
+    "soak": soak,
+}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each timed measurement")
+    ap.add_argument("--only", default=",".join(SECTIONS), help="comma-separated sections")
+    ap.add_argument("--soak-seconds", type=int, default=600)
+    ap.add_argument("--anyway", action="store_true", help="measure even if the machine is busy")
+    args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
+    only = args.only.split(",")
+    unknown = [o for o in only if o not in SECTIONS]
+    if unknown:
+        ap.error(f"unknown sections {unknown}; known: {', '.join(SECTIONS)}")
+    global QUIET
+    busy, steal = idle_check()
+    QUIET = f"{100 * busy:.0f}% of its CPU time busy in the 5 s before the pass"
+    print(f"before the pass: {QUIET}, {100 * steal:.0f}% stolen", flush=True)
+    if busy > 0.15 and not args.anyway:
+        sys.exit("the machine is busy (over 15% of CPU time in 5 s): measure on a quiet one, or pass --anyway")
+    for name in only:
+        SECTIONS[name](args)
+
+
+main()

@@ -1,0 +1,91 @@
+//! README.md's PyTorch snippet for loading a checkpoint, checked against a real one.
+//!
+//! A CPU torch wheel is too heavy for CI, so `tests/python/readme_pytorch_snippet.py`
+//! reads the snippet out of README.md and checks with `safetensors` + numpy what torch
+//! would: the imports, the exact keys and shapes its own state-dict expression yields for
+//! its `nn.Sequential` (strict loading), and the Q-values of that network, which must equal
+//! the learner's. Needs `python3` (or `DQN_PYTHON`) with numpy and safetensors.
+
+use dqn_common::{Activations, NetShape, QNetwork};
+use integration_tests::{Scratch, learner};
+use std::path::Path;
+use std::process::Command;
+
+fn python() -> String {
+    std::env::var("DQN_PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+#[test]
+fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
+    let tmp = Scratch::new("pytorch-snippet");
+    let dir = tmp.join("run");
+    let out = learner(&[
+        "train",
+        "--engine",
+        "sync",
+        "--seed",
+        "3",
+        "--max-env-steps",
+        "1500",
+        "--learning-starts",
+        "500",
+        "--eval-every",
+        "1000",
+        "--eval-episodes",
+        "2",
+        "--final-eval-episodes",
+        "2",
+        "--checkpoint-every",
+        "1000",
+        "--out",
+        &dir,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let ck = learner::engine::checkpoint::load(Path::new(&dir)).expect("checkpoint");
+    let shape = NetShape::cartpole(&ck.config.hyper.hidden).expect("shape");
+    let net = QNetwork::from_params(shape, ck.agent.online.clone()).expect("online network");
+    let obs: [[f32; 4]; 3] = [
+        [0.01, -0.02, 0.03, 0.04],
+        [0.5, 1.0, -0.1, -1.5],
+        [-1.2, -0.3, 0.2, 0.9],
+    ];
+    let obs_json = serde_json::to_string(&obs).expect("json");
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let script = root.join("tests/python/readme_pytorch_snippet.py");
+    let run = Command::new(python())
+        .arg(&script)
+        .arg(root.join("README.md"))
+        .arg(format!("{dir}/checkpoint.safetensors"))
+        .arg(&obs_json)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot start {} ({e}); install Python 3 with `pip install numpy safetensors`, or set DQN_PYTHON",
+                python()
+            )
+        });
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        run.status.success(),
+        "the README snippet check failed (needs `pip install numpy safetensors`): {stderr}"
+    );
+    let q: Vec<Vec<f32>> = serde_json::from_slice(&run.stdout).expect("Q-values as JSON");
+    assert_eq!(q.len(), obs.len());
+    let mut acts = Activations::new(net.shape(), 1);
+    for (o, py) in obs.iter().zip(&q) {
+        let rust = net.q_values(o, &mut acts);
+        assert_eq!(py.len(), rust.len());
+        for (a, b) in py.iter().zip(rust) {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "python {py:?} vs learner {rust:?}"
+            );
+        }
+    }
+}
