@@ -15,6 +15,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::io::{Read, Write};
+use std::os::fd::{AsFd, AsRawFd, RawFd};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -64,6 +65,7 @@ enum Wake {
     Pipe {
         tx: Box<dyn Write>,
         rx: Box<dyn Read>,
+        rx_fd: RawFd,
     },
 }
 
@@ -77,6 +79,36 @@ struct Side {
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
+/// A side's ends of the pipe pair: where it writes, where it reads, and the read end's fd.
+type Pipe = (Box<dyn Write>, Box<dyn Read>, RawFd);
+
+/// Waits until `fd` has data (or its writer closed it); false when `deadline` passed first.
+fn readable_before(fd: RawFd, deadline: Instant) -> Res<bool> {
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(false);
+        }
+        let mut p = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = left.as_millis().clamp(1, 100) as libc::c_int;
+        // SAFETY: `p` is one valid pollfd that lives across the call.
+        let n = unsafe { libc::poll(&mut p, 1, ms) };
+        if n > 0 {
+            return Ok(true);
+        }
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(e.into());
+            }
+        }
+    }
+}
+
 impl Side {
     fn open(
         id: &str,
@@ -84,9 +116,12 @@ impl Side {
         peer: &str,
         wait: Wait,
         batch: usize,
-        pipe: Option<(Box<dyn Write>, Box<dyn Read>)>,
+        pipe: Option<Pipe>,
     ) -> Res<Self> {
-        let node = NodeBuilder::new().create::<ipc::Service>()?;
+        // Ctrl-C ends the process at once, whatever it is waiting in.
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()?;
         let pubsub = |name: String| -> Res<_> {
             Ok(node
                 .service_builder(&ServiceName::new(&name)?)
@@ -117,7 +152,7 @@ impl Side {
                     .listener_builder()
                     .create()?,
             ))),
-            (Wait::Pipe, Some((tx, rx))) => Wake::Pipe { tx, rx },
+            (Wait::Pipe, Some((tx, rx, rx_fd))) => Wake::Pipe { tx, rx, rx_fd },
             (Wait::Pipe, None) => return Err("pipe waiting needs the pong child's pipes".into()),
         };
         Ok(Self {
@@ -158,7 +193,10 @@ impl Side {
         loop {
             // A pipe byte is written after its message is sent: read it first, so every
             // byte is consumed by the message it announces.
-            if let Wake::Pipe { rx, .. } = &mut self.wake {
+            if let Wake::Pipe { rx, rx_fd, .. } = &mut self.wake {
+                if !readable_before(*rx_fd, deadline)? {
+                    return Ok(None);
+                }
                 let mut byte = [0u8];
                 if rx.read(&mut byte)? == 0 {
                     return Ok(None);
@@ -221,8 +259,10 @@ fn main() -> Res<()> {
             std::hint::spin_loop();
         },
         Role::Pong => {
-            let pipe: (Box<dyn Write>, Box<dyn Read>) =
-                (Box::new(std::io::stdout()), Box::new(std::io::stdin()));
+            // Unbuffered: a buffered reader could hold a byte that poll no longer sees.
+            let stdin = std::fs::File::from(std::io::stdin().as_fd().try_clone_to_owned()?);
+            let fd = stdin.as_raw_fd();
+            let pipe: Pipe = (Box::new(std::io::stdout()), Box::new(stdin), fd);
             let mut side = Side::open(&args.id, "pong", "ping", args.wait, args.batch, Some(pipe))?;
             // Answer until the ping side stops sending for a while.
             while let Some(tag) = side.recv(Instant::now() + Duration::from_secs(5))? {
@@ -239,11 +279,13 @@ fn main() -> Res<()> {
 fn ping(args: &Args) -> Res<()> {
     let id = format!("p{}", std::process::id());
     let mut pong = spawn_self("pong", args, &id)?;
-    let pipe: Option<(Box<dyn Write>, Box<dyn Read>)> =
-        match (pong.stdin.take(), pong.stdout.take()) {
-            (Some(tx), Some(rx)) => Some((Box::new(tx), Box::new(rx))),
-            _ => None,
-        };
+    let pipe: Option<Pipe> = match (pong.stdin.take(), pong.stdout.take()) {
+        (Some(tx), Some(rx)) => {
+            let fd = rx.as_raw_fd();
+            Some((Box::new(tx), Box::new(rx), fd))
+        }
+        _ => None,
+    };
     let mut children = vec![pong];
     let mut side = Side::open(&id, "ping", "pong", args.wait, args.batch, pipe)?;
     for _ in 0..args.neighbours {
