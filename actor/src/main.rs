@@ -32,7 +32,7 @@ struct Args {
     #[arg(long, default_value_t = 64)]
     batch_size: usize,
     /// Hidden widths of the network; must match the learner's.
-    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    #[arg(long, value_delimiter = ',', default_value = "128,128")]
     hidden: Vec<usize>,
     /// Seconds to wait for the learner to appear.
     #[arg(long, default_value_t = 10.0)]

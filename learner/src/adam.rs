@@ -45,6 +45,16 @@ impl Adam {
         }
     }
 
+    /// Changes the step size from the next update on (moments are kept).
+    pub fn set_learning_rate(&mut self, learning_rate: f32) {
+        self.params.learning_rate = learning_rate;
+    }
+
+    /// The current step size.
+    pub fn learning_rate(&self) -> f32 {
+        self.params.learning_rate
+    }
+
     /// Steps taken so far.
     pub fn steps(&self) -> u64 {
         self.steps

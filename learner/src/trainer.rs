@@ -109,6 +109,11 @@ impl Trainer {
         &self.adam
     }
 
+    /// Changes Adam's step size from the next update on.
+    pub fn set_learning_rate(&mut self, learning_rate: f32) {
+        self.adam.set_learning_rate(learning_rate);
+    }
+
     /// Puts a checkpoint's networks, optimiser state and update count in place.
     pub fn restore(
         &mut self,

@@ -81,6 +81,39 @@ fn a_stopped_sync_run_resumes_bit_identically() {
 }
 
 #[test]
+fn a_run_resumed_after_its_first_solve_keeps_the_solved_learning_rate() {
+    let tmp = Scratch::new("resume-solved");
+    let (a, b) = (tmp.join("a"), tmp.join("b"));
+    let run = |dir: &str, steps: &str| {
+        let mut args = sync_args("uniform", dir);
+        let at = args.iter().position(|x| *x == "9000").expect("budget");
+        args[at] = steps;
+        args.extend(["--solved-lr-scale", "0.1"]);
+        learner(&args)
+    };
+    ok(&run(&a, "36000"));
+    // B stops at its budget (with a checkpoint) after solving, then goes on to A's budget.
+    ok(&run(&b, "27000"));
+    let m = metrics(&b);
+    assert!(
+        m["env_steps_to_solve"].as_u64().is_some_and(|s| s < 27_000),
+        "the first part must solve for this test to mean anything: {m}"
+    );
+    ok(&learner(&[
+        "train",
+        "--resume",
+        &b,
+        "--max-env-steps",
+        "36000",
+    ]));
+    assert_eq!(episodes_without_wall(&a), episodes_without_wall(&b));
+    assert!(
+        tensor_bytes(&a) == tensor_bytes(&b),
+        "the resumed run trained with another learning rate"
+    );
+}
+
+#[test]
 fn a_killed_sync_run_resumes_from_its_last_checkpoint_bit_identically() {
     let tmp = Scratch::new("resume-kill");
     let (a, b) = (tmp.join("a"), tmp.join("b"));
@@ -254,10 +287,10 @@ fn bad_resume_input_is_a_usage_error() {
     let good = std::fs::read(&ckpt).expect("read");
     let shape = integration_tests::safetensors::rewrite_state(&good, |state| {
         assert!(
-            state.contains(r#""hidden":[64,64]"#),
+            state.contains(r#""hidden":[128,128]"#),
             "hidden in the metadata"
         );
-        state.replace(r#""hidden":[64,64]"#, r#""hidden":[64,65]"#)
+        state.replace(r#""hidden":[128,128]"#, r#""hidden":[128,129]"#)
     });
     std::fs::write(&ckpt, &shape).expect("write");
     run(&["train", "--resume", &dir], "incompatible checkpoint");

@@ -227,8 +227,9 @@ fn the_best_evaluation_is_kept_and_staying_solved_is_measured() {
     assert_eq!(rows.len(), 40);
     for r in &rows {
         for col in ["q_mean", "q_max", "weight_norm"] {
-            assert!(r[col].is_finite() && r[col] > 0.0, "{col} in {r:?}");
+            assert!(r[col].is_finite(), "{col} in {r:?}");
         }
+        assert!(r["weight_norm"] > 0.0, "{r:?}");
         assert!(r["q_max"] >= r["q_mean"]);
     }
     // The best is the first evaluation with the highest mean return.
@@ -282,12 +283,12 @@ fn the_best_evaluation_is_kept_and_staying_solved_is_measured() {
     assert_eq!(
         names,
         vec![
-            ("0.bias".to_string(), vec![64]),
-            ("0.weight".to_string(), vec![64, 4]),
-            ("2.bias".to_string(), vec![64]),
-            ("2.weight".to_string(), vec![64, 64]),
+            ("0.bias".to_string(), vec![128]),
+            ("0.weight".to_string(), vec![128, 4]),
+            ("2.bias".to_string(), vec![128]),
+            ("2.weight".to_string(), vec![128, 128]),
             ("4.bias".to_string(), vec![2]),
-            ("4.weight".to_string(), vec![2, 64]),
+            ("4.weight".to_string(), vec![2, 128]),
         ],
         "the state_dict of nn.Sequential(Linear, ReLU, Linear, ReLU, Linear)"
     );

@@ -88,6 +88,9 @@ overrides! {
     /// Adam learning rate.
     #[arg(long)]
     learning_rate: f32 => Field::LearningRate, Fixed, |c, v| c.hyper.learning_rate = v;
+    /// Factor in (0, 1] on the learning rate from the first solving evaluation on.
+    #[arg(long)]
+    solved_lr_scale: f32 => Field::SolvedLrScale, Fixed, |c, v| c.hyper.solved_lr_scale = v;
     /// Discount factor.
     #[arg(long)]
     gamma: f32 => Field::Gamma, Fixed, |c, v| c.hyper.gamma = v;
@@ -97,6 +100,10 @@ overrides! {
     /// Replay capacity.
     #[arg(long)]
     buffer_size: usize => Field::BufferSize, Fixed, |c, v| c.hyper.buffer_size = v;
+    /// Share of replay (0 to 0.5) kept for terminated transitions when it wraps; 0 is a
+    /// plain ring. Ignored by --replay none.
+    #[arg(long)]
+    terminal_reserve: f64 => Field::TerminalReserve, Fixed, |c, v| c.hyper.terminal_reserve = v;
     /// Env steps before training starts.
     #[arg(long)]
     learning_starts: u64 => Field::LearningStarts, Fixed, |c, v| c.hyper.learning_starts = v;

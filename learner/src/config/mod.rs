@@ -9,7 +9,7 @@ pub mod memory;
 
 pub use invalid::{ConfigError, Field, Rule};
 
-use crate::replay::{PerParams, ReplayKind};
+use crate::replay::{MAX_TERMINAL_RESERVE, PerParams, ReplayKind};
 use crate::trainer::Loss;
 use dqn_common::Schedule;
 
@@ -66,12 +66,22 @@ pub struct Hyperparameters {
     pub hidden: Vec<usize>,
     /// Adam step size.
     pub learning_rate: f32,
+    /// Factor on the learning rate from the first solving evaluation on (1: unchanged):
+    /// a solved policy needs small corrections, and full-size steps on a buffer of mostly
+    /// balanced states knock it over.
+    #[serde(default = "unit_scale")]
+    pub solved_lr_scale: f32,
     /// Discount factor.
     pub gamma: f32,
     /// Transitions per gradient step.
     pub batch_size: usize,
     /// Replay capacity in transitions.
     pub buffer_size: usize,
+    /// Share of the replay capacity kept for terminated transitions, which a buffer that
+    /// wraps then passes over (0: plain ring). Once a policy is good its failures are
+    /// rare; without a few in replay the Q-values lose their anchor and drift up.
+    #[serde(default)]
+    pub terminal_reserve: f64,
     /// Env steps before the first gradient step.
     pub learning_starts: u64,
     /// Env steps between training rounds.
@@ -98,6 +108,10 @@ pub struct Hyperparameters {
     pub checkpoint_replay: bool,
     /// Prioritized replay's parameters (used with `replay = per`).
     pub per: PerParams,
+}
+
+fn unit_scale() -> f32 {
+    1.0
 }
 
 /// When a run stops and how often it saves itself: a resumed run may change these.
@@ -250,13 +264,17 @@ impl Preset {
             replay: ReplayKind::Uniform,
             schedule: schedule("linear:4000,end=0.02"),
             seed: 0,
-            hidden: vec![64, 64],
+            // 128x128, a 20k buffer with 5% kept for failures, and a tenth of the step
+            // once solved: each of the four is needed to stay solved (issue 16).
+            hidden: vec![128, 128],
             learning_rate: 3e-3,
+            solved_lr_scale: 0.1,
             gamma: 0.99,
             batch_size: 64,
-            buffer_size: 50_000,
+            buffer_size: 20_000,
+            terminal_reserve: 0.05,
             learning_starts: 1_000,
-            train_frequency: 4,
+            train_frequency: 6,
             gradient_steps: 1,
             target_update: 200,
             tau: 1.0,
@@ -283,6 +301,8 @@ impl Preset {
                 batch_size: 32,
                 learning_starts: 32,
                 target_update: 100,
+                terminal_reserve: 0.0,
+                solved_lr_scale: 1.0,
                 ..default
             },
             Self::Zoo => Hyperparameters {
@@ -298,6 +318,8 @@ impl Preset {
                 // 1 -> 0.04 over the first 16% of 50000 steps.
                 schedule: schedule("linear:8000,end=0.04"),
                 double_dqn: false,
+                terminal_reserve: 0.0,
+                solved_lr_scale: 1.0,
                 ..default
             },
         };
@@ -375,6 +397,13 @@ impl TrainConfig {
                 Rule::Within("finite and > 0"),
             ));
         }
+        if !(h.solved_lr_scale > 0.0 && h.solved_lr_scale <= 1.0) {
+            return Err(ConfigError::new(
+                Field::SolvedLrScale,
+                h.solved_lr_scale,
+                Rule::Within("in (0, 1]"),
+            ));
+        }
         unit(Field::Gamma, f64::from(h.gamma))?;
         between(
             Field::BatchSize,
@@ -426,6 +455,13 @@ impl TrainConfig {
                 Field::MaxGradNorm,
                 m,
                 Rule::Within("in (0, 1e9]"),
+            ));
+        }
+        if !(0.0..=MAX_TERMINAL_RESERVE).contains(&h.terminal_reserve) {
+            return Err(ConfigError::new(
+                Field::TerminalReserve,
+                h.terminal_reserve,
+                Rule::Within("in [0, 0.5]"),
             ));
         }
         unit(Field::PerAlpha, h.per.alpha)?;
@@ -547,6 +583,13 @@ mod tests {
         assert!((zoo.schedule.epsilon(0) - 1.0).abs() < 1e-12);
         let paper = Preset::Paper.config().hyper;
         assert_eq!((paper.hidden.clone(), paper.loss), (vec![8, 8], Loss::Mse));
+        for h in [zoo, paper] {
+            assert_eq!(
+                (h.terminal_reserve, h.solved_lr_scale),
+                (0.0, 1.0),
+                "as published"
+            );
+        }
     }
 
     #[test]
@@ -557,8 +600,19 @@ mod tests {
         assert_eq!(e.field, Field::BatchSize);
         assert_eq!(
             e.to_string(),
-            "batch_size 50001 is larger than buffer_size 50000"
+            "batch_size 20001 is larger than buffer_size 20000"
         );
+        for (reserve, scale, field) in [
+            (0.6, 0.1, Field::TerminalReserve),
+            (f64::NAN, 0.1, Field::TerminalReserve),
+            (0.05, 0.0, Field::SolvedLrScale),
+            (0.05, 1.5, Field::SolvedLrScale),
+            (0.05, f32::NAN, Field::SolvedLrScale),
+        ] {
+            let mut c = Preset::Default.config();
+            (c.hyper.terminal_reserve, c.hyper.solved_lr_scale) = (reserve, scale);
+            assert_eq!(c.validate().unwrap_err().field, field, "{reserve} {scale}");
+        }
         let mut c = Preset::Default.config();
         c.hyper.gradient_steps = 0;
         assert_eq!(c.validate().unwrap_err().field, Field::GradientSteps);

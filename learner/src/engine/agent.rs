@@ -91,7 +91,8 @@ impl Agent {
             double_dqn: h.double_dqn,
             max_grad_norm: h.max_grad_norm,
         };
-        let replay = ReplayBuffer::new(h.replay, h.buffer_size, h.batch_size, h.per)?;
+        let mut replay = ReplayBuffer::new(h.replay, h.buffer_size, h.batch_size, h.per)?;
+        replay.reserve_terminals(h.terminal_reserve)?;
         Ok(Self {
             replay,
             trainer: Trainer::new(online, trainer_cfg, h.batch_size),
@@ -194,6 +195,16 @@ impl Agent {
         self.inserted = s.inserted;
         self.rng = s.rng.clone();
         Ok(())
+    }
+
+    /// Changes the learning rate from the next gradient step on.
+    pub fn set_learning_rate(&mut self, learning_rate: f32) {
+        self.trainer.set_learning_rate(learning_rate);
+    }
+
+    /// The learning rate of the next gradient step.
+    pub fn learning_rate(&self) -> f32 {
+        self.trainer.adam().learning_rate()
     }
 
     /// Syncs the target network (hard, or Polyak with the configured tau).

@@ -15,7 +15,7 @@ use super::eval;
 use super::outcome::{Divergence, RunMetrics, StopReason};
 use super::recorder::Recorder;
 use super::state::EngineState;
-use crate::config::TrainConfig;
+use crate::config::{Hyperparameters, TrainConfig};
 use crate::engine::checkpoint::{self, Checkpoint};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
@@ -52,6 +52,11 @@ impl RunOptions {
 fn next_multiple(now: u64, floor: u64, every: u64) -> u64 {
     let from = now.max(floor);
     (from / every).saturating_add(1).saturating_mul(every)
+}
+
+/// The learning rate once the run has solved.
+fn solved_learning_rate(h: &Hyperparameters) -> f32 {
+    h.learning_rate * h.solved_lr_scale
 }
 
 /// One run in progress.
@@ -93,6 +98,9 @@ impl<'a> Session<'a> {
                 }
                 agent.restore(&ck.agent)?;
                 let rec = Recorder::resume(dir, max, opts.progress, &ck.recorder)?;
+                if rec.solved_at().is_some() {
+                    agent.set_learning_rate(solved_learning_rate(&cfg.hyper));
+                }
                 (rec, ck.updates_owed, Some(ck.engine.clone()))
             }
         };
@@ -281,6 +289,10 @@ impl<'a> Session<'a> {
             && let Some(best) = self.rec.standing().best
         {
             checkpoint::write_policy(self.dir, self.agent.online(), &best)?;
+        }
+        if news.first_solve {
+            self.agent
+                .set_learning_rate(solved_learning_rate(&self.cfg.hyper));
         }
         Ok(news.first_solve)
     }

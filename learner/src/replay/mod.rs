@@ -15,6 +15,9 @@ pub use uniform::Uniform;
 use dqn_common::Transition;
 use dqn_common::seed::Rng;
 
+/// Largest share of a buffer that may be kept for terminated transitions.
+pub const MAX_TERMINAL_RESERVE: f64 = 0.5;
+
 /// Which replay a run uses.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
@@ -117,11 +120,20 @@ impl Batch {
 }
 
 /// A fixed-capacity ring of transitions, shared by every buffer kind.
+///
+/// With a terminal reserve of `r`, a slot holding a terminated transition is passed over
+/// (not overwritten) while the ring holds at most `r` of them: once a policy is good,
+/// failures become rare and would otherwise leave the buffer, and without them the
+/// network forgets where the episode ends and its Q-values drift up.
 #[derive(Debug, Clone)]
 struct Ring {
     slots: Vec<Transition>,
     capacity: usize,
     next: usize,
+    /// Most terminated transitions kept from being overwritten (always < capacity).
+    reserve: usize,
+    /// Terminated transitions stored.
+    terminals: usize,
 }
 
 impl Ring {
@@ -133,17 +145,40 @@ impl Ring {
             slots: Vec::with_capacity(capacity.min(1 << 20)),
             capacity,
             next: 0,
+            reserve: 0,
+            terminals: 0,
         })
+    }
+
+    /// Keeps up to `share` of the capacity for terminated transitions.
+    fn reserve_terminals(&mut self, share: f64) -> Result<(), ReplayError> {
+        if !(0.0..=MAX_TERMINAL_RESERVE).contains(&share) {
+            return Err(ReplayError::BadParams(format!(
+                "terminal reserve {share} must be in [0, {MAX_TERMINAL_RESERVE}]"
+            )));
+        }
+        // Floor of at most half the capacity: always < capacity.
+        self.reserve = (share * self.capacity as f64) as usize;
+        Ok(())
     }
 
     /// Stores `t` and returns the slot it went to.
     fn push(&mut self, t: &Transition) -> usize {
-        let slot = self.next;
         if self.slots.len() < self.capacity {
+            let slot = self.slots.len();
             self.slots.push(*t);
-        } else {
-            self.slots[slot] = *t;
+            self.terminals += usize::from(t.terminated != 0);
+            self.next = (slot + 1) % self.capacity;
+            return slot;
         }
+        // Ends: at most `reserve < capacity` slots are protected.
+        while self.terminals <= self.reserve && self.slots[self.next].terminated != 0 {
+            self.next = (self.next + 1) % self.capacity;
+        }
+        let slot = self.next;
+        self.terminals -= usize::from(self.slots[slot].terminated != 0);
+        self.terminals += usize::from(t.terminated != 0);
+        self.slots[slot] = *t;
         self.next = (slot + 1) % self.capacity;
         slot
     }
@@ -193,6 +228,7 @@ impl Ring {
         self.slots.clear();
         self.slots.extend_from_slice(&s.transitions);
         self.next = s.next;
+        self.terminals = self.slots.iter().filter(|t| t.terminated != 0).count();
         Ok(())
     }
 }
@@ -230,7 +266,18 @@ impl ReplayBuffer {
         })
     }
 
-    /// Stores one transition (overwriting the oldest when full).
+    /// Keeps up to `share` (at most [`MAX_TERMINAL_RESERVE`]) of the capacity for
+    /// terminated transitions, which are then passed over when the ring wraps. No effect
+    /// on `none`, which trains on the newest transitions only.
+    pub fn reserve_terminals(&mut self, share: f64) -> Result<(), ReplayError> {
+        match self {
+            Self::None(_) => Ok(()),
+            Self::Uniform(b) => b.ring.reserve_terminals(share),
+            Self::Per(b) => b.ring.reserve_terminals(share),
+        }
+    }
+
+    /// Stores one transition (overwriting the oldest, reserved terminals aside, when full).
     #[inline]
     pub fn push(&mut self, t: &Transition) {
         match self {
@@ -316,15 +363,123 @@ pub(crate) fn transition(tag: f32) -> Transition {
 }
 
 #[cfg(test)]
+pub(crate) fn terminal(tag: f32) -> Transition {
+    Transition {
+        terminated: 1,
+        ..transition(tag)
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
+
+    fn tags(b: &ReplayBuffer) -> Vec<f32> {
+        b.snapshot().transitions.iter().map(|t| t.obs[0]).collect()
+    }
+
+    #[test]
+    fn reserved_terminals_outlive_a_wrap_and_the_rest_keeps_its_order() {
+        for kind in [ReplayKind::Uniform, ReplayKind::Per] {
+            let mut b = ReplayBuffer::new(kind, 10, 1, PerParams::default()).expect("buffer");
+            b.reserve_terminals(0.2).expect("2 of 10 slots");
+            b.push(&terminal(-1.0));
+            b.push(&terminal(-2.0));
+            for i in 0..100 {
+                b.push(&transition(i as f32));
+            }
+            let kept = tags(&b);
+            assert!(
+                kept.contains(&-1.0) && kept.contains(&-2.0),
+                "{kind:?}: {kept:?}"
+            );
+            let mut rest: Vec<f32> = kept.into_iter().filter(|&t| t >= 0.0).collect();
+            rest.sort_by(f32::total_cmp);
+            assert_eq!(
+                rest,
+                (92..100).map(|i| i as f32).collect::<Vec<_>>(),
+                "{kind:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn terminals_beyond_the_reserve_age_out_like_any_other() {
+        let mut b =
+            ReplayBuffer::new(ReplayKind::Uniform, 10, 1, PerParams::default()).expect("buffer");
+        b.reserve_terminals(0.2).expect("2 of 10 slots");
+        for i in 0..5 {
+            b.push(&terminal(-(i as f32) - 1.0));
+        }
+        for i in 0..100 {
+            b.push(&transition(i as f32));
+        }
+        let terminals: Vec<f32> = tags(&b).into_iter().filter(|&t| t < 0.0).collect();
+        assert_eq!(terminals.len(), 2, "{terminals:?}");
+        let mut plain =
+            ReplayBuffer::new(ReplayKind::Uniform, 10, 1, PerParams::default()).expect("buffer");
+        for i in 0..5 {
+            plain.push(&terminal(-(i as f32) - 1.0));
+        }
+        for i in 0..100 {
+            plain.push(&transition(i as f32));
+        }
+        assert!(
+            tags(&plain).iter().all(|&t| t >= 90.0),
+            "no reserve: a plain ring"
+        );
+    }
+
+    #[test]
+    fn a_terminal_reserve_out_of_range_is_refused() {
+        let mut b =
+            ReplayBuffer::new(ReplayKind::Per, 10, 1, PerParams::default()).expect("buffer");
+        for share in [-0.1, 0.51, f64::NAN, f64::INFINITY] {
+            assert!(
+                matches!(b.reserve_terminals(share), Err(ReplayError::BadParams(_))),
+                "{share}"
+            );
+        }
+        b.reserve_terminals(MAX_TERMINAL_RESERVE)
+            .expect("the largest share");
+        for i in 0..30 {
+            b.push(&terminal(i as f32));
+        }
+        b.push(&transition(99.0));
+        assert!(
+            tags(&b).contains(&99.0),
+            "half the ring stays free for the rest"
+        );
+    }
+
+    #[test]
+    fn prioritized_replay_prices_the_slot_a_reserved_ring_wrote() {
+        let mut b = ReplayBuffer::new(ReplayKind::Per, 4, 1, PerParams::default()).expect("buffer");
+        b.reserve_terminals(0.25).expect("1 of 4 slots");
+        b.push(&terminal(-1.0));
+        for i in 0..3 {
+            b.push(&transition(i as f32));
+        }
+        b.update_priorities(&[0, 1, 2, 3], &[0.0; 4])
+            .expect("priorities");
+        b.push(&transition(7.0));
+        let s = b.snapshot();
+        assert_eq!(s.transitions[0].obs[0], -1.0, "slot 0 is reserved");
+        assert_eq!(s.transitions[1].obs[0], 7.0);
+        assert!(s.priorities[1] > s.priorities[0], "{:?}", s.priorities);
+    }
 
     #[test]
     fn a_restored_buffer_samples_exactly_like_the_original() {
         for kind in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
             let mut a = ReplayBuffer::new(kind, 37, 8, PerParams::default()).expect("buffer");
+            a.reserve_terminals(0.1).expect("reserve");
             for i in 0..50 {
-                a.push(&transition(i as f32));
+                a.push(&if i % 9 == 0 {
+                    terminal(i as f32)
+                } else {
+                    transition(i as f32)
+                });
             }
             let mut rng = dqn_common::seed::rng(1, dqn_common::seed::Stream::Replay, 0);
             let mut batch = Batch::with_capacity(8);
@@ -333,6 +488,7 @@ mod tests {
             a.update_priorities(&batch.indices, &td)
                 .expect("priorities");
             let mut b = ReplayBuffer::new(kind, 37, 8, PerParams::default()).expect("buffer");
+            b.reserve_terminals(0.1).expect("reserve");
             b.restore(&a.snapshot()).expect("restores");
             assert_eq!(b.snapshot(), a.snapshot(), "{kind:?}");
             let (mut ra, mut rb) = (rng.clone(), rng);
@@ -344,6 +500,11 @@ mod tests {
                 a.push(&transition(99.0));
                 b.push(&transition(99.0));
             }
+            assert_eq!(
+                b.snapshot(),
+                a.snapshot(),
+                "{kind:?}: the reserve held alike"
+            );
         }
     }
 

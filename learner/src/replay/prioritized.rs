@@ -60,7 +60,7 @@ impl PerParams {
 /// Proportional prioritized replay over a ring buffer.
 #[derive(Debug, Clone)]
 pub struct Prioritized {
-    ring: Ring,
+    pub(super) ring: Ring,
     tree: SumMinTree,
     params: PerParams,
     beta: f64,

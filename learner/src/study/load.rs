@@ -35,13 +35,18 @@ fn load_err(path: &Path, msg: impl std::fmt::Display) -> StudyError {
 
 /// The `return` column of an `episodes.csv`, checked to be finite.
 pub fn episode_returns(path: &Path) -> Result<Vec<f64>, StudyError> {
+    csv_column(path, "return")
+}
+
+/// One column of a run's CSV file (`episodes.csv`, `evals.csv`), checked to be finite.
+pub fn csv_column(path: &Path, column: &str) -> Result<Vec<f64>, StudyError> {
     let text = std::fs::read_to_string(path).map_err(|e| load_err(path, e))?;
     let mut lines = text.lines();
     let header = lines.next().ok_or_else(|| load_err(path, "empty file"))?;
     let col = header
         .split(',')
-        .position(|h| h == "return")
-        .ok_or_else(|| load_err(path, "no 'return' column"))?;
+        .position(|h| h == column)
+        .ok_or_else(|| load_err(path, format!("no '{column}' column")))?;
     lines
         .enumerate()
         .map(|(i, line)| {
@@ -53,7 +58,7 @@ pub fn episode_returns(path: &Path) -> Result<Vec<f64>, StudyError> {
                 Ok(v) if v.is_finite() => Ok(v),
                 _ => Err(load_err(
                     path,
-                    format!("line {}: '{field}' is not a finite return", i + 2),
+                    format!("line {}: '{field}' is not a finite {column}", i + 2),
                 )),
             }
         })
