@@ -8,7 +8,7 @@ repeated (`--repeat`, default 3) and given as median [min-max] over the repeats;
 do not depend on time (env steps of the deterministic sync engine) are given once.
 
 usage: python3 docs/measure.py [--repeat N] [--only a,b] [--soak-seconds S]
-sections: criterion per-ratio sweep compare learning-sync learning-ipc pipeline latency soak
+sections: criterion per-ratio sweep compare learning-sync learning-ipc stay pipeline latency soak
 """
 
 import argparse
@@ -349,6 +349,54 @@ def learning_ipc(args):
     s.finish("\n".join(md))
 
 
+def stay(args):
+    """Issue 16's goals: the sync bench (both presets, both replays, a figure), then the ipc
+    engine at 1M env steps with 2 actors, one run at a time."""
+    s = Section("stay")
+    cmd = "cargo bench -p dqn-benches --bench stay_solved -- --plot docs/figures"
+    # cargo runs a bench in its package's directory: give the figure directory whole.
+    out = s.run(cmd.split()[:-1] + [FIGURES])
+    rows = re.findall(
+        r"^(uniform|per)\s+(before|after)\s+([\d.]+), ([\d.]+)\s+(\d+)/(\d+)\s+(\S+)\s+(\d+)/\d+\s+(\S+)$",
+        out, re.M,
+    )
+    md = [s.stamp(cmd) + " Sync engine, seeds 100..=109, 300,000 env steps, two runs at a time "
+          "(env-step figures do not depend on timing).", ""]
+    md += [
+        "| replay | preset | evaluations >= 475 after the first solve (median over seeds, worst seed) "
+        "| final 100-episode eval >= 475 | median env steps to first solve | solved within 50k | median best eval |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for replay, preset, stayed, worst, fin, n, solve, within, best in rows:
+        md.append(f"| {replay} | {preset} | {float(stayed):.2f} ({float(worst):.2f}) | {fin}/{n} "
+                  f"| {solve} | {within}/{n} | {best} |")
+    md += ["", "ipc engine, `learner train --engine ipc --replay R --seed S --max-env-steps 1000000`, "
+           "S in 100..=109, 2 actors, default preset, one run at a time:", "",
+           "| replay | evaluations >= 475 after the first solve (median, worst) | final 100-episode eval >= 475 "
+           "| median env steps to first solve | solved within 50k | median wall seconds | dropped |",
+           "|---|---|---|---|---|---|---|"]
+    for replay in ("uniform", "per"):
+        stayed, final, solve, secs, dropped = [], [], [], [], 0
+        for seed in range(100, 110):
+            d = Path(tempfile.mkdtemp(prefix="dqn-measure-stay-"))
+            s.run([BIN / "learner", "train", "--engine", "ipc", "--replay", replay, "--seed", seed,
+                   "--max-env-steps", "1000000", "--out", d / "r"])
+            m = json.loads((d / "r" / "metrics.json").read_text())
+            shutil.rmtree(d)
+            stayed.append(m["evals_at_threshold_after_first_solve"] or 0.0)
+            final.append(m["final_eval_mean_return"])
+            if m["env_steps_to_solve"] is not None:
+                solve.append(m["env_steps_to_solve"])
+            secs.append(m["wall_seconds"])
+            dropped += m["transitions_dropped"]
+        md.append(
+            f"| {replay} | {statistics.median(stayed):.2f} ({min(stayed):.2f}) | {sum(f >= 475 for f in final)}/10 "
+            f"| {f'{statistics.median(solve):,.0f}' if solve else '-'} | {sum(x <= 50000 for x in solve)}/10 "
+            f"| {statistics.median(secs):.0f} | {dropped} |"
+        )
+    s.finish("\n".join(md))
+
+
 def pipeline(args):
     s = Section("pipeline")
     counts = ",".join(["1,2,4,8,16,32"] * args.repeat)
@@ -423,6 +471,7 @@ SECTIONS = {
     "compare": compare,
     "learning-sync": learning_sync,
     "learning-ipc": learning_ipc,
+    "stay": stay,
     "pipeline": pipeline,
     "latency": latency,
     "soak": soak,
