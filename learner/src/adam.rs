@@ -50,11 +50,6 @@ impl Adam {
         self.params.learning_rate = learning_rate;
     }
 
-    /// The current step size.
-    pub fn learning_rate(&self) -> f32 {
-        self.params.learning_rate
-    }
-
     /// Steps taken so far.
     pub fn steps(&self) -> u64 {
         self.steps

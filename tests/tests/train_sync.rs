@@ -198,6 +198,56 @@ fn eval_rows(dir: &str) -> Vec<std::collections::HashMap<String, f64>> {
 }
 
 #[test]
+fn the_learning_rate_drops_at_the_first_solve_and_not_before() {
+    let tmp = Scratch::new("solved-lr");
+    let run = |scale: &str| {
+        let dir = tmp.join(scale);
+        let out = learner(&[
+            "train",
+            "--engine",
+            "sync",
+            "--seed",
+            "102",
+            "--max-env-steps",
+            "30000",
+            "--final-eval-episodes",
+            "1",
+            "--solved-lr-scale",
+            scale,
+            "--out",
+            &dir,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir
+    };
+    let (scaled, kept) = (run("0.1"), run("1"));
+    let m = integration_tests::metrics(&scaled);
+    let solved_at = m["env_steps_to_solve"]
+        .as_u64()
+        .expect("seed 102 solves within 30k env steps");
+    let env_step = |row: &String| -> u64 {
+        row.split(',')
+            .nth(1)
+            .and_then(|f| f.parse().ok())
+            .unwrap_or(0)
+    };
+    let (a, b) = (episodes_without_wall(&scaled), episodes_without_wall(&kept));
+    let before = |rows: &[String]| -> Vec<String> {
+        rows.iter()
+            .filter(|r| env_step(r) <= solved_at)
+            .cloned()
+            .collect()
+    };
+    assert!(before(&a).len() > 10);
+    assert!(before(&a) == before(&b), "identical until the first solve");
+    assert!(a != b, "a tenth of the step after it changes the run");
+}
+
+#[test]
 fn the_best_evaluation_is_kept_and_staying_solved_is_measured() {
     let tmp = Scratch::new("best");
     let dir = tmp.join("run");

@@ -202,11 +202,6 @@ impl Agent {
         self.trainer.set_learning_rate(learning_rate);
     }
 
-    /// The learning rate of the next gradient step.
-    pub fn learning_rate(&self) -> f32 {
-        self.trainer.adam().learning_rate()
-    }
-
     /// Syncs the target network (hard, or Polyak with the configured tau).
     pub fn sync_target(&mut self) {
         self.trainer.sync_target(self.tau);
