@@ -35,6 +35,16 @@ pub fn learner(args: &[&str]) -> Output {
         .expect("learner binary starts")
 }
 
+/// Fails the test with the process's stderr unless it exited with status 0.
+#[track_caller]
+pub fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The rows of `dir/episodes.csv` without the wall-clock column: what must be identical
 /// between two runs of the same seed.
 pub fn episodes_without_wall(dir: &str) -> Vec<String> {

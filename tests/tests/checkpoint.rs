@@ -1,6 +1,6 @@
 //! Checkpoints and `learner train --resume`, with the real binaries.
 
-use integration_tests::{Scratch, episodes_without_wall, learner, metrics, signal};
+use integration_tests::{Scratch, episodes_without_wall, learner, metrics, ok, signal};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -38,14 +38,6 @@ fn sync_args<'a>(replay: &'a str, dir: &'a str) -> Vec<&'a str> {
         "--out",
         dir,
     ]
-}
-
-fn ok(out: &std::process::Output) {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 #[test]

@@ -40,11 +40,7 @@ fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
         "--out",
         &dir,
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    integration_tests::ok(&out);
 
     let ck = learner::engine::checkpoint::load(Path::new(&dir)).expect("checkpoint");
     let shape = NetShape::cartpole(&ck.config.hyper.hidden).expect("shape");

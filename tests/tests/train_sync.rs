@@ -37,11 +37,7 @@ fn same_seed_gives_identical_episodes() {
         );
         for (dir, seed) in [(&a, "7"), (&b, "7"), (&c, "8")] {
             let out = train(dir, replay, seed);
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
+            integration_tests::ok(&out);
         }
         let ea = episodes_without_wall(&a);
         assert!(ea.len() > 10, "{replay}: too few episodes to compare");
@@ -65,11 +61,7 @@ fn metrics_json_has_every_field() {
     let tmp = Scratch::new("metrics");
     let dir = tmp.join("run");
     let out = train(&dir, "per", "1");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    integration_tests::ok(&out);
     let text = std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics.json");
     let m: serde_json::Value = serde_json::from_str(&text).expect("valid JSON");
     for key in [
@@ -165,11 +157,7 @@ fn qlearn_writes_its_csv_and_summary() {
         "--out",
         &dir,
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    integration_tests::ok(&out);
     let csv = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes.csv");
     assert_eq!(csv.lines().next(), Some("episode,return,length,epsilon"));
     assert_eq!(csv.lines().count(), 201);
@@ -217,11 +205,7 @@ fn the_learning_rate_drops_at_the_first_solve_and_not_before() {
             "--out",
             &dir,
         ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        integration_tests::ok(&out);
         dir
     };
     let (scaled, kept) = (run("0.1"), run("1"));
@@ -264,11 +248,7 @@ fn the_best_evaluation_is_kept_and_staying_solved_is_measured() {
         "--out",
         &dir,
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    integration_tests::ok(&out);
     let m: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(format!("{dir}/metrics.json")).expect("metrics.json"),
     )
