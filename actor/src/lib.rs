@@ -1,4 +1,4 @@
-//! The actor process: one CartPole-v1, its own epsilon schedule and seed, and a copy of the
+//! The actor process: one environment, its own epsilon schedule and seed, and a copy of the
 //! Q-network. It writes transitions straight into loaned shared-memory batches for the
 //! learner and applies newer weights as soon as they are published.
 
@@ -10,7 +10,7 @@ use dqn_common::wire::{
     ActorLink, BatchHeader, BatchSource, Claimed, Credit, Kind, LAYOUT_VERSION, LinkConfig,
     LinkError, MAX_ACTORS, RunIdError, WeightsPoll,
 };
-use dqn_common::{Activations, CartPoleError, NetError, NetShape, QNetwork, Stepper, Transition};
+use dqn_common::{Activations, EnvError, NetError, NetShape, QNetwork, Stepper, Transition};
 use std::time::Duration;
 
 /// Most transitions in one batch (the learner's cap too).
@@ -61,7 +61,7 @@ pub enum ActorError {
     Link(#[from] LinkError),
     /// The environment was misused (a bug, reported instead of hidden).
     #[error(transparent)]
-    Env(#[from] CartPoleError),
+    Env(#[from] EnvError),
 }
 
 /// What an actor did, reported when it exits.
@@ -96,7 +96,7 @@ impl ActorConfig {
         if !(1..=MAX_BATCH).contains(&a.batch_size) {
             return Err(ConfigError::BatchSize(a.batch_size));
         }
-        let shape = NetShape::cartpole(&a.hidden)?;
+        let shape = NetShape::for_env(a.env.spec(), &a.hidden)?;
         shape.check_fits()?;
         Ok(shape)
     }
@@ -107,7 +107,7 @@ struct Acting<'a> {
     stepper: &'a mut Stepper,
     net: &'a QNetwork,
     acts: &'a mut Activations,
-    failure: Option<CartPoleError>,
+    failure: Option<EnvError>,
 }
 
 impl BatchSource for Acting<'_> {
@@ -142,6 +142,7 @@ pub fn run(
         run: a.run.clone(),
         index: a.index,
         batch_size: a.batch_size,
+        env: a.env,
         connect_timeout: cfg.connect_timeout,
         send_timeout: cfg.send_timeout,
     })?;
@@ -156,7 +157,7 @@ pub fn run(
     on_claimed(&claimed);
     report.generation = claimed.generation;
     let stream = actor_stream(a.index, claimed.generation);
-    let mut stepper = Stepper::new(a.schedule, a.seed, stream).continuing_at(claimed.steps);
+    let mut stepper = Stepper::new(a.env, a.schedule, a.seed, stream).continuing_at(claimed.steps);
     loop {
         let credit = match link
             .check_learner()

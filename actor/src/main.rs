@@ -2,9 +2,9 @@
 
 use actor::{ActorConfig, ActorError, ConfigError};
 use clap::Parser;
-use dqn_common::Schedule;
 use dqn_common::launch::ActorArgs;
 use dqn_common::wire::LinkError;
+use dqn_common::{EnvId, Schedule};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -22,6 +22,9 @@ struct Args {
     /// and the learner assigns one).
     #[arg(long)]
     generation: Option<u32>,
+    /// Environment to step: cartpole, acrobot or mountaincar; must match the learner's.
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    env: EnvId,
     /// Epsilon schedule over this actor's env steps.
     #[arg(long, default_value = "linear:4000,end=0.02")]
     schedule: Schedule,
@@ -64,6 +67,7 @@ impl Args {
                 generation: self
                     .generation
                     .unwrap_or(dqn_common::wire::ASSIGN_GENERATION),
+                env: self.env,
                 schedule: self.schedule,
                 seed: self.seed,
                 batch_size: self.batch_size,
@@ -137,6 +141,7 @@ mod tests {
             run: "r1".into(),
             index: 3,
             generation: 7,
+            env: EnvId::Acrobot,
             schedule: "linear:8000,end=0.04".parse().expect("schedule"),
             seed: 11,
             batch_size: 32,

@@ -1,36 +1,48 @@
-//! CartPole step rate and Q-network forward cost.
+//! Env step rates (every env, and CartPole both as its own type and behind `AnyEnv`, the
+//! type the stepper uses) and Q-network forward cost.
 //!
 //! `cargo bench -p dqn-benches --bench env_and_net`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use dqn_common::seed::{self, Stream};
-use dqn_common::{Activations, CartPole, NetShape, QNetwork};
+use dqn_common::{Activations, AnyEnv, CartPole, Env, EnvId, NetShape, QNetwork};
 use rand::RngExt;
 use std::hint::black_box;
 
-/// Random actions with resets, as Gymnasium's step-rate reference measures it.
-fn cartpole_step(c: &mut Criterion) {
-    let mut group = c.benchmark_group("cartpole");
+/// `STEPS` random-action steps of `env`, resetting at every episode end, as Gymnasium's
+/// step-rate reference measures it.
+fn random_steps<E: Env>(env: &mut E, rng: &mut seed::Rng, actions: u32) {
     const STEPS: u64 = 10_000;
-    group.throughput(Throughput::Elements(STEPS));
-    group.bench_function("step_random_actions_with_resets", |b| {
+    for _ in 0..STEPS {
+        let action = rng.random_range(0..actions);
+        match env.step(action) {
+            Ok(out) if !(out.terminated || out.truncated) => {
+                black_box(out.obs);
+            }
+            _ => {
+                black_box(env.reset(rng));
+            }
+        }
+    }
+}
+
+fn env_step(c: &mut Criterion) {
+    let mut group = c.benchmark_group("env_step");
+    group.throughput(Throughput::Elements(10_000));
+    group.bench_function("cartpole", |b| {
         let mut env = CartPole::new();
         let mut rng = seed::rng(0, Stream::EnvReset, 0);
         env.reset(&mut rng);
-        b.iter(|| {
-            for _ in 0..STEPS {
-                let action = (rng.random::<u32>() & 1) as u32;
-                match env.step(action) {
-                    Ok(out) if !(out.terminated || out.truncated) => {
-                        black_box(out.obs);
-                    }
-                    _ => {
-                        black_box(env.reset(&mut rng));
-                    }
-                }
-            }
-        });
+        b.iter(|| random_steps(&mut env, &mut rng, 2));
     });
+    for id in EnvId::ALL {
+        group.bench_function(format!("any_{id}"), |b| {
+            let mut env = AnyEnv::new(id);
+            let mut rng = seed::rng(0, Stream::EnvReset, 0);
+            env.reset(&mut rng);
+            b.iter(|| random_steps(&mut env, &mut rng, id.spec().num_actions as u32));
+        });
+    }
     group.finish();
 }
 
@@ -61,5 +73,5 @@ fn qnet_forward(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, cartpole_step, qnet_forward);
+criterion_group!(benches, env_step, qnet_forward);
 criterion_main!(benches);

@@ -47,7 +47,7 @@ fn main() {
         let mut secs = Vec::new();
         let mut ups = Vec::new();
         for seed in 0..seeds {
-            let mut cfg = Preset::Default.config();
+            let mut cfg = Preset::Default.config(dqn_common::EnvId::CartPole);
             cfg.hyper.engine = Engine::Sync;
             cfg.hyper.replay = replay;
             cfg.hyper.seed = seed;
@@ -69,7 +69,7 @@ fn main() {
             median(&ups).unwrap_or(0.0)
         );
     }
-    let mut zoo = Preset::Zoo.config();
+    let mut zoo = Preset::Zoo.config(dqn_common::EnvId::CartPole);
     zoo.hyper.engine = Engine::Sync;
     let m = run(&zoo, "zoo");
     let _ = std::fs::remove_dir_all(scratch());

@@ -1,6 +1,7 @@
 //! How a learner starts an actor process: the actor binary's command line, written here
 //! once for both sides (the actor parses exactly these flags).
 
+use crate::EnvId;
 use crate::schedule::Schedule;
 
 /// What a spawned actor is told on its command line.
@@ -12,6 +13,8 @@ pub struct ActorArgs {
     pub index: u32,
     /// Incarnation in the slot, reserved for it by the learner.
     pub generation: u32,
+    /// The environment to step.
+    pub env: EnvId,
     /// Exploration schedule.
     pub schedule: Schedule,
     /// Root seed of the run.
@@ -30,6 +33,7 @@ impl ActorArgs {
             ("--run", self.run.clone()),
             ("--index", self.index.to_string()),
             ("--generation", self.generation.to_string()),
+            ("--env", self.env.to_string()),
             ("--schedule", self.schedule.to_string()),
             ("--seed", self.seed.to_string()),
             ("--batch-size", self.batch_size.to_string()),

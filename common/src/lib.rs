@@ -1,9 +1,10 @@
-//! What the actor and learner processes share: CartPole-v1 exactly as Gymnasium runs it,
+//! What the actor and learner processes share: the environments exactly as Gymnasium runs
+//! them,
 //! epsilon schedules, the Q-network's parameter layout and forward pass, seeding, the
 //! stepping of an environment into transitions, and the wire protocol between them.
 
-pub mod cartpole;
 pub mod clock;
+pub mod env;
 pub mod launch;
 pub mod linalg;
 pub mod memory;
@@ -15,7 +16,9 @@ pub mod stepper;
 pub mod transition;
 pub mod wire;
 
-pub use cartpole::{CartPole, CartPoleError, Observation, State, StepOutcome};
+pub use env::{
+    AnyEnv, CartPole, Env, EnvError, EnvId, EnvSpec, MAX_OBS_DIM, Observation, StepOutcome,
+};
 pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
 pub use schedule::{Decay, Schedule, ScheduleError};
 pub use stepper::{Episode, Step, Stepper, StepperState};

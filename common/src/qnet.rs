@@ -118,13 +118,14 @@ impl NetShape {
         })
     }
 
+    /// The shape for `env`: its observation in, one Q-value per action out.
+    pub fn for_env(env: &crate::EnvSpec, hidden: &[usize]) -> Result<Self, NetError> {
+        Self::new(env.obs_dim, hidden, env.num_actions)
+    }
+
     /// The CartPole shape: 4 observations in, 2 Q-values out.
     pub fn cartpole(hidden: &[usize]) -> Result<Self, NetError> {
-        Self::new(
-            crate::cartpole::OBS_DIM,
-            hidden,
-            crate::cartpole::NUM_ACTIONS,
-        )
+        Self::for_env(crate::EnvId::CartPole.spec(), hidden)
     }
 
     /// Widths from input to output.

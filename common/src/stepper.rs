@@ -2,7 +2,7 @@
 //! storable transitions out, with the episode bookkeeping. The actor process and the
 //! synchronous engine both step through this, so they act the same way.
 
-use crate::cartpole::{CartPole, CartPoleError, Observation, State};
+use crate::env::{AnyEnv, Env, EnvError, EnvId, Observation};
 use crate::qnet::{Activations, QNetwork};
 use crate::schedule::Schedule;
 use crate::seed::{self, Rng, Stream};
@@ -40,8 +40,8 @@ pub struct Step {
 /// Everything a stepper carries, for checkpoints: restoring it continues exactly.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepperState {
-    /// CartPole's f64 state.
-    pub env_state: State,
+    /// The env's f64 state.
+    pub env_state: Vec<f64>,
     /// Steps of the running episode.
     pub episode_steps: u32,
     /// Return of the running episode so far.
@@ -57,7 +57,7 @@ pub struct StepperState {
 /// An environment stepped epsilon-greedily.
 #[derive(Debug, Clone)]
 pub struct Stepper {
-    env: CartPole,
+    env: AnyEnv,
     obs: Observation,
     reset_rng: Rng,
     explore_rng: Rng,
@@ -68,10 +68,10 @@ pub struct Stepper {
 }
 
 impl Stepper {
-    /// A stepper whose reset and exploration streams are number `stream` under `seed`,
-    /// its env already reset.
-    pub fn new(schedule: Schedule, seed: u64, stream: u64) -> Self {
-        let mut env = CartPole::new();
+    /// A stepper of env `env` whose reset and exploration streams are number `stream`
+    /// under `seed`, its env already reset.
+    pub fn new(env: EnvId, schedule: Schedule, seed: u64, stream: u64) -> Self {
+        let mut env = AnyEnv::new(env);
         let mut reset_rng = seed::rng(seed, Stream::EnvReset, stream);
         let obs = env.reset(&mut reset_rng);
         Self {
@@ -93,11 +93,11 @@ impl Stepper {
         self
     }
 
-    /// A stepper continuing from `state`.
-    pub fn restore(schedule: Schedule, state: &StepperState) -> Self {
-        let mut env = CartPole::new();
-        let obs = env.resume(state.env_state, state.episode_steps);
-        Self {
+    /// A stepper of env `env` continuing from `state`; a state of another env is refused.
+    pub fn restore(env: EnvId, schedule: Schedule, state: &StepperState) -> Result<Self, EnvError> {
+        let mut env = AnyEnv::new(env);
+        let obs = env.resume(&state.env_state, state.episode_steps)?;
+        Ok(Self {
             env,
             obs,
             reset_rng: state.reset_rng.clone(),
@@ -106,13 +106,13 @@ impl Stepper {
             steps: state.env_steps,
             rejected: 0,
             episode_return: state.episode_return,
-        }
+        })
     }
 
     /// What to save to continue later.
     pub fn state(&self) -> StepperState {
         StepperState {
-            env_state: self.env.state(),
+            env_state: self.env.state().to_vec(),
             episode_steps: self.env.episode_steps(),
             episode_return: self.episode_return,
             env_steps: self.steps,
@@ -138,23 +138,28 @@ impl Stepper {
 
     /// The next storable transition. One with a NaN or infinite value is counted and
     /// dropped, and its episode abandoned (the env is reset): it never reaches replay.
-    pub fn step(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, CartPoleError> {
+    pub fn step(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, EnvError> {
         for _ in 0..MAX_CONSECUTIVE_REJECTS {
             let step = self.step_once(net, acts)?;
-            if step.transition.is_valid() {
+            if step.transition.is_valid(self.env.spec()) {
                 return Ok(step);
             }
             self.rejected += 1;
             self.episode_return = 0.0;
             self.obs = self.env.reset(&mut self.reset_rng);
         }
-        Err(CartPoleError::NonFinite(MAX_CONSECUTIVE_REJECTS))
+        Err(EnvError::NonFinite(MAX_CONSECUTIVE_REJECTS))
     }
 
     /// One epsilon-greedy step; resets the env when the episode ends.
-    fn step_once(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, CartPoleError> {
+    fn step_once(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, EnvError> {
         let epsilon = self.schedule.epsilon(self.steps);
-        let action = net.epsilon_greedy(&self.obs, epsilon, &mut self.explore_rng, acts);
+        let action = net.epsilon_greedy(
+            &self.obs[..self.env.spec().obs_dim],
+            epsilon,
+            &mut self.explore_rng,
+            acts,
+        );
         let out = self.env.step(action)?;
         let transition = Transition {
             obs: self.obs,
@@ -186,8 +191,13 @@ impl Stepper {
     }
 
     /// Overwrites the env's physical state (tests use it to force non-finite values).
-    pub fn set_env_state(&mut self, state: State) {
-        self.env.set_state(state);
+    pub fn set_env_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        self.env.set_state(state)
+    }
+
+    /// The environment being stepped.
+    pub fn env(&self) -> &'static crate::EnvSpec {
+        self.env.spec()
     }
 }
 
@@ -197,7 +207,7 @@ mod tests {
     use crate::NetShape;
 
     fn net() -> (QNetwork, Activations) {
-        let shape = NetShape::cartpole(&[8]).expect("shape");
+        let shape = NetShape::for_env(EnvId::CartPole.spec(), &[8]).expect("shape");
         let acts = Activations::new(&shape, 1);
         (
             QNetwork::init(shape, &mut seed::rng(0, Stream::NetInit, 0)),
@@ -212,19 +222,20 @@ mod tests {
     #[test]
     fn a_non_finite_transition_is_counted_and_never_returned() {
         let (net, mut acts) = net();
-        let mut s = Stepper::new(random(), 5, actor_stream(1, 0));
-        s.set_env_state([f64::NAN, 0.0, 0.0, 0.0]);
+        let mut s = Stepper::new(EnvId::CartPole, random(), 5, actor_stream(1, 0));
+        s.set_env_state(&[f64::NAN, 0.0, 0.0, 0.0]).expect("length");
         for _ in 0..50 {
             let t = s.step(&net, &mut acts).expect("steps").transition;
-            assert!(t.is_valid(), "{t:?}");
+            assert!(t.is_valid(s.env()), "{t:?}");
         }
         assert_eq!(s.rejected(), 1);
-        s.set_env_state([0.0, f64::INFINITY, 0.0, 0.0]);
+        s.set_env_state(&[0.0, f64::INFINITY, 0.0, 0.0])
+            .expect("length");
         assert!(
             s.step(&net, &mut acts)
                 .expect("steps")
                 .transition
-                .is_valid()
+                .is_valid(s.env())
         );
         assert_eq!(s.rejected(), 2);
     }
@@ -234,7 +245,7 @@ mod tests {
         let (net, acts) = net();
         let run = |generation| -> Vec<Transition> {
             let mut acts = acts.clone();
-            let mut s = Stepper::new(random(), 5, actor_stream(1, generation));
+            let mut s = Stepper::new(EnvId::CartPole, random(), 5, actor_stream(1, generation));
             (0..20)
                 .map(|_| s.step(&net, &mut acts).expect("steps").transition)
                 .collect()
@@ -246,7 +257,7 @@ mod tests {
     #[test]
     fn episodes_are_counted_and_a_restored_stepper_continues_exactly() {
         let (net, mut acts) = net();
-        let mut a = Stepper::new(random(), 9, 0);
+        let mut a = Stepper::new(EnvId::CartPole, random(), 9, 0);
         let mut lengths = 0u64;
         for _ in 0..300 {
             if let Some(e) = a.step(&net, &mut acts).expect("steps").episode {
@@ -255,7 +266,8 @@ mod tests {
             }
         }
         assert!(lengths > 0 && lengths <= 300);
-        let mut b = Stepper::restore(random(), &a.state());
+        let mut b = Stepper::restore(EnvId::CartPole, random(), &a.state()).expect("restores");
+        assert!(Stepper::restore(EnvId::MountainCar, random(), &a.state()).is_err());
         for _ in 0..100 {
             let (x, y) = (
                 a.step(&net, &mut acts).expect("a"),

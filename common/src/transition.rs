@@ -1,6 +1,6 @@
 //! One environment transition, laid out for zero-copy transport between processes.
 
-use crate::cartpole::Observation;
+use crate::env::{EnvSpec, Observation};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// `(s, a, r, s', terminated)`. A truncated episode is NOT terminal: its `next_obs` still
@@ -12,7 +12,7 @@ pub struct Transition {
     pub obs: Observation,
     /// Observation after the step.
     pub next_obs: Observation,
-    /// Action taken (0 or 1).
+    /// Action taken (`0..num_actions`).
     pub action: u32,
     /// Reward received.
     pub reward: f32,
@@ -33,18 +33,24 @@ impl Transition {
         self.obs.iter().chain(&self.next_obs).all(|v| v.is_finite()) && self.reward.is_finite()
     }
 
-    /// True when the transition may be stored: finite, a CartPole action, 0/1 flags.
-    pub fn is_valid(&self) -> bool {
+    /// True when the transition may be stored in a run on `env`: finite, one of its
+    /// actions, 0/1 flags, and 0 in the observation slots the env does not use.
+    pub fn is_valid(&self, env: &EnvSpec) -> bool {
         self.is_finite()
-            && (self.action as usize) < crate::cartpole::NUM_ACTIONS
+            && (self.action as usize) < env.num_actions
             && self.terminated <= 1
             && self.truncated <= 1
+            && self.obs[env.obs_dim..]
+                .iter()
+                .chain(&self.next_obs[env.obs_dim..])
+                .all(|&v| v == 0.0)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::EnvId;
 
     #[test]
     fn non_finite_values_and_bad_actions_are_invalid() {
@@ -53,21 +59,30 @@ mod tests {
             reward: 1.0,
             ..Transition::default()
         };
-        assert!(ok.is_valid());
+        let cartpole = EnvId::CartPole.spec();
+        assert!(ok.is_valid(cartpole));
+        assert_eq!(std::mem::size_of::<Transition>(), 64);
         let mut t = ok;
         t.obs[2] = f32::NAN;
-        assert!(!t.is_valid());
+        assert!(!t.is_valid(cartpole));
         let mut t = ok;
         t.next_obs[0] = f32::INFINITY;
-        assert!(!t.is_valid());
+        assert!(!t.is_valid(cartpole));
         let mut t = ok;
         t.reward = f32::NEG_INFINITY;
-        assert!(!t.is_valid());
+        assert!(!t.is_valid(cartpole));
         let mut t = ok;
         t.action = 2;
-        assert!(!t.is_valid());
+        assert!(!t.is_valid(cartpole));
         let mut t = ok;
         t.terminated = 7;
-        assert!(!t.is_valid());
+        assert!(!t.is_valid(cartpole));
+        let mut t = ok;
+        t.obs[4] = 0.5;
+        assert!(!t.is_valid(cartpole));
+        assert!(t.is_valid(EnvId::Acrobot.spec()));
+        let mut t = ok;
+        t.action = 2;
+        assert!(t.is_valid(EnvId::MountainCar.spec()));
     }
 }

@@ -3,9 +3,9 @@
 use crate::engine::outcome::StopReason;
 use crate::progress::Progress;
 use crate::rundir::{IoError, RunDir, Short};
-use dqn_common::cartpole::{NUM_ACTIONS, OBS_DIM};
+use dqn_common::env::cartpole::{NUM_ACTIONS, OBS_DIM, SPEC};
 use dqn_common::seed::{self, Stream};
-use dqn_common::{CartPole, Schedule};
+use dqn_common::{CartPole, Env, EnvError, Observation, Schedule};
 use rand::RngExt;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -47,7 +47,7 @@ pub enum TabularError {
     Grid(#[from] DiscretiserError),
     /// The environment was misused (a bug, reported instead of hidden).
     #[error("environment: {0}")]
-    Env(#[from] dqn_common::CartPoleError),
+    Env(#[from] EnvError),
     /// Writing the run directory failed.
     #[error(transparent)]
     Io(#[from] IoError),
@@ -102,7 +102,7 @@ impl Discretiser {
     }
 
     /// The cell of an observation (row-major over the components).
-    pub fn cell(&self, obs: &[f32; OBS_DIM]) -> usize {
+    pub fn cell(&self, obs: &Observation) -> usize {
         let mut index = 0;
         for ((&v, &(lo, hi)), &b) in obs.iter().zip(&self.ranges).zip(&self.bins) {
             let frac = ((f64::from(v) - lo) / (hi - lo)).clamp(0.0, 1.0);
@@ -188,7 +188,7 @@ impl TabularAgent {
     }
 
     /// The greedy action in `obs`'s cell (0 on ties).
-    pub fn greedy(&self, obs: &[f32; OBS_DIM]) -> u32 {
+    pub fn greedy(&self, obs: &Observation) -> u32 {
         let q = self.q[self.grid.cell(obs)];
         u32::from(q[1] > q[0])
     }
@@ -198,10 +198,10 @@ impl TabularAgent {
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
-        obs: &[f32; OBS_DIM],
+        obs: &Observation,
         action: u32,
         reward: f64,
-        next_obs: &[f32; OBS_DIM],
+        next_obs: &Observation,
         terminated: bool,
         alpha: f64,
         gamma: f64,
@@ -319,7 +319,7 @@ pub fn run_in_dir(
         let mean = sum / window.len() as f64;
         if window.len() == 100 {
             best = best.max(mean);
-            if mean >= crate::config::SOLVED_RETURN && solved_at.is_none() {
+            if mean >= SPEC.reward_threshold && solved_at.is_none() {
                 solved_at = Some(r.episode + 1);
             }
         }
@@ -365,13 +365,19 @@ mod tests {
         .expect("grid")
     }
 
+    fn obs(v: [f32; OBS_DIM]) -> Observation {
+        let mut o = Observation::default();
+        o[..OBS_DIM].copy_from_slice(&v);
+        o
+    }
+
     #[test]
     fn cells_clip_and_cover_the_grid() {
         let g = grid();
         assert_eq!(g.cells(), 72);
-        assert_eq!(g.cell(&[0.0, 0.0, -1.0, -9.0]), 0);
-        assert_eq!(g.cell(&[0.0, 0.0, 1.0, 9.0]), 71);
-        assert_eq!(g.cell(&[0.0, 0.0, 0.0, 0.0]), 3 * 12 + 6);
+        assert_eq!(g.cell(&obs([0.0, 0.0, -1.0, -9.0])), 0);
+        assert_eq!(g.cell(&obs([0.0, 0.0, 1.0, 9.0])), 71);
+        assert_eq!(g.cell(&obs([0.0, 0.0, 0.0, 0.0])), 3 * 12 + 6);
     }
 
     #[test]
@@ -400,8 +406,8 @@ mod tests {
     #[test]
     fn bellman_update_respects_terminated() {
         let mut a = TabularAgent::new(grid());
-        let s = [0.0, 0.0, 0.0, 0.0];
-        let s2 = [0.0, 0.0, 0.1, 0.5];
+        let s = obs([0.0, 0.0, 0.0, 0.0]);
+        let s2 = obs([0.0, 0.0, 0.1, 0.5]);
         a.q[a.grid.cell(&s2)] = [2.0, 4.0];
         a.update(&s, 1, 1.0, &s2, false, 0.5, 0.9);
         assert!((a.q[a.grid.cell(&s)][1] - 0.5 * (1.0 + 0.9 * 4.0)).abs() < 1e-12);

@@ -202,17 +202,21 @@ impl Trainer {
             n > 0 && n <= self.cur.capacity(),
             "batch of {n} does not fit"
         );
+        let d = self.online.shape().input();
         for (j, t) in batch.transitions.iter().enumerate() {
-            self.cur.input_mut().column_mut(j).copy_from_slice(&t.obs);
+            self.cur
+                .input_mut()
+                .column_mut(j)
+                .copy_from_slice(&t.obs[..d]);
             self.next_target
                 .input_mut()
                 .column_mut(j)
-                .copy_from_slice(&t.next_obs);
+                .copy_from_slice(&t.next_obs[..d]);
             if self.cfg.double_dqn {
                 self.next_online
                     .input_mut()
                     .column_mut(j)
-                    .copy_from_slice(&t.next_obs);
+                    .copy_from_slice(&t.next_obs[..d]);
             }
         }
         self.online.forward_batch(&mut self.cur, n);
@@ -316,19 +320,30 @@ mod tests {
     use super::*;
     use crate::replay::Batch;
     use dqn_common::seed::{self, Stream};
-    use dqn_common::{NetShape, Transition};
+    use dqn_common::{EnvId, NetShape, Observation, Transition};
     use rand::RngExt;
 
-    fn batch(n: usize, seed: u64) -> Batch {
+    /// `n` random transitions of `env` (its observation slots filled, the rest 0).
+    fn batch_of(env: EnvId, n: usize, seed: u64) -> Batch {
+        let spec = env.spec();
         let mut rng = seed::rng(seed, Stream::Replay, 0);
         let mut b = Batch::with_capacity(n);
+        let random_obs = |rng: &mut seed::Rng| -> Observation {
+            std::array::from_fn(|i| {
+                if i < spec.obs_dim {
+                    rng.random_range(-1.0..1.0)
+                } else {
+                    0.0
+                }
+            })
+        };
         for _ in 0..n {
-            let obs = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-            let next_obs = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let obs = random_obs(&mut rng);
+            let next_obs = random_obs(&mut rng);
             b.transitions.push(Transition {
                 obs,
                 next_obs,
-                action: rng.random_range(0..2),
+                action: rng.random_range(0..spec.num_actions as u32),
                 reward: rng.random_range(-1.0..2.0),
                 terminated: u32::from(rng.random_bool(0.3)),
                 truncated: 0,
@@ -339,8 +354,16 @@ mod tests {
         b
     }
 
+    fn batch(n: usize, seed: u64) -> Batch {
+        batch_of(EnvId::CartPole, n, seed)
+    }
+
     fn trainer(hidden: &[usize], loss: Loss, double_dqn: bool) -> Trainer {
-        let shape = NetShape::cartpole(hidden).expect("shape");
+        trainer_of(EnvId::CartPole, hidden, loss, double_dqn)
+    }
+
+    fn trainer_of(env: EnvId, hidden: &[usize], loss: Loss, double_dqn: bool) -> Trainer {
+        let shape = NetShape::for_env(env.spec(), hidden).expect("shape");
         let online = QNetwork::init(shape, &mut seed::rng(1, Stream::NetInit, 0));
         let cfg = TrainerConfig {
             adam: AdamParams::with_lr(1e-3),
@@ -359,7 +382,7 @@ mod tests {
 
     /// f64 forward pass over the documented flat layout.
     fn forward64(shape: &NetShape, p: &[f64], x: &[f32]) -> Vec<f64> {
-        let mut h: Vec<f64> = x.iter().map(|v| f64::from(*v)).collect();
+        let mut h: Vec<f64> = x[..shape.input()].iter().map(|v| f64::from(*v)).collect();
         let layers = shape.layers();
         for (l, layer) in layers.iter().enumerate() {
             let mut y: Vec<f64> = p[layer.bias()].to_vec();
@@ -390,7 +413,14 @@ mod tests {
             } else {
                 qt.clone()
             };
-            let a_next = usize::from(chooser[1] > chooser[0]);
+            // The first of equal maxima, as `argmax` picks.
+            let a_next =
+                (0..chooser.len()).fold(
+                    0,
+                    |best, a| {
+                        if chooser[a] > chooser[best] { a } else { best }
+                    },
+                );
             let boot = if tr.terminated != 0 {
                 0.0
             } else {
@@ -410,13 +440,15 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        for (loss, double) in [
-            (Loss::Huber, true),
-            (Loss::Mse, false),
-            (Loss::Huber, false),
+        for (env, loss, double) in [
+            (EnvId::CartPole, Loss::Huber, true),
+            (EnvId::CartPole, Loss::Mse, false),
+            (EnvId::CartPole, Loss::Huber, false),
+            (EnvId::Acrobot, Loss::Huber, true),
+            (EnvId::MountainCar, Loss::Mse, false),
         ] {
-            let mut t = trainer(&[7, 5], loss, double);
-            let b = batch(12, 4);
+            let mut t = trainer_of(env, &[7, 5], loss, double);
+            let b = batch_of(env, 12, 4);
             let reported = t.compute_gradients(&b);
             let p0: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
             assert!((f64::from(reported) - loss64(&t, &p0, &b)).abs() < 1e-4);
@@ -435,7 +467,7 @@ mod tests {
             }
             assert!(
                 worst < 1e-2,
-                "{loss:?} double={double}: worst relative error {worst}"
+                "{env} {loss:?} double={double}: worst relative error {worst}"
             );
         }
     }

@@ -52,8 +52,8 @@ fn count<R>(f: impl FnOnce() -> R) -> (u64, i64, R) {
 fn transition(i: usize) -> Transition {
     let x = i as f32 * 0.01;
     Transition {
-        obs: [x, -x, 0.5 * x, 0.1],
-        next_obs: [x + 0.01, -x, 0.5 * x, 0.2],
+        obs: [x, -x, 0.5 * x, 0.1, 0.0, 0.0],
+        next_obs: [x + 0.01, -x, 0.5 * x, 0.2, 0.0, 0.0],
         action: (i % 2) as u32,
         reward: 1.0,
         terminated: u32::from(i.is_multiple_of(17)),

@@ -43,7 +43,8 @@ fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
     integration_tests::ok(&out);
 
     let ck = learner::engine::checkpoint::load(Path::new(&dir)).expect("checkpoint");
-    let shape = NetShape::cartpole(&ck.config.hyper.hidden).expect("shape");
+    let shape =
+        NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden).expect("shape");
     let net = QNetwork::from_params(shape, ck.agent.online.clone()).expect("online network");
     let obs: [[f32; 4]; 3] = [
         [0.01, -0.02, 0.03, 0.04],

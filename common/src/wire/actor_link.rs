@@ -99,6 +99,8 @@ pub struct LinkConfig {
     pub index: u32,
     /// Transitions per batch.
     pub batch_size: usize,
+    /// The environment this actor steps; the run's must be the same.
+    pub env: crate::EnvId,
     /// How long to wait for the learner's services and first weights.
     pub connect_timeout: Duration,
     /// How long a send may wait on a full queue before the actor checks that the learner
@@ -128,6 +130,7 @@ pub struct ActorLink {
     credits_seen: Cell<bool>,
     index: usize,
     run: String,
+    env: crate::EnvId,
     connect_timeout: Duration,
     /// The learner's pid, from its weights (0 until the first weights arrive); shared with
     /// the send path's back-pressure handler.
@@ -235,6 +238,7 @@ impl ActorLink {
             credits_seen: Cell::new(false),
             index: cfg.index as usize,
             run: cfg.run.clone(),
+            env: cfg.env,
             connect_timeout: cfg.connect_timeout,
             learner_pid,
             node_id: node.id().value(),
@@ -329,6 +333,9 @@ impl ActorLink {
             generation,
             batch_size: batch_size as u32,
             num_params: num_params as u64,
+            env: self.env.code(),
+            obs_dim: self.env.spec().obs_dim as u32,
+            num_actions: self.env.spec().num_actions as u32,
             ..BatchHeader::default()
         };
         self.send_batch(0, &mut header, &mut Farewell)?;
@@ -352,6 +359,10 @@ impl ActorLink {
                             "its network is not the run's (give the learner's --hidden)".into()
                         }
                         Some(Refusal::NoSuchSlot) => "the run has no such slot".into(),
+                        Some(Refusal::Env) => format!(
+                            "the run learns another environment than {} (give the learner's --env)",
+                            self.env.spec().gym_id
+                        ),
                         None => format!("reason code {}", c.refusal[self.index]),
                     };
                     return Err(LinkError::Refused {
@@ -420,6 +431,25 @@ impl ActorLink {
         }
     }
 
+    /// Refuses weights of a run on another environment, naming both.
+    fn check_env(&self, h: &WeightsHeader) -> Result<(), LinkError> {
+        let spec = self.env.spec();
+        let same = h.env == self.env.code()
+            && h.obs_dim as usize == spec.obs_dim
+            && h.num_actions as usize == spec.num_actions;
+        if same {
+            return Ok(());
+        }
+        let theirs = crate::EnvId::of_code(h.env).map_or_else(
+            || format!("an unknown environment (code {})", h.env),
+            |e| format!("{} (--env {e})", e.spec().gym_id),
+        );
+        Err(LinkError::Incompatible(format!(
+            "run '{}' learns {theirs} with {} observations and {} actions; this actor steps {} (--env {}): give the learner's --env",
+            self.run, h.obs_dim, h.num_actions, spec.gym_id, self.env
+        )))
+    }
+
     /// Loads the newest published weights into `net` if they are newer than `current`.
     pub fn poll_weights(&self, net: &mut QNetwork, current: u64) -> Result<WeightsPoll, LinkError> {
         let mut newest = None;
@@ -437,6 +467,7 @@ impl ActorLink {
             )));
         }
         self.learner_pid.store(h.learner_pid, Ordering::Relaxed);
+        self.check_env(&h)?;
         if h.stop != 0 {
             return Ok(WeightsPoll::Stop);
         }

@@ -38,6 +38,7 @@ pub struct LearnerLink {
     credits_ready: Vec<Notifier<Ipc>>,
     _transitions: transitions::Service,
     node: Node<Ipc>,
+    env: crate::EnvId,
     version: u64,
 }
 
@@ -86,6 +87,7 @@ impl LearnerLink {
                 .collect::<Result<_, _>>()?,
             _transitions: t_service,
             node,
+            env: settings.env,
             version: 0,
         };
         Ok((link, stale))
@@ -117,7 +119,9 @@ impl LearnerLink {
             layout: LAYOUT_VERSION,
             stop: u32::from(stop),
             learner_pid: std::process::id(),
-            reserved: 0,
+            env: self.env.code(),
+            obs_dim: self.env.spec().obs_dim as u32,
+            num_actions: self.env.spec().num_actions as u32,
             version: self.version,
             updates,
             publish_time_ns: monotonic_ns(),

@@ -15,7 +15,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 5;
+pub const LAYOUT_VERSION: u32 = 6;
 
 /// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
 pub const MAX_ACTORS: usize = 64;
@@ -60,6 +60,8 @@ pub enum Refusal {
     Shape = 3,
     /// The run has no such slot.
     NoSuchSlot = 4,
+    /// The actor steps another environment than the run's.
+    Env = 5,
 }
 
 impl Refusal {
@@ -70,6 +72,7 @@ impl Refusal {
             2 => Some(Self::BatchSize),
             3 => Some(Self::Shape),
             4 => Some(Self::NoSuchSlot),
+            5 => Some(Self::Env),
             _ => None,
         }
     }
@@ -121,6 +124,14 @@ pub struct BatchHeader {
     pub batch_size: u32,
     /// Claim only: parameters of the actor's network.
     pub num_params: u64,
+    /// Claim only: the actor's environment ([`crate::EnvId::code`]).
+    pub env: u32,
+    /// Claim only: its observation length.
+    pub obs_dim: u32,
+    /// Claim only: its number of actions.
+    pub num_actions: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
 }
 
 /// Header of one weights broadcast from the learner.
@@ -133,8 +144,12 @@ pub struct WeightsHeader {
     pub stop: u32,
     /// Process id of the learner, so that actors notice at once when it dies.
     pub learner_pid: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
+    /// The run's environment ([`crate::EnvId::code`]): an actor of another refuses it.
+    pub env: u32,
+    /// The run's observation length.
+    pub obs_dim: u32,
+    /// The run's number of actions.
+    pub num_actions: u32,
     /// Increases with every broadcast, starting at 1.
     pub version: u64,
     /// Gradient steps behind these weights.
@@ -238,6 +253,7 @@ mod tests {
             Refusal::BatchSize,
             Refusal::Shape,
             Refusal::NoSuchSlot,
+            Refusal::Env,
         ] {
             assert_eq!(Refusal::of(r as u32), Some(r));
         }

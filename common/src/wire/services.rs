@@ -36,6 +36,8 @@ pub struct Settings {
     pub queue_depth: usize,
     /// Length of the flat weights vector.
     pub num_params: usize,
+    /// The run's environment, announced with every weights broadcast.
+    pub env: crate::EnvId,
 }
 
 impl Settings {

@@ -7,6 +7,7 @@ use crate::config::{Engine, Field, Preset, TrainConfig};
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
+use dqn_common::EnvId;
 
 /// Flags of `learner bench`.
 #[derive(Debug, clap::Args)]
@@ -47,6 +48,10 @@ struct PipelineArgs {
     /// Transitions per shared-memory batch.
     #[arg(long, default_value_t = 64)]
     actor_batch: usize,
+    /// Environment the actors step (cartpole, acrobot, mountaincar), with its default
+    /// preset.
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    env: EnvId,
     /// Draws the scaling figures (updates/s and env steps/s, transit p99, against
     /// actors; median and range over repeated counts) into this directory.
     #[arg(long)]
@@ -204,7 +209,7 @@ impl Drop for Scratch {
 
 /// The run config of one row: `actors` actors, learning or ingest-only.
 fn row_config(p: &PipelineArgs, actors: usize) -> TrainConfig {
-    let mut cfg: TrainConfig = Preset::Default.config();
+    let mut cfg: TrainConfig = Preset::Default.config(p.env);
     cfg.hyper.engine = Engine::Ipc;
     cfg.ipc.actors = actors;
     cfg.ipc.actor_batch = p.actor_batch;

@@ -3,6 +3,7 @@
 use super::Error;
 use crate::config::{Engine, Preset};
 use crate::study::compare::{self, CompareSpec, TARGET_RATIO};
+use dqn_common::EnvId;
 use std::path::PathBuf;
 
 /// Flags of `learner compare-replay`.
@@ -11,6 +12,9 @@ pub struct CompareArgs {
     /// Hyperparameters of every run.
     #[arg(long, value_enum, default_value_t = Preset::Default)]
     preset: Preset,
+    /// Environment of every run: cartpole, acrobot or mountaincar.
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    env: EnvId,
     /// Seeds (0..N), each run with both replays.
     #[arg(long, default_value_t = 3)]
     seeds: u64,
@@ -33,6 +37,7 @@ pub struct CompareArgs {
 
 pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
     let spec = CompareSpec {
+        env: args.env,
         preset: args.preset,
         seeds: args.seeds,
         capacities: args.capacities,

@@ -223,7 +223,7 @@ mod tests {
 
     #[test]
     fn flags_override_their_field_and_nothing_else() {
-        let mut c = crate::config::Preset::Default.config();
+        let mut c = crate::config::Preset::Default.config(dqn_common::EnvId::CartPole);
         let before = c.clone();
         parse(&[
             "--batch-size",

@@ -7,7 +7,7 @@ use crate::progress::Progress;
 use crate::replay::ReplayKind;
 use crate::study::grid::{STUDY_SCHEDULES, SweepSpec};
 use crate::study::{StudyError, figures, sweep, table};
-use dqn_common::Schedule;
+use dqn_common::{EnvId, Schedule};
 use std::path::{Path, PathBuf};
 
 /// Flags of `learner sweep`.
@@ -19,10 +19,15 @@ pub struct SweepArgs {
     /// Hyperparameters of every DQN run (the sync engine is always used).
     #[arg(long, value_enum, default_value_t = Preset::Paper)]
     preset: Preset,
+    /// Environment of every DQN run: cartpole, acrobot or mountaincar. The tabular
+    /// baseline is CartPole's, so other envs run without it.
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    env: EnvId,
     /// Training episodes per DQN run.
     #[arg(long, default_value_t = 500)]
     episodes: u64,
-    /// Env-step cap per DQN run (default: 500 per episode, so episodes end every run).
+    /// Env-step cap per DQN run (default: the env's time limit per episode, so episodes
+    /// end every run).
     #[arg(long)]
     max_env_steps: Option<u64>,
     /// Seeds per cell (0..N).
@@ -67,16 +72,19 @@ impl SweepArgs {
         } else {
             self.schedules
         };
+        let limit = u64::from(self.env.spec().max_episode_steps);
         let spec = SweepSpec {
+            env: self.env,
             preset: self.preset,
             episodes: self.episodes,
             max_env_steps: self
                 .max_env_steps
-                .unwrap_or(self.episodes.saturating_mul(500)),
+                .unwrap_or(self.episodes.saturating_mul(limit)),
             seeds: self.seeds,
             schedules,
             replays: self.replays,
-            qlearn_episodes: (!self.no_qlearn).then_some(self.qlearn_episodes),
+            qlearn_episodes: (!self.no_qlearn && self.env == EnvId::CartPole)
+                .then_some(self.qlearn_episodes),
             qlearn_schedule: crate::tabular::QLearnConfig::default().schedule,
         };
         let jobs = self

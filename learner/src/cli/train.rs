@@ -8,6 +8,7 @@ use crate::engine::checkpoint::Checkpoint;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::{Existing, RunDir};
+use dqn_common::EnvId;
 use std::path::PathBuf;
 
 /// Flags of `learner train`. Unset flags take the preset's value (see README).
@@ -16,6 +17,10 @@ pub struct TrainArgs {
     /// Starting values: default (tuned here), paper (the study) or zoo (rl-baselines3-zoo).
     #[arg(long, value_enum)]
     preset: Option<Preset>,
+    /// Environment: cartpole (CartPole-v1), acrobot (Acrobot-v1) or mountaincar
+    /// (MountainCar-v0); the preset's values are that env's.
+    #[arg(long, value_name = "ENV", conflicts_with = "resume")]
+    env: Option<EnvId>,
     #[command(flatten)]
     flags: Overrides,
     /// Continue the run in DIR from its checkpoint. Only budgets (--max-env-steps,
@@ -55,7 +60,10 @@ impl TrainArgs {
     /// only the flags a resumed run may change are accepted) and validates the result.
     pub fn resolve(self) -> Result<Resolved, Error> {
         let Some(dir) = self.resume else {
-            let mut c = self.preset.unwrap_or(Preset::Default).config();
+            let mut c = self
+                .preset
+                .unwrap_or(Preset::Default)
+                .config(self.env.unwrap_or_default());
             self.flags.apply(&mut c);
             c.validate().map_err(usage)?;
             let out = self
@@ -117,10 +125,14 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
     )?;
     let h = &cfg.hyper;
     let label = format!(
-        "DQN on CartPole-v1: engine {:?}, replay {:?}, schedule {}, preset {:?}, seed {}",
-        h.engine, h.replay, h.schedule, h.preset, h.seed
-    )
-    .to_lowercase();
+        "DQN on {}: engine {}, replay {:?}, schedule {}, preset {:?}, seed {}",
+        h.env.spec().gym_id,
+        h.engine.name(),
+        h.replay,
+        h.schedule,
+        h.preset,
+        h.seed
+    );
     print_summary(&label, &outcome.metrics, &dir);
     if let Some(p) = &outcome.pipeline {
         print_pipeline(p);

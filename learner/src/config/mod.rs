@@ -11,7 +11,7 @@ pub use invalid::{ConfigError, Field, Rule};
 
 use crate::replay::{MAX_TERMINAL_RESERVE, PerParams, ReplayKind};
 use crate::trainer::Loss;
-use dqn_common::Schedule;
+use dqn_common::{EnvId, Schedule};
 
 /// Where env stepping happens.
 #[derive(
@@ -41,17 +41,20 @@ impl Engine {
 )]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// Tuned here to solve CartPole-v1 fast and reliably.
+    /// Tuned here, per environment, to solve it fast and reliably.
     Default,
-    /// The study: two hidden layers of 8, MSE loss, `exp:0.9999`.
+    /// The study: two hidden layers of 8, MSE loss, `exp:0.9999` (made for CartPole-v1).
     Paper,
-    /// rl-baselines3-zoo's CartPole-v1 DQN settings.
+    /// rl-baselines3-zoo's DQN settings for the environment.
     Zoo,
 }
 
 /// What a run learns with: fixed for its whole life, checkpoints included.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Hyperparameters {
+    /// The environment learned (runs written before there was a choice are CartPole's).
+    #[serde(default)]
+    pub env: EnvId,
     /// The preset the values started from.
     pub preset: Preset,
     /// Engine.
@@ -123,7 +126,7 @@ pub struct Budgets {
     pub max_episodes: Option<u64>,
     /// Wall-clock budget in seconds (None: none).
     pub max_seconds: Option<f64>,
-    /// Stop at the first evaluation whose mean return is >= [`SOLVED_RETURN`].
+    /// Stop at the first evaluation whose mean return reaches the env's reward threshold.
     pub until_solved: bool,
     /// Write a checkpoint every this many env steps and at the end (None: only when a
     /// signal stops the run).
@@ -223,9 +226,6 @@ pub struct TrainConfig {
     pub ipc: IpcConfig,
 }
 
-/// CartPole-v1's `reward_threshold`: a mean return at or above it counts as solved.
-pub const SOLVED_RETURN: f64 = 475.0;
-
 /// Most transitions in one shared-memory batch.
 pub const MAX_ACTOR_BATCH: usize = 4096;
 
@@ -255,10 +255,11 @@ pub const MAX_RESTARTS: u32 = 1_000_000;
 pub const MAX_STALL_SECONDS: f64 = 86_400.0;
 
 impl Preset {
-    /// The preset's values.
-    pub fn config(self) -> TrainConfig {
+    /// The preset's values for `env`.
+    pub fn config(self, env: EnvId) -> TrainConfig {
         let schedule = |s: &str| -> Schedule { s.parse().expect("preset schedule is valid") };
         let default = Hyperparameters {
+            env,
             preset: self,
             engine: Engine::Ipc,
             replay: ReplayKind::Uniform,
@@ -287,46 +288,126 @@ impl Preset {
             checkpoint_replay: true,
             per: PerParams::default(),
         };
-        let hyper = match self {
-            Self::Default => default,
-            Self::Paper => Hyperparameters {
-                hidden: vec![8, 8],
-                learning_rate: 1e-3,
-                train_frequency: 1,
-                loss: Loss::Mse,
-                schedule: schedule("exp:0.9999"),
-                double_dqn: false,
-                max_grad_norm: None,
-                buffer_size: 10_000,
-                batch_size: 32,
-                learning_starts: 32,
-                target_update: 100,
-                terminal_reserve: 0.0,
-                solved_lr_scale: 1.0,
-                ..default
-            },
-            Self::Zoo => Hyperparameters {
-                hidden: vec![256, 256],
-                learning_rate: 2.3e-3,
-                batch_size: 64,
-                buffer_size: 100_000,
-                learning_starts: 1_000,
-                gamma: 0.99,
-                target_update: 10,
-                train_frequency: 256,
-                gradient_steps: 128,
-                // 1 -> 0.04 over the first 16% of 50000 steps.
-                schedule: schedule("linear:8000,end=0.04"),
-                double_dqn: false,
-                terminal_reserve: 0.0,
-                solved_lr_scale: 1.0,
-                ..default
-            },
+        let zoo = Hyperparameters {
+            terminal_reserve: 0.0,
+            solved_lr_scale: 1.0,
+            double_dqn: false,
+            hidden: vec![256, 256],
+            ..default.clone()
+        };
+        let (hyper, max_env_steps) = match (self, env) {
+            (Self::Paper, _) => (
+                Hyperparameters {
+                    hidden: vec![8, 8],
+                    learning_rate: 1e-3,
+                    train_frequency: 1,
+                    loss: Loss::Mse,
+                    schedule: schedule("exp:0.9999"),
+                    double_dqn: false,
+                    max_grad_norm: None,
+                    buffer_size: 10_000,
+                    batch_size: 32,
+                    learning_starts: 32,
+                    target_update: 100,
+                    terminal_reserve: 0.0,
+                    solved_lr_scale: 1.0,
+                    ..default
+                },
+                50_000,
+            ),
+            (Self::Default, EnvId::CartPole) => (default, 50_000),
+            (Self::Default, EnvId::Acrobot) => (
+                Hyperparameters {
+                    learning_rate: 1e-3,
+                    buffer_size: 50_000,
+                    terminal_reserve: 0.0,
+                    solved_lr_scale: 1.0,
+                    train_frequency: 4,
+                    target_update: 250,
+                    schedule: schedule("linear:12000,end=0.1"),
+                    eval_every: 2_000,
+                    eval_episodes: 10,
+                    ..default
+                },
+                100_000,
+            ),
+            (Self::Default, EnvId::MountainCar) => (
+                Hyperparameters {
+                    learning_rate: 4e-3,
+                    batch_size: 128,
+                    buffer_size: 10_000,
+                    terminal_reserve: 0.0,
+                    solved_lr_scale: 1.0,
+                    gamma: 0.98,
+                    train_frequency: 16,
+                    gradient_steps: 8,
+                    target_update: 600,
+                    schedule: schedule("linear:24000,end=0.07"),
+                    eval_every: 2_000,
+                    eval_episodes: 10,
+                    ..default
+                },
+                200_000,
+            ),
+            (Self::Zoo, EnvId::CartPole) => (
+                Hyperparameters {
+                    learning_rate: 2.3e-3,
+                    batch_size: 64,
+                    buffer_size: 100_000,
+                    learning_starts: 1_000,
+                    gamma: 0.99,
+                    target_update: 10,
+                    train_frequency: 256,
+                    gradient_steps: 128,
+                    // 1 -> 0.04 over the first 16% of 50000 steps.
+                    schedule: schedule("linear:8000,end=0.04"),
+                    ..zoo
+                },
+                50_000,
+            ),
+            (Self::Zoo, EnvId::Acrobot) => (
+                Hyperparameters {
+                    learning_rate: 6.3e-4,
+                    batch_size: 128,
+                    buffer_size: 50_000,
+                    // The zoo starts at 0; one batch is the least replay can sample.
+                    learning_starts: 128,
+                    gamma: 0.99,
+                    target_update: 250,
+                    // The zoo's gradient_steps = -1: one gradient step per env step.
+                    train_frequency: 4,
+                    gradient_steps: 4,
+                    // 1 -> 0.1 over the first 12% of 100000 steps.
+                    schedule: schedule("linear:12000,end=0.1"),
+                    eval_every: 2_000,
+                    eval_episodes: 10,
+                    ..zoo
+                },
+                100_000,
+            ),
+            (Self::Zoo, EnvId::MountainCar) => (
+                Hyperparameters {
+                    learning_rate: 4e-3,
+                    batch_size: 128,
+                    buffer_size: 10_000,
+                    learning_starts: 1_000,
+                    gamma: 0.98,
+                    target_update: 600,
+                    train_frequency: 16,
+                    gradient_steps: 8,
+                    // 1 -> 0.07 over the first 20% of 120000 steps.
+                    schedule: schedule("linear:24000,end=0.07"),
+                    eval_every: 2_000,
+                    eval_episodes: 10,
+                    ..zoo
+                },
+                120_000,
+            ),
         };
         TrainConfig {
             hyper,
             budget: Budgets {
-                max_env_steps: 50_000,
+                max_env_steps,
                 max_episodes: None,
                 max_seconds: None,
                 until_solved: false,
@@ -383,7 +464,7 @@ impl TrainConfig {
                 Rule::Other("give one or more widths >= 1".into()),
             ));
         }
-        let shape = dqn_common::NetShape::cartpole(&h.hidden).map_err(|e| {
+        let shape = dqn_common::NetShape::for_env(h.env.spec(), &h.hidden).map_err(|e| {
             ConfigError::new(
                 Field::Hidden,
                 format!("{:?}", h.hidden),
@@ -574,14 +655,23 @@ mod tests {
     #[test]
     fn presets_are_valid_and_zoo_matches_the_zoo() {
         for p in [Preset::Default, Preset::Paper, Preset::Zoo] {
-            p.config().validate().expect("preset validates");
+            for env in EnvId::ALL {
+                let c = p.config(env);
+                c.validate().expect("preset validates");
+                assert_eq!(c.hyper.env, env);
+            }
         }
-        let zoo = Preset::Zoo.config().hyper;
+        let mountaincar = Preset::Zoo.config(EnvId::MountainCar);
+        assert_eq!(
+            (mountaincar.hyper.gamma, mountaincar.hyper.target_update),
+            (0.98, 600)
+        );
+        let zoo = Preset::Zoo.config(EnvId::CartPole).hyper;
         assert_eq!(zoo.hidden, vec![256, 256]);
         assert_eq!((zoo.train_frequency, zoo.gradient_steps), (256, 128));
         assert!((zoo.schedule.epsilon(8000) - 0.04).abs() < 1e-12);
         assert!((zoo.schedule.epsilon(0) - 1.0).abs() < 1e-12);
-        let paper = Preset::Paper.config().hyper;
+        let paper = Preset::Paper.config(EnvId::CartPole).hyper;
         assert_eq!((paper.hidden.clone(), paper.loss), (vec![8, 8], Loss::Mse));
         for h in [zoo, paper] {
             assert_eq!(
@@ -594,7 +684,7 @@ mod tests {
 
     #[test]
     fn bad_values_name_their_field() {
-        let mut c = Preset::Default.config();
+        let mut c = Preset::Default.config(EnvId::CartPole);
         c.hyper.batch_size = c.hyper.buffer_size + 1;
         let e = c.validate().unwrap_err();
         assert_eq!(e.field, Field::BatchSize);
@@ -609,21 +699,21 @@ mod tests {
             (0.05, 1.5, Field::SolvedLrScale),
             (0.05, f32::NAN, Field::SolvedLrScale),
         ] {
-            let mut c = Preset::Default.config();
+            let mut c = Preset::Default.config(EnvId::CartPole);
             (c.hyper.terminal_reserve, c.hyper.solved_lr_scale) = (reserve, scale);
             assert_eq!(c.validate().unwrap_err().field, field, "{reserve} {scale}");
         }
-        let mut c = Preset::Default.config();
+        let mut c = Preset::Default.config(EnvId::CartPole);
         c.hyper.gradient_steps = 0;
         assert_eq!(c.validate().unwrap_err().field, Field::GradientSteps);
-        let mut c = Preset::Default.config();
+        let mut c = Preset::Default.config(EnvId::CartPole);
         c.hyper.per.alpha = 2.0;
         assert_eq!(c.validate().unwrap_err().field, Field::PerAlpha);
     }
 
     #[test]
     fn config_json_is_one_flat_table_with_the_ipc_part_nested() {
-        let c = Preset::Default.config();
+        let c = Preset::Default.config(EnvId::CartPole);
         let v = serde_json::to_value(&c).expect("serialises");
         assert_eq!(v["replay"], "uniform");
         assert_eq!(v["schedule"], "linear:4000,end=0.02");

@@ -82,7 +82,7 @@ pub struct Agent {
 impl Agent {
     /// A fresh agent for `h`: network initialised from the run seed.
     pub fn new(h: &Hyperparameters) -> Result<Self, AgentError> {
-        let shape = NetShape::cartpole(&h.hidden)?;
+        let shape = NetShape::for_env(h.env.spec(), &h.hidden)?;
         let online = QNetwork::init(shape, &mut seed::rng(h.seed, Stream::NetInit, 0));
         let trainer_cfg = TrainerConfig {
             adam: AdamParams::with_lr(h.learning_rate),

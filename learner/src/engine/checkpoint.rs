@@ -24,7 +24,7 @@ use crate::engine::state::EngineState;
 use crate::replay::{ReplayKind, ReplaySnapshot};
 use crate::rundir::{IoError, RunDir};
 use dqn_common::seed::Rng;
-use dqn_common::{NetShape, QNetwork, Transition};
+use dqn_common::{MAX_OBS_DIM, NetShape, Observation, QNetwork, Transition};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -164,19 +164,25 @@ fn net_tensors(prefix: &str, shape: &NetShape, params: &[f32], out: &mut Vec<Own
     }
 }
 
-fn replay_tensors(r: &ReplaySnapshot, prioritized: bool, out: &mut Vec<Owned>) {
+/// The replay's tensors; observations keep the env's `dim` values, not the padding.
+fn replay_tensors(r: &ReplaySnapshot, dim: usize, prioritized: bool, out: &mut Vec<Owned>) {
     let t = &r.transitions;
     let n = t.len();
-    let obs = |f: fn(&Transition) -> &[f32; 4]| -> Vec<u8> {
+    let obs = |f: fn(&Transition) -> &Observation| -> Vec<u8> {
         t.iter()
-            .flat_map(|x| f(x).iter().flat_map(|v| v.to_le_bytes()))
+            .flat_map(|x| f(x)[..dim].iter().flat_map(|v| v.to_le_bytes()))
             .collect()
     };
-    out.push(("replay.obs".into(), Dtype::F32, vec![n, 4], obs(|x| &x.obs)));
+    out.push((
+        "replay.obs".into(),
+        Dtype::F32,
+        vec![n, dim],
+        obs(|x| &x.obs),
+    ));
     out.push((
         "replay.next_obs".into(),
         Dtype::F32,
-        vec![n, 4],
+        vec![n, dim],
         obs(|x| &x.next_obs),
     ));
     out.push((
@@ -221,7 +227,8 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         path: path.clone(),
         msg,
     };
-    let shape = NetShape::cartpole(&ck.config.hyper.hidden).map_err(|e| encode(e.to_string()))?;
+    let shape = NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden)
+        .map_err(|e| encode(e.to_string()))?;
     let mut owned = Vec::new();
     net_tensors("online.", &shape, &ck.agent.online, &mut owned);
     net_tensors("target.", &shape, &ck.agent.target, &mut owned);
@@ -239,7 +246,12 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         f32_bytes(&ck.agent.adam_v),
     ));
     if let Some(r) = &ck.agent.replay {
-        replay_tensors(r, ck.config.hyper.replay == ReplayKind::Per, &mut owned);
+        replay_tensors(
+            r,
+            ck.config.hyper.env.spec().obs_dim,
+            ck.config.hyper.replay == ReplayKind::Per,
+            &mut owned,
+        );
     }
     let state = CheckpointState {
         config: ck.config.clone(),
@@ -399,7 +411,8 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
     let cfg = &state.config;
     cfg.validate()
         .map_err(|e| incompatible(format!("its config: {e}")))?;
-    let shape = NetShape::cartpole(&cfg.hyper.hidden).map_err(|e| incompatible(e.to_string()))?;
+    let shape = NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
+        .map_err(|e| incompatible(e.to_string()))?;
 
     let tensor = |name: &str, dtype: Dtype, dims: &[usize]| -> Result<&[u8], CheckpointError> {
         let t = st
@@ -446,6 +459,8 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         }
     }
     let replay = if state.replay_saved {
+        let env = cfg.hyper.env.spec();
+        let dim = env.obs_dim;
         let n = st
             .tensor("replay.action")
             .map_err(|_| format("tensor replay.action is missing".into()))?
@@ -454,11 +469,11 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
             .copied()
             .unwrap_or(0);
         let obs = le_values(
-            tensor("replay.obs", Dtype::F32, &[n, 4])?,
+            tensor("replay.obs", Dtype::F32, &[n, dim])?,
             f32::from_le_bytes,
         );
         let next = le_values(
-            tensor("replay.next_obs", Dtype::F32, &[n, 4])?,
+            tensor("replay.next_obs", Dtype::F32, &[n, dim])?,
             f32::from_le_bytes,
         );
         let action = le_values(
@@ -471,7 +486,11 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         );
         let term = tensor("replay.terminated", Dtype::U8, &[n])?;
         let trunc = tensor("replay.truncated", Dtype::U8, &[n])?;
-        let row = |v: &[f32], i: usize| [v[4 * i], v[4 * i + 1], v[4 * i + 2], v[4 * i + 3]];
+        let row = |v: &[f32], i: usize| -> Observation {
+            let mut o = [0.0; MAX_OBS_DIM];
+            o[..dim].copy_from_slice(&v[dim * i..dim * (i + 1)]);
+            o
+        };
         let transitions: Vec<Transition> = (0..n)
             .map(|i| Transition {
                 obs: row(&obs, i),
@@ -482,7 +501,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
                 truncated: u32::from(trunc[i]),
             })
             .collect();
-        if let Some(i) = transitions.iter().position(|t| !t.is_valid()) {
+        if let Some(i) = transitions.iter().position(|t| !t.is_valid(env)) {
             return Err(format(format!("replay transition {i} is invalid")));
         }
         let priorities = if cfg.hyper.replay == ReplayKind::Per {

@@ -7,7 +7,7 @@ use crate::config::{ConfigError, Engine};
 use crate::engine::checkpoint::CheckpointError;
 use crate::replay::ReplayError;
 use crate::rundir::IoError;
-use dqn_common::CartPoleError;
+use dqn_common::EnvError;
 use dqn_common::wire::WireError;
 
 /// Everything that can stop a run.
@@ -38,7 +38,7 @@ pub enum RunError {
     Replay(#[from] ReplayError),
     /// The environment was misused (a bug in an engine, reported instead of hidden).
     #[error("environment: {0}")]
-    Env(#[from] CartPoleError),
+    Env(#[from] EnvError),
     /// The transport failed.
     #[error(transparent)]
     Wire(#[from] WireError),

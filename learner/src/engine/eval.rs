@@ -2,7 +2,7 @@
 //! that one batched forward pass serves every live episode.
 
 use dqn_common::seed::{self, Stream};
-use dqn_common::{Activations, CartPole, QNetwork};
+use dqn_common::{Activations, AnyEnv, Env, EnvId, Observation, QNetwork};
 
 /// Returns of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,20 +25,22 @@ pub struct EvalResult {
     pub q_max: f64,
 }
 
-/// Plays `episodes` greedy episodes; episode `k` resets from stream `Eval` index
+/// Plays `episodes` greedy episodes of `env`; episode `k` resets from stream `Eval` index
 /// `first_index + k` under `root`, so repeated evaluations face the same start states.
 /// `stop` is asked before every step of the episodes; when it says stop, the episodes
 /// that finished make the result.
 pub fn evaluate(
+    env: EnvId,
     net: &QNetwork,
     episodes: usize,
     root: u64,
     first_index: u64,
     stop: &dyn Fn() -> bool,
 ) -> EvalResult {
-    let mut envs: Vec<(CartPole, [f32; 4], f64)> = (0..episodes)
+    let dim = env.spec().obs_dim;
+    let mut envs: Vec<(AnyEnv, Observation, f64)> = (0..episodes)
         .map(|k| {
-            let mut env = CartPole::new();
+            let mut env = AnyEnv::new(env);
             let obs = env.reset(&mut seed::rng(root, Stream::Eval, first_index + k as u64));
             (env, obs, 0.0)
         })
@@ -54,7 +56,9 @@ pub fn evaluate(
             break;
         }
         for (c, &e) in live.iter().enumerate() {
-            acts.input_mut().column_mut(c).copy_from_slice(&envs[e].1);
+            acts.input_mut()
+                .column_mut(c)
+                .copy_from_slice(&envs[e].1[..dim]);
         }
         net.forward_batch(&mut acts, live.len());
         let q = acts.output().as_slice();
@@ -106,34 +110,35 @@ mod tests {
     use dqn_common::NetShape;
 
     #[test]
-    fn evaluation_is_deterministic_and_bounded() {
-        let net = QNetwork::init(
-            NetShape::cartpole(&[16]).expect("shape"),
-            &mut seed::rng(0, Stream::NetInit, 0),
-        );
-        let never = || false;
-        let a = evaluate(&net, 7, 3, 0, &never);
-        assert_eq!(a, evaluate(&net, 7, 3, 0, &never));
-        assert_eq!((a.episodes, a.interrupted), (7, false));
-        assert!(a.min >= 1.0 && a.max <= 500.0 && a.min <= a.mean && a.mean <= a.max);
-        // Matches playing each episode alone with single-observation forwards.
-        let mut acts = Activations::new(net.shape(), 1);
-        let mut total = 0.0;
-        for k in 0..7 {
-            let mut env = CartPole::new();
-            let mut obs = env.reset(&mut seed::rng(3, Stream::Eval, k));
-            loop {
-                let out = env
-                    .step(net.greedy_action(&obs, &mut acts))
-                    .expect("running");
-                total += 1.0;
-                obs = out.obs;
-                if out.terminated || out.truncated {
-                    break;
+    fn evaluation_is_deterministic_and_matches_single_episodes_on_every_env() {
+        for id in EnvId::ALL {
+            let net = QNetwork::init(
+                NetShape::for_env(id.spec(), &[16]).expect("shape"),
+                &mut seed::rng(0, Stream::NetInit, 0),
+            );
+            let never = || false;
+            let a = evaluate(id, &net, 7, 3, 0, &never);
+            assert_eq!(a, evaluate(id, &net, 7, 3, 0, &never));
+            assert_eq!((a.episodes, a.interrupted), (7, false));
+            assert!(a.min <= a.mean && a.mean <= a.max, "{id}: {a:?}");
+            // Matches playing each episode alone with single-observation forwards.
+            let mut acts = Activations::new(net.shape(), 1);
+            let mut total = 0.0;
+            for k in 0..7 {
+                let mut env = AnyEnv::new(id);
+                let mut obs = env.reset(&mut seed::rng(3, Stream::Eval, k));
+                loop {
+                    let action = net.greedy_action(&obs[..id.spec().obs_dim], &mut acts);
+                    let out = env.step(action).expect("running");
+                    total += f64::from(out.reward);
+                    obs = out.obs;
+                    if out.terminated || out.truncated {
+                        break;
+                    }
                 }
             }
+            assert!((total / 7.0 - a.mean).abs() < 1e-9, "{id}");
         }
-        assert!((total / 7.0 - a.mean).abs() < 1e-9);
     }
 
     #[test]
@@ -142,11 +147,11 @@ mod tests {
             NetShape::cartpole(&[16]).expect("shape"),
             &mut seed::rng(0, Stream::NetInit, 0),
         );
-        let r = evaluate(&net, 1000, 3, 0, &|| true);
+        let r = evaluate(EnvId::CartPole, &net, 1000, 3, 0, &|| true);
         assert!(r.interrupted);
         assert_eq!(r.episodes, 0);
         let steps = std::cell::Cell::new(0);
-        let r = evaluate(&net, 50, 3, 0, &|| {
+        let r = evaluate(EnvId::CartPole, &net, 50, 3, 0, &|| {
             steps.set(steps.get() + 1);
             steps.get() > 5
         });

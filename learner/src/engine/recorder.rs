@@ -1,7 +1,6 @@
 //! What a DQN run writes as it goes: episodes.csv, evals.csv and the progress bar.
 
 use super::eval::EvalResult;
-use crate::config::SOLVED_RETURN;
 use crate::progress::Progress;
 use crate::rundir::{CsvWriter, IoError, RunDir, Seconds, Short};
 use indicatif::ProgressBar;
@@ -14,6 +13,8 @@ pub struct Recorder {
     episodes_csv: CsvWriter,
     evals_csv: CsvWriter,
     bar: ProgressBar,
+    /// Mean evaluation return that counts as solved (the env's reward threshold).
+    threshold: f64,
     start: Instant,
     recent: VecDeque<f64>,
     episodes: u64,
@@ -116,12 +117,19 @@ pub struct Solved {
 }
 
 impl Recorder {
-    /// Opens the CSVs in `dir` and, if shown, a bar over `max_env_steps`.
-    pub fn new(dir: &RunDir, max_env_steps: u64, progress: Progress) -> Result<Self, IoError> {
+    /// Opens the CSVs in `dir` and, if shown, a bar over `max_env_steps`; an evaluation
+    /// with a mean return of at least `threshold` counts as solved.
+    pub fn new(
+        dir: &RunDir,
+        max_env_steps: u64,
+        threshold: f64,
+        progress: Progress,
+    ) -> Result<Self, IoError> {
         Ok(Self {
             episodes_csv: dir.csv("episodes.csv", &EPISODES_HEADER)?,
             evals_csv: dir.csv("evals.csv", &EVALS_HEADER)?,
             bar: progress.bar(max_env_steps, "env steps"),
+            threshold,
             start: Instant::now(),
             recent: VecDeque::with_capacity(10),
             episodes: 0,
@@ -137,6 +145,7 @@ impl Recorder {
     pub fn resume(
         dir: &RunDir,
         max_env_steps: u64,
+        threshold: f64,
         progress: Progress,
         s: &RecorderState,
     ) -> Result<Self, IoError> {
@@ -145,6 +154,7 @@ impl Recorder {
             episodes_csv: dir.csv_continue("episodes.csv", &EPISODES_HEADER, s.episodes)?,
             evals_csv: dir.csv_continue("evals.csv", &EVALS_HEADER, s.evals)?,
             bar: progress.bar(max_env_steps, "env steps"),
+            threshold,
             start: Instant::now()
                 .checked_sub(elapsed)
                 .unwrap_or_else(Instant::now),
@@ -261,7 +271,7 @@ impl Recorder {
             &Short(weight_norm),
         ])?;
         self.evals += 1;
-        let solved = r.mean >= SOLVED_RETURN;
+        let solved = r.mean >= self.threshold;
         let first_solve = solved && self.solved_at.is_none();
         if first_solve {
             self.solved_at = Some(Solved {

@@ -89,15 +89,16 @@ impl<'a> Session<'a> {
     ) -> Result<(Self, Option<EngineState>), RunError> {
         let mut agent = Agent::new(&cfg.hyper)?;
         let max = cfg.budget.max_env_steps;
+        let threshold = cfg.hyper.env.spec().reward_threshold;
         let (rec, owed, engine) = match resume {
-            None => (Recorder::new(dir, max, opts.progress)?, 0, None),
+            None => (Recorder::new(dir, max, threshold, opts.progress)?, 0, None),
             Some(ck) => {
                 let written = ck.engine.engine();
                 if written != cfg.hyper.engine {
                     return Err(RunError::wrong_engine(written, cfg.hyper.engine));
                 }
                 agent.restore(&ck.agent)?;
-                let rec = Recorder::resume(dir, max, opts.progress, &ck.recorder)?;
+                let rec = Recorder::resume(dir, max, threshold, opts.progress, &ck.recorder)?;
                 if rec.solved_at().is_some() {
                     agent.set_learning_rate(solved_learning_rate(&cfg.hyper));
                 }
@@ -272,7 +273,7 @@ impl<'a> Session<'a> {
         let t0 = Instant::now();
         let stop = || self.interruption().is_some();
         let net = self.agent.online();
-        let r = eval::evaluate(net, h.eval_episodes, h.seed, 0, &stop);
+        let r = eval::evaluate(h.env, net, h.eval_episodes, h.seed, 0, &stop);
         if r.interrupted {
             return Ok(false);
         }
@@ -337,6 +338,7 @@ impl<'a> Session<'a> {
         };
         let stop = dqn_common::signal::termination_requested;
         let final_eval = eval::evaluate(
+            h.env,
             self.agent.online(),
             episodes,
             h.seed,

@@ -353,8 +353,8 @@ impl ReplayBuffer {
 #[cfg(test)]
 pub(crate) fn transition(tag: f32) -> Transition {
     Transition {
-        obs: [tag, 0.0, 0.0, 0.0],
-        next_obs: [tag + 0.5, 0.0, 0.0, 0.0],
+        obs: [tag, 0.0, 0.0, 0.0, 0.0, 0.0],
+        next_obs: [tag + 0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
         action: 1,
         reward: 1.0,
         terminated: 0,

@@ -11,6 +11,7 @@ use crate::engine::{self, RunMetrics, RunOptions};
 use crate::progress::Progress;
 use crate::replay::ReplayKind;
 use crate::rundir::{IoError, RunDir, write_file};
+use dqn_common::EnvId;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -20,6 +21,10 @@ pub const TARGET_RATIO: f64 = 1.10;
 /// What to compare.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct CompareSpec {
+    /// Environment of every run (comparisons written before there was a choice are
+    /// CartPole's).
+    #[serde(default)]
+    pub env: EnvId,
     /// Hyperparameters every run starts from.
     pub preset: Preset,
     /// Seeds 0..seeds.
@@ -229,7 +234,7 @@ pub fn run_config(
     replay: ReplayKind,
     seed: u64,
 ) -> TrainConfig {
-    let mut c = spec.preset.config();
+    let mut c = spec.preset.config(spec.env);
     c.hyper.engine = engine;
     c.hyper.replay = replay;
     c.hyper.buffer_size = capacity;

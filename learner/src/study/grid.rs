@@ -5,7 +5,7 @@ use super::StudyError;
 use crate::config::{Engine, Preset, TrainConfig};
 use crate::replay::ReplayKind;
 use crate::tabular::QLearnConfig;
-use dqn_common::Schedule;
+use dqn_common::{EnvId, Schedule};
 use std::path::{Path, PathBuf};
 
 /// The study's seven schedules, with its parameters.
@@ -22,6 +22,10 @@ pub const STUDY_SCHEDULES: [&str; 7] = [
 /// Everything that decides a sweep's runs, stored as `sweep.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SweepSpec {
+    /// Environment of every DQN run (sweeps written before there was a choice are
+    /// CartPole's).
+    #[serde(default)]
+    pub env: EnvId,
     /// Hyperparameters every DQN run starts from (the sync engine is forced).
     pub preset: Preset,
     /// Training episodes per DQN run.
@@ -139,12 +143,11 @@ impl SweepSpec {
             for &schedule in &self.schedules {
                 let cfg = self.train_config(schedule, replay, 0);
                 cfg.validate().map_err(crate::engine::RunError::from)?;
-                let shape = dqn_common::NetShape::cartpole(&cfg.hyper.hidden).map_err(|e| {
-                    StudyError::Invalid {
+                let shape = dqn_common::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
+                    .map_err(|e| StudyError::Invalid {
                         field: "preset",
                         problem: e.to_string(),
-                    }
-                })?;
+                    })?;
                 needs = needs.max(crate::config::memory::total(
                     &crate::config::memory::estimate(&cfg, &shape),
                 ));
@@ -180,7 +183,7 @@ impl SweepSpec {
 
     /// The resolved config of a DQN job.
     pub fn train_config(&self, schedule: Schedule, replay: ReplayKind, seed: u64) -> TrainConfig {
-        let mut c = self.preset.config();
+        let mut c = self.preset.config(self.env);
         c.hyper.engine = Engine::Sync;
         c.hyper.schedule = schedule;
         c.hyper.replay = replay;
@@ -233,6 +236,7 @@ mod tests {
 
     fn spec() -> SweepSpec {
         SweepSpec {
+            env: EnvId::CartPole,
             preset: Preset::Paper,
             episodes: 10,
             max_env_steps: 5000,

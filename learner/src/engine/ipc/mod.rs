@@ -80,12 +80,13 @@ impl Prepared {
     pub fn new(cfg: &crate::config::TrainConfig) -> Result<Self, RunError> {
         let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
         let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
-        let shape = dqn_common::NetShape::cartpole(&cfg.hyper.hidden)
+        let shape = dqn_common::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
             .map_err(super::agent::AgentError::from)?;
         let settings = Settings {
             max_actors: cfg.actor_slots(),
             queue_depth: cfg.ipc.queue_depth,
             num_params: shape.num_params(),
+            env: cfg.hyper.env,
         };
         let (link, stale) = LearnerLink::create(&run_id, &settings)?;
         Ok(Self {
@@ -162,6 +163,7 @@ pub fn run(
         expected: Expected {
             batch_size: cfg.ipc.actor_batch,
             num_params,
+            env: cfg.hyper.env,
         },
         stall_timeout: Duration::from_secs_f64(cfg.ipc.stall_timeout),
         last_liveness: Instant::now(),
@@ -292,6 +294,7 @@ impl Runner<'_> {
             run: self.spawner.run_id.clone(),
             index: index as u32,
             generation,
+            env: cfg.hyper.env,
             schedule: cfg.ipc.schedule_of(index, cfg.hyper.schedule),
             seed: cfg.hyper.seed,
             batch_size: cfg.ipc.actor_batch,
@@ -450,6 +453,7 @@ impl Runner<'_> {
         if let Some(o) = self.slots.owner_mut(slot) {
             o.waiting_since = None;
         }
+        let env = self.session.config().hyper.env.spec();
         let (session, ledger) = (&mut self.session, &mut self.ledger);
         let stats = ledger.actor(h.actor, h.generation);
         for t in batch.payload() {
@@ -457,7 +461,7 @@ impl Runner<'_> {
                 stats.transitions_discarded += 1;
                 continue;
             }
-            if !t.is_valid() {
+            if !t.is_valid(env) {
                 stats.transitions_rejected_by_learner += 1;
                 continue;
             }

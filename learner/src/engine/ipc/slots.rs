@@ -56,6 +56,8 @@ pub struct Expected {
     pub batch_size: usize,
     /// Parameters of the network.
     pub num_params: usize,
+    /// The run's environment.
+    pub env: dqn_common::EnvId,
 }
 
 impl Slots {
@@ -139,6 +141,13 @@ impl Slots {
         }
         if h.batch_size as usize != expected.batch_size {
             return refuse(&mut self.slots[slot], Refusal::BatchSize);
+        }
+        let spec = expected.env.spec();
+        if h.env != expected.env.code()
+            || h.obs_dim as usize != spec.obs_dim
+            || h.num_actions as usize != spec.num_actions
+        {
+            return refuse(&mut self.slots[slot], Refusal::Env);
         }
         if h.num_params != expected.num_params as u64 {
             return refuse(&mut self.slots[slot], Refusal::Shape);
@@ -224,6 +233,7 @@ mod tests {
     const EXPECTED: Expected = Expected {
         batch_size: 64,
         num_params: 100,
+        env: dqn_common::EnvId::CartPole,
     };
 
     fn claim(slot: u32, node: u128, generation: u32) -> BatchHeader {
@@ -235,6 +245,9 @@ mod tests {
             node: node_words(node),
             batch_size: 64,
             num_params: 100,
+            env: dqn_common::EnvId::CartPole.code(),
+            obs_dim: 4,
+            num_actions: 2,
             ..BatchHeader::default()
         }
     }
@@ -299,7 +312,7 @@ mod tests {
     }
 
     #[test]
-    fn another_batch_size_network_or_slot_is_refused() {
+    fn another_batch_size_network_env_or_slot_is_refused() {
         let mut slots = Slots::new(2, 0, &[]);
         let mut alive = |_| true;
         let mut h = claim(1, 3, ASSIGN_GENERATION);
@@ -314,6 +327,17 @@ mod tests {
             slots.decide(&h, EXPECTED, &mut alive),
             Decision::Refuse(Refusal::Shape)
         );
+        let acrobot = dqn_common::EnvId::Acrobot;
+        for (env, obs_dim, num_actions) in [(acrobot.code(), 4, 2), (1, 6, 2), (1, 4, 3), (0, 4, 2)]
+        {
+            let mut h = claim(1, 3, ASSIGN_GENERATION);
+            (h.env, h.obs_dim, h.num_actions) = (env, obs_dim, num_actions);
+            assert_eq!(
+                slots.decide(&h, EXPECTED, &mut alive),
+                Decision::Refuse(Refusal::Env),
+                "{env} {obs_dim} {num_actions}"
+            );
+        }
         assert_eq!(
             slots.decide(&claim(2, 3, ASSIGN_GENERATION), EXPECTED, &mut alive),
             Decision::Refuse(Refusal::NoSuchSlot)

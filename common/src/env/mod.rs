@@ -1,0 +1,479 @@
+//! Gymnasium's classic-control environments, ported bit for bit: CartPole-v1, Acrobot-v1
+//! and MountainCar-v0, each wrapped in its `TimeLimit`.
+//!
+//! Each env's physics is a [`Dynamics`]: a pure function of an f64 state and an action,
+//! written in Gymnasium's evaluation order because floating-point results depend on it.
+//! [`Episodic`] adds what every env shares (the time limit, terminated versus truncated,
+//! refusing a step after the end), and [`AnyEnv`] picks one of them at run time without
+//! dynamic dispatch on the hot path.
+
+pub mod acrobot;
+pub mod cartpole;
+pub mod mountaincar;
+
+use std::fmt;
+use std::str::FromStr;
+
+/// Observation slots every transition carries; an env uses the first
+/// [`EnvSpec::obs_dim`] of them and the rest stay 0. Six is Acrobot's observation, and
+/// makes a transition exactly 64 bytes, one cache line.
+pub const MAX_OBS_DIM: usize = 6;
+
+/// The observation the agent sees, rounded to f32 as Gymnasium does, zero-padded.
+pub type Observation = [f32; MAX_OBS_DIM];
+
+/// The environments this crate implements.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum EnvId {
+    /// CartPole-v1: balance a pole on a cart (dense reward, threshold 475).
+    #[default]
+    CartPole,
+    /// Acrobot-v1: swing a two-link pendulum's tip above a line (sparse, threshold -100).
+    Acrobot,
+    /// MountainCar-v0: drive an underpowered car up a hill (sparse, threshold -110).
+    MountainCar,
+}
+
+impl EnvId {
+    /// Every environment, in the order of their wire codes.
+    pub const ALL: [EnvId; 3] = [EnvId::CartPole, EnvId::Acrobot, EnvId::MountainCar];
+
+    /// What the environment is and its limits.
+    pub fn spec(self) -> &'static EnvSpec {
+        match self {
+            EnvId::CartPole => &cartpole::SPEC,
+            EnvId::Acrobot => &acrobot::SPEC,
+            EnvId::MountainCar => &mountaincar::SPEC,
+        }
+    }
+
+    /// The name used on the command line and in config files.
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvId::CartPole => "cartpole",
+            EnvId::Acrobot => "acrobot",
+            EnvId::MountainCar => "mountaincar",
+        }
+    }
+
+    /// The number this env has on the wire.
+    pub fn code(self) -> u32 {
+        match self {
+            EnvId::CartPole => 1,
+            EnvId::Acrobot => 2,
+            EnvId::MountainCar => 3,
+        }
+    }
+
+    /// The env a wire code names, if any.
+    pub fn of_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|e| e.code() == code)
+    }
+}
+
+impl fmt::Display for EnvId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A name that is not one of [`EnvId::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown environment {0:?}: expected cartpole, acrobot or mountaincar")]
+pub struct UnknownEnv(pub String);
+
+impl FromStr for EnvId {
+    type Err = UnknownEnv;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|e| e.name() == s)
+            .ok_or_else(|| UnknownEnv(s.to_string()))
+    }
+}
+
+/// What an environment is: its sizes, its time limit and when it counts as solved.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvSpec {
+    /// Which env.
+    pub id: EnvId,
+    /// Gymnasium's id, e.g. `CartPole-v1`.
+    pub gym_id: &'static str,
+    /// Length of the observation (at most [`MAX_OBS_DIM`]).
+    pub obs_dim: usize,
+    /// Number of discrete actions.
+    pub num_actions: usize,
+    /// Gymnasium's `reward_threshold`: a mean return at or above it counts as solved.
+    pub reward_threshold: f64,
+    /// Steps after which `TimeLimit` truncates an episode.
+    pub max_episode_steps: u32,
+}
+
+/// What one step returns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    /// Observation after the step.
+    pub obs: Observation,
+    /// Reward of the step.
+    pub reward: f32,
+    /// The episode reached a terminal state: the next state has no value.
+    pub terminated: bool,
+    /// The time limit was reached: the next state still has a value (bootstrap from it).
+    pub truncated: bool,
+}
+
+/// Errors a caller of an environment can see.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EnvError {
+    /// `step` was called after the episode terminated or was truncated, without a reset.
+    #[error("step called after the episode ended ({0}); call reset first")]
+    EpisodeOver(&'static str),
+    /// `step` was given an action the env does not have.
+    #[error("invalid action {action}: {env} has actions 0..{count}")]
+    InvalidAction {
+        /// The action given.
+        action: u32,
+        /// Gymnasium's id of the env.
+        env: &'static str,
+        /// Its number of actions.
+        count: usize,
+    },
+    /// `step` was called before the first reset.
+    #[error("step called before reset")]
+    NotReset,
+    /// A state of the wrong length was given (e.g. a checkpoint of another env).
+    #[error("{env} has a state of {expected} values, got {got}")]
+    StateLength {
+        /// Gymnasium's id of the env.
+        env: &'static str,
+        /// Its state length.
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
+    /// Steps kept producing NaN or infinite values, even from fresh resets.
+    #[error("{0} transitions in a row had non-finite values")]
+    NonFinite(u32),
+}
+
+/// One environment's physics, with no episode bookkeeping: pure functions of the state.
+pub trait Dynamics {
+    /// What the environment is.
+    const SPEC: EnvSpec;
+    /// The f64 physical state, as Gymnasium keeps it.
+    type State: Copy + Default + fmt::Debug + PartialEq + AsRef<[f64]> + AsMut<[f64]>;
+
+    /// A reset state, drawn as Gymnasium's `reset` draws it.
+    fn initial_state<R: rand::Rng + ?Sized>(rng: &mut R) -> Self::State;
+
+    /// The state after applying `action`, or None when the env has no such action.
+    fn step(state: &Self::State, action: u32) -> Option<Self::State>;
+
+    /// True when `state` is terminal.
+    fn terminated(state: &Self::State) -> bool;
+
+    /// The reward of the step that reached `state`.
+    fn reward(state: &Self::State, terminated: bool) -> f32;
+
+    /// The observation of `state`.
+    fn observe(state: &Self::State) -> Observation;
+}
+
+/// An environment the agent steps: Gymnasium's `reset`/`step` with its time limit.
+pub trait Env {
+    /// What the environment is.
+    fn spec(&self) -> &'static EnvSpec;
+
+    /// Starts an episode from a state drawn from `rng`.
+    fn reset<R: rand::Rng + ?Sized>(&mut self, rng: &mut R) -> Observation;
+
+    /// Applies `action` for one time step.
+    fn step(&mut self, action: u32) -> Result<StepOutcome, EnvError>;
+
+    /// Starts an episode from the given state (replaying recorded trajectories).
+    fn reset_to(&mut self, state: &[f64]) -> Result<Observation, EnvError>;
+
+    /// Continues a running episode from `state` with `steps` already taken (a
+    /// checkpoint's environment, restored).
+    fn resume(&mut self, state: &[f64], steps: u32) -> Result<Observation, EnvError>;
+
+    /// Overwrites the physical state without touching the step counter or the phase.
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError>;
+
+    /// The current f64 state.
+    fn state(&self) -> &[f64];
+
+    /// The current observation.
+    fn observation(&self) -> Observation;
+
+    /// Steps taken in the current episode.
+    fn episode_steps(&self) -> u32;
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    NeedsReset,
+    Running,
+    Terminated,
+    Truncated,
+}
+
+/// A [`Dynamics`] with Gymnasium's episode rules: reset before the first step, no step
+/// after the end, truncation at the time limit, termination checked on the f64 state.
+#[derive(Debug, Clone)]
+pub struct Episodic<D: Dynamics> {
+    state: D::State,
+    steps: u32,
+    phase: Phase,
+}
+
+impl<D: Dynamics> Default for Episodic<D> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<D: Dynamics> Episodic<D> {
+    /// A new environment that must be reset before it is stepped.
+    pub fn new() -> Self {
+        Self {
+            state: D::State::default(),
+            steps: 0,
+            phase: Phase::NeedsReset,
+        }
+    }
+
+    /// Starts an episode from a typed state.
+    pub fn start(&mut self, state: D::State) -> Observation {
+        self.state = state;
+        self.steps = 0;
+        self.phase = Phase::Running;
+        D::observe(&state)
+    }
+
+    fn typed(state: &[f64]) -> Result<D::State, EnvError> {
+        let mut typed = D::State::default();
+        if typed.as_ref().len() != state.len() {
+            return Err(EnvError::StateLength {
+                env: D::SPEC.gym_id,
+                expected: typed.as_ref().len(),
+                got: state.len(),
+            });
+        }
+        typed.as_mut().copy_from_slice(state);
+        Ok(typed)
+    }
+}
+
+impl<D: Dynamics> Env for Episodic<D> {
+    fn spec(&self) -> &'static EnvSpec {
+        &D::SPEC
+    }
+
+    fn reset<R: rand::Rng + ?Sized>(&mut self, rng: &mut R) -> Observation {
+        self.start(D::initial_state(rng))
+    }
+
+    #[inline]
+    fn step(&mut self, action: u32) -> Result<StepOutcome, EnvError> {
+        match self.phase {
+            Phase::Running => {}
+            Phase::NeedsReset => return Err(EnvError::NotReset),
+            Phase::Terminated => return Err(EnvError::EpisodeOver("terminated")),
+            Phase::Truncated => return Err(EnvError::EpisodeOver("truncated")),
+        }
+        self.state = D::step(&self.state, action).ok_or(EnvError::InvalidAction {
+            action,
+            env: D::SPEC.gym_id,
+            count: D::SPEC.num_actions,
+        })?;
+        self.steps += 1;
+        let terminated = D::terminated(&self.state);
+        let truncated = self.steps >= D::SPEC.max_episode_steps;
+        self.phase = if terminated {
+            Phase::Terminated
+        } else if truncated {
+            Phase::Truncated
+        } else {
+            Phase::Running
+        };
+        Ok(StepOutcome {
+            obs: D::observe(&self.state),
+            reward: D::reward(&self.state, terminated),
+            terminated,
+            truncated,
+        })
+    }
+
+    fn reset_to(&mut self, state: &[f64]) -> Result<Observation, EnvError> {
+        Ok(self.start(Self::typed(state)?))
+    }
+
+    fn resume(&mut self, state: &[f64], steps: u32) -> Result<Observation, EnvError> {
+        let obs = self.reset_to(state)?;
+        self.steps = steps;
+        Ok(obs)
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        self.state = Self::typed(state)?;
+        Ok(())
+    }
+
+    fn state(&self) -> &[f64] {
+        self.state.as_ref()
+    }
+
+    fn observation(&self) -> Observation {
+        D::observe(&self.state)
+    }
+
+    fn episode_steps(&self) -> u32 {
+        self.steps
+    }
+}
+
+/// CartPole-v1 with its 500-step limit.
+pub type CartPole = Episodic<cartpole::CartPoleV1>;
+/// Acrobot-v1 with its 500-step limit.
+pub type Acrobot = Episodic<acrobot::AcrobotV1>;
+/// MountainCar-v0 with its 200-step limit.
+pub type MountainCar = Episodic<mountaincar::MountainCarV0>;
+
+/// One of the environments, chosen at run time.
+#[derive(Debug, Clone)]
+pub enum AnyEnv {
+    /// CartPole-v1.
+    CartPole(CartPole),
+    /// Acrobot-v1.
+    Acrobot(Acrobot),
+    /// MountainCar-v0.
+    MountainCar(MountainCar),
+}
+
+impl AnyEnv {
+    /// A new environment of kind `id`, to be reset before it is stepped.
+    pub fn new(id: EnvId) -> Self {
+        match id {
+            EnvId::CartPole => Self::CartPole(CartPole::new()),
+            EnvId::Acrobot => Self::Acrobot(Acrobot::new()),
+            EnvId::MountainCar => Self::MountainCar(MountainCar::new()),
+        }
+    }
+}
+
+/// Calls the same method on whichever env is inside.
+macro_rules! each {
+    ($self:expr, $env:ident => $call:expr) => {
+        match $self {
+            AnyEnv::CartPole($env) => $call,
+            AnyEnv::Acrobot($env) => $call,
+            AnyEnv::MountainCar($env) => $call,
+        }
+    };
+}
+
+impl Env for AnyEnv {
+    fn spec(&self) -> &'static EnvSpec {
+        each!(self, e => e.spec())
+    }
+
+    fn reset<R: rand::Rng + ?Sized>(&mut self, rng: &mut R) -> Observation {
+        each!(self, e => e.reset(rng))
+    }
+
+    #[inline]
+    fn step(&mut self, action: u32) -> Result<StepOutcome, EnvError> {
+        each!(self, e => e.step(action))
+    }
+
+    fn reset_to(&mut self, state: &[f64]) -> Result<Observation, EnvError> {
+        each!(self, e => e.reset_to(state))
+    }
+
+    fn resume(&mut self, state: &[f64], steps: u32) -> Result<Observation, EnvError> {
+        each!(self, e => e.resume(state, steps))
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<(), EnvError> {
+        each!(self, e => e.set_state(state))
+    }
+
+    fn state(&self) -> &[f64] {
+        each!(self, e => e.state())
+    }
+
+    fn observation(&self) -> Observation {
+        each!(self, e => e.observation())
+    }
+
+    fn episode_steps(&self) -> u32 {
+        each!(self, e => e.episode_steps())
+    }
+}
+
+/// `values` rounded to f32 into the first slots of an observation, the rest 0.
+#[inline]
+pub(crate) fn observation_of(values: &[f64]) -> Observation {
+    let mut obs = [0.0; MAX_OBS_DIM];
+    for (o, v) in obs.iter_mut().zip(values) {
+        *o = *v as f32;
+    }
+    obs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::Xoshiro256PlusPlus;
+
+    #[test]
+    fn names_and_codes_round_trip_and_specs_fit_a_transition() {
+        for id in EnvId::ALL {
+            assert_eq!(id.name().parse::<EnvId>(), Ok(id));
+            assert_eq!(EnvId::of_code(id.code()), Some(id));
+            assert_eq!(id.spec().id, id);
+            assert!(id.spec().obs_dim <= MAX_OBS_DIM);
+            assert_eq!(AnyEnv::new(id).spec(), id.spec());
+        }
+        assert!("pendulum".parse::<EnvId>().is_err());
+        assert_eq!(EnvId::of_code(0), None);
+    }
+
+    #[test]
+    fn every_env_obeys_the_episode_rules() {
+        for id in EnvId::ALL {
+            let spec = id.spec();
+            let mut env = AnyEnv::new(id);
+            assert_eq!(env.step(0), Err(EnvError::NotReset));
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+            let obs = env.reset(&mut rng);
+            assert!(obs[spec.obs_dim..].iter().all(|&v| v == 0.0));
+            assert!(matches!(
+                env.step(spec.num_actions as u32),
+                Err(EnvError::InvalidAction { .. })
+            ));
+            let mut steps = 0u32;
+            let end = loop {
+                let out = env.step(steps % spec.num_actions as u32).expect("running");
+                steps += 1;
+                if out.terminated || out.truncated {
+                    break out;
+                }
+            };
+            assert!(steps <= spec.max_episode_steps);
+            assert_eq!(end.truncated, steps == spec.max_episode_steps);
+            assert!(matches!(env.step(0), Err(EnvError::EpisodeOver(_))));
+            let wrong = vec![0.0; env.state().len() + 1];
+            assert!(matches!(
+                env.reset_to(&wrong),
+                Err(EnvError::StateLength { .. })
+            ));
+        }
+    }
+}
