@@ -137,6 +137,16 @@ fn a_taken_slot_is_refused_and_a_dead_actors_slot_can_be_rejoined() {
     let err = stderr_of(&mut other);
     assert_eq!(status.code(), Some(1), "{err}");
     assert!(err.contains("batch size is not the run's"), "{err}");
+    // One that steps another environment: it reads the run's env from the weights.
+    let mut other = spawn("actor", &["--run", &run, "--index", "1", "--env", "acrobot"]);
+    let status = wait_exit(&mut other, LONG);
+    let err = stderr_of(&mut other);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("learns CartPole-v1 (--env cartpole)")
+            && err.contains("this actor steps Acrobot-v1 (--env acrobot)"),
+        "{err}"
+    );
     // A hand-joined actor on a spare slot, killed, and another taking its slot.
     let mut first = spawn("actor", &["--run", &run, "--index", "1"]);
     wait_for_line(&mut first, "claimed slot 1", LONG);

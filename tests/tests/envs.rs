@@ -1,0 +1,136 @@
+//! Acrobot-v1 and MountainCar-v0 end to end, with the real binaries: both engines train
+//! on them, a stopped run resumes bit for bit (its replay's observations are the env's
+//! width), and the env is fixed for a run's life.
+
+use integration_tests::{Scratch, episodes_without_wall, learner, metrics, ok, unique_run_id};
+
+/// Returns and lengths of `dir/episodes.csv`.
+fn episodes(dir: &str) -> Vec<(f64, u32)> {
+    let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes.csv");
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[2].parse().expect("return"),
+                f[3].parse().expect("length"),
+            )
+        })
+        .collect()
+}
+
+/// Every episode of an env whose reward is -1 per step (Acrobot's last step gives 0):
+/// its return is minus its length, or one more when it terminated.
+fn check_episodes(dir: &str, limit: u32) {
+    let eps = episodes(dir);
+    assert!(!eps.is_empty(), "{dir}: no episodes");
+    for (ret, len) in eps {
+        assert!(len >= 1 && len <= limit, "{dir}: length {len}");
+        let steps = f64::from(len);
+        assert!(
+            ret == -steps || ret == -steps + 1.0,
+            "{dir}: return {ret} over {len} steps"
+        );
+    }
+}
+
+fn sync_args<'a>(env: &'a str, dir: &'a str) -> Vec<&'a str> {
+    vec![
+        "train",
+        "--env",
+        env,
+        "--engine",
+        "sync",
+        "--seed",
+        "5",
+        "--max-env-steps",
+        "6000",
+        "--learning-starts",
+        "500",
+        "--eval-every",
+        "2000",
+        "--eval-episodes",
+        "2",
+        "--final-eval-episodes",
+        "2",
+        "--checkpoint-every",
+        "2000",
+        "--out",
+        dir,
+    ]
+}
+
+#[test]
+fn acrobot_and_mountaincar_train_and_resume_bit_for_bit() {
+    let tmp = Scratch::new("envs-sync");
+    for (env, gym, limit) in [
+        ("acrobot", "Acrobot-v1", 500),
+        ("mountaincar", "MountainCar-v0", 200),
+    ] {
+        let (a, b) = (tmp.join(&format!("{env}-a")), tmp.join(&format!("{env}-b")));
+        let out = learner(&sync_args(env, &a));
+        ok(&out);
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains(&format!("DQN on {gym}")),
+            "{}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        let config = std::fs::read_to_string(format!("{a}/config.json")).expect("config");
+        assert!(config.contains(&format!("\"env\": \"{env}\"")), "{config}");
+        check_episodes(&a, limit);
+        let m = metrics(&a);
+        assert_eq!(m["env_steps"], 6000);
+        // B stops at once (with a checkpoint), then resumes to A's end.
+        let mut stopped = sync_args(env, &b);
+        stopped.extend(["--max-seconds", "0.000001"]);
+        ok(&learner(&stopped));
+        ok(&learner(&["train", "--resume", &b, "--max-seconds", "100000"]));
+        assert_eq!(
+            episodes_without_wall(&a),
+            episodes_without_wall(&b),
+            "{env}: the resumed run differs"
+        );
+        // The env belongs to the run: a resume cannot change it.
+        let changed = learner(&["train", "--resume", &b, "--env", "cartpole"]);
+        assert_eq!(changed.status.code(), Some(2));
+    }
+    let bad = learner(&["train", "--env", "pendulum"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("expected cartpole, acrobot or mountaincar")
+    );
+}
+
+#[test]
+fn an_ipc_run_on_acrobot_stores_everything_its_actors_send() {
+    let tmp = Scratch::new("envs-ipc");
+    let dir = tmp.join("run");
+    let run = unique_run_id("acrobot");
+    let out = learner(&[
+        "train",
+        "--env",
+        "acrobot",
+        "--engine",
+        "ipc",
+        "--actors",
+        "2",
+        "--max-env-steps",
+        "8000",
+        "--eval-every",
+        "4000",
+        "--eval-episodes",
+        "2",
+        "--final-eval-episodes",
+        "2",
+        "--run-id",
+        &run,
+        "--out",
+        &dir,
+    ]);
+    ok(&out);
+    check_episodes(&dir, 500);
+    let m = metrics(&dir);
+    assert_eq!(m["transitions_sent"], m["transitions_received"], "{m}");
+    assert_eq!(m["transitions_dropped"], 0, "{m}");
+    assert_eq!(m["transitions_rejected"], 0, "{m}");
+}
