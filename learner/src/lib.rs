@@ -11,4 +11,5 @@ pub mod replay;
 pub mod rundir;
 pub mod study;
 pub mod tabular;
+pub mod tensorboard;
 pub mod trainer;

@@ -11,10 +11,7 @@ fn episodes(dir: &str) -> Vec<(f64, u32)> {
         .skip(1)
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            (
-                f[2].parse().expect("return"),
-                f[3].parse().expect("length"),
-            )
+            (f[2].parse().expect("return"), f[3].parse().expect("length"))
         })
         .collect()
 }
@@ -84,7 +81,13 @@ fn acrobot_and_mountaincar_train_and_resume_bit_for_bit() {
         let mut stopped = sync_args(env, &b);
         stopped.extend(["--max-seconds", "0.000001"]);
         ok(&learner(&stopped));
-        ok(&learner(&["train", "--resume", &b, "--max-seconds", "100000"]));
+        ok(&learner(&[
+            "train",
+            "--resume",
+            &b,
+            "--max-seconds",
+            "100000",
+        ]));
         assert_eq!(
             episodes_without_wall(&a),
             episodes_without_wall(&b),

@@ -138,7 +138,10 @@ fn a_taken_slot_is_refused_and_a_dead_actors_slot_can_be_rejoined() {
     assert_eq!(status.code(), Some(1), "{err}");
     assert!(err.contains("batch size is not the run's"), "{err}");
     // One that steps another environment: it reads the run's env from the weights.
-    let mut other = spawn("actor", &["--run", &run, "--index", "1", "--env", "acrobot"]);
+    let mut other = spawn(
+        "actor",
+        &["--run", &run, "--index", "1", "--env", "acrobot"],
+    );
     let status = wait_exit(&mut other, LONG);
     let err = stderr_of(&mut other);
     assert_eq!(status.code(), Some(1), "{err}");

@@ -273,6 +273,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
             let opts = RunOptions {
                 progress: Progress::Hidden,
                 learn: train,
+                tensorboard: false,
             };
             let outcome = engine::run(&cfg, &dir, opts, None)?;
             let m = &outcome.metrics;

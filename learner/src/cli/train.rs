@@ -35,6 +35,10 @@ pub struct TrainArgs {
     /// Replace the run in --out if it holds one.
     #[arg(long, conflicts_with = "resume")]
     overwrite: bool,
+    /// Write no TensorBoard event files (by default every run writes them into its
+    /// directory, for `tensorboard --logdir`).
+    #[arg(long)]
+    no_tensorboard: bool,
 }
 
 /// A resolved `learner train`: what to run, where, and from which checkpoint.
@@ -48,6 +52,8 @@ pub struct Resolved {
     pub resume: Option<Checkpoint>,
     /// What to do with an old run in `out`.
     pub existing: Existing,
+    /// Write TensorBoard event files.
+    pub tensorboard: bool,
 }
 
 /// A config error phrased with flag names.
@@ -78,6 +84,7 @@ impl TrainArgs {
                 } else {
                     Existing::Refuse
                 },
+                tensorboard: !self.no_tensorboard,
             });
         };
         let fixed = self.flags.fixed_given();
@@ -101,6 +108,7 @@ impl TrainArgs {
             out,
             resume: Some(ck),
             existing: Existing::Refuse,
+            tensorboard: !self.no_tensorboard,
         })
     }
 }
@@ -112,17 +120,17 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
         out,
         resume,
         existing,
+        tensorboard,
     } = args.resolve()?;
     let dir = match resume {
         Some(_) => RunDir::open_existing(&out)?,
         None => RunDir::create_new(&out, existing)?,
     };
-    let outcome = engine::run(
-        &cfg,
-        &dir,
-        RunOptions::new(Progress::Shown),
-        resume.as_ref(),
-    )?;
+    let opts = RunOptions {
+        tensorboard,
+        ..RunOptions::new(Progress::Shown)
+    };
+    let outcome = engine::run(&cfg, &dir, opts, resume.as_ref())?;
     let h = &cfg.hyper;
     let label = format!(
         "DQN on {}: engine {}, replay {:?}, schedule {}, preset {:?}, seed {}",

@@ -26,8 +26,13 @@ pub enum AgentError {
 pub enum TrainStep {
     /// Replay holds fewer than a batch: nothing was done.
     Skipped,
-    /// One gradient step.
-    Done,
+    /// One gradient step, with its loss and gradient norm (before clipping).
+    Done {
+        /// Weighted mean loss of the batch.
+        loss: f32,
+        /// Global gradient norm before clipping.
+        grad_norm: f32,
+    },
     /// The step produced a non-finite loss, gradient or parameter.
     Diverged {
         /// The batch's loss.
@@ -162,7 +167,10 @@ impl Agent {
                 .update_priorities(&self.batch.indices, self.trainer.td_errors())?;
             self.replay_update.record(t2.elapsed());
         }
-        Ok(TrainStep::Done)
+        Ok(TrainStep::Done {
+            loss: report.loss,
+            grad_norm: report.grad_norm,
+        })
     }
 
     /// A copy of the resumable state, with the replay contents if `with_replay`.

@@ -3,6 +3,7 @@
 use super::eval::EvalResult;
 use crate::progress::Progress;
 use crate::rundir::{CsvWriter, IoError, RunDir, Seconds, Short};
+use crate::tensorboard::EventWriter;
 use indicatif::ProgressBar;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -15,6 +16,11 @@ pub struct Recorder {
     bar: ProgressBar,
     /// Mean evaluation return that counts as solved (the env's reward threshold).
     threshold: f64,
+    /// TensorBoard's event file (None: turned off).
+    tb: Option<EventWriter>,
+    /// When, at which env step and after how many updates the rates were last logged
+    /// (None: not yet in this process).
+    rates_at: Option<(Instant, u64, u64)>,
     start: Instant,
     recent: VecDeque<f64>,
     episodes: u64,
@@ -117,19 +123,25 @@ pub struct Solved {
 }
 
 impl Recorder {
-    /// Opens the CSVs in `dir` and, if shown, a bar over `max_env_steps`; an evaluation
-    /// with a mean return of at least `threshold` counts as solved.
+    /// Opens the CSVs in `dir` (and a TensorBoard event file if `tensorboard`) and, if
+    /// shown, a bar over `max_env_steps`; an evaluation with a mean return of at least
+    /// `threshold` counts as solved.
     pub fn new(
         dir: &RunDir,
         max_env_steps: u64,
         threshold: f64,
         progress: Progress,
+        tensorboard: bool,
     ) -> Result<Self, IoError> {
         Ok(Self {
             episodes_csv: dir.csv("episodes.csv", &EPISODES_HEADER)?,
             evals_csv: dir.csv("evals.csv", &EVALS_HEADER)?,
             bar: progress.bar(max_env_steps, "env steps"),
             threshold,
+            tb: tensorboard
+                .then(|| EventWriter::create(dir.path()))
+                .transpose()?,
+            rates_at: None,
             start: Instant::now(),
             recent: VecDeque::with_capacity(10),
             episodes: 0,
@@ -147,6 +159,7 @@ impl Recorder {
         max_env_steps: u64,
         threshold: f64,
         progress: Progress,
+        tensorboard: bool,
         s: &RecorderState,
     ) -> Result<Self, IoError> {
         let elapsed = std::time::Duration::from_secs_f64(s.elapsed_seconds.max(0.0));
@@ -155,6 +168,10 @@ impl Recorder {
             evals_csv: dir.csv_continue("evals.csv", &EVALS_HEADER, s.evals)?,
             bar: progress.bar(max_env_steps, "env steps"),
             threshold,
+            tb: tensorboard
+                .then(|| EventWriter::create(dir.path()))
+                .transpose()?,
+            rates_at: None,
             start: Instant::now()
                 .checked_sub(elapsed)
                 .unwrap_or_else(Instant::now),
@@ -171,6 +188,7 @@ impl Recorder {
     pub fn state(&mut self) -> Result<RecorderState, IoError> {
         self.episodes_csv.flush()?;
         self.evals_csv.flush()?;
+        self.flush_events()?;
         Ok(RecorderState {
             episodes: self.episodes,
             evals: self.evals,
@@ -219,11 +237,47 @@ impl Recorder {
             self.recent.pop_front();
         }
         self.recent.push_back(ret);
-        Ok(())
+        self.scalars(
+            env_step,
+            &[
+                ("charts/episodic_return", ret),
+                ("charts/episodic_length", f64::from(length)),
+                ("charts/epsilon", epsilon),
+            ],
+        )
     }
 
-    /// Updates the bar to `env_step` with live figures.
-    pub fn tick(&mut self, env_step: u64, epsilon: f64, updates: u64) {
+    /// Writes `scalars` at `env_step` to the TensorBoard log, if there is one.
+    pub fn scalars(&mut self, env_step: u64, scalars: &[(&str, f64)]) -> Result<(), IoError> {
+        match &mut self.tb {
+            Some(tb) => tb.scalars(env_step, scalars),
+            None => Ok(()),
+        }
+    }
+
+    fn flush_events(&mut self) -> Result<(), IoError> {
+        self.tb.as_mut().map_or(Ok(()), EventWriter::flush)
+    }
+
+    /// Updates the bar to `env_step` with live figures; about once a second, logs the
+    /// env steps and updates per second since the last time.
+    pub fn tick(&mut self, env_step: u64, epsilon: f64, updates: u64) -> Result<(), IoError> {
+        let now = (Instant::now(), env_step, updates);
+        let (at, steps0, updates0) = *self.rates_at.get_or_insert(now);
+        let dt = at.elapsed().as_secs_f64();
+        if dt >= 1.0 {
+            self.rates_at = Some(now);
+            self.scalars(
+                env_step,
+                &[
+                    ("charts/SPS", env_step.saturating_sub(steps0) as f64 / dt),
+                    (
+                        "charts/updates_per_s",
+                        updates.saturating_sub(updates0) as f64 / dt,
+                    ),
+                ],
+            )?;
+        }
         self.bar.set_position(env_step);
         let recent = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
         let ups = updates as f64 / self.elapsed().max(1e-9);
@@ -231,6 +285,7 @@ impl Recorder {
             "ep {} ret10 {recent:.0} eps {epsilon:.3} upd/s {ups:.0}",
             self.episodes
         ));
+        Ok(())
     }
 
     /// Prints a line above the progress bar.
@@ -271,6 +326,18 @@ impl Recorder {
             &Short(weight_norm),
         ])?;
         self.evals += 1;
+        self.scalars(
+            env_step,
+            &[
+                ("eval/episodic_return", r.mean),
+                ("eval/min_return", r.min),
+                ("eval/max_return", r.max),
+                ("eval/q_mean", r.q_mean),
+                ("eval/q_max", r.q_max),
+                ("eval/weight_norm", weight_norm),
+            ],
+        )?;
+        self.flush_events()?;
         let solved = r.mean >= self.threshold;
         let first_solve = solved && self.solved_at.is_none();
         if first_solve {
@@ -302,10 +369,11 @@ impl Recorder {
         self.standing
     }
 
-    /// Flushes the CSVs and clears the bar.
+    /// Flushes the CSVs and the event file, and clears the bar.
     pub fn finish(&mut self) -> Result<(), IoError> {
         self.bar.finish_and_clear();
         self.episodes_csv.flush()?;
-        self.evals_csv.flush()
+        self.evals_csv.flush()?;
+        self.flush_events()
     }
 }

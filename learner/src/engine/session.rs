@@ -36,17 +36,24 @@ pub struct RunOptions {
     pub progress: Progress,
     /// Train at all (false: an ingest-only learner, to measure the transport alone).
     pub learn: bool,
+    /// Write TensorBoard event files into the run directory.
+    pub tensorboard: bool,
 }
 
 impl RunOptions {
-    /// A learning run with the given progress display.
+    /// A learning run with the given progress display, logging to TensorBoard.
     pub fn new(progress: Progress) -> Self {
         Self {
             progress,
             learn: true,
+            tensorboard: true,
         }
     }
 }
+
+/// Gradient steps between the loss and gradient norm written to TensorBoard (CleanRL
+/// logs every 100).
+const LOSS_LOG_EVERY: u64 = 100;
 
 /// The first multiple of `every` above `now` that is also above `floor`.
 fn next_multiple(now: u64, floor: u64, every: u64) -> u64 {
@@ -91,14 +98,25 @@ impl<'a> Session<'a> {
         let max = cfg.budget.max_env_steps;
         let threshold = cfg.hyper.env.spec().reward_threshold;
         let (rec, owed, engine) = match resume {
-            None => (Recorder::new(dir, max, threshold, opts.progress)?, 0, None),
+            None => (
+                Recorder::new(dir, max, threshold, opts.progress, opts.tensorboard)?,
+                0,
+                None,
+            ),
             Some(ck) => {
                 let written = ck.engine.engine();
                 if written != cfg.hyper.engine {
                     return Err(RunError::wrong_engine(written, cfg.hyper.engine));
                 }
                 agent.restore(&ck.agent)?;
-                let rec = Recorder::resume(dir, max, threshold, opts.progress, &ck.recorder)?;
+                let rec = Recorder::resume(
+                    dir,
+                    max,
+                    threshold,
+                    opts.progress,
+                    opts.tensorboard,
+                    &ck.recorder,
+                )?;
                 if rec.solved_at().is_some() {
                     agent.set_learning_rate(solved_learning_rate(&cfg.hyper));
                 }
@@ -195,7 +213,18 @@ impl<'a> Session<'a> {
             }
             match self.agent.train_step(progress)? {
                 TrainStep::Skipped => break,
-                TrainStep::Done => done += 1,
+                TrainStep::Done { loss, grad_norm } => {
+                    done += 1;
+                    if self.agent.updates().is_multiple_of(LOSS_LOG_EVERY) {
+                        self.rec.scalars(
+                            self.agent.inserted(),
+                            &[
+                                ("losses/td_loss", f64::from(loss)),
+                                ("losses/grad_norm", f64::from(grad_norm)),
+                            ],
+                        )?;
+                    }
+                }
                 TrainStep::Diverged { loss, grad_norm } => {
                     self.divergence = Some(Divergence {
                         updates: self.agent.updates(),
@@ -235,7 +264,7 @@ impl<'a> Session<'a> {
         }
         if self.last_tick.elapsed() >= TICK {
             self.last_tick = Instant::now();
-            self.rec.tick(n, self.epsilon, self.agent.updates());
+            self.rec.tick(n, self.epsilon, self.agent.updates())?;
         }
         Ok(self.interruption())
     }
@@ -250,6 +279,13 @@ impl<'a> Session<'a> {
             .max_seconds
             .is_some_and(|t| self.rec.elapsed() >= t)
             .then_some(StopReason::TimeLimit)
+    }
+
+    /// Writes an engine's own figures to the run's TensorBoard log at the current env
+    /// step.
+    pub fn log_scalars(&mut self, scalars: &[(String, f64)]) -> Result<(), RunError> {
+        let refs: Vec<(&str, f64)> = scalars.iter().map(|(t, v)| (t.as_str(), *v)).collect();
+        Ok(self.rec.scalars(self.agent.inserted(), &refs)?)
     }
 
     /// Prints a line above the progress bar.
@@ -285,6 +321,27 @@ impl<'a> Session<'a> {
             .sqrt();
         let secs = t0.elapsed().as_secs_f64();
         let (n, updates) = (self.agent.inserted(), self.agent.updates());
+        let mut perf = Vec::with_capacity(6);
+        for (tags, latency) in [
+            (
+                ["perf/train_step_us_p50", "perf/train_step_us_p99"],
+                &self.agent.train_step,
+            ),
+            (
+                ["perf/replay_sample_us_p50", "perf/replay_sample_us_p99"],
+                &self.agent.replay_sample,
+            ),
+            (
+                ["perf/replay_update_us_p50", "perf/replay_update_us_p99"],
+                &self.agent.replay_update,
+            ),
+        ] {
+            let p = latency.percentiles();
+            if p.count > 0 {
+                perf.extend([(tags[0], p.p50), (tags[1], p.p99)]);
+            }
+        }
+        self.rec.scalars(n, &perf)?;
         let news = self.rec.eval(n, updates, &r, norm, secs)?;
         if news.new_best
             && let Some(best) = self.rec.standing().best

@@ -346,6 +346,34 @@ impl Ledger {
         a.last_ns = h.send_time_ns;
     }
 
+    /// The transport's figures for TensorBoard: transit, weight staleness and policy lag
+    /// (p50 and p99 since the start), and each current actor's env steps per second
+    /// since its first batch.
+    pub fn live_scalars(&self) -> Vec<(String, f64)> {
+        let mut out = Vec::with_capacity(6 + MAX_ACTORS);
+        for (name, p) in [
+            ("batch_transit_us", self.transit.percentiles()),
+            ("weight_staleness_us", self.staleness.percentiles()),
+            ("policy_lag", self.lag.percentiles()),
+        ] {
+            if p.count > 0 {
+                out.push((format!("ipc/{name}_p50"), p.p50));
+                out.push((format!("ipc/{name}_p99"), p.p99));
+            }
+        }
+        for a in self.current.iter().flatten().map(|&i| &self.actors[i]) {
+            let secs = a.last_ns.saturating_sub(a.first_ns) as f64 / 1e9;
+            let steps = a.env_steps.saturating_sub(a.first_env_steps.unwrap_or(0));
+            if secs > 0.0 {
+                out.push((
+                    format!("actors/{}/env_steps_per_s", a.index),
+                    steps as f64 / secs,
+                ));
+            }
+        }
+        out
+    }
+
     /// The totals and distributions.
     pub fn metrics(&self) -> PipelineMetrics {
         let mut actors = self.actors.clone();

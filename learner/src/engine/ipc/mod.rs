@@ -54,6 +54,8 @@ const INGEST_ROUND: usize = 16;
 const PEERS_EVERY: Duration = Duration::from_millis(10);
 /// How often the learner looks for owners whose iceoryx2 node died.
 const LIVENESS_EVERY: Duration = Duration::from_millis(250);
+/// How often the transport's figures go to TensorBoard.
+const LOG_EVERY: Duration = Duration::from_secs(1);
 
 /// A run id for this learner: process id and start time.
 pub fn default_run_id() -> String {
@@ -168,6 +170,7 @@ pub fn run(
         stall_timeout: Duration::from_secs_f64(cfg.ipc.stall_timeout),
         last_liveness: Instant::now(),
         last_peers: Instant::now(),
+        last_logged: Instant::now(),
         producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
         link,
         session,
@@ -179,6 +182,8 @@ pub fn run(
         }
     }
     let outcome = runner.train_loop();
+    // The transport's last figures, while the actors still own their slots.
+    let logged = runner.session.log_scalars(&runner.ledger.live_scalars());
 
     // Stop the actors whatever happened, and keep counting what they still send.
     let stop = runner.stop_actors();
@@ -186,6 +191,7 @@ pub fn run(
     let problems = actors.finish(STOP_TIMEOUT, || runner.drain());
     runner.drain();
     let reason = outcome?;
+    logged?;
     let engine = runner.state();
     let Runner {
         session,
@@ -255,6 +261,8 @@ struct Runner<'a> {
     stall_timeout: Duration,
     last_liveness: Instant,
     last_peers: Instant,
+    /// When the transport's figures last went to TensorBoard.
+    last_logged: Instant,
     /// Owners that may produce at once while not training-bound: twice the machine's cores
     /// (one producer per core left the learner waiting; more only queue their batches).
     producers: usize,
@@ -345,6 +353,10 @@ impl Runner<'_> {
             let (slots, ledger) = (&self.slots, &self.ledger);
             if let Some(reason) = self.session.due(&|| engine_state(slots, ledger))? {
                 return Ok(reason);
+            }
+            if self.last_logged.elapsed() >= LOG_EVERY {
+                self.last_logged = Instant::now();
+                self.session.log_scalars(&self.ledger.live_scalars())?;
             }
             if progressed {
                 last_data = Instant::now();
