@@ -22,7 +22,7 @@ struct Event {
     #[prost(int64, tag = "2")]
     step: i64,
     /// What the event holds.
-    #[prost(oneof = "What", tags = "3, 5")]
+    #[prost(oneof = "What", tags = "3, 5, 7")]
     what: Option<What>,
 }
 
@@ -35,6 +35,18 @@ enum What {
     /// Scalars.
     #[prost(message, tag = "5")]
     Summary(Summary),
+    /// A (re)start of the run: TensorBoard drops the events of earlier files from its
+    /// step on.
+    #[prost(message, tag = "7")]
+    SessionLog(SessionLog),
+}
+
+/// `tensorflow.SessionLog` with its status only.
+#[derive(Clone, PartialEq, prost::Message)]
+struct SessionLog {
+    /// 1 is `START`.
+    #[prost(int32, tag = "1")]
+    status: i32,
 }
 
 /// `tensorflow.Summary`.
@@ -105,6 +117,17 @@ impl EventWriter {
             what: Some(What::FileVersion("brain.Event:2".into())),
         })?;
         Ok(writer)
+    }
+
+    /// Marks a resumed run's restart at `step`: TensorBoard then drops what earlier files
+    /// logged from `step` on (written after the checkpoint the run resumes from, and
+    /// logged again now).
+    pub fn restart(&mut self, step: u64) -> Result<(), IoError> {
+        self.write(&Event {
+            wall_time: now(),
+            step: i64::try_from(step).unwrap_or(i64::MAX),
+            what: Some(What::SessionLog(SessionLog { status: 1 })),
+        })
     }
 
     /// Where the events go.

@@ -4,9 +4,10 @@
 //! creates (`target/tb-venv`, with `pip install tensorboard`); without either it fails,
 //! saying how to make one.
 
-use integration_tests::{Scratch, learner, ok};
+use integration_tests::{Scratch, learner, ok, spawn};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::{Duration, Instant};
 
 fn python() -> PathBuf {
     if let Some(p) = std::env::var_os("DQN_TB_PYTHON") {
@@ -155,4 +156,55 @@ fn no_tensorboard_writes_no_event_file() {
         })
         .count();
     assert_eq!(events, 0);
+}
+
+#[test]
+fn a_run_resumed_after_a_crash_logs_each_episode_once() {
+    let tmp = Scratch::new("tensorboard-resume");
+    let dir = tmp.join("run");
+    let args = [
+        "train",
+        "--engine",
+        "sync",
+        "--max-env-steps",
+        "1000000",
+        "--eval-every",
+        "500",
+        "--eval-episodes",
+        "1",
+        "--final-eval-episodes",
+        "1",
+        "--checkpoint-every",
+        "5000",
+        "--out",
+        &dir,
+    ];
+    // Killed some time after its first checkpoint: the event file holds steps past it.
+    let mut run = spawn("learner", &args);
+    let checkpoint = format!("{dir}/checkpoint.safetensors");
+    let start = Instant::now();
+    while !Path::new(&checkpoint).exists() {
+        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint");
+        assert!(matches!(run.0.try_wait(), Ok(None)), "the run ended early");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    run.0.kill().expect("kill -9");
+    run.0.wait().expect("reap");
+    ok(&learner(&[
+        "train",
+        "--resume",
+        &dir,
+        "--max-env-steps",
+        "12000",
+    ]));
+    let s = scalars(&dir);
+    let episodes = csv(&format!("{dir}/episodes.csv"), &["env_step", "return"]);
+    let logged = series(&s, "charts/episodic_return");
+    let steps: Vec<f64> = logged.iter().map(|(step, _)| *step as f64).collect();
+    let expected: Vec<f64> = episodes.iter().map(|r| r[0]).collect();
+    assert_eq!(
+        steps, expected,
+        "each episode once, in order, as in episodes.csv"
+    );
 }

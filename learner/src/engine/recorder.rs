@@ -152,8 +152,9 @@ impl Recorder {
         })
     }
 
-    /// Continues a checkpointed run in `dir`: rows written after the checkpoint are cut
-    /// from the CSVs, which are then appended to.
+    /// Continues a checkpointed run in `dir` at env step `env_step`: rows written after
+    /// the checkpoint are cut from the CSVs, which are then appended to, and the new
+    /// TensorBoard file starts with a restart mark that drops the old files' later steps.
     pub fn resume(
         dir: &RunDir,
         max_env_steps: u64,
@@ -161,16 +162,21 @@ impl Recorder {
         progress: Progress,
         tensorboard: bool,
         s: &RecorderState,
+        env_step: u64,
     ) -> Result<Self, IoError> {
+        let mut tb = tensorboard
+            .then(|| EventWriter::create(dir.path()))
+            .transpose()?;
+        if let Some(tb) = &mut tb {
+            tb.restart(env_step)?;
+        }
         let elapsed = std::time::Duration::from_secs_f64(s.elapsed_seconds.max(0.0));
         Ok(Self {
             episodes_csv: dir.csv_continue("episodes.csv", &EPISODES_HEADER, s.episodes)?,
             evals_csv: dir.csv_continue("evals.csv", &EVALS_HEADER, s.evals)?,
             bar: progress.bar(max_env_steps, "env steps"),
             threshold,
-            tb: tensorboard
-                .then(|| EventWriter::create(dir.path()))
-                .transpose()?,
+            tb,
             rates_at: None,
             start: Instant::now()
                 .checked_sub(elapsed)

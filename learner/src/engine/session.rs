@@ -116,6 +116,7 @@ impl<'a> Session<'a> {
                     opts.progress,
                     opts.tensorboard,
                     &ck.recorder,
+                    agent.inserted(),
                 )?;
                 if rec.solved_at().is_some() {
                     agent.set_learning_rate(solved_learning_rate(&cfg.hyper));
