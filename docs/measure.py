@@ -8,7 +8,7 @@ repeated (`--repeat`, default 3) and given as median [min-max] over the repeats;
 do not depend on time (env steps of the deterministic sync engine) are given once.
 
 usage: python3 docs/measure.py [--repeat N] [--only a,b] [--soak-seconds S]
-sections: criterion per-ratio sweep compare learning-sync learning-ipc stay pipeline latency soak
+sections: criterion per-ratio sweep compare learning-sync learning-ipc stay envs pipeline latency soak
 """
 
 import argparse
@@ -137,7 +137,8 @@ def criterion(args):
     s = Section("criterion")
     cmd = "cargo bench -p dqn-benches --bench env_and_net --bench learner -- --warm-up-time 1 --measurement-time 3"
     keys = {
-        "step": ("cartpole", "step_random_actions_with_resets"),
+        "step": ("env_step", "cartpole"),
+        **{f"any_{e}": ("env_step", f"any_{e}") for e in ("cartpole", "acrobot", "mountaincar")},
         **{f"one{w}": ("qnet_forward", "one", str(w)) for w in (8, 64, 256)},
         **{f"b64_{w}": ("qnet_forward", "batch64", str(w)) for w in (8, 64, 256)},
         **{f"train{w}": ("train_step", "batch64", str(w)) for w in (64, 256)},
@@ -148,12 +149,17 @@ def criterion(args):
     for _ in range(args.repeat):
         s.run(cmd.split())
         for k, parts in keys.items():
-            got[k].append(criterion_median_ns(*parts, per_element=k == "step"))
+            got[k].append(criterion_median_ns(*parts, per_element=parts[0] == "env_step"))
     ns = lambda x: f"{x:.3g} ns"
     t = lambda k, f: spread(got[k], f)
     rate = lambda k, per: spread([per * 1e9 / x for x in got[k]], si)
     rows = [
         ("CartPole step, random actions, with resets", t("step", ns), rate("step", 1) + " steps/s"),
+        (
+            "the same through `AnyEnv` (the stepper's type): CartPole / Acrobot / MountainCar",
+            " / ".join(t(f"any_{e}", ns) for e in ("cartpole", "acrobot", "mountaincar")),
+            " / ".join(rate(f"any_{e}", 1) for e in ("cartpole", "acrobot", "mountaincar")) + " steps/s",
+        ),
         (
             "Q-network forward, 1 obs, hidden 8x8 / 64x64 / 256x256",
             " / ".join(t(f"one{w}", ns_as_us) for w in (8, 64, 256)),
@@ -349,6 +355,28 @@ def learning_ipc(args):
     s.finish("\n".join(md))
 
 
+def envs(args):
+    """PER against uniform on every env (issue 14): the env_study bench, once (env-step
+    figures do not depend on timing; seconds are one run at a time)."""
+    s = Section("envs")
+    cmd = "cargo bench -p dqn-benches --bench env_study -- --plot docs/figures"
+    out = s.run(cmd.split()[:-1] + [FIGURES])
+    rows = re.findall(
+        r"^(\S+)\s+(uniform|per)\s+(\d+/\d+)\s+(\S+ \[\S+\])\s+(\S+ \[\S+\])\s+([\d.]+)\s+(\S+)$",
+        out, re.M,
+    )
+    md = [s.stamp(cmd) + " Sync engine, default preset of each env, seeds 0..=9, until solved "
+          "within the preset's budget, one run at a time; median [min-max] over the seeds that solved.", ""]
+    md += [
+        "| env | replay | solved | env steps to solve | seconds to solve | learner us per update | PER / uniform per update |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env, replay, solved, steps, secs, cost, ratio in rows:
+        md.append(f"| {env} | {replay} | {solved} | {steps} | {secs} | {float(cost):.0f} | {ratio} |")
+    md += ["", "![env steps to solve per env](docs/figures/env_study.png)"]
+    s.finish("\n".join(md))
+
+
 def stay(args):
     """Issue 16's goals: the sync bench (both presets, both replays, a figure), then the ipc
     engine at 1M env steps with 2 actors, one run at a time."""
@@ -472,6 +500,7 @@ SECTIONS = {
     "learning-sync": learning_sync,
     "learning-ipc": learning_ipc,
     "stay": stay,
+    "envs": envs,
     "pipeline": pipeline,
     "latency": latency,
     "soak": soak,
