@@ -18,7 +18,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "learner",
     version,
-    about = "DQN on CartPole-v1: learner, engines and study tools"
+    about = "DQN on CartPole-v1, Acrobot-v1 and MountainCar-v0: learner, engines and study tools"
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -30,7 +30,7 @@ enum Command {
     /// Tabular Q-learning on a discretised state (the study's baseline).
     #[command(allow_negative_numbers = true)]
     Qlearn(qlearn::QLearnArgs),
-    /// Train DQN on CartPole-v1.
+    /// Train DQN on an environment (CartPole-v1 by default).
     #[command(allow_negative_numbers = true)]
     Train(Box<train::TrainArgs>),
     /// The study's grid (schedules x replays x seeds, plus tabular) with the sync engine,
