@@ -137,7 +137,8 @@ overrides! {
     /// Wall-clock budget in seconds.
     #[arg(long)]
     max_seconds: f64 => Field::MaxSeconds, Free, |c, v| c.budget.max_seconds = Some(v);
-    /// Stop at the first evaluation with mean return >= 475.
+    /// Stop at the first evaluation whose mean return reaches the env's threshold
+    /// (CartPole-v1 475, Acrobot-v1 -100, MountainCar-v0 -110).
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     until_solved: bool => Field::UntilSolved, Free, |c, v| c.budget.until_solved = v;
     /// Env steps between greedy evaluations.

@@ -38,7 +38,7 @@ pub struct Divergence {
 pub struct RunMetrics {
     /// Why the run ended.
     pub stop_reason: StopReason,
-    /// Some evaluation reached a mean return >= 475.
+    /// Some evaluation reached the env's reward threshold (475 on CartPole-v1).
     pub solved: bool,
     /// Env steps taken.
     pub env_steps: u64,
