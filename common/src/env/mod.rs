@@ -16,7 +16,7 @@ use std::str::FromStr;
 
 /// Observation slots every transition carries; an env uses the first
 /// [`EnvSpec::obs_dim`] of them and the rest stay 0. Six is Acrobot's observation, and
-/// makes a transition exactly 64 bytes, one cache line.
+/// makes a transition exactly 64 bytes.
 pub const MAX_OBS_DIM: usize = 6;
 
 /// The observation the agent sees, rounded to f32 as Gymnasium does, zero-padded.
