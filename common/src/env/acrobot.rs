@@ -5,7 +5,7 @@
 //! angles and the bounding of the velocities follow Gymnasium's operation order exactly;
 //! the reset state is drawn in f64 and stored as f32, as Gymnasium casts it.
 
-use super::{Dynamics, EnvId, EnvSpec, MAX_OBS_DIM, Observation};
+use super::{Dynamics, EnvId, EnvSpec, Observation, observation_of};
 use rand::RngExt;
 use std::f64::consts::PI;
 
@@ -87,12 +87,7 @@ impl Dynamics for AcrobotV1 {
 
     /// `(cos t1, sin t1, cos t2, sin t2, dt1, dt2)` as f32.
     fn observe(s: &State) -> Observation {
-        let values = [s[0].cos(), s[0].sin(), s[1].cos(), s[1].sin(), s[2], s[3]];
-        let mut obs = [0.0; MAX_OBS_DIM];
-        for (o, v) in obs.iter_mut().zip(values) {
-            *o = v as f32;
-        }
-        obs
+        observation_of(&[s[0].cos(), s[0].sin(), s[1].cos(), s[1].sin(), s[2], s[3]])
     }
 }
 

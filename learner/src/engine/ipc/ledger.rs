@@ -59,6 +59,17 @@ pub struct ActorStats {
     pub(crate) episode_length: u32,
 }
 
+impl ActorStats {
+    /// Env steps per second between its first and latest batch (None before two).
+    fn steps_per_second(&self) -> Option<f64> {
+        let secs = self.last_ns.saturating_sub(self.first_ns) as f64 / 1e9;
+        let steps = self
+            .env_steps
+            .saturating_sub(self.first_env_steps.unwrap_or(0));
+        (secs > 0.0).then(|| steps as f64 / secs)
+    }
+}
+
 /// Transport totals and latency distributions, added to `metrics.json`.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct PipelineMetrics {
@@ -362,13 +373,8 @@ impl Ledger {
             }
         }
         for a in self.current.iter().flatten().map(|&i| &self.actors[i]) {
-            let secs = a.last_ns.saturating_sub(a.first_ns) as f64 / 1e9;
-            let steps = a.env_steps.saturating_sub(a.first_env_steps.unwrap_or(0));
-            if secs > 0.0 {
-                out.push((
-                    format!("actors/{}/env_steps_per_s", a.index),
-                    steps as f64 / secs,
-                ));
+            if let Some(rate) = a.steps_per_second() {
+                out.push((format!("actors/{}/env_steps_per_s", a.index), rate));
             }
         }
         out
@@ -378,10 +384,8 @@ impl Ledger {
     pub fn metrics(&self) -> PipelineMetrics {
         let mut actors = self.actors.clone();
         for a in &mut actors {
-            let secs = (a.last_ns.saturating_sub(a.first_ns)) as f64 / 1e9;
-            let steps = a.env_steps.saturating_sub(a.first_env_steps.unwrap_or(0));
-            if secs > 0.0 {
-                a.env_steps_per_second = steps as f64 / secs;
+            if let Some(rate) = a.steps_per_second() {
+                a.env_steps_per_second = rate;
             }
         }
         PipelineMetrics {
