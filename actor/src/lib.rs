@@ -48,6 +48,11 @@ pub enum ConfigError {
     /// The network shape is unusable.
     #[error(transparent)]
     Shape(#[from] NetError),
+    /// An external env is stepped by the actor that brings it (e.g. a Python actor).
+    #[error(
+        "this actor steps cartpole, acrobot or mountaincar; an external env's actors bring their own env (see python/)"
+    )]
+    External,
 }
 
 /// Why an actor stopped with an error.
@@ -95,6 +100,9 @@ impl ActorConfig {
         }
         if !(1..=MAX_BATCH).contains(&a.batch_size) {
             return Err(ConfigError::BatchSize(a.batch_size));
+        }
+        if a.env.is_external() {
+            return Err(ConfigError::External);
         }
         let shape = NetShape::for_env(a.env.spec(), &a.hidden)?;
         shape.check_fits()?;
@@ -157,7 +165,7 @@ pub fn run(
     on_claimed(&claimed);
     report.generation = claimed.generation;
     let stream = actor_stream(a.index, claimed.generation);
-    let mut stepper = Stepper::new(a.env, a.schedule, a.seed, stream).continuing_at(claimed.steps);
+    let mut stepper = Stepper::new(a.env, a.schedule, a.seed, stream)?.continuing_at(claimed.steps);
     loop {
         let credit = match link
             .check_learner()

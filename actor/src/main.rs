@@ -79,6 +79,7 @@ impl Args {
             ConfigError::Index(_) => format!("--index: {e}"),
             ConfigError::BatchSize(_) => format!("--batch-size: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
+            ConfigError::External => format!("--env: {e}"),
         })?;
         Ok(cfg)
     }

@@ -37,7 +37,7 @@ fn env_step(c: &mut Criterion) {
     });
     for id in EnvId::ALL {
         group.bench_function(format!("any_{id}"), |b| {
-            let mut env = AnyEnv::new(id);
+            let mut env = AnyEnv::new(id).expect("a built-in env");
             let mut rng = seed::rng(0, Stream::EnvReset, 0);
             env.reset(&mut rng);
             b.iter(|| random_steps(&mut env, &mut rng, id.spec().num_actions as u32));

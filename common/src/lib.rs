@@ -17,7 +17,8 @@ pub mod transition;
 pub mod wire;
 
 pub use env::{
-    AnyEnv, CartPole, Env, EnvError, EnvId, EnvSpec, MAX_OBS_DIM, Observation, StepOutcome,
+    AnyEnv, CartPole, Env, EnvError, EnvId, EnvSpec, ExternalSizeError, MAX_EXTERNAL_ACTIONS,
+    MAX_OBS_DIM, Observation, StepOutcome,
 };
 pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
 pub use schedule::{Decay, Schedule, ScheduleError};

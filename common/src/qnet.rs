@@ -119,7 +119,7 @@ impl NetShape {
     }
 
     /// The shape for `env`: its observation in, one Q-value per action out.
-    pub fn for_env(env: &crate::EnvSpec, hidden: &[usize]) -> Result<Self, NetError> {
+    pub fn for_env(env: crate::EnvSpec, hidden: &[usize]) -> Result<Self, NetError> {
         Self::new(env.obs_dim, hidden, env.num_actions)
     }
 

@@ -69,12 +69,12 @@ pub struct Stepper {
 
 impl Stepper {
     /// A stepper of env `env` whose reset and exploration streams are number `stream`
-    /// under `seed`, its env already reset.
-    pub fn new(env: EnvId, schedule: Schedule, seed: u64, stream: u64) -> Self {
-        let mut env = AnyEnv::new(env);
+    /// under `seed`, its env already reset; an external env cannot be stepped here.
+    pub fn new(env: EnvId, schedule: Schedule, seed: u64, stream: u64) -> Result<Self, EnvError> {
+        let mut env = AnyEnv::new(env)?;
         let mut reset_rng = seed::rng(seed, Stream::EnvReset, stream);
         let obs = env.reset(&mut reset_rng);
-        Self {
+        Ok(Self {
             env,
             obs,
             reset_rng,
@@ -83,7 +83,7 @@ impl Stepper {
             steps: 0,
             rejected: 0,
             episode_return: 0.0,
-        }
+        })
     }
 
     /// The same stepper with `steps` env steps already behind its schedule: a slot's new
@@ -95,7 +95,7 @@ impl Stepper {
 
     /// A stepper of env `env` continuing from `state`; a state of another env is refused.
     pub fn restore(env: EnvId, schedule: Schedule, state: &StepperState) -> Result<Self, EnvError> {
-        let mut env = AnyEnv::new(env);
+        let mut env = AnyEnv::new(env)?;
         let obs = env.resume(&state.env_state, state.episode_steps)?;
         Ok(Self {
             env,
@@ -222,7 +222,8 @@ mod tests {
     #[test]
     fn a_non_finite_transition_is_counted_and_never_returned() {
         let (net, mut acts) = net();
-        let mut s = Stepper::new(EnvId::CartPole, random(), 5, actor_stream(1, 0));
+        let mut s =
+            Stepper::new(EnvId::CartPole, random(), 5, actor_stream(1, 0)).expect("built in");
         s.set_env_state(&[f64::NAN, 0.0, 0.0, 0.0]).expect("length");
         for _ in 0..50 {
             let t = s.step(&net, &mut acts).expect("steps").transition;
@@ -245,7 +246,8 @@ mod tests {
         let (net, acts) = net();
         let run = |generation| -> Vec<Transition> {
             let mut acts = acts.clone();
-            let mut s = Stepper::new(EnvId::CartPole, random(), 5, actor_stream(1, generation));
+            let mut s = Stepper::new(EnvId::CartPole, random(), 5, actor_stream(1, generation))
+                .expect("built in");
             (0..20)
                 .map(|_| s.step(&net, &mut acts).expect("steps").transition)
                 .collect()
@@ -257,7 +259,7 @@ mod tests {
     #[test]
     fn episodes_are_counted_and_a_restored_stepper_continues_exactly() {
         let (net, mut acts) = net();
-        let mut a = Stepper::new(EnvId::CartPole, random(), 9, 0);
+        let mut a = Stepper::new(EnvId::CartPole, random(), 9, 0).expect("built in");
         let mut lengths = 0u64;
         for _ in 0..300 {
             if let Some(e) = a.step(&net, &mut acts).expect("steps").episode {

@@ -7,6 +7,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// has a value, so `terminated` is false and the learner bootstraps from it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("dqn::Transition")]
 pub struct Transition {
     /// Observation the action was taken in.
     pub obs: Observation,
@@ -59,7 +60,7 @@ mod tests {
             reward: 1.0,
             ..Transition::default()
         };
-        let cartpole = EnvId::CartPole.spec();
+        let cartpole = &EnvId::CartPole.spec();
         assert!(ok.is_valid(cartpole));
         assert_eq!(std::mem::size_of::<Transition>(), 64);
         let mut t = ok;
@@ -80,9 +81,9 @@ mod tests {
         let mut t = ok;
         t.obs[4] = 0.5;
         assert!(!t.is_valid(cartpole));
-        assert!(t.is_valid(EnvId::Acrobot.spec()));
+        assert!(t.is_valid(&EnvId::Acrobot.spec()));
         let mut t = ok;
         t.action = 2;
-        assert!(t.is_valid(EnvId::MountainCar.spec()));
+        assert!(t.is_valid(&EnvId::MountainCar.spec()));
     }
 }

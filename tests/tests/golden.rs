@@ -101,7 +101,7 @@ fn replay(id: EnvId, var: &str, file: &str, cols: &Columns) -> (usize, usize, us
     let spec = id.spec();
     assert_eq!(cols.obs.len(), spec.obs_dim, "{file}: observation columns");
 
-    let mut env = AnyEnv::new(id);
+    let mut env = AnyEnv::new(id).expect("a built-in env");
     let (mut rows, mut episodes, mut truncations) = (0usize, 0usize, 0usize);
     for (n, line) in lines.enumerate() {
         let row = Row {

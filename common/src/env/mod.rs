@@ -5,7 +5,8 @@
 //! written in Gymnasium's evaluation order because floating-point results depend on it.
 //! [`Episodic`] adds what every env shares (the time limit, terminated versus truncated,
 //! refusing a step after the end), and [`AnyEnv`] picks one of them at run time without
-//! dynamic dispatch on the hot path.
+//! dynamic dispatch on the hot path. [`EnvId::External`] names an env only actors step
+//! (e.g. a Python actor's Gymnasium env): the learner knows its sizes, not its physics.
 
 pub mod acrobot;
 pub mod cartpole;
@@ -35,18 +36,65 @@ pub enum EnvId {
     Acrobot,
     /// MountainCar-v0: drive an underpowered car up a hill (sparse, threshold -110).
     MountainCar,
+    /// An env this crate cannot step, of the given sizes: only actors that bring their own
+    /// env (Python actors) feed such a run, and no return counts as solved.
+    External {
+        /// Length of the observation (1 to [`MAX_OBS_DIM`]).
+        obs_dim: u32,
+        /// Number of discrete actions (2 to [`MAX_EXTERNAL_ACTIONS`]).
+        num_actions: u32,
+    },
 }
 
+/// Most actions an external env may have.
+pub const MAX_EXTERNAL_ACTIONS: u32 = 256;
+
+/// The wire code of [`EnvId::External`].
+const EXTERNAL_CODE: u32 = 100;
+
 impl EnvId {
-    /// Every environment, in the order of their wire codes.
+    /// Every environment this crate steps, in the order of their wire codes.
     pub const ALL: [EnvId; 3] = [EnvId::CartPole, EnvId::Acrobot, EnvId::MountainCar];
 
+    /// An external env of `obs_dim` observations and `num_actions` actions, if those fit
+    /// a transition and a network head.
+    pub fn external(obs_dim: u32, num_actions: u32) -> Result<Self, ExternalSizeError> {
+        if !(1..=MAX_OBS_DIM as u32).contains(&obs_dim)
+            || !(2..=MAX_EXTERNAL_ACTIONS).contains(&num_actions)
+        {
+            return Err(ExternalSizeError {
+                obs_dim,
+                num_actions,
+            });
+        }
+        Ok(Self::External {
+            obs_dim,
+            num_actions,
+        })
+    }
+
+    /// True for an env only actors step.
+    pub fn is_external(self) -> bool {
+        matches!(self, EnvId::External { .. })
+    }
+
     /// What the environment is and its limits.
-    pub fn spec(self) -> &'static EnvSpec {
+    pub fn spec(self) -> EnvSpec {
         match self {
-            EnvId::CartPole => &cartpole::SPEC,
-            EnvId::Acrobot => &acrobot::SPEC,
-            EnvId::MountainCar => &mountaincar::SPEC,
+            EnvId::CartPole => cartpole::SPEC,
+            EnvId::Acrobot => acrobot::SPEC,
+            EnvId::MountainCar => mountaincar::SPEC,
+            EnvId::External {
+                obs_dim,
+                num_actions,
+            } => EnvSpec {
+                id: self,
+                gym_id: "external",
+                obs_dim: obs_dim as usize,
+                num_actions: num_actions as usize,
+                reward_threshold: f64::INFINITY,
+                max_episode_steps: u32::MAX,
+            },
         }
     }
 
@@ -56,21 +104,31 @@ impl EnvId {
             EnvId::CartPole => "cartpole",
             EnvId::Acrobot => "acrobot",
             EnvId::MountainCar => "mountaincar",
+            EnvId::External { .. } => "external",
         }
     }
 
-    /// The number this env has on the wire.
+    /// The number this env has on the wire (its sizes travel beside it).
     pub fn code(self) -> u32 {
         match self {
             EnvId::CartPole => 1,
             EnvId::Acrobot => 2,
             EnvId::MountainCar => 3,
+            EnvId::External { .. } => EXTERNAL_CODE,
         }
     }
 
-    /// The env a wire code names, if any.
-    pub fn of_code(code: u32) -> Option<Self> {
-        Self::ALL.into_iter().find(|e| e.code() == code)
+    /// The env a wire code and sizes name, if any (a built-in env's sizes must be its
+    /// own).
+    pub fn of_wire(code: u32, obs_dim: u32, num_actions: u32) -> Option<Self> {
+        let env = if code == EXTERNAL_CODE {
+            Self::external(obs_dim, num_actions).ok()?
+        } else {
+            Self::ALL.into_iter().find(|e| e.code() == code)?
+        };
+        let spec = env.spec();
+        (spec.obs_dim == obs_dim as usize && spec.num_actions == num_actions as usize)
+            .then_some(env)
     }
 }
 
@@ -80,15 +138,35 @@ impl fmt::Display for EnvId {
     }
 }
 
-/// A name that is not one of [`EnvId::ALL`].
+/// A name that is not one of [`EnvId::ALL`] (nor `external`).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown environment {0:?}: expected cartpole, acrobot or mountaincar")]
+#[error("unknown environment {0:?}: expected cartpole, acrobot, mountaincar or external")]
 pub struct UnknownEnv(pub String);
+
+/// External env sizes that do not fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "an external env needs 1 to {MAX_OBS_DIM} observations and 2 to {MAX_EXTERNAL_ACTIONS} actions, got {obs_dim} and {num_actions}"
+)]
+pub struct ExternalSizeError {
+    /// The observation length given.
+    pub obs_dim: u32,
+    /// The number of actions given.
+    pub num_actions: u32,
+}
 
 impl FromStr for EnvId {
     type Err = UnknownEnv;
 
+    /// A built-in env by name; `external` parses to an external env with no sizes yet
+    /// (0 and 0), which [`EnvId::external`] must complete.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "external" {
+            return Ok(Self::External {
+                obs_dim: 0,
+                num_actions: 0,
+            });
+        }
         Self::ALL
             .into_iter()
             .find(|e| e.name() == s)
@@ -158,6 +236,9 @@ pub enum EnvError {
     /// Steps kept producing NaN or infinite values, even from fresh resets.
     #[error("{0} transitions in a row had non-finite values")]
     NonFinite(u32),
+    /// The env is external: only actors that bring it can step it.
+    #[error("an external env is stepped by the actors that bring it, not by this program")]
+    External,
 }
 
 /// One environment's physics, with no episode bookkeeping: pure functions of the state.
@@ -357,12 +438,13 @@ pub enum AnyEnv {
 
 impl AnyEnv {
     /// A new environment of kind `id`, to be reset before it is stepped.
-    pub fn new(id: EnvId) -> Self {
-        match id {
+    pub fn new(id: EnvId) -> Result<Self, EnvError> {
+        Ok(match id {
             EnvId::CartPole => Self::CartPole(CartPole::new()),
             EnvId::Acrobot => Self::Acrobot(Acrobot::new()),
             EnvId::MountainCar => Self::MountainCar(MountainCar::new()),
-        }
+            EnvId::External { .. } => return Err(EnvError::External),
+        })
     }
 }
 
@@ -436,20 +518,40 @@ mod tests {
     fn names_and_codes_round_trip_and_specs_fit_a_transition() {
         for id in EnvId::ALL {
             assert_eq!(id.name().parse::<EnvId>(), Ok(id));
-            assert_eq!(EnvId::of_code(id.code()), Some(id));
-            assert_eq!(id.spec().id, id);
-            assert!(id.spec().obs_dim <= MAX_OBS_DIM);
-            assert_eq!(AnyEnv::new(id).spec(), id.spec());
+            let spec = id.spec();
+            let (d, a) = (spec.obs_dim as u32, spec.num_actions as u32);
+            assert_eq!(EnvId::of_wire(id.code(), d, a), Some(id));
+            assert_eq!(EnvId::of_wire(id.code(), d + 1, a), None);
+            assert_eq!(spec.id, id);
+            assert!(spec.obs_dim <= MAX_OBS_DIM);
+            assert_eq!(*AnyEnv::new(id).expect("built in").spec(), spec);
         }
         assert!("pendulum".parse::<EnvId>().is_err());
-        assert_eq!(EnvId::of_code(0), None);
+        assert_eq!(EnvId::of_wire(0, 4, 2), None);
+    }
+
+    #[test]
+    fn external_envs_have_sizes_that_fit_and_cannot_be_stepped_here() {
+        let ext = EnvId::external(6, 3).expect("fits");
+        assert_eq!((ext.spec().obs_dim, ext.spec().num_actions), (6, 3));
+        assert_eq!(EnvId::of_wire(ext.code(), 6, 3), Some(ext));
+        assert!(ext.is_external() && !EnvId::CartPole.is_external());
+        assert!(matches!(AnyEnv::new(ext), Err(EnvError::External)));
+        for (d, a) in [(0, 2), (7, 2), (4, 1), (4, 257), (u32::MAX, u32::MAX)] {
+            assert!(EnvId::external(d, a).is_err(), "{d} {a}");
+            assert_eq!(EnvId::of_wire(ext.code(), d, a), None);
+        }
+        assert!(matches!(
+            "external".parse::<EnvId>(),
+            Ok(EnvId::External { .. })
+        ));
     }
 
     #[test]
     fn every_env_obeys_the_episode_rules() {
         for id in EnvId::ALL {
             let spec = id.spec();
-            let mut env = AnyEnv::new(id);
+            let mut env = AnyEnv::new(id).expect("built in");
             assert_eq!(env.step(0), Err(EnvError::NotReset));
             let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
             let obs = env.reset(&mut rng);

@@ -440,7 +440,7 @@ impl ActorLink {
         if same {
             return Ok(());
         }
-        let theirs = crate::EnvId::of_code(h.env).map_or_else(
+        let theirs = crate::EnvId::of_wire(h.env, h.obs_dim, h.num_actions).map_or_else(
             || format!("an unknown environment (code {})", h.env),
             |e| format!("{} (--env {e})", e.spec().gym_id),
         );

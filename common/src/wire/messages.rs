@@ -11,11 +11,16 @@
 //! has taken, where its epsilon schedule continues), or the claimant is named in the
 //! slot's refusal with the reason. Only the owner's batches are stored; the owner's final
 //! message ([`Kind::Last`]) frees the slot.
+//!
+//! Each type has a fixed iceoryx2 type name (`dqn::BatchHeader`, ...), not the Rust
+//! path, which a module move would change: peers in other languages (the Python actor)
+//! name the same types. iceoryx2 compares name, size and alignment when a service is
+//! opened; [`LAYOUT_VERSION`] guards what those do not see. `docs/wire.md` is the spec.
 
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 6;
+pub const LAYOUT_VERSION: u32 = 7;
 
 /// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
 pub const MAX_ACTORS: usize = 64;
@@ -91,6 +96,7 @@ pub fn node_of(words: [u64; 2]) -> u128 {
 /// Header of one message from one actor: a claim, a batch of transitions, or its last.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("dqn::BatchHeader")]
 pub struct BatchHeader {
     /// [`LAYOUT_VERSION`] of the sender.
     pub layout: u32,
@@ -137,6 +143,7 @@ pub struct BatchHeader {
 /// Header of one weights broadcast from the learner.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("dqn::WeightsHeader")]
 pub struct WeightsHeader {
     /// [`LAYOUT_VERSION`] of the sender.
     pub layout: u32,
@@ -163,6 +170,7 @@ pub struct WeightsHeader {
 /// sent and no actor can crowd the others out of the learner's queue.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("dqn::Credits")]
 pub struct Credits {
     /// [`LAYOUT_VERSION`] of the sender.
     pub layout: u32,

@@ -17,10 +17,18 @@ pub struct TrainArgs {
     /// Starting values: default (tuned here), paper (the study) or zoo (rl-baselines3-zoo).
     #[arg(long, value_enum)]
     preset: Option<Preset>,
-    /// Environment: cartpole (CartPole-v1), acrobot (Acrobot-v1) or mountaincar
-    /// (MountainCar-v0); the preset's values are that env's.
+    /// Environment: cartpole (CartPole-v1), acrobot (Acrobot-v1), mountaincar
+    /// (MountainCar-v0), or external (an env only actors joined by hand step, e.g. Python
+    /// actors: ipc engine, --actors 0, with --obs-dim and --actions); the preset's values
+    /// are that env's.
     #[arg(long, value_name = "ENV", conflicts_with = "resume")]
     env: Option<EnvId>,
+    /// External env only: its observation length (1 to 6).
+    #[arg(long, value_name = "D", conflicts_with = "resume")]
+    obs_dim: Option<u32>,
+    /// External env only: its number of discrete actions (2 to 256).
+    #[arg(long, value_name = "A", conflicts_with = "resume")]
+    actions: Option<u32>,
     #[command(flatten)]
     flags: Overrides,
     /// Continue the run in DIR from its checkpoint. Only budgets (--max-env-steps,
@@ -61,15 +69,30 @@ fn usage(e: crate::config::ConfigError) -> Error {
     Error::Usage(format!("invalid configuration: {}", e.describe(&flag_of)))
 }
 
+/// The env `--env`, `--obs-dim` and `--actions` name.
+fn env_of(env: Option<EnvId>, obs_dim: Option<u32>, actions: Option<u32>) -> Result<EnvId, Error> {
+    match (env.unwrap_or_default(), obs_dim, actions) {
+        (EnvId::External { .. }, Some(d), Some(a)) => {
+            EnvId::external(d, a).map_err(|e| Error::Usage(format!("--obs-dim/--actions: {e}")))
+        }
+        (EnvId::External { .. }, _, _) => Err(Error::Usage(
+            "--env external needs --obs-dim D and --actions A (the sizes of the actors' env)"
+                .into(),
+        )),
+        (builtin, None, None) => Ok(builtin),
+        (builtin, _, _) => Err(Error::Usage(format!(
+            "--obs-dim and --actions are for --env external; {builtin} has its own sizes"
+        ))),
+    }
+}
+
 impl TrainArgs {
     /// Applies the flags over the preset (or over the checkpoint in `--resume DIR`, where
     /// only the flags a resumed run may change are accepted) and validates the result.
     pub fn resolve(self) -> Result<Resolved, Error> {
         let Some(dir) = self.resume else {
-            let mut c = self
-                .preset
-                .unwrap_or(Preset::Default)
-                .config(self.env.unwrap_or_default());
+            let env = env_of(self.env, self.obs_dim, self.actions)?;
+            let mut c = self.preset.unwrap_or(Preset::Default).config(env);
             self.flags.apply(&mut c);
             c.validate().map_err(usage)?;
             let out = self

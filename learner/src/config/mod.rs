@@ -316,7 +316,9 @@ impl Preset {
                 50_000,
             ),
             (Self::Default, EnvId::CartPole) => (default, 50_000),
-            (Self::Default, EnvId::Acrobot) => (
+            // An env only actors step: Acrobot's values, a general sparse-reward start.
+            (Self::Default, EnvId::Acrobot)
+            | (Self::Default | Self::Zoo, EnvId::External { .. }) => (
                 Hyperparameters {
                     learning_rate: 1e-3,
                     buffer_size: 50_000,
@@ -413,7 +415,15 @@ impl Preset {
                 until_solved: false,
                 checkpoint_every: None,
             },
-            ipc: IpcConfig::default(),
+            ipc: IpcConfig {
+                // No actor of ours can step an external env: its actors join by hand.
+                actors: if env.is_external() {
+                    0
+                } else {
+                    IpcConfig::default().actors
+                },
+                ..IpcConfig::default()
+            },
         }
     }
 }
@@ -557,7 +567,8 @@ impl TrainConfig {
             seconds(Field::MaxSeconds, s, MAX_SECONDS)?;
         }
         let most = (dqn_common::wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
-        between(Field::Actors, ipc.actors as u64, 1, most)?;
+        between(Field::Actors, ipc.actors as u64, 0, most)?;
+        self.check_external()?;
         between(
             Field::ActorBatch,
             ipc.actor_batch as u64,
@@ -613,6 +624,53 @@ impl TrainConfig {
             ));
         }
         self.check_memory(&shape)
+    }
+
+    /// An external env is fed by actors joined by hand only, and the learner cannot
+    /// evaluate it: the ipc engine, no spawned actors, no stop on solving.
+    fn check_external(&self) -> Result<(), ConfigError> {
+        let (h, ipc) = (&self.hyper, &self.ipc);
+        let EnvId::External {
+            obs_dim,
+            num_actions,
+        } = h.env
+        else {
+            return Ok(());
+        };
+        if let Err(e) = EnvId::external(obs_dim, num_actions) {
+            return Err(ConfigError::new(
+                Field::Engine,
+                h.engine.name(),
+                Rule::Other(e.to_string()),
+            ));
+        }
+        let why = "an external env is stepped only by actors joined by hand";
+        if h.engine != Engine::Ipc {
+            return Err(ConfigError::new(
+                Field::Engine,
+                h.engine.name(),
+                Rule::Other(format!("{why}: use the ipc engine")),
+            ));
+        }
+        if ipc.actors != 0 {
+            return Err(ConfigError::new(
+                Field::Actors,
+                ipc.actors,
+                Rule::Other(format!(
+                    "{why}: give 0 (the learner's actors cannot step it)"
+                )),
+            ));
+        }
+        if self.budget.until_solved {
+            return Err(ConfigError::new(
+                Field::UntilSolved,
+                true,
+                Rule::Other(format!(
+                    "{why}; the learner cannot evaluate it, so no return counts as solved"
+                )),
+            ));
+        }
+        Ok(())
     }
 
     /// Refuses a run whose estimated memory is more than is available, naming its

@@ -501,7 +501,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
                 truncated: u32::from(trunc[i]),
             })
             .collect();
-        if let Some(i) = transitions.iter().position(|t| !t.is_valid(env)) {
+        if let Some(i) = transitions.iter().position(|t| !t.is_valid(&env)) {
             return Err(format(format!("replay transition {i} is invalid")));
         }
         let priorities = if cfg.hyper.replay == ReplayKind::Per {

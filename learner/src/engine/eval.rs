@@ -2,7 +2,7 @@
 //! that one batched forward pass serves every live episode.
 
 use dqn_common::seed::{self, Stream};
-use dqn_common::{Activations, AnyEnv, Env, EnvId, Observation, QNetwork};
+use dqn_common::{Activations, AnyEnv, Env, EnvError, EnvId, Observation, QNetwork};
 
 /// Returns of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -28,7 +28,7 @@ pub struct EvalResult {
 /// Plays `episodes` greedy episodes of `env`; episode `k` resets from stream `Eval` index
 /// `first_index + k` under `root`, so repeated evaluations face the same start states.
 /// `stop` is asked before every step of the episodes; when it says stop, the episodes
-/// that finished make the result.
+/// that finished make the result. An external env cannot be evaluated here.
 pub fn evaluate(
     env: EnvId,
     net: &QNetwork,
@@ -36,15 +36,15 @@ pub fn evaluate(
     root: u64,
     first_index: u64,
     stop: &dyn Fn() -> bool,
-) -> EvalResult {
+) -> Result<EvalResult, EnvError> {
     let dim = env.spec().obs_dim;
     let mut envs: Vec<(AnyEnv, Observation, f64)> = (0..episodes)
         .map(|k| {
-            let mut env = AnyEnv::new(env);
+            let mut env = AnyEnv::new(env)?;
             let obs = env.reset(&mut seed::rng(root, Stream::Eval, first_index + k as u64));
-            (env, obs, 0.0)
+            Ok((env, obs, 0.0))
         })
-        .collect();
+        .collect::<Result<_, EnvError>>()?;
     let mut acts = Activations::new(net.shape(), episodes);
     let mut live: Vec<usize> = (0..episodes).collect();
     let heads = net.shape().output();
@@ -93,7 +93,7 @@ pub fn evaluate(
         .map(|(e, _)| e.2)
         .collect();
     let n = returns.len();
-    EvalResult {
+    Ok(EvalResult {
         mean: returns.iter().fold(0.0, |a, r| a + r) / n.max(1) as f64,
         min: returns.iter().copied().fold(f64::INFINITY, f64::min),
         max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
@@ -101,7 +101,7 @@ pub fn evaluate(
         interrupted,
         q_mean: q_sum / q_seen.max(1) as f64,
         q_max,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -117,15 +117,15 @@ mod tests {
                 &mut seed::rng(0, Stream::NetInit, 0),
             );
             let never = || false;
-            let a = evaluate(id, &net, 7, 3, 0, &never);
-            assert_eq!(a, evaluate(id, &net, 7, 3, 0, &never));
+            let a = evaluate(id, &net, 7, 3, 0, &never).expect("built in");
+            assert_eq!(a, evaluate(id, &net, 7, 3, 0, &never).expect("built in"));
             assert_eq!((a.episodes, a.interrupted), (7, false));
             assert!(a.min <= a.mean && a.mean <= a.max, "{id}: {a:?}");
             // Matches playing each episode alone with single-observation forwards.
             let mut acts = Activations::new(net.shape(), 1);
             let mut total = 0.0;
             for k in 0..7 {
-                let mut env = AnyEnv::new(id);
+                let mut env = AnyEnv::new(id).expect("built in");
                 let mut obs = env.reset(&mut seed::rng(3, Stream::Eval, k));
                 loop {
                     let action = net.greedy_action(&obs[..id.spec().obs_dim], &mut acts);
@@ -147,14 +147,15 @@ mod tests {
             NetShape::cartpole(&[16]).expect("shape"),
             &mut seed::rng(0, Stream::NetInit, 0),
         );
-        let r = evaluate(EnvId::CartPole, &net, 1000, 3, 0, &|| true);
+        let r = evaluate(EnvId::CartPole, &net, 1000, 3, 0, &|| true).expect("built in");
         assert!(r.interrupted);
         assert_eq!(r.episodes, 0);
         let steps = std::cell::Cell::new(0);
         let r = evaluate(EnvId::CartPole, &net, 50, 3, 0, &|| {
             steps.set(steps.get() + 1);
             steps.get() > 5
-        });
+        })
+        .expect("built in");
         assert!(r.interrupted && r.episodes < 50, "{r:?}");
     }
 }

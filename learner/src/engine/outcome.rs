@@ -20,6 +20,18 @@ pub enum StopReason {
     Diverged,
 }
 
+/// Where a run's returns come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Evaluation {
+    /// Greedy episodes the learner plays itself (every built-in env).
+    #[default]
+    Greedy,
+    /// The actors' own training episodes, reported in-band: an external env, which the
+    /// learner cannot step; no periodic evaluation, and nothing counts as solved.
+    ActorEpisodes,
+}
+
 /// Where a run diverged.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Divergence {
@@ -56,7 +68,11 @@ pub struct RunMetrics {
     pub episodes_to_solve: Option<u64>,
     /// Wall seconds at the first solving evaluation.
     pub seconds_to_solve: Option<f64>,
-    /// Mean return of the final greedy evaluation.
+    /// Where the final return comes from.
+    #[serde(default)]
+    pub evaluation: Evaluation,
+    /// Mean return of the final greedy evaluation (with [`Evaluation::ActorEpisodes`]:
+    /// of the actors' latest training episodes, up to 100).
     pub final_eval_mean_return: f64,
     /// Episodes in the final evaluation (fewer than configured when a signal cut it
     /// short; 0 when the run diverged).

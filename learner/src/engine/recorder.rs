@@ -6,6 +6,10 @@ use crate::rundir::{CsvWriter, IoError, RunDir, Seconds, Short};
 use crate::tensorboard::EventWriter;
 use indicatif::ProgressBar;
 use std::collections::VecDeque;
+
+/// Training episodes whose returns are kept for the live mean (the progress bar shows
+/// the latest 10) and for a run that cannot be evaluated greedily.
+pub const RECENT_EPISODES: usize = 100;
 use std::time::Instant;
 
 /// Writes rows and the progress bar while a run goes.
@@ -143,7 +147,7 @@ impl Recorder {
                 .transpose()?,
             rates_at: None,
             start: Instant::now(),
-            recent: VecDeque::with_capacity(10),
+            recent: VecDeque::with_capacity(RECENT_EPISODES),
             episodes: 0,
             evals: 0,
             solved_at: None,
@@ -221,6 +225,13 @@ impl Recorder {
         self.solved_at
     }
 
+    /// The mean return of the latest training episodes (up to [`RECENT_EPISODES`]) and
+    /// how many there are.
+    pub fn recent_mean(&self) -> (f64, usize) {
+        let n = self.recent.len();
+        (self.recent.iter().sum::<f64>() / n.max(1) as f64, n)
+    }
+
     /// Records one finished training episode.
     pub fn episode(
         &mut self,
@@ -239,7 +250,7 @@ impl Recorder {
             &Seconds(wall),
         ])?;
         self.episodes += 1;
-        if self.recent.len() == 10 {
+        if self.recent.len() == RECENT_EPISODES {
             self.recent.pop_front();
         }
         self.recent.push_back(ret);
@@ -285,7 +296,8 @@ impl Recorder {
             )?;
         }
         self.bar.set_position(env_step);
-        let recent = self.recent.iter().sum::<f64>() / self.recent.len().max(1) as f64;
+        let last10 = self.recent.iter().rev().take(10);
+        let recent = last10.sum::<f64>() / self.recent.len().clamp(1, 10) as f64;
         let ups = updates as f64 / self.elapsed().max(1e-9);
         self.bar.set_message(format!(
             "ep {} ret10 {recent:.0} eps {epsilon:.3} upd/s {ups:.0}",

@@ -12,7 +12,7 @@
 use super::agent::{Agent, TrainStep};
 use super::error::RunError;
 use super::eval;
-use super::outcome::{Divergence, RunMetrics, StopReason};
+use super::outcome::{Divergence, Evaluation, RunMetrics, StopReason};
 use super::recorder::Recorder;
 use super::state::EngineState;
 use crate::config::{Hyperparameters, TrainConfig};
@@ -132,7 +132,12 @@ impl<'a> Session<'a> {
             shown: opts.progress == Progress::Shown,
             owed,
             next_target: next_multiple(at, h.learning_starts, h.target_update),
-            next_eval: next_multiple(at, 0, h.eval_every),
+            // The learner cannot step an external env: its actors' episodes stand in.
+            next_eval: if h.env.is_external() {
+                u64::MAX
+            } else {
+                next_multiple(at, 0, h.eval_every)
+            },
             next_checkpoint: cfg
                 .budget
                 .checkpoint_every
@@ -310,7 +315,7 @@ impl<'a> Session<'a> {
         let t0 = Instant::now();
         let stop = || self.interruption().is_some();
         let net = self.agent.online();
-        let r = eval::evaluate(h.env, net, h.eval_episodes, h.seed, 0, &stop);
+        let r = eval::evaluate(h.env, net, h.eval_episodes, h.seed, 0, &stop)?;
         if r.interrupted {
             return Ok(false);
         }
@@ -395,15 +400,22 @@ impl<'a> Session<'a> {
             h.final_eval_episodes
         };
         let stop = dqn_common::signal::termination_requested;
-        let final_eval = eval::evaluate(
-            h.env,
-            self.agent.online(),
-            episodes,
-            h.seed,
-            FINAL_EVAL_INDEX,
-            &stop,
-        );
-        let reason = if final_eval.interrupted {
+        // (where the returns come from, their mean, episodes, cut short by a signal)
+        let (evaluation, final_mean, final_episodes, interrupted) = if h.env.is_external() {
+            let (mean, n) = self.rec.recent_mean();
+            (Evaluation::ActorEpisodes, mean, n, false)
+        } else {
+            let r = eval::evaluate(
+                h.env,
+                self.agent.online(),
+                episodes,
+                h.seed,
+                FINAL_EVAL_INDEX,
+                &stop,
+            )?;
+            (Evaluation::Greedy, r.mean, r.episodes, r.interrupted)
+        };
+        let reason = if interrupted {
             StopReason::Interrupted
         } else {
             reason
@@ -421,8 +433,9 @@ impl<'a> Session<'a> {
             env_steps_to_solve: solved.map(|s| s.env_steps),
             episodes_to_solve: solved.map(|s| s.episodes),
             seconds_to_solve: solved.map(|s| s.seconds),
-            final_eval_mean_return: final_eval.mean,
-            final_eval_episodes: final_eval.episodes,
+            evaluation,
+            final_eval_mean_return: final_mean,
+            final_eval_episodes: final_episodes,
             best_eval_mean_return: standing.best.map(|b| b.mean_return),
             best_eval_env_step: standing.best.map(|b| b.env_step),
             evals_at_threshold_after_first_solve: standing.stayed_solved(),

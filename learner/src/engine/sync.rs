@@ -15,7 +15,7 @@ pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<Run
     let mut stepper = match resumed {
         Some(EngineState::Sync(s)) => Stepper::restore(h.env, h.schedule, &s)?,
         Some(other) => return Err(RunError::wrong_engine(other.engine(), h.engine)),
-        None => Stepper::new(h.env, h.schedule, h.seed, 0),
+        None => Stepper::new(h.env, h.schedule, h.seed, 0)?,
     };
     let mut acts = Activations::new(session.agent().online().shape(), 1);
     let reason = loop {

@@ -147,10 +147,17 @@ pub fn run(
     let flow = FlowControl::new();
     link.grant(&slots.credits(flow.granted()), [])?;
     let switches_at_start = context_switches();
-    session.announce(format!(
-        "learner: run id {run_id}; starting {} actors",
-        cfg.ipc.actors
-    ));
+    session.announce(if cfg.ipc.actors == 0 {
+        format!(
+            "learner: run id {run_id}; waiting for actors to join it by hand (slots 0 to {})",
+            settings.max_actors - 1
+        )
+    } else {
+        format!(
+            "learner: run id {run_id}; starting {} actors",
+            cfg.ipc.actors
+        )
+    });
     let mut runner = Runner {
         ledger: Ledger::new(settings.max_actors, ledger_state),
         flow,
@@ -368,8 +375,10 @@ impl Runner<'_> {
             if progressed {
                 continue;
             }
+            // With no actor of its own, the learner waits for actors joined by hand (until
+            // a budget or a signal ends the run).
             let no_actor = self.actors.running() == 0 && self.slots.owned().next().is_none();
-            if no_actor && last_data.elapsed().as_secs_f64() > NO_DATA_SECS {
+            if ipc.actors > 0 && no_actor && last_data.elapsed().as_secs_f64() > NO_DATA_SECS {
                 return Err(ActorsError::AllGone {
                     actors: ipc.actors,
                     secs: NO_DATA_SECS,
@@ -473,7 +482,7 @@ impl Runner<'_> {
                 stats.transitions_discarded += 1;
                 continue;
             }
-            if !t.is_valid(env) {
+            if !t.is_valid(&env) {
                 stats.transitions_rejected_by_learner += 1;
                 continue;
             }
