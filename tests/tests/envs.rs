@@ -137,3 +137,81 @@ fn an_ipc_run_on_acrobot_stores_everything_its_actors_send() {
     assert_eq!(m["transitions_dropped"], 0, "{m}");
     assert_eq!(m["transitions_rejected"], 0, "{m}");
 }
+
+#[test]
+fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
+    let tmp = Scratch::new("external-usage");
+    let out_dir = tmp.join("run");
+    for (args, says) in [
+        (
+            vec!["--env", "external"],
+            "needs --obs-dim D and --actions A",
+        ),
+        (
+            vec!["--obs-dim", "4", "--actions", "2"],
+            "are for --env external",
+        ),
+        (
+            vec!["--env", "external", "--obs-dim", "7", "--actions", "3"],
+            "1 to 6 observations",
+        ),
+        (
+            vec!["--env", "external", "--obs-dim", "6", "--actions", "1"],
+            "2 to 256 actions",
+        ),
+        (
+            vec![
+                "--env",
+                "external",
+                "--obs-dim",
+                "6",
+                "--actions",
+                "3",
+                "--engine",
+                "sync",
+            ],
+            "use the ipc engine",
+        ),
+        (
+            vec![
+                "--env",
+                "external",
+                "--obs-dim",
+                "6",
+                "--actions",
+                "3",
+                "--actors",
+                "1",
+            ],
+            "give 0",
+        ),
+        (
+            vec![
+                "--env",
+                "external",
+                "--obs-dim",
+                "6",
+                "--actions",
+                "3",
+                "--until-solved",
+            ],
+            "no return counts as solved",
+        ),
+    ] {
+        let mut all = vec!["train", "--out", &out_dir];
+        all.extend(&args);
+        let out = learner(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!tmp.path().join("run").exists(), "{args:?} made a run");
+    }
+    // The Rust actor cannot step an external env: a usage error before it connects.
+    let out = std::process::Command::new(integration_tests::bin("actor"))
+        .args(["--run", "r", "--index", "0", "--env", "external"])
+        .output()
+        .expect("actor starts");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("bring their own env"), "{err}");
+}

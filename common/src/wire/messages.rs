@@ -136,9 +136,14 @@ pub struct BatchHeader {
     pub obs_dim: u32,
     /// Claim only: its number of actions.
     pub num_actions: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
+    /// Env lanes interleaved in the payload (a vector env stepped in lockstep):
+    /// transition `i` belongs to lane `i % lanes`, so `count` is a multiple of it; 0 and
+    /// 1 both mean one env. The learner follows each lane's episodes apart.
+    pub lanes: u32,
 }
+
+/// Most env lanes one actor may interleave in its batches.
+pub const MAX_LANES: u32 = 1024;
 
 /// Header of one weights broadcast from the learner.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -225,6 +230,11 @@ impl BatchHeader {
     /// The sender's node id.
     pub fn node_id(&self) -> u128 {
         node_of(self.node)
+    }
+
+    /// The env lanes the payload interleaves (at least 1).
+    pub fn lane_count(&self) -> u32 {
+        self.lanes.max(1)
     }
 
     /// The sending actor's slot, if it is one a run can have.

@@ -18,7 +18,7 @@ pub use actor_link::{ActorLink, BatchSource, Claimed, Credit, LinkConfig, LinkEr
 pub use error::{RunIdError, WireError};
 pub use learner_link::{BatchSample, LearnerLink, StaleCleanup};
 pub use messages::{
-    ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, Refusal,
+    ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES, Refusal,
     WeightsHeader, node_of, node_words,
 };
 pub use services::Settings;

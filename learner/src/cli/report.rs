@@ -2,6 +2,7 @@
 
 use crate::engine::RunMetrics;
 use crate::engine::ipc::PipelineMetrics;
+use crate::engine::outcome::Evaluation;
 use crate::rundir::RunDir;
 
 /// Prints the human summary of a run.
@@ -28,8 +29,12 @@ pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
     if m.final_eval_episodes == 0 {
         println!("  final eval             none (the run diverged or was stopped first)");
     } else {
+        let over = match m.evaluation {
+            Evaluation::Greedy => "greedy episodes",
+            Evaluation::ActorEpisodes => "of the actors' latest training episodes (external env)",
+        };
         println!(
-            "  final eval             {:.1} mean return over {} greedy episodes",
+            "  final eval             {:.1} mean return over {} {over}",
             m.final_eval_mean_return, m.final_eval_episodes
         );
     }

@@ -2,7 +2,7 @@
 //! checked before it is used, and nothing is lost without being counted.
 
 use crate::metrics::{Counts, Latency, Percentiles};
-use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS};
+use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
 
 /// What one actor process (one incarnation of an actor slot) sent and what arrived.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -53,10 +53,9 @@ pub struct ActorStats {
     first_env_steps: Option<u64>,
     #[serde(default)]
     batch_size: u64,
+    /// The return and length so far of the running episode of each env lane.
     #[serde(skip)]
-    pub(crate) episode_return: f64,
-    #[serde(skip)]
-    pub(crate) episode_length: u32,
+    pub(crate) running: Vec<(f64, u32)>,
 }
 
 impl ActorStats {
@@ -89,7 +88,8 @@ pub struct PipelineMetrics {
     /// Batches refused for another message layout.
     pub batches_bad_layout: u64,
     /// Batches refused for a header that does not hold (an unknown kind, an actor index
-    /// beyond the run's slots, a count that is not the payload's length).
+    /// beyond the run's slots, a count that is not the payload's length or not a multiple
+    /// of its env lanes).
     pub batches_bad_header: u64,
     /// Messages from an actor that does not own the slot it names (never claimed it, or
     /// lost it): counted and dropped.
@@ -231,7 +231,7 @@ impl Ledger {
         let slot_ok = h.slot().is_some_and(|s| s < self.slots);
         let count_ok = h.count as usize == payload_len
             && match h.kind() {
-                Some(Kind::Data) => true,
+                Some(Kind::Data) => h.lanes <= MAX_LANES && h.count.is_multiple_of(h.lane_count()),
                 Some(Kind::Claim | Kind::Last) => payload_len == 0,
                 None => false,
             };
@@ -529,8 +529,18 @@ mod tests {
         let mut h = header(0, 0, 0);
         h.kind = 9;
         assert_eq!(ledger.admit(&h, 8), Admission::BadHeader, "unknown kind");
+        for lanes in [3, MAX_LANES + 1, u32::MAX] {
+            let mut h = header(0, 0, 0);
+            h.lanes = lanes;
+            assert_eq!(ledger.admit(&h, 8), Admission::BadHeader, "{lanes} lanes");
+        }
+        for lanes in [0, 1, 2, 4, 8] {
+            let mut h = header(0, 0, 0);
+            h.lanes = lanes;
+            assert_eq!(ledger.admit(&h, 8), Admission::Accepted, "{lanes} lanes");
+        }
         let m = ledger.metrics();
-        assert_eq!(m.batches_bad_header, 6);
+        assert_eq!(m.batches_bad_header, 9);
         assert!(
             m.actors.is_empty(),
             "no stats were made for a refused header"

@@ -477,7 +477,11 @@ impl Runner<'_> {
         let env = self.session.config().hyper.env.spec();
         let (session, ledger) = (&mut self.session, &mut self.ledger);
         let stats = ledger.actor(h.actor, h.generation);
-        for t in batch.payload() {
+        let lanes = h.lane_count() as usize;
+        if stats.running.len() < lanes {
+            stats.running.resize(lanes, (0.0, 0));
+        }
+        for (i, t) in batch.payload().iter().enumerate() {
             if session.exhausted().is_some() || session.interruption().is_some() {
                 stats.transitions_discarded += 1;
                 continue;
@@ -488,16 +492,12 @@ impl Runner<'_> {
             }
             session.insert(t);
             stats.transitions_stored += 1;
-            stats.episode_return += f64::from(t.reward);
-            stats.episode_length += 1;
+            let lane = &mut stats.running[i % lanes];
+            lane.0 += f64::from(t.reward);
+            lane.1 += 1;
             if t.episode_end() {
-                let episode = Episode {
-                    ret: stats.episode_return,
-                    length: stats.episode_length,
-                };
-                stats.episode_return = 0.0;
-                stats.episode_length = 0;
-                session.episode(episode, h.epsilon)?;
+                let (ret, length) = std::mem::take(lane);
+                session.episode(Episode { ret, length }, h.epsilon)?;
             }
         }
         Ok(())

@@ -1,0 +1,151 @@
+"""The wire types and constants of docs/wire.md, as ctypes structures.
+
+iceoryx2 matches a service's types by name, size and alignment: each structure's
+`type_name()` is the name the Rust side gives the same type (`#[type_name(...)]` in
+common/src/wire/messages.rs and common/src/transition.rs). `LAYOUT_VERSION` guards
+what iceoryx2 does not compare (the meaning of the fields).
+"""
+
+import ctypes
+
+LAYOUT_VERSION = 7
+MAX_ACTORS = 64
+MAX_OBS_DIM = 6
+MAX_LANES = 1024
+ASSIGN_GENERATION = 0xFFFF_FFFF
+
+KIND_DATA = 0
+KIND_CLAIM = 1
+KIND_LAST = 2
+
+REFUSALS = {
+    1: "another live actor owns the slot",
+    2: "its batch size is not the run's (give the learner's --actor-batch as --batch-size)",
+    3: "its network is not the run's (give the learner's --hidden)",
+    4: "the run has no such slot",
+    5: "the run learns another environment",
+}
+
+# Wire codes of the learner's built-in envs, by Gymnasium id; any other env joins a run
+# started with `--env external` under EXTERNAL_CODE.
+BUILTIN_CODES = {"CartPole-v1": 1, "Acrobot-v1": 2, "MountainCar-v0": 3}
+EXTERNAL_CODE = 100
+ENV_NAMES = {1: "CartPole-v1", 2: "Acrobot-v1", 3: "MountainCar-v0", 100: "an external env"}
+
+
+class Transition(ctypes.Structure):
+    """(s, a, r, s', terminated, truncated); 64 bytes."""
+
+    _fields_ = [
+        ("obs", ctypes.c_float * MAX_OBS_DIM),
+        ("next_obs", ctypes.c_float * MAX_OBS_DIM),
+        ("action", ctypes.c_uint32),
+        ("reward", ctypes.c_float),
+        ("terminated", ctypes.c_uint32),
+        ("truncated", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name():
+        return "dqn::Transition"
+
+
+class BatchHeader(ctypes.Structure):
+    """Header of a claim, a batch of transitions, or an actor's last message."""
+
+    _fields_ = [
+        ("layout", ctypes.c_uint32),
+        ("kind", ctypes.c_uint32),
+        ("actor", ctypes.c_uint32),
+        ("generation", ctypes.c_uint32),
+        ("node", ctypes.c_uint64 * 2),
+        ("seq", ctypes.c_uint64),
+        ("rejected", ctypes.c_uint64),
+        ("policy_version", ctypes.c_uint64),
+        ("send_time_ns", ctypes.c_uint64),
+        ("weight_staleness_ns", ctypes.c_uint64),
+        ("env_steps", ctypes.c_uint64),
+        ("epsilon", ctypes.c_double),
+        ("count", ctypes.c_uint32),
+        ("batch_size", ctypes.c_uint32),
+        ("num_params", ctypes.c_uint64),
+        ("env", ctypes.c_uint32),
+        ("obs_dim", ctypes.c_uint32),
+        ("num_actions", ctypes.c_uint32),
+        ("lanes", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name():
+        return "dqn::BatchHeader"
+
+
+class WeightsHeader(ctypes.Structure):
+    """Header of a weights broadcast (the payload: the flat f32 parameters)."""
+
+    _fields_ = [
+        ("layout", ctypes.c_uint32),
+        ("stop", ctypes.c_uint32),
+        ("learner_pid", ctypes.c_uint32),
+        ("env", ctypes.c_uint32),
+        ("obs_dim", ctypes.c_uint32),
+        ("num_actions", ctypes.c_uint32),
+        ("version", ctypes.c_uint64),
+        ("updates", ctypes.c_uint64),
+        ("publish_time_ns", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name():
+        return "dqn::WeightsHeader"
+
+
+class Credits(ctypes.Structure):
+    """Flow control, slot ownership and the stop order (the latest value wins)."""
+
+    _fields_ = [
+        ("layout", ctypes.c_uint32),
+        ("stop", ctypes.c_uint32),
+        ("learner_pid", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("granted", ctypes.c_uint64 * MAX_ACTORS),
+        ("owner", (ctypes.c_uint64 * 2) * MAX_ACTORS),
+        ("generation", ctypes.c_uint32 * MAX_ACTORS),
+        ("steps", ctypes.c_uint64 * MAX_ACTORS),
+        ("refused", (ctypes.c_uint64 * 2) * MAX_ACTORS),
+        ("refusal", ctypes.c_uint32 * MAX_ACTORS),
+    ]
+
+    @staticmethod
+    def type_name():
+        return "dqn::Credits"
+
+
+def service_names(run, index):
+    """The run's five service names (docs/wire.md), this slot's credits event among them."""
+    return {
+        "transitions": f"dqn/{run}/transitions",
+        "weights": f"dqn/{run}/weights",
+        "credits": f"dqn/{run}/credits",
+        "data_ready": f"dqn/{run}/data-ready",
+        "credits_ready": f"dqn/{run}/credits-ready/{index}",
+    }
+
+
+def node_words(node_id):
+    """A 128-bit iceoryx2 node id as the two little-endian words of the wire."""
+    return (node_id & 0xFFFF_FFFF_FFFF_FFFF, node_id >> 64)
+
+
+def layout_table():
+    """Name, size and alignment of every wire type, and each field's offset: what the
+    Rust side must agree with (tests/tests/python_actor.rs compares them)."""
+    table = {}
+    for t in (Transition, BatchHeader, WeightsHeader, Credits):
+        fields = {name: getattr(t, name).offset for name, _ in t._fields_}
+        table[t.type_name()] = {
+            "size": ctypes.sizeof(t),
+            "align": ctypes.alignment(t),
+            "fields": fields,
+        }
+    return table

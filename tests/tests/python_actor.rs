@@ -1,0 +1,470 @@
+//! Python actors (`python/dqn_shm`) against the real learner: the wire types both sides
+//! name, a Python actor beside a Rust actor, an external env only Python steps, and
+//! crashes on either side. The Python comes from `DQN_PY_ACTOR_PYTHON`, else the venv
+//! that `.ci/run` creates (`target/py-venv`, with `pip install -e python`, which brings
+//! iceoryx2 0.10.0, gymnasium and numpy); without either these tests fail, saying how to
+//! make one. The package is imported from `python/` itself, so the code under test is
+//! this checkout's.
+
+use dqn_common::wire::{BatchHeader, Credits, WeightsHeader};
+use dqn_common::{EnvId, Transition};
+use iceoryx2::prelude::ZeroCopySend;
+use integration_tests::{
+    KillOnDrop, Scratch, metrics, signal, spawn, stderr_of, unique_run_id, wait_exit,
+    wait_for_episodes, wait_for_line,
+};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Tests here start ipc runs: they must not overlap.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const LONG: Duration = Duration::from_secs(180);
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("DQN_PY_ACTOR_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = repo().join("target/py-venv/bin/python");
+    assert!(
+        venv.is_file(),
+        "no Python with the actor's packages: run `python3 -m venv target/py-venv && target/py-venv/bin/pip install -e python` (as .ci/run does), or set DQN_PY_ACTOR_PYTHON"
+    );
+    venv
+}
+
+/// A Python command with `python/` first on its path.
+fn py() -> Command {
+    let mut c = Command::new(python());
+    c.env("PYTHONPATH", repo().join("python"));
+    c
+}
+
+/// Starts `dqn-shm-actor` with `args`, its stderr written to `log`.
+fn python_actor(args: &[&str], log: &str) -> KillOnDrop {
+    let log = std::fs::File::create(log).expect("create the actor's log");
+    KillOnDrop(
+        py().args(["-m", "dqn_shm.cli"])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("python starts"),
+    )
+}
+
+/// Waits until the file `log` has a line containing `needle`, while `child` runs.
+fn wait_for_log(child: &mut KillOnDrop, log: &str, needle: &str) {
+    let start = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains(needle) {
+            return;
+        }
+        assert!(
+            matches!(child.0.try_wait(), Ok(None)),
+            "the actor exited without {needle:?}: {text}"
+        );
+        assert!(
+            start.elapsed() < LONG,
+            "no {needle:?} within {LONG:?}: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn actor_stats(m: &serde_json::Value, index: u64) -> Vec<serde_json::Value> {
+    m["actors"]
+        .as_array()
+        .expect("actors")
+        .iter()
+        .filter(|a| a["index"] == index)
+        .cloned()
+        .collect()
+}
+
+fn u(v: &serde_json::Value) -> u64 {
+    v.as_u64().expect("a count")
+}
+
+/// (size, alignment, iceoryx2 type name) of a wire type.
+fn rust_type<T: ZeroCopySend>() -> (usize, usize, &'static str) {
+    // SAFETY: type_name only returns the name the derive gave the type.
+    let name = unsafe { <T as ZeroCopySend>::type_name() };
+    (std::mem::size_of::<T>(), std::mem::align_of::<T>(), name)
+}
+
+#[test]
+fn the_python_wire_types_are_the_rust_ones() {
+    let out = py()
+        .args([
+            "-c",
+            "import json, dqn_shm.wire as w; print(json.dumps({'types': w.layout_table(), 'layout': w.LAYOUT_VERSION, 'max_actors': w.MAX_ACTORS, 'max_lanes': w.MAX_LANES, 'codes': w.BUILTIN_CODES, 'external': w.EXTERNAL_CODE, 'kinds': [w.KIND_DATA, w.KIND_CLAIM, w.KIND_LAST]}))",
+        ])
+        .output()
+        .expect("python starts");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    use std::mem::offset_of;
+    let types = [
+        (
+            rust_type::<Transition>(),
+            vec![
+                ("obs", offset_of!(Transition, obs)),
+                ("next_obs", offset_of!(Transition, next_obs)),
+                ("action", offset_of!(Transition, action)),
+                ("reward", offset_of!(Transition, reward)),
+                ("terminated", offset_of!(Transition, terminated)),
+                ("truncated", offset_of!(Transition, truncated)),
+            ],
+        ),
+        (
+            rust_type::<BatchHeader>(),
+            vec![
+                ("layout", offset_of!(BatchHeader, layout)),
+                ("kind", offset_of!(BatchHeader, kind)),
+                ("actor", offset_of!(BatchHeader, actor)),
+                ("generation", offset_of!(BatchHeader, generation)),
+                ("node", offset_of!(BatchHeader, node)),
+                ("seq", offset_of!(BatchHeader, seq)),
+                ("rejected", offset_of!(BatchHeader, rejected)),
+                ("policy_version", offset_of!(BatchHeader, policy_version)),
+                ("send_time_ns", offset_of!(BatchHeader, send_time_ns)),
+                (
+                    "weight_staleness_ns",
+                    offset_of!(BatchHeader, weight_staleness_ns),
+                ),
+                ("env_steps", offset_of!(BatchHeader, env_steps)),
+                ("epsilon", offset_of!(BatchHeader, epsilon)),
+                ("count", offset_of!(BatchHeader, count)),
+                ("batch_size", offset_of!(BatchHeader, batch_size)),
+                ("num_params", offset_of!(BatchHeader, num_params)),
+                ("env", offset_of!(BatchHeader, env)),
+                ("obs_dim", offset_of!(BatchHeader, obs_dim)),
+                ("num_actions", offset_of!(BatchHeader, num_actions)),
+                ("lanes", offset_of!(BatchHeader, lanes)),
+            ],
+        ),
+        (
+            rust_type::<WeightsHeader>(),
+            vec![
+                ("layout", offset_of!(WeightsHeader, layout)),
+                ("stop", offset_of!(WeightsHeader, stop)),
+                ("learner_pid", offset_of!(WeightsHeader, learner_pid)),
+                ("env", offset_of!(WeightsHeader, env)),
+                ("obs_dim", offset_of!(WeightsHeader, obs_dim)),
+                ("num_actions", offset_of!(WeightsHeader, num_actions)),
+                ("version", offset_of!(WeightsHeader, version)),
+                ("updates", offset_of!(WeightsHeader, updates)),
+                (
+                    "publish_time_ns",
+                    offset_of!(WeightsHeader, publish_time_ns),
+                ),
+            ],
+        ),
+        (
+            rust_type::<Credits>(),
+            vec![
+                ("layout", offset_of!(Credits, layout)),
+                ("stop", offset_of!(Credits, stop)),
+                ("learner_pid", offset_of!(Credits, learner_pid)),
+                ("reserved", offset_of!(Credits, reserved)),
+                ("granted", offset_of!(Credits, granted)),
+                ("owner", offset_of!(Credits, owner)),
+                ("generation", offset_of!(Credits, generation)),
+                ("steps", offset_of!(Credits, steps)),
+                ("refused", offset_of!(Credits, refused)),
+                ("refusal", offset_of!(Credits, refusal)),
+            ],
+        ),
+    ];
+    let py_types = v["types"].as_object().expect("types");
+    assert_eq!(py_types.len(), types.len(), "{py_types:?}");
+    for ((size, align, name), fields) in types {
+        let t = &py_types
+            .get(name)
+            .unwrap_or_else(|| panic!("Python has no type named {name}: {py_types:?}"));
+        assert_eq!(u(&t["size"]) as usize, size, "{name} size");
+        assert_eq!(u(&t["align"]) as usize, align, "{name} alignment");
+        let py_fields = t["fields"].as_object().expect("fields");
+        assert_eq!(
+            py_fields.len(),
+            fields.len(),
+            "{name} fields: {py_fields:?}"
+        );
+        for (field, offset) in fields {
+            assert_eq!(
+                py_fields.get(field).map(u),
+                Some(offset as u64),
+                "{name}.{field}"
+            );
+        }
+    }
+    assert_eq!(u(&v["layout"]), u64::from(dqn_common::wire::LAYOUT_VERSION));
+    assert_eq!(u(&v["max_actors"]) as usize, dqn_common::wire::MAX_ACTORS);
+    assert_eq!(u(&v["max_lanes"]), u64::from(dqn_common::wire::MAX_LANES));
+    for env in EnvId::ALL {
+        assert_eq!(
+            v["codes"][env.spec().gym_id].as_u64(),
+            Some(u64::from(env.code())),
+            "{env}"
+        );
+    }
+    let external = EnvId::external(6, 3).expect("fits");
+    assert_eq!(u(&v["external"]), u64::from(external.code()));
+    use dqn_common::wire::Kind;
+    let kinds: Vec<u64> = [Kind::Data, Kind::Claim, Kind::Last]
+        .iter()
+        .map(|k| *k as u64)
+        .collect();
+    assert_eq!(v["kinds"], serde_json::json!(kinds));
+}
+
+/// The last whole row's env step in `dir/episodes.csv` (0 before the first).
+fn env_step_now(dir: &str) -> u64 {
+    let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).unwrap_or_default();
+    text.lines()
+        .skip(1)
+        .filter(|l| l.split(',').count() >= 6)
+        .filter_map(|l| l.split(',').nth(1).and_then(|s| s.parse().ok()))
+        .last()
+        .unwrap_or(0)
+}
+
+#[test]
+fn a_python_actor_beside_a_rust_actor_solves_cartpole_and_both_keep_their_share() {
+    let _s = serial();
+    let tmp = Scratch::new("py-mixed");
+    let dir = tmp.join("run");
+    let run = unique_run_id("pymix");
+    let mut learner = spawn(
+        "learner",
+        &[
+            "train",
+            "--actors",
+            "1",
+            "--max-env-steps",
+            "50000",
+            "--run-id",
+            &run,
+            "--out",
+            &dir,
+            "--no-tensorboard",
+        ],
+    );
+    // The Python actor joins a run already under way (the case that once starved the
+    // others: a joiner's credit history starts at zero).
+    wait_for_episodes(&mut learner, &dir, 5, LONG);
+    let log = tmp.join("python.log");
+    let mut py_actor = python_actor(&["--run", &run, "--index", "1", "--seed", "3"], &log);
+    wait_for_log(&mut py_actor, &log, "claimed slot 1");
+    let joined_at = env_step_now(&dir);
+    assert!(
+        wait_exit(&mut learner, LONG).success(),
+        "{}",
+        stderr_of(&mut learner)
+    );
+    assert!(wait_exit(&mut py_actor, LONG).success());
+    let m = metrics(&dir);
+    assert_eq!(m["solved"], true, "{m}");
+    assert_eq!(m["transitions_dropped"], 0);
+    assert_eq!(m["transitions_rejected"], 0);
+    assert_eq!(m["batches_unclaimed"], 0);
+    assert_eq!(m["batches_bad_header"], 0);
+    let (rust, python) = (actor_stats(&m, 0), actor_stats(&m, 1));
+    assert_eq!((rust.len(), python.len()), (1, 1), "{m}");
+    for a in [&rust[0], &python[0]] {
+        assert_eq!(a["batches_sent"], a["batches_received"], "{a}");
+        assert_eq!(a["batches_dropped"], 0, "{a}");
+        assert_eq!(a["finished"], true, "{a}");
+    }
+    // Credits go round-robin: after the join neither actor's share collapses, whatever
+    // their speeds (the Rust actor's steps before the join are at most `joined_at`).
+    let (r, p) = (
+        u(&rust[0]["transitions_received"]),
+        u(&python[0]["transitions_received"]),
+    );
+    let after = (r + p).saturating_sub(joined_at);
+    let rust_after = r.saturating_sub(joined_at);
+    assert!(after > 0, "the run ended as the Python actor joined");
+    let (rust_share, py_share) = (rust_after as f64 / after as f64, p as f64 / after as f64);
+    assert!(
+        rust_share >= 0.25 && py_share >= 0.25,
+        "after the join at env step {joined_at}: Rust {rust_after}, Python {p} of {after}"
+    );
+}
+
+#[test]
+fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes() {
+    let _s = serial();
+    let tmp = Scratch::new("py-external");
+    let dir = tmp.join("run");
+    let run = unique_run_id("pyext");
+    let mut learner = spawn(
+        "learner",
+        &[
+            "train",
+            "--env",
+            "external",
+            "--obs-dim",
+            "6",
+            "--actions",
+            "3",
+            "--max-env-steps",
+            "60000",
+            "--run-id",
+            &run,
+            "--out",
+            &dir,
+            "--no-tensorboard",
+        ],
+    );
+    // Four Gymnasium Acrobots as one vector env: four episode lanes in each batch.
+    let log = tmp.join("python.log");
+    let mut py_actor = python_actor(
+        &[
+            "--run",
+            &run,
+            "--index",
+            "0",
+            "--env",
+            "Acrobot-v1",
+            "--num-envs",
+            "4",
+            "--schedule",
+            "linear:12000,end=0.1",
+        ],
+        &log,
+    );
+    assert!(
+        wait_exit(&mut learner, LONG).success(),
+        "{}",
+        stderr_of(&mut learner)
+    );
+    let status = wait_exit(&mut py_actor, LONG);
+    assert!(
+        status.success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+    let m = metrics(&dir);
+    assert_eq!(m["evaluation"], "actor_episodes", "{m}");
+    assert_eq!(m["solved"], false);
+    assert_eq!(m["transitions_dropped"], 0);
+    assert_eq!(m["batches_bad_header"], 0);
+    let a = &actor_stats(&m, 0)[0];
+    assert_eq!(a["batches_sent"], a["batches_received"], "{a}");
+    // Each lane's episodes were followed apart: every Acrobot episode is -1 a step but
+    // its terminal one, and no longer than its 500-step limit.
+    let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes");
+    let mut returns = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let ret: f64 = f[2].parse().expect("return");
+        let length: f64 = f[3].parse().expect("length");
+        assert!(length <= 500.0, "{line}");
+        let terminal = length < 500.0;
+        let expected = if terminal { -(length - 1.0) } else { -length };
+        assert_eq!(ret, expected, "{line}");
+        returns.push(ret);
+    }
+    assert!(returns.len() >= 100, "{} episodes", returns.len());
+    // It learned: a random policy almost never swings up within 500 steps (-500); the
+    // latest 100 episodes (epsilon 0.1) average better than -200.
+    let first: f64 = returns[..8].iter().sum::<f64>() / 8.0;
+    let last = m["final_eval_mean_return"].as_f64().expect("mean");
+    assert!(
+        last > -200.0 && last > first + 150.0,
+        "first 8 episodes {first:.1}, latest 100 {last:.1}"
+    );
+}
+
+#[test]
+fn a_killed_python_actor_is_a_lost_actor_and_a_killed_learner_stops_python_within_2_s() {
+    let _s = serial();
+    let tmp = Scratch::new("py-crash");
+    let dir = tmp.join("run");
+    let run = unique_run_id("pycrash");
+    let mut learner = spawn(
+        "learner",
+        &[
+            "train",
+            "--actors",
+            "1",
+            "--max-env-steps",
+            "100000000",
+            "--run-id",
+            &run,
+            "--out",
+            &dir,
+            "--no-tensorboard",
+        ],
+    );
+    wait_for_episodes(&mut learner, &dir, 5, LONG);
+    let (log1, log2) = (tmp.join("first.log"), tmp.join("second.log"));
+    let mut first = python_actor(&["--run", &run, "--index", "1"], &log1);
+    wait_for_log(&mut first, &log1, "claimed slot 1");
+    signal(first.0.id(), libc::SIGKILL);
+    first.0.wait().expect("reap");
+    // The learner frees the slot of a hand-joined actor whose node died, as for a Rust
+    // actor joined by hand; another takes it.
+    wait_for_line(&mut learner, "actor 1 (joined by hand) is gone", LONG);
+    let mut second = python_actor(&["--run", &run, "--index", "1"], &log2);
+    wait_for_log(&mut second, &log2, "claimed slot 1");
+    std::thread::sleep(Duration::from_millis(300));
+    signal(learner.0.id(), libc::SIGKILL);
+    let killed = Instant::now();
+    learner.0.wait().expect("reap");
+    let status = wait_exit(&mut second, LONG);
+    let took = killed.elapsed();
+    let err = std::fs::read_to_string(&log2).expect("the actor's log");
+    assert_eq!(status.code(), Some(1), "{status:?}: {err}");
+    assert!(err.contains("learner gone"), "{err}");
+    assert!(
+        took <= Duration::from_secs(2),
+        "the Python actor took {took:?}"
+    );
+}
+
+#[test]
+fn the_console_entry_refuses_bad_values_with_usage_errors() {
+    for (args, says) in [
+        (vec!["--run", "a b", "--index", "0"], "run id"),
+        (vec!["--run", "r", "--index", "64"], "index 64"),
+        (
+            vec!["--run", "r", "--index", "0", "--schedule", "exp:2"],
+            "out of range",
+        ),
+        (
+            vec!["--run", "r", "--index", "0", "--num-envs", "3"],
+            "multiple of the 3 env lanes",
+        ),
+        (
+            vec!["--run", "r", "--index", "0", "--env", "Pendulum-v1"],
+            "not Discrete",
+        ),
+    ] {
+        let out = py()
+            .args(["-m", "dqn_shm.cli"])
+            .args(&args)
+            .output()
+            .expect("python starts");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
