@@ -437,6 +437,8 @@ class Actor:
     def _wait_for_credit(self, seq):
         """'granted' or 'stop' (the learner's order, or a signal)."""
         while True:
+            if self._stop.requested:
+                return "signal"
             self._newest_credits()
             if self._credit_stop:
                 return "stop"
@@ -447,8 +449,6 @@ class Actor:
             if seq < self._granted:
                 return "granted"
             self._check_learner()
-            if self._stop.requested:
-                return "signal"
             self._sleep_on_credits()
 
     # -- acting -------------------------------------------------------------------------

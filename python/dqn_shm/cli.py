@@ -81,7 +81,8 @@ def main(argv=None):
         + (", stopped by a signal" if r.interrupted else ""),
         file=sys.stderr,
     )
-    return 0
+    # As the Rust actor: 130 when a signal stopped it (its last message was still sent).
+    return 130 if r.interrupted else 0
 
 
 if __name__ == "__main__":

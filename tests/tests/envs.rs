@@ -100,7 +100,8 @@ fn acrobot_and_mountaincar_train_and_resume_bit_for_bit() {
     let bad = learner(&["train", "--env", "pendulum"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(
-        String::from_utf8_lossy(&bad.stderr).contains("expected cartpole, acrobot or mountaincar")
+        String::from_utf8_lossy(&bad.stderr)
+            .contains("expected cartpole, acrobot, mountaincar or external")
     );
 }
 
@@ -205,6 +206,19 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(says), "{args:?}: {err}");
         assert!(!tmp.path().join("run").exists(), "{args:?} made a run");
+    }
+    // The study and bench commands step their envs themselves.
+    for cmd in [
+        vec!["sweep", "--out", &out_dir],
+        vec!["compare-replay", "--out", &out_dir],
+        vec!["bench", "pipeline"],
+    ] {
+        let mut all = cmd.clone();
+        all.extend(["--env", "external"]);
+        let out = learner(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd:?}: {err}");
+        assert!(err.contains("steps its envs itself"), "{cmd:?}: {err}");
     }
     // The Rust actor cannot step an external env: a usage error before it connects.
     let out = std::process::Command::new(integration_tests::bin("actor"))

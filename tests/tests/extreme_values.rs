@@ -106,7 +106,6 @@ fn learner_train_refuses_every_extreme_value() {
         "--eval-episodes",
         "--final-eval-episodes",
         "--checkpoint-every",
-        "--actors",
         "--actor-batch",
         "--weights-every",
         "--queue-depth",

@@ -394,7 +394,7 @@ fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes
 }
 
 #[test]
-fn a_killed_python_actor_is_a_lost_actor_and_a_killed_learner_stops_python_within_2_s() {
+fn python_actors_die_interrupted_or_killed_and_a_killed_learner_stops_them_within_2_s() {
     let _s = serial();
     let tmp = Scratch::new("py-crash");
     let dir = tmp.join("run");
@@ -425,13 +425,26 @@ fn a_killed_python_actor_is_a_lost_actor_and_a_killed_learner_stops_python_withi
     wait_for_line(&mut learner, "actor 1 (joined by hand) is gone", LONG);
     let mut second = python_actor(&["--run", &run, "--index", "1"], &log2);
     wait_for_log(&mut second, &log2, "claimed slot 1");
+    // SIGINT: it sends its last message and exits 130, as the Rust actor does.
+    std::thread::sleep(Duration::from_millis(300));
+    signal(second.0.id(), libc::SIGINT);
+    let status = wait_exit(&mut second, LONG);
+    let err = std::fs::read_to_string(&log2).expect("the actor's log");
+    assert_eq!(status.code(), Some(130), "{status:?}: {err}");
+    assert!(
+        err.contains("batches sent") && err.contains("stopped by a signal"),
+        "{err}"
+    );
+    let log3 = tmp.join("third.log");
+    let mut third = python_actor(&["--run", &run, "--index", "1"], &log3);
+    wait_for_log(&mut third, &log3, "claimed slot 1");
     std::thread::sleep(Duration::from_millis(300));
     signal(learner.0.id(), libc::SIGKILL);
     let killed = Instant::now();
     learner.0.wait().expect("reap");
-    let status = wait_exit(&mut second, LONG);
+    let status = wait_exit(&mut third, LONG);
     let took = killed.elapsed();
-    let err = std::fs::read_to_string(&log2).expect("the actor's log");
+    let err = std::fs::read_to_string(&log3).expect("the actor's log");
     assert_eq!(status.code(), Some(1), "{status:?}: {err}");
     assert!(err.contains("learner gone"), "{err}");
     assert!(

@@ -50,7 +50,7 @@ struct PipelineArgs {
     actor_batch: usize,
     /// Environment the actors step (cartpole, acrobot, mountaincar), with its default
     /// preset.
-    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole, value_parser = super::builtin_env)]
     env: EnvId,
     /// Draws the scaling figures (updates/s and env steps/s, transit p99, against
     /// actors; median and range over repeated counts) into this directory.
@@ -224,6 +224,11 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     let BenchWhat::Pipeline(p) = args.what;
     if p.actors.is_empty() {
         return Err(Error::Usage("--actors needs at least one count".into()));
+    }
+    if p.actors.contains(&0) {
+        return Err(Error::Usage(
+            "--actors 0 must be >= 1: the bench spawns the actors it measures".into(),
+        ));
     }
     // Every row is checked before the table starts.
     for &actors in &p.actors {

@@ -13,7 +13,7 @@ pub struct CompareArgs {
     #[arg(long, value_enum, default_value_t = Preset::Default)]
     preset: Preset,
     /// Environment of every run: cartpole, acrobot or mountaincar.
-    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole, value_parser = super::builtin_env)]
     env: EnvId,
     /// Seeds (0..N), each run with both replays.
     #[arg(long, default_value_t = 3)]

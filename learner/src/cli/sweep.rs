@@ -21,7 +21,7 @@ pub struct SweepArgs {
     preset: Preset,
     /// Environment of every DQN run: cartpole, acrobot or mountaincar. The tabular
     /// baseline is CartPole's, so other envs run without it.
-    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole, value_parser = super::builtin_env)]
     env: EnvId,
     /// Training episodes per DQN run.
     #[arg(long, default_value_t = 500)]

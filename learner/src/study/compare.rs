@@ -56,6 +56,12 @@ impl CompareSpec {
         if self.capacities.is_empty() {
             return bad("capacities", "needs at least one value".into());
         }
+        if self.actors == 0 && self.engines.contains(&Engine::Ipc) {
+            return bad(
+                "actors",
+                "0 must be >= 1: the comparison's ipc runs spawn their actors".into(),
+            );
+        }
         if self.engines.is_empty() {
             return bad("engines", "needs at least one value".into());
         }
