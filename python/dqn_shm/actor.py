@@ -10,7 +10,6 @@ message (batches sent) frees the slot.
 import ctypes
 import dataclasses
 import math
-import os
 import re
 import signal
 import time
@@ -170,7 +169,6 @@ class Actor:
             )
         sizes = layer_sizes(self.obs_dim, self.hidden, self.num_actions)
         self.net = QNetwork(sizes)
-        self.rng = np.random.default_rng([self.seed, self.index, 0x5059])
         self._stop = _Stop()
 
     # -- the env ------------------------------------------------------------------------
@@ -462,8 +460,7 @@ class Actor:
         rew = np.zeros(b, np.float32)
         term = np.zeros(b, np.uint32)
         trunc = np.zeros(b, np.uint32)
-        filled, rejects = 0, 0
-        eps = self.schedule.epsilon(slot_steps)
+        filled, rejects, eps = 0, 0, 0.0
         while filled < b:
             t = slot_steps + self._steps
             eps = self.schedule.epsilon(t)

@@ -78,6 +78,10 @@ fn metrics_json_has_every_field() {
         assert!(m.get(key).is_some(), "metrics.json lacks {key}");
     }
     assert_eq!(m["env_steps"], 3000);
+    assert_eq!(
+        m["evaluation"], "greedy",
+        "a built-in env is evaluated greedily"
+    );
     assert!(m["updates"].as_u64().expect("updates") > 0);
     for hist in ["train_step", "replay_sample", "replay_update"] {
         for p in ["p50", "p90", "p99", "p999", "max"] {
@@ -123,7 +127,7 @@ fn bad_input_exits_2_with_a_clear_message() {
         (vec!["--buffer-size", "0"], "--buffer-size"),
         (vec!["--checkpoint-every", "0"], "--checkpoint-every"),
         (vec!["--max-episodes", "0"], "--max-episodes"),
-        (vec!["--actors", "0"], "--actors"),
+        (vec!["--actors", "63"], "--actors"),
         (vec!["--max-seconds", "nan"], "--max-seconds"),
         (vec!["--gamma", "1.5"], "--gamma"),
         (vec!["--tau", "0"], "--tau"),
