@@ -309,6 +309,74 @@ fn a_python_actor_beside_a_rust_actor_solves_cartpole_and_both_keep_their_share(
 }
 
 #[test]
+fn a_slow_python_actor_does_not_hold_up_a_training_bound_learner() {
+    let _s = serial();
+    let tmp = Scratch::new("py-slow");
+    let dir = tmp.join("run");
+    let run = unique_run_id("pyslow");
+    let mut learner = spawn(
+        "learner",
+        &[
+            "train",
+            "--actors",
+            "1",
+            "--max-env-steps",
+            "40000",
+            "--run-id",
+            &run,
+            "--out",
+            &dir,
+            "--no-tensorboard",
+        ],
+    );
+    // 2 ms a step: a batch of 64 takes the slow actor about 130 ms, the Rust actor about
+    // 0.1 ms. Round-robin turns alone would have the learner wait on every slow batch of
+    // the slow actor's turns; once it has waited 1 ms with nothing to train, the other
+    // owner gets a credit too.
+    let log = tmp.join("slow.log");
+    let script = repo().join("tests/python/slow_actor.py");
+    let file = std::fs::File::create(&log).expect("log");
+    let mut slow = KillOnDrop(
+        py().arg(&script)
+            .args([run.as_str(), "1", "0.002"])
+            .stdout(Stdio::null())
+            .stderr(file)
+            .spawn()
+            .expect("python starts"),
+    );
+    wait_for_log(&mut slow, &log, "claimed slot 1");
+    assert!(
+        wait_exit(&mut learner, LONG).success(),
+        "{}",
+        stderr_of(&mut learner)
+    );
+    let status = wait_exit(&mut slow, LONG);
+    assert!(
+        status.success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+    let m = metrics(&dir);
+    let (rust, python) = (&actor_stats(&m, 0)[0], &actor_stats(&m, 1)[0]);
+    let (r, p) = (
+        u(&rust["transitions_received"]),
+        u(&python["transitions_received"]),
+    );
+    assert!(p > 0, "the slow actor delivered nothing: {m}");
+    assert!(
+        r as f64 >= 0.8 * (r + p) as f64,
+        "the fast actor got {r} of {} transitions",
+        r + p
+    );
+    assert!(u(&m["starved_grants"]) > 0, "{m}");
+    assert_eq!(
+        python["batches_sent"], python["batches_received"],
+        "{python}"
+    );
+    assert_eq!(m["transitions_dropped"], 0);
+}
+
+#[test]
 fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes() {
     let _s = serial();
     let tmp = Scratch::new("py-external");

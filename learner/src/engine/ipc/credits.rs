@@ -6,7 +6,10 @@
 //! of consecutive grants, whatever their history, so the producing actor stays warm, an
 //! actor that joins late is not handed every credit until it catches up, and no actor
 //! can crowd another out. Every operation is O(1) per batch (a grant may skip slots
-//! without an owner).
+//! without an owner). The ipc runner adds one rule on top: a training-bound learner that
+//! has waited 1 ms with nothing to train grants one more batch to an owner holding none,
+//! so a slow owner (a Python actor on a slow env) never idles it while another could
+//! produce.
 
 use dqn_common::wire::MAX_ACTORS;
 
@@ -112,6 +115,11 @@ impl FlowControl {
     /// Batches granted to `slot` and not yet used.
     pub fn outstanding(&self, slot: usize) -> u64 {
         self.granted[slot] - self.used[slot]
+    }
+
+    /// Batches granted to owners and not yet used, over all slots.
+    pub fn in_flight(&self) -> u64 {
+        self.outstanding
     }
 
     /// Slots with an owner.

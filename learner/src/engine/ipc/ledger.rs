@@ -106,6 +106,9 @@ pub struct PipelineMetrics {
     pub credits_published: u64,
     /// Times the learner found nothing to do and slept on the data event.
     pub learner_idle_waits: u64,
+    /// Credits granted because a training-bound learner had waited 1 ms with nothing to
+    /// train (to an owner holding none, so that no slow owner idles the learner).
+    pub starved_grants: u64,
     /// Context switches of the learner process during the run (voluntary and not).
     pub learner_context_switches: u64,
     /// Per actor.
@@ -155,6 +158,8 @@ pub struct Work {
     pub credits_published: u64,
     /// Idle waits on the data event.
     pub idle_waits: u64,
+    /// Credits granted to a starved learner.
+    pub starved_grants: u64,
     /// Context switches of the learner process.
     pub context_switches: u64,
 }
@@ -410,6 +415,7 @@ impl Ledger {
             weights_published: self.work.weights_published,
             credits_published: self.work.credits_published,
             learner_idle_waits: self.work.idle_waits,
+            starved_grants: self.work.starved_grants,
             learner_context_switches: self.work.context_switches,
             actors,
             batch_transit_us: self.transit.percentiles(),

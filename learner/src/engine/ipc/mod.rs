@@ -43,6 +43,10 @@ use std::time::{Duration, Instant};
 
 /// How long the learner sleeps on the data event before it re-checks its actors.
 const IDLE_WAIT: Duration = Duration::from_millis(20);
+/// How long a training-bound learner with nothing to train waits on the batch it granted
+/// before it grants one more, to an owner holding none: a slow owner (a Python actor)
+/// then never makes the learner idle while another could produce.
+const STARVED_GRANT_AFTER: Duration = Duration::from_millis(1);
 /// How long actors get to stop after the stop order before they are killed.
 const STOP_TIMEOUT: Duration = Duration::from_secs(5);
 /// Seconds without any data, with no actor left, after which the run stops.
@@ -178,6 +182,7 @@ pub fn run(
         last_liveness: Instant::now(),
         last_peers: Instant::now(),
         last_logged: Instant::now(),
+        starved_since: None,
         producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
         link,
         session,
@@ -270,6 +275,8 @@ struct Runner<'a> {
     last_peers: Instant,
     /// When the transport's figures last went to TensorBoard.
     last_logged: Instant,
+    /// Since when a training-bound learner has had nothing to train (None: it has).
+    starved_since: Option<Instant>,
     /// Owners that may produce at once while not training-bound: twice the machine's cores
     /// (one producer per core left the learner waiting; more only queue their batches).
     producers: usize,
@@ -367,8 +374,10 @@ impl Runner<'_> {
             }
             if progressed {
                 last_data = Instant::now();
+                self.starved_since = None;
             } else {
-                self.link.wait_for_data(IDLE_WAIT)?;
+                let wait = self.grant_when_starved()?;
+                self.link.wait_for_data(wait)?;
                 self.ledger.work.idle_waits += 1;
             }
             self.look_at_peers()?;
@@ -406,6 +415,29 @@ impl Runner<'_> {
             self.publish_credits()?;
         }
         Ok(())
+    }
+
+    /// Grants one more batch, to an owner that holds no credit, when the learner has been
+    /// training-bound with nothing to train for [`STARVED_GRANT_AFTER`] (credits are
+    /// work-conserving: round-robin turns give every owner its share, and no owner's
+    /// slowness idles the learner); returns how long to wait for data.
+    fn grant_when_starved(&mut self) -> Result<Duration, RunError> {
+        if !self.session.training_bound() || self.session.owed() > 0 {
+            self.starved_since = None;
+            return Ok(IDLE_WAIT);
+        }
+        let since = *self.starved_since.get_or_insert_with(Instant::now);
+        let waited = since.elapsed();
+        if waited < STARVED_GRANT_AFTER {
+            return Ok(STARVED_GRANT_AFTER - waited);
+        }
+        self.starved_since = Some(Instant::now());
+        let want = (self.flow.in_flight() + 1).min(self.flow.owners() as u64);
+        if self.flow.top_up(want, 1) {
+            self.ledger.work.starved_grants += 1;
+            self.publish_credits()?;
+        }
+        Ok(STARVED_GRANT_AFTER)
     }
 
     /// Takes the next queued message, if any; returns whether there was one. A message
