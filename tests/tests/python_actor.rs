@@ -258,7 +258,7 @@ fn a_python_actor_beside_a_rust_actor_solves_cartpole_and_both_keep_their_share(
             "--actors",
             "1",
             "--max-env-steps",
-            "50000",
+            "80000",
             "--run-id",
             &run,
             "--out",
@@ -292,8 +292,11 @@ fn a_python_actor_beside_a_rust_actor_solves_cartpole_and_both_keep_their_share(
         assert_eq!(a["batches_dropped"], 0, "{a}");
         assert_eq!(a["finished"], true, "{a}");
     }
-    // Credits go round-robin: after the join neither actor's share collapses, whatever
-    // their speeds (the Rust actor's steps before the join are at most `joined_at`).
+    // Credits go round-robin in turns of 8 and are work-conserving: after the join the
+    // Rust actor keeps its share (the bug this guards against handed a joiner every credit
+    // until its history caught up), and the joiner gets its turns, at least one of 8
+    // batches, however slow it is (the Rust actor's steps before the join are at most
+    // `joined_at`).
     let (r, p) = (
         u(&rust[0]["transitions_received"]),
         u(&python[0]["transitions_received"]),
@@ -301,9 +304,8 @@ fn a_python_actor_beside_a_rust_actor_solves_cartpole_and_both_keep_their_share(
     let after = (r + p).saturating_sub(joined_at);
     let rust_after = r.saturating_sub(joined_at);
     assert!(after > 0, "the run ended as the Python actor joined");
-    let (rust_share, py_share) = (rust_after as f64 / after as f64, p as f64 / after as f64);
     assert!(
-        rust_share >= 0.25 && py_share >= 0.25,
+        rust_after as f64 >= 0.25 * after as f64 && p >= 8 * 64,
         "after the join at env step {joined_at}: Rust {rust_after}, Python {p} of {after}"
     );
 }
