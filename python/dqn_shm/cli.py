@@ -59,8 +59,8 @@ def main(argv=None):
         print(f"{tag}: usage: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # gymnasium cannot make the env, or its spaces do not fit
-        print(f"{tag}: {e}", file=sys.stderr)
-        return 2 if isinstance(e, ActorError) else 1
+        print(f"{tag}: usage: --env {args.env}: {e}", file=sys.stderr)
+        return 2
 
     def claimed(generation, steps):
         print(

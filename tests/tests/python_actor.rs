@@ -540,6 +540,10 @@ fn the_console_entry_refuses_bad_values_with_usage_errors() {
             vec!["--run", "r", "--index", "0", "--env", "Pendulum-v1"],
             "not Discrete",
         ),
+        (
+            vec!["--run", "r", "--index", "0", "--env", "NoSuchEnv-v9"],
+            "--env NoSuchEnv-v9",
+        ),
     ] {
         let out = py()
             .args(["-m", "dqn_shm.cli"])
