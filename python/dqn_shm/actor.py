@@ -373,6 +373,17 @@ class Actor:
             )
         self._run_env_code = h.env
 
+    def _header(self, kind, generation, **fields):
+        """A header of this actor's slot; `fields` fill the rest."""
+        return wire.BatchHeader(
+            layout=wire.LAYOUT_VERSION,
+            kind=kind,
+            actor=self.index,
+            generation=generation,
+            lanes=self.lanes,
+            **fields,
+        )
+
     def _send(self, header, count, fill=None):
         sample = self._batches.loan_slice_uninit(count)
         if fill is not None and count:
@@ -387,17 +398,14 @@ class Actor:
         self._data_ready.notify()
 
     def _claim(self):
-        h = wire.BatchHeader(
-            layout=wire.LAYOUT_VERSION,
-            kind=wire.KIND_CLAIM,
-            actor=self.index,
-            generation=wire.ASSIGN_GENERATION,
+        h = self._header(
+            wire.KIND_CLAIM,
+            wire.ASSIGN_GENERATION,
             batch_size=self.batch_size,
             num_params=self.net.num_params,
             env=self._run_env_code,
             obs_dim=self.obs_dim,
             num_actions=self.num_actions,
-            lanes=self.lanes,
         )
         self._send(h, 0)
         start = time.monotonic()
@@ -550,11 +558,9 @@ class Actor:
                 report.weight_updates += 1
                 staleness = max(0, monotonic_ns() - got.publish_time_ns)
             cols, eps = self._step_batch(steps)
-            header = wire.BatchHeader(
-                layout=wire.LAYOUT_VERSION,
-                kind=wire.KIND_DATA,
-                actor=self.index,
-                generation=generation,
+            header = self._header(
+                wire.KIND_DATA,
+                generation,
                 seq=report.batches_sent,
                 rejected=self._rejected,
                 policy_version=report.policy_version,
@@ -562,7 +568,6 @@ class Actor:
                 env_steps=steps + self._steps,
                 epsilon=eps,
                 count=self.batch_size,
-                lanes=self.lanes,
             )
 
             def fill(view, cols=cols):
@@ -576,15 +581,12 @@ class Actor:
         report.seconds = time.monotonic() - started
         if report.interrupted:
             self._check_learner()
-        last = wire.BatchHeader(
-            layout=wire.LAYOUT_VERSION,
-            kind=wire.KIND_LAST,
-            actor=self.index,
-            generation=generation,
+        last = self._header(
+            wire.KIND_LAST,
+            generation,
             seq=report.batches_sent,
             env_steps=steps + self._steps,
             rejected=self._rejected,
-            lanes=self.lanes,
         )
         self._send(last, 0)
         return report

@@ -143,6 +143,9 @@ fn an_ipc_run_on_acrobot_stores_everything_its_actors_send() {
 fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
     let tmp = Scratch::new("external-usage");
     let out_dir = tmp.join("run");
+    let ext = ["--env", "external", "--obs-dim", "6", "--actions", "3"];
+    let with =
+        |more: &[&'static str]| -> Vec<&'static str> { ext.iter().chain(more).copied().collect() };
     for (args, says) in [
         (
             vec!["--env", "external"],
@@ -160,44 +163,9 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
             vec!["--env", "external", "--obs-dim", "6", "--actions", "1"],
             "2 to 256 actions",
         ),
-        (
-            vec![
-                "--env",
-                "external",
-                "--obs-dim",
-                "6",
-                "--actions",
-                "3",
-                "--engine",
-                "sync",
-            ],
-            "use the ipc engine",
-        ),
-        (
-            vec![
-                "--env",
-                "external",
-                "--obs-dim",
-                "6",
-                "--actions",
-                "3",
-                "--actors",
-                "1",
-            ],
-            "give 0",
-        ),
-        (
-            vec![
-                "--env",
-                "external",
-                "--obs-dim",
-                "6",
-                "--actions",
-                "3",
-                "--until-solved",
-            ],
-            "no return counts as solved",
-        ),
+        (with(&["--engine", "sync"]), "use the ipc engine"),
+        (with(&["--actors", "1"]), "give 0"),
+        (with(&["--until-solved"]), "no return counts as solved"),
     ] {
         let mut all = vec!["train", "--out", &out_dir];
         all.extend(&args);

@@ -50,6 +50,13 @@ fn py() -> Command {
     c
 }
 
+/// Starts `learner train` on run `run` into `dir` (no TensorBoard files) with `args`.
+fn start_learner(run: &str, dir: &str, args: &[&str]) -> KillOnDrop {
+    let mut all = vec!["train", "--run-id", run, "--out", dir, "--no-tensorboard"];
+    all.extend(args);
+    spawn("learner", &all)
+}
+
 /// Starts `dqn-shm-actor` with `args`, its stderr written to `log`.
 fn python_actor(args: &[&str], log: &str) -> KillOnDrop {
     let log = std::fs::File::create(log).expect("create the actor's log");
@@ -251,21 +258,7 @@ fn a_python_actor_beside_a_rust_actor_solves_cartpole_and_both_keep_their_share(
     let tmp = Scratch::new("py-mixed");
     let dir = tmp.join("run");
     let run = unique_run_id("pymix");
-    let mut learner = spawn(
-        "learner",
-        &[
-            "train",
-            "--actors",
-            "1",
-            "--max-env-steps",
-            "80000",
-            "--run-id",
-            &run,
-            "--out",
-            &dir,
-            "--no-tensorboard",
-        ],
-    );
+    let mut learner = start_learner(&run, &dir, &["--actors", "1", "--max-env-steps", "80000"]);
     // The Python actor joins a run already under way (the case that once starved the
     // others: a joiner's credit history starts at zero).
     wait_for_episodes(&mut learner, &dir, 5, LONG);
@@ -316,21 +309,7 @@ fn a_slow_python_actor_does_not_hold_up_a_training_bound_learner() {
     let tmp = Scratch::new("py-slow");
     let dir = tmp.join("run");
     let run = unique_run_id("pyslow");
-    let mut learner = spawn(
-        "learner",
-        &[
-            "train",
-            "--actors",
-            "1",
-            "--max-env-steps",
-            "40000",
-            "--run-id",
-            &run,
-            "--out",
-            &dir,
-            "--no-tensorboard",
-        ],
-    );
+    let mut learner = start_learner(&run, &dir, &["--actors", "1", "--max-env-steps", "40000"]);
     // 2 ms a step: a batch of 64 takes the slow actor about 130 ms, the Rust actor about
     // 0.1 ms. Round-robin turns alone would have the learner wait on every slow batch of
     // the slow actor's turns; once it has waited 1 ms with nothing to train, the other
@@ -384,10 +363,10 @@ fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes
     let tmp = Scratch::new("py-external");
     let dir = tmp.join("run");
     let run = unique_run_id("pyext");
-    let mut learner = spawn(
-        "learner",
+    let mut learner = start_learner(
+        &run,
+        &dir,
         &[
-            "train",
             "--env",
             "external",
             "--obs-dim",
@@ -396,11 +375,6 @@ fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes
             "3",
             "--max-env-steps",
             "60000",
-            "--run-id",
-            &run,
-            "--out",
-            &dir,
-            "--no-tensorboard",
         ],
     );
     // Four Gymnasium Acrobots as one vector env: four episode lanes in each batch.
@@ -469,20 +443,10 @@ fn python_actors_die_interrupted_or_killed_and_a_killed_learner_stops_them_withi
     let tmp = Scratch::new("py-crash");
     let dir = tmp.join("run");
     let run = unique_run_id("pycrash");
-    let mut learner = spawn(
-        "learner",
-        &[
-            "train",
-            "--actors",
-            "1",
-            "--max-env-steps",
-            "100000000",
-            "--run-id",
-            &run,
-            "--out",
-            &dir,
-            "--no-tensorboard",
-        ],
+    let mut learner = start_learner(
+        &run,
+        &dir,
+        &["--actors", "1", "--max-env-steps", "100000000"],
     );
     wait_for_episodes(&mut learner, &dir, 5, LONG);
     let (log1, log2) = (tmp.join("first.log"), tmp.join("second.log"));
