@@ -200,8 +200,10 @@ pub fn run(
     // Stop the actors whatever happened, and keep counting what they still send.
     let stop = runner.stop_actors();
     let mut actors = std::mem::take(&mut runner.actors);
+    let stopping = Instant::now();
     let problems = actors.finish(STOP_TIMEOUT, || runner.drain());
     runner.drain();
+    runner.await_joined_by_hand(STOP_TIMEOUT.saturating_sub(stopping.elapsed()));
     let reason = outcome?;
     logged?;
     let engine = runner.state();
@@ -557,11 +559,45 @@ impl Runner<'_> {
                 continue;
             }
             self.ledger.record(&h, monotonic_ns(), self.link.version());
-            if h.kind() == Some(Kind::Data) {
-                self.ledger
-                    .actor(h.actor, h.generation)
-                    .transitions_discarded += u64::from(h.count);
+            match h.kind() {
+                Some(Kind::Data) => {
+                    self.ledger
+                        .actor(h.actor, h.generation)
+                        .transitions_discarded += u64::from(h.count);
+                }
+                Some(Kind::Last) => {
+                    self.slots.free(h.actor as usize);
+                }
+                _ => {}
             }
+        }
+    }
+
+    /// After the stop order, takes in what the owners still send (actors joined by hand
+    /// are no children to wait for) until each has sent its last message or its node is
+    /// dead, or `timeout` passes: their last batches are counted, not lost unseen.
+    fn await_joined_by_hand(&mut self, timeout: Duration) {
+        let start = Instant::now();
+        let mut looked = start;
+        while start.elapsed() < timeout && self.slots.owned().next().is_some() {
+            if looked.elapsed() >= LIVENESS_EVERY {
+                looked = Instant::now();
+                if let Ok(alive) = self.link.live_nodes() {
+                    let dead: Vec<usize> = self
+                        .slots
+                        .owned()
+                        .filter(|(_, o)| !alive.contains(&o.node))
+                        .map(|(slot, _)| slot)
+                        .collect();
+                    for slot in dead {
+                        self.slots.free(slot);
+                    }
+                }
+            }
+            if self.link.wait_for_data(Duration::from_millis(2)).is_err() {
+                break;
+            }
+            self.drain();
         }
     }
 
