@@ -1,14 +1,16 @@
 //! The actor process: one environment, its own epsilon schedule and seed, and a copy of the
-//! Q-network. It writes transitions straight into loaned shared-memory batches for the
-//! learner and applies newer weights as soon as they are published.
+//! Q-network. On the learner's host it writes transitions straight into loaned
+//! shared-memory batches (iceoryx2); from another host it sends them over Zenoh
+//! (`--connect`). Either way it applies newer weights as soon as they are published.
 
 use dqn_common::clock::monotonic_ns;
 use dqn_common::launch::ActorArgs;
 use dqn_common::seed::{self, Stream};
 use dqn_common::stepper::actor_stream;
+use dqn_common::wire::remote::{RemoteActorConfig, check_endpoint, check_lease};
 use dqn_common::wire::{
-    ActorLink, BatchHeader, BatchSource, Claimed, Credit, Kind, LAYOUT_VERSION, LinkConfig,
-    LinkError, MAX_ACTORS, RunIdError, WeightsPoll,
+    ActorLink, ActorTransport, BatchHeader, BatchSource, Claimed, Credit, Kind, LAYOUT_VERSION,
+    LinkConfig, LinkError, MAX_ACTORS, RemoteActorLink, RemoteConfig, RunIdError, WeightsPoll,
 };
 use dqn_common::{Activations, EnvError, NetError, NetShape, QNetwork, Stepper, Transition};
 use std::time::Duration;
@@ -31,6 +33,9 @@ pub struct ActorConfig {
     /// How long a full learner queue may block a send before the actor checks that the
     /// learner still runs (it waits on while it does).
     pub send_timeout: Duration,
+    /// The learner's Zenoh endpoint and lease, for an actor on another host (None: the
+    /// learner is on this host, reached over iceoryx2).
+    pub remote: Option<RemoteConfig>,
 }
 
 /// A configuration value the actor cannot work with.
@@ -53,6 +58,12 @@ pub enum ConfigError {
         "this actor steps cartpole, acrobot or mountaincar; an external env's actors bring their own env (see python/)"
     )]
     External,
+    /// The learner's endpoint is not `tcp/HOST:PORT`.
+    #[error("{0}")]
+    Endpoint(String),
+    /// The lease is out of bounds.
+    #[error("{0}")]
+    Lease(String),
 }
 
 /// Why an actor stopped with an error.
@@ -104,6 +115,10 @@ impl ActorConfig {
         if a.env.is_external() {
             return Err(ConfigError::External);
         }
+        if let Some(r) = &self.remote {
+            check_endpoint(&r.endpoint, false).map_err(ConfigError::Endpoint)?;
+            check_lease(r.lease).map_err(ConfigError::Lease)?;
+        }
         let shape = NetShape::for_env(a.env.spec(), &a.hidden)?;
         shape.check_fits()?;
         Ok(shape)
@@ -146,14 +161,34 @@ pub fn run(
 ) -> Result<ActorReport, ActorError> {
     let shape = cfg.validate()?;
     let a = &cfg.args;
-    let link = ActorLink::connect(&LinkConfig {
+    let link = LinkConfig {
         run: a.run.clone(),
         index: a.index,
         batch_size: a.batch_size,
         env: a.env,
         connect_timeout: cfg.connect_timeout,
         send_timeout: cfg.send_timeout,
-    })?;
+    };
+    match &cfg.remote {
+        None => drive(&ActorLink::connect(&link)?, a, shape, on_claimed),
+        Some(remote) => {
+            let link = RemoteActorLink::connect(&RemoteActorConfig {
+                link,
+                remote: remote.clone(),
+            })?;
+            drive(&link, a, shape, on_claimed)
+        }
+    }
+}
+
+/// The actor's loop over either transport: first weights, claim, then batches while it
+/// holds credit, until the learner says stop or a signal does.
+fn drive(
+    link: &impl ActorTransport,
+    a: &ActorArgs,
+    shape: NetShape,
+    on_claimed: impl FnOnce(&Claimed),
+) -> Result<ActorReport, ActorError> {
     let mut net = QNetwork::init(shape.clone(), &mut seed::rng(a.seed, Stream::NetInit, 0));
     let mut acts = Activations::new(&shape, 1);
     let mut report = ActorReport::default();

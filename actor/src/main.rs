@@ -44,6 +44,14 @@ struct Args {
     /// learner still runs (it waits on while it does).
     #[arg(long, default_value_t = 5.0)]
     send_timeout: f64,
+    /// Join a learner on another host over Zenoh: its `--listen` endpoint, reached at
+    /// tcp/HOST:PORT (without it: the learner on this host, over shared memory).
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    connect: Option<String>,
+    /// Seconds without a word on the Zenoh link after which the learner counts as gone
+    /// (with --connect).
+    #[arg(long, value_name = "SECS", default_value_t = 1.0, requires = "connect")]
+    lease: f64,
 }
 
 impl Args {
@@ -58,9 +66,17 @@ impl Args {
             }
             Ok(Duration::from_secs_f64(v))
         };
+        let remote = match self.connect {
+            Some(endpoint) => Some(dqn_common::wire::RemoteConfig {
+                endpoint,
+                lease: seconds("--lease", self.lease)?,
+            }),
+            None => None,
+        };
         let cfg = ActorConfig {
             connect_timeout: seconds("--connect-timeout", self.connect_timeout)?,
             send_timeout: seconds("--send-timeout", self.send_timeout)?,
+            remote,
             args: ActorArgs {
                 run: self.run,
                 index: self.index,
@@ -80,6 +96,8 @@ impl Args {
             ConfigError::BatchSize(_) => format!("--batch-size: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
             ConfigError::External => format!("--env: {e}"),
+            ConfigError::Endpoint(_) => format!("--connect: {e}"),
+            ConfigError::Lease(_) => format!("--lease: {e}"),
         })?;
         Ok(cfg)
     }

@@ -24,6 +24,7 @@ REFUSALS = {
     3: "its network is not the run's (give the learner's --hidden)",
     4: "the run has no such slot",
     5: "the run learns another environment",
+    6: "the slot is one of the run's remote (Zenoh) slots",
 }
 
 # Wire codes of the learner's built-in envs, by Gymnasium id; any other env joins a run

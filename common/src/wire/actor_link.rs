@@ -3,11 +3,9 @@
 
 use super::error::{WireError, io};
 use super::liveness::process_alive;
-use super::messages::{
-    BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, Refusal, WeightsHeader, node_of,
-    node_words,
-};
+use super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
 use super::services::{Ipc, credits, events, transitions, weights};
+use super::transport::{self, ActorTransport, SlotView};
 use crate::{QNetwork, Transition};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -124,10 +122,7 @@ pub struct ActorLink {
     data_ready: Notifier<Ipc>,
     credits: credits::Receiver,
     credits_ready: Listener<Ipc>,
-    granted: Cell<u64>,
-    owner: Cell<u128>,
-    stop: Cell<bool>,
-    credits_seen: Cell<bool>,
+    slot: Cell<SlotView>,
     index: usize,
     run: String,
     env: crate::EnvId,
@@ -232,10 +227,7 @@ impl ActorLink {
             data_ready: events::notifier(&data, "data-ready").map_err(full)?,
             credits,
             credits_ready: events::listener(&c_ready, "credits-ready").map_err(full)?,
-            granted: Cell::new(0),
-            owner: Cell::new(0),
-            stop: Cell::new(false),
-            credits_seen: Cell::new(false),
+            slot: Cell::new(SlotView::default()),
             index: cfg.index as usize,
             run: cfg.run.clone(),
             env: cfg.env,
@@ -260,48 +252,17 @@ impl ActorLink {
         Ok(link)
     }
 
-    /// This actor's identity on the wire: its iceoryx2 node id.
-    pub fn node_id(&self) -> u128 {
-        self.node_id
-    }
-
-    /// Fails once the learner process is gone (known from its weights).
-    pub fn check_alive(&self) -> Result<(), LinkError> {
-        let pid = self.learner_pid.load(Ordering::Relaxed);
-        if pid != 0 && !process_alive(pid) {
-            return Err(LinkError::LearnerGone(format!(
-                "learner process {pid} exited"
-            )));
-        }
-        Ok(())
-    }
-
-    /// Fails once the learner process is gone, or a signal asked this actor to stop.
-    pub fn check_learner(&self) -> Result<(), LinkError> {
-        self.check_alive()?;
-        if crate::signal::termination_requested() {
-            return Err(LinkError::Interrupted);
-        }
-        Ok(())
-    }
-
     /// Reads the newest credits, if any arrived.
     fn newest_credits(&self) -> Result<Option<Credits>, LinkError> {
         let mut newest = None;
         while let Some(sample) = self.credits.receive().map_err(io("credits", "receiving"))? {
-            if sample.layout != LAYOUT_VERSION {
-                return Err(LinkError::Incompatible(format!(
-                    "learner sends credit layout {}, this actor speaks {LAYOUT_VERSION}",
-                    sample.layout
-                )));
-            }
+            transport::check_credits_layout(&sample)?;
             newest = Some(*sample);
         }
         if let Some(c) = &newest {
-            self.credits_seen.set(true);
-            self.granted.set(c.granted[self.index]);
-            self.owner.set(node_of(c.owner[self.index]));
-            self.stop.set(c.stop != 0);
+            let mut view = self.slot.get();
+            view.apply(c, self.index);
+            self.slot.set(view);
             if c.learner_pid != 0 {
                 self.learner_pid.store(c.learner_pid, Ordering::Relaxed);
             }
@@ -317,59 +278,42 @@ impl ActorLink {
             Err(e) => Err(io("credits-ready", "waiting")(e).into()),
         }
     }
+}
 
-    /// Claims this actor's slot (after the first weights arrived): sends the claim and
-    /// waits up to the connect timeout for the learner's answer.
-    pub fn claim(
+impl ActorTransport for ActorLink {
+    fn node_id(&self) -> u128 {
+        self.node_id
+    }
+
+    /// Fails once the learner process is gone (known from its weights and credits).
+    fn check_alive(&self) -> Result<(), LinkError> {
+        let pid = self.learner_pid.load(Ordering::Relaxed);
+        if pid != 0 && !process_alive(pid) {
+            return Err(LinkError::LearnerGone(format!(
+                "learner process {pid} exited"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Sends the claim (after the first weights arrived) and waits up to the connect
+    /// timeout for the learner's answer.
+    fn claim(
         &self,
         generation: u32,
         batch_size: usize,
         num_params: usize,
     ) -> Result<Claimed, LinkError> {
-        let mut header = BatchHeader {
-            layout: LAYOUT_VERSION,
-            kind: Kind::Claim as u32,
-            actor: self.index as u32,
-            generation,
-            batch_size: batch_size as u32,
-            num_params: num_params as u64,
-            env: self.env.code(),
-            obs_dim: self.env.spec().obs_dim as u32,
-            num_actions: self.env.spec().num_actions as u32,
-            ..BatchHeader::default()
-        };
+        let mut header =
+            transport::claim_header(self.index, generation, batch_size, num_params, self.env);
         self.send_batch(0, &mut header, &mut Farewell)?;
         let start = Instant::now();
-        let me = node_words(self.node_id);
         loop {
-            if let Some(c) = self.newest_credits()? {
-                if c.owner[self.index] == me {
-                    return Ok(Claimed {
-                        generation: c.generation[self.index],
-                        steps: c.steps[self.index],
-                    });
-                }
-                if c.refused[self.index] == me {
-                    let reason = match Refusal::of(c.refusal[self.index]) {
-                        Some(Refusal::Taken) => "another live actor owns it".to_string(),
-                        Some(Refusal::BatchSize) => {
-                            "its batch size is not the run's (give the learner's --actor-batch as --batch-size)".into()
-                        }
-                        Some(Refusal::Shape) => {
-                            "its network is not the run's (give the learner's --hidden)".into()
-                        }
-                        Some(Refusal::NoSuchSlot) => "the run has no such slot".into(),
-                        Some(Refusal::Env) => format!(
-                            "the run learns another environment than {} (give the learner's --env)",
-                            self.env.spec().gym_id
-                        ),
-                        None => format!("reason code {}", c.refusal[self.index]),
-                    };
-                    return Err(LinkError::Refused {
-                        index: self.index as u32,
-                        reason,
-                    });
-                }
+            if let Some(c) = self.newest_credits()?
+                && let Some(answer) =
+                    transport::claim_answer(&c, self.index, self.node_id, self.env)
+            {
+                return answer;
             }
             self.check_learner()?;
             if start.elapsed() >= self.connect_timeout {
@@ -383,29 +327,21 @@ impl ActorLink {
         }
     }
 
-    /// Waits, asleep on this slot's credits event, until batch `seq` may be produced
-    /// ([`Credit::Granted`]) or the learner says stop ([`Credit::Stop`]). Newer weights do
-    /// not wake it: the caller takes the newest when it starts the batch. It waits as long
-    /// as the learner process lives: a learner that is busy (or paused) is not gone.
-    pub fn wait_for_credit(&self, seq: u64) -> Result<Credit, LinkError> {
+    /// Waits, asleep on this slot's credits event. Newer weights do not wake it: the
+    /// caller takes the newest when it starts the batch. It waits as long as the learner
+    /// process lives: a learner that is busy (or paused) is not gone.
+    fn wait_for_credit(&self, seq: u64) -> Result<Credit, LinkError> {
         loop {
             self.newest_credits()?;
-            if self.stop.get() {
-                return Ok(Credit::Stop);
-            }
-            if self.credits_seen.get() && self.owner.get() != self.node_id {
-                return Err(LinkError::SlotLost(self.index as u32));
-            }
-            if seq < self.granted.get() {
-                return Ok(Credit::Granted);
+            if let Some(answer) = self.slot.get().credit(seq, self.node_id, self.index) {
+                return answer;
             }
             self.check_learner()?;
             self.sleep_on_credits()?;
         }
     }
 
-    /// Blocks until the learner's first weights arrive and loads them into `net`.
-    pub fn wait_for_weights(&self, net: &mut QNetwork) -> Result<WeightsHeader, LinkError> {
+    fn wait_for_weights(&self, net: &mut QNetwork) -> Result<WeightsHeader, LinkError> {
         let start = Instant::now();
         loop {
             match self.poll_weights(net, 0)? {
@@ -431,27 +367,7 @@ impl ActorLink {
         }
     }
 
-    /// Refuses weights of a run on another environment, naming both.
-    fn check_env(&self, h: &WeightsHeader) -> Result<(), LinkError> {
-        let spec = self.env.spec();
-        let same = h.env == self.env.code()
-            && h.obs_dim as usize == spec.obs_dim
-            && h.num_actions as usize == spec.num_actions;
-        if same {
-            return Ok(());
-        }
-        let theirs = crate::EnvId::of_wire(h.env, h.obs_dim, h.num_actions).map_or_else(
-            || format!("an unknown environment (code {})", h.env),
-            |e| format!("{} (--env {e})", e.spec().gym_id),
-        );
-        Err(LinkError::Incompatible(format!(
-            "run '{}' learns {theirs} with {} observations and {} actions; this actor steps {} (--env {}): give the learner's --env",
-            self.run, h.obs_dim, h.num_actions, spec.gym_id, self.env
-        )))
-    }
-
-    /// Loads the newest published weights into `net` if they are newer than `current`.
-    pub fn poll_weights(&self, net: &mut QNetwork, current: u64) -> Result<WeightsPoll, LinkError> {
+    fn poll_weights(&self, net: &mut QNetwork, current: u64) -> Result<WeightsPoll, LinkError> {
         let mut newest = None;
         while let Some(sample) = self.weights.receive().map_err(io("weights", "receiving"))? {
             newest = Some(sample);
@@ -460,29 +376,15 @@ impl ActorLink {
             return Ok(WeightsPoll::Unchanged);
         };
         let h = *sample.user_header();
-        if h.layout != LAYOUT_VERSION {
-            return Err(LinkError::Incompatible(format!(
-                "learner sends message layout {}, this actor speaks {LAYOUT_VERSION}",
-                h.layout
-            )));
-        }
+        transport::check_weights(&h, &self.run, self.env)?;
         self.learner_pid.store(h.learner_pid, Ordering::Relaxed);
-        self.check_env(&h)?;
-        if h.stop != 0 {
-            return Ok(WeightsPoll::Stop);
-        }
-        if h.version <= current {
-            return Ok(WeightsPoll::Unchanged);
-        }
-        net.load_params(sample.payload())
-            .map_err(|e| LinkError::Incompatible(e.to_string()))?;
-        Ok(WeightsPoll::Applied(h))
+        transport::apply_weights(&h, sample.payload(), net, current)
     }
 
     /// Loans a batch, writes `count` transitions from `source` straight into shared
     /// memory, lets the source complete the header, stamps it with this actor's node id,
-    /// sends it and wakes the learner. Returns false when no subscriber received it.
-    pub fn send_batch(
+    /// sends it and wakes the learner.
+    fn send_batch(
         &self,
         count: usize,
         header: &mut BatchHeader,
@@ -508,9 +410,7 @@ impl ActorLink {
         Ok(receivers > 0)
     }
 
-    /// Sends the final message (no transitions; `seq` = batches sent), which frees the
-    /// slot.
-    pub fn send_last(&self, header: &BatchHeader) -> Result<(), LinkError> {
+    fn send_last(&self, header: &BatchHeader) -> Result<(), LinkError> {
         let mut header = *header;
         header.kind = Kind::Last as u32;
         self.send_batch(0, &mut header, &mut Farewell)?;
@@ -526,8 +426,8 @@ pub trait BatchSource {
     fn finish(&mut self, header: &mut BatchHeader);
 }
 
-/// The empty source of the final message.
-struct Farewell;
+/// The empty source of a claim and the final message.
+pub(crate) struct Farewell;
 
 impl BatchSource for Farewell {
     fn next(&mut self) -> Transition {

@@ -57,13 +57,45 @@ pub enum WireError {
         #[source]
         source: Source,
     },
+    /// A Zenoh session could not be opened: a bad endpoint, a port in use (listening),
+    /// nobody listening there (connecting).
+    #[error("{} {endpoint}: {source}", if *listening { "listening on" } else { "connecting to" })]
+    Session {
+        /// The endpoint.
+        endpoint: String,
+        /// Listening (the learner) or connecting (an actor).
+        listening: bool,
+        /// Zenoh's error.
+        #[source]
+        source: Source,
+    },
+    /// A Zenoh operation (declaring a key, publishing, querying) failed.
+    #[error("{op} on {key}: {source}")]
+    Remote {
+        /// The operation.
+        op: &'static str,
+        /// The key expression.
+        key: String,
+        /// Zenoh's error.
+        #[source]
+        source: Source,
+    },
 }
 
 impl WireError {
-    /// True when the user can fix it by choosing another run id: the id is unusable, or
-    /// creating the run's services failed (they exist: another learner holds the id).
+    /// True when the user can fix it by choosing another run id or endpoint: the id is
+    /// unusable, creating the run's services failed (they exist: another learner holds
+    /// the id), or the endpoint to listen on cannot be (a port in use).
     pub fn is_usage(&self) -> bool {
-        matches!(self, Self::RunId(_) | Self::Create { .. })
+        matches!(
+            self,
+            Self::RunId(_)
+                | Self::Create { .. }
+                | Self::Session {
+                    listening: true,
+                    ..
+                }
+        )
     }
 }
 
@@ -106,6 +138,12 @@ pub(crate) fn io<E: std::error::Error + Send + Sync + 'static>(
         op,
         source: Box::new(e),
     }
+}
+
+/// Builds a [`WireError::Remote`] from a Zenoh error.
+pub(crate) fn remote(op: &'static str, key: impl Into<String>) -> impl FnOnce(Source) -> WireError {
+    let key = key.into();
+    move |source| WireError::Remote { op, key, source }
 }
 
 /// Builds a [`WireError::Port`] from an iceoryx2 error.

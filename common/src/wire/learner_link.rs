@@ -4,6 +4,7 @@
 use super::error::{WireError, io};
 use super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
 use super::services::{Ipc, Settings, credits, events, transitions, weights};
+use super::transport::Incoming;
 use crate::Transition;
 use crate::clock::monotonic_ns;
 use iceoryx2::node::{Node, NodeState, NodeView};
@@ -17,6 +18,31 @@ use std::time::Duration;
 
 /// One received batch, still in shared memory.
 pub type BatchSample = Sample<Ipc, [Transition], BatchHeader>;
+
+impl Incoming for BatchSample {
+    fn header(&self) -> &BatchHeader {
+        self.user_header()
+    }
+
+    fn transitions(&self) -> &[Transition] {
+        self.payload()
+    }
+}
+
+/// Wakes the learner's sleep on local data from another thread (the remote transport's,
+/// when a remote batch arrives): a helper thread with its own iceoryx2 node notifies the
+/// data-ready event, so the learner sleeps on one event for both transports.
+#[derive(Debug, Clone)]
+pub struct Waker {
+    tx: crossbeam::channel::Sender<()>,
+}
+
+impl Waker {
+    /// Asks for one wake-up (wake-ups asked for while one is pending merge into it).
+    pub fn wake(&self) {
+        let _ = self.tx.try_send(());
+    }
+}
 
 /// The shared memory of dead iceoryx2 nodes (a crashed earlier run) found and removed
 /// when the learner's node was created.
@@ -107,15 +133,21 @@ impl LearnerLink {
     }
 
     /// Publishes `params` as the next weights version (or a stop order); it wakes nobody:
-    /// an actor takes the newest weights when it starts a batch. Returns the version.
-    pub fn publish(&mut self, params: &[f32], updates: u64, stop: bool) -> Result<u64, WireError> {
+    /// an actor takes the newest weights when it starts a batch. Returns the header sent
+    /// (the remote transport sends the same).
+    pub fn publish(
+        &mut self,
+        params: &[f32],
+        updates: u64,
+        stop: bool,
+    ) -> Result<WeightsHeader, WireError> {
         self.version += 1;
         let sample = self
             .weights
             .loan_slice_uninit(params.len())
             .map_err(io("weights", "loaning"))?;
         let mut sample = sample.write_from_slice(params);
-        *sample.user_header_mut() = WeightsHeader {
+        let header = WeightsHeader {
             layout: LAYOUT_VERSION,
             stop: u32::from(stop),
             learner_pid: std::process::id(),
@@ -126,8 +158,9 @@ impl LearnerLink {
             updates,
             publish_time_ns: monotonic_ns(),
         };
+        *sample.user_header_mut() = header;
         sample.send().map_err(io("weights", "sending"))?;
-        Ok(self.version)
+        Ok(header)
     }
 
     /// Publishes the slots' credits, ownership and the stop order, and wakes the actors
@@ -196,5 +229,55 @@ impl LearnerLink {
     /// actor's, so that their slots can be reused; returns how many nodes were cleaned.
     pub fn cleanup_dead_nodes(&self) -> u64 {
         self.node.try_cleanup_dead_nodes().cleanups
+    }
+
+    /// A [`Waker`] for the data-ready event of run `run`; its thread ends when the last
+    /// clone of the waker is dropped.
+    pub fn waker(&self, run: &str) -> Result<Waker, WireError> {
+        let (tx, rx) = crossbeam::channel::bounded::<()>(1);
+        let (ready_tx, ready_rx) = crossbeam::channel::bounded(1);
+        let run = run.to_string();
+        std::thread::Builder::new()
+            .name("remote-waker".into())
+            .spawn(move || {
+                let opened = NodeBuilder::new()
+                    .signal_handling_mode(SignalHandlingMode::Disabled)
+                    .create::<Ipc>()
+                    .map_err(super::error::node_failure)
+                    .and_then(|node| {
+                        let service = events::open_data_ready(&node, &run)?;
+                        let notifier = events::notifier(&service, "data-ready")?;
+                        Ok((node, service, notifier))
+                    });
+                let notifier = match opened {
+                    Ok(parts) => {
+                        let _ = ready_tx.send(Ok(()));
+                        parts
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                while rx.recv().is_ok() {
+                    // A failed notification only delays the learner to its next idle
+                    // wake-up; nothing is lost.
+                    let _ = notifier.2.notify();
+                }
+            })
+            .map_err(|e| WireError::Io {
+                service: "data-ready",
+                op: "starting the remote waker thread",
+                source: Box::new(e),
+            })?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Waker { tx }),
+            Ok(Err(e)) => Err(e),
+            Err(e) => Err(WireError::Io {
+                service: "data-ready",
+                op: "starting the remote waker thread",
+                source: Box::new(e),
+            }),
+        }
     }
 }

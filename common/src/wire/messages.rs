@@ -67,6 +67,9 @@ pub enum Refusal {
     NoSuchSlot = 4,
     /// The actor steps another environment than the run's.
     Env = 5,
+    /// The slot belongs to the other transport (a remote actor claimed a local slot, or
+    /// a local actor a remote one).
+    Transport = 6,
 }
 
 impl Refusal {
@@ -78,6 +81,7 @@ impl Refusal {
             3 => Some(Self::Shape),
             4 => Some(Self::NoSuchSlot),
             5 => Some(Self::Env),
+            6 => Some(Self::Transport),
             _ => None,
         }
     }
@@ -272,6 +276,7 @@ mod tests {
             Refusal::Shape,
             Refusal::NoSuchSlot,
             Refusal::Env,
+            Refusal::Transport,
         ] {
             assert_eq!(Refusal::of(r as u32), Some(r));
         }

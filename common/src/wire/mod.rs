@@ -1,6 +1,8 @@
 //! The actor/learner protocol, both halves in one place: the message types, the run's
 //! services with their settings and role constructors, the learner's end
-//! ([`LearnerLink`]) and an actor's end ([`ActorLink`]).
+//! ([`LearnerLink`]) and an actor's end ([`ActorLink`]) on this host (iceoryx2), and
+//! both ends across hosts ([`remote`], Zenoh). An actor runs over either through
+//! [`ActorTransport`]; the learner serves both at once.
 //!
 //! Every service name carries the run id, so two runs on one machine never see each
 //! other's data. Both sides create their iceoryx2 node with iceoryx2's signal handling
@@ -12,7 +14,9 @@ mod error;
 mod learner_link;
 pub mod liveness;
 pub mod messages;
+pub mod remote;
 pub mod services;
+mod transport;
 
 pub use actor_link::{ActorLink, BatchSource, Claimed, Credit, LinkConfig, LinkError, WeightsPoll};
 pub use error::{RunIdError, WireError};
@@ -21,7 +25,9 @@ pub use messages::{
     ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES, Refusal,
     WeightsHeader, node_of, node_words,
 };
+pub use remote::{RemoteActorLink, RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
 pub use services::Settings;
+pub use transport::{ActorTransport, Incoming};
 
 /// Checks that a run id is usable in service names: 1-64 of `[A-Za-z0-9_-]`.
 pub fn validate_run_id(run: &str) -> Result<(), RunIdError> {

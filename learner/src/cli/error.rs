@@ -7,6 +7,7 @@ use crate::engine::ipc::launcher::ActorsError;
 use crate::rundir::RunDirError;
 use crate::study::StudyError;
 use crate::tabular::TabularError;
+use dqn_common::wire::WireError;
 
 /// A failed command.
 #[derive(Debug, thiserror::Error)]
@@ -58,6 +59,9 @@ impl Error {
 pub(super) fn describe_run(e: &RunError) -> String {
     match e {
         RunError::Config(c) => format!("invalid configuration: {}", c.describe(&flag_of)),
+        RunError::Wire(w @ WireError::Session { .. }) => {
+            format!("{w}; is another learner listening there? (choose another port with --listen)")
+        }
         RunError::Wire(w) if w.is_usage() => {
             format!("{w}; is another learner using this run id? (choose another with --run-id)")
         }

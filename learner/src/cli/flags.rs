@@ -203,6 +203,17 @@ overrides! {
     /// ipc: path of the actor binary (default: `actor` next to this executable).
     #[arg(long)]
     actor_bin: PathBuf => Field::ActorBin, Free, |c, v| c.ipc.actor_bin = Some(v);
+    /// ipc: also take actors from other hosts, over Zenoh: listen at tcp/HOST:PORT (e.g.
+    /// tcp/0.0.0.0:7447). Plain TCP: no authentication, keep it on a trusted network.
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    listen: String => Field::Listen, Free, |c, v| c.ipc.listen = Some(v);
+    /// ipc: slots for remote actors (with --listen): indices --actors to --actors + N - 1,
+    /// joined with `actor --connect`.
+    #[arg(long)]
+    remote_actors: usize => Field::RemoteActors, Fixed, |c, v| c.ipc.remote_actors = v;
+    /// ipc: seconds without a word on a Zenoh link after which its peer counts as gone.
+    #[arg(long, value_name = "SECS")]
+    lease: f64 => Field::Lease, Free, |c, v| c.ipc.lease = v;
 }
 
 #[cfg(test)]

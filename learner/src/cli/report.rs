@@ -89,14 +89,21 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             p.batches_unclaimed
         );
     }
+    if p.batches_overflowed > 0 {
+        println!(
+            "  remote queue           {} messages dropped on a full queue (a peer sent past its credit)",
+            p.batches_overflowed
+        );
+    }
     println!(
-        "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14}",
-        "actor", "sent", "received", "dropped", "env steps", "env steps/s"
+        "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14}",
+        "actor", "via", "sent", "received", "dropped", "env steps", "env steps/s"
     );
     for a in &p.actors {
         println!(
-            "  {:<8} {:>10} {:>10} {:>9} {:>12} {:>14.0}",
+            "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14.0}",
             a.index,
+            a.transport.name(),
             a.batches_sent,
             a.batches_received,
             a.batches_dropped,
@@ -117,5 +124,17 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
             q.p50, q.p90, q.p99, q.p999, q.max
         );
+    }
+    for t in &p.transports {
+        for (what, q) in [
+            ("credit_rtt_us", &t.credit_round_trip_us),
+            ("weights_rtt_us", &t.weights_round_trip_us),
+        ] {
+            let name = format!("{what} {}", t.transport.name());
+            println!(
+                "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+                q.p50, q.p90, q.p99, q.p999, q.max
+            );
+        }
     }
 }

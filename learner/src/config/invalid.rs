@@ -49,6 +49,9 @@ pub enum Field {
     ActorStallTimeout,
     RunId,
     ActorBin,
+    Listen,
+    RemoteActors,
+    Lease,
 }
 
 impl Field {
@@ -98,6 +101,9 @@ impl Field {
             Self::ActorStallTimeout => "ipc.stall_timeout",
             Self::RunId => "ipc.run_id",
             Self::ActorBin => "ipc.actor_bin",
+            Self::Listen => "ipc.listen",
+            Self::RemoteActors => "ipc.remote_actors",
+            Self::Lease => "ipc.lease",
         }
     }
 }

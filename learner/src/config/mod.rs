@@ -169,6 +169,17 @@ pub struct IpcConfig {
     /// Path of the actor binary (None: `actor` next to the learner's executable); may
     /// change on resume.
     pub actor_bin: Option<std::path::PathBuf>,
+    /// Zenoh endpoint (`tcp/HOST:PORT`) to listen on for actors on other hosts (None:
+    /// actors on this host only).
+    #[serde(default)]
+    pub listen: Option<String>,
+    /// Actor slots for remote actors: indices `actors` to `actors + remote_actors - 1`.
+    #[serde(default)]
+    pub remote_actors: usize,
+    /// Seconds without a word on a Zenoh link after which its peer counts as gone (a
+    /// remote actor's slot is freed; a remote actor whose learner went silent exits).
+    #[serde(default = "default_lease")]
+    pub lease: f64,
 }
 
 impl Default for IpcConfig {
@@ -187,6 +198,9 @@ impl Default for IpcConfig {
             credit_lead: 2,
             actor_restarts: 3,
             stall_timeout: default_stall_timeout(),
+            listen: None,
+            remote_actors: 0,
+            lease: default_lease(),
         }
     }
 }
@@ -195,7 +209,31 @@ fn default_stall_timeout() -> f64 {
     5.0
 }
 
+fn default_lease() -> f64 {
+    dqn_common::wire::remote::DEFAULT_LEASE.as_secs_f64()
+}
+
 impl IpcConfig {
+    /// The slots of remote actors (empty without `listen`).
+    pub fn remote_slots(&self) -> std::ops::Range<usize> {
+        let n = if self.listen.is_some() {
+            self.remote_actors
+        } else {
+            0
+        };
+        self.actors..self.actors + n
+    }
+
+    /// The Zenoh endpoint and lease to listen with, if the run listens.
+    pub fn remote(&self) -> Option<dqn_common::wire::RemoteConfig> {
+        self.listen
+            .as_ref()
+            .map(|endpoint| dqn_common::wire::RemoteConfig {
+                endpoint: endpoint.clone(),
+                lease: std::time::Duration::from_secs_f64(self.lease),
+            })
+    }
+
     /// The schedule actor `i` explores with.
     pub fn schedule_of(&self, i: usize, default: Schedule) -> Schedule {
         if let Some(s) = self.actor_schedules.get(i) {
@@ -568,6 +606,13 @@ impl TrainConfig {
         }
         let most = (dqn_common::wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
         between(Field::Actors, ipc.actors as u64, 0, most)?;
+        between(
+            Field::RemoteActors,
+            ipc.remote_actors as u64,
+            0,
+            most - ipc.actors as u64,
+        )?;
+        self.check_remote()?;
         self.check_external()?;
         between(
             Field::ActorBatch,
@@ -624,6 +669,54 @@ impl TrainConfig {
             ));
         }
         self.check_memory(&shape)
+    }
+
+    /// Remote actors need a listening learner of the ipc engine, a usable endpoint and a
+    /// lease in bounds.
+    fn check_remote(&self) -> Result<(), ConfigError> {
+        let ipc = &self.ipc;
+        let lease = std::time::Duration::try_from_secs_f64(ipc.lease).ok();
+        let lease_ok = lease.and_then(|l| dqn_common::wire::remote::check_lease(l).err());
+        if lease.is_none() || lease_ok.is_some() {
+            return Err(ConfigError::new(
+                Field::Lease,
+                ipc.lease,
+                Rule::Other(lease_ok.unwrap_or_else(|| "give a number of seconds".into())),
+            ));
+        }
+        let Some(endpoint) = &ipc.listen else {
+            if ipc.remote_actors > 0 {
+                return Err(ConfigError::new(
+                    Field::RemoteActors,
+                    ipc.remote_actors,
+                    Rule::Other(
+                        "remote actors join over Zenoh: give the endpoint to listen on (--listen)"
+                            .into(),
+                    ),
+                ));
+            }
+            return Ok(());
+        };
+        if let Err(e) = dqn_common::wire::remote::check_endpoint(endpoint, true) {
+            return Err(ConfigError::new(Field::Listen, endpoint, Rule::Other(e)));
+        }
+        if self.hyper.engine != Engine::Ipc {
+            return Err(ConfigError::new(
+                Field::Listen,
+                endpoint,
+                Rule::Other("remote actors feed the ipc engine: use it".into()),
+            ));
+        }
+        if ipc.remote_actors == 0 {
+            return Err(ConfigError::new(
+                Field::RemoteActors,
+                0,
+                Rule::Other(
+                    "a learner that listens (--listen) needs at least 1 remote actor slot".into(),
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// An external env is fed by actors joined by hand only, and the learner cannot
@@ -699,10 +792,10 @@ impl TrainConfig {
         ))
     }
 
-    /// The actor slots the run's services are sized for: the spawned actors and room for
-    /// [`SPARE_ACTOR_SLOTS`] more joined by hand.
+    /// The actor slots the run's services are sized for: the spawned actors, the remote
+    /// ones, and room for [`SPARE_ACTOR_SLOTS`] more joined by hand on this host.
     pub fn actor_slots(&self) -> usize {
-        self.ipc.actors + SPARE_ACTOR_SLOTS
+        self.ipc.remote_slots().end + SPARE_ACTOR_SLOTS
     }
 }
 

@@ -1,8 +1,33 @@
 //! Per-actor accounting of everything that crosses the transport: every header is
 //! checked before it is used, and nothing is lost without being counted.
 
+use super::roundtrip::{GrantClock, PublishClock};
 use crate::metrics::{Counts, Latency, Percentiles};
 use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
+
+/// Which transport carried an actor's messages.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    /// Shared memory on the learner's host.
+    #[default]
+    Iceoryx2,
+    /// Zenoh over TCP, from another host.
+    Zenoh,
+}
+
+impl Transport {
+    /// Both, in the order metrics list them.
+    pub const ALL: [Self; 2] = [Self::Iceoryx2, Self::Zenoh];
+
+    /// Its name in metrics and summaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Iceoryx2 => "iceoryx2",
+            Self::Zenoh => "zenoh",
+        }
+    }
+}
 
 /// What one actor process (one incarnation of an actor slot) sent and what arrived.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -11,8 +36,11 @@ pub struct ActorStats {
     pub index: u32,
     /// Incarnation: a number the learner gives each claim of a slot.
     pub generation: u32,
-    /// The claimant's iceoryx2 node id, in hex.
+    /// The claimant's node id, in hex (its iceoryx2 node's, or its Zenoh session's).
     pub node: String,
+    /// The transport its messages came by.
+    #[serde(default)]
+    pub transport: Transport,
     /// Batches the actor reports it sent (from its last message; else the highest seen
     /// sequence number + 1).
     pub batches_sent: u64,
@@ -111,14 +139,46 @@ pub struct PipelineMetrics {
     pub starved_grants: u64,
     /// Context switches of the learner process during the run (voluntary and not).
     pub learner_context_switches: u64,
+    /// Remote messages dropped because the learner's queue was full (a peer sending past
+    /// its credit); their batches also show as dropped in the sender's sequence.
+    pub batches_overflowed: u64,
     /// Per actor.
     pub actors: Vec<ActorStats>,
-    /// Actor send -> learner receive, in microseconds.
+    /// Per transport that carried any actor: its actors' totals and round trips.
+    pub transports: Vec<TransportMetrics>,
+    /// Actor send -> learner receive, in microseconds (actors on this host only: another
+    /// host's clock is not comparable).
     pub batch_transit_us: Percentiles,
-    /// Learner publish -> applied by an actor, in microseconds.
+    /// Learner publish -> applied by an actor, in microseconds (actors on this host only).
     pub weight_staleness_us: Percentiles,
     /// Learner weights version minus the version a batch was acted with.
     pub policy_lag: Percentiles,
+}
+
+/// What one transport carried, and its round trips on the learner's clock.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TransportMetrics {
+    /// `iceoryx2` or `zenoh`.
+    pub transport: Transport,
+    /// Actor incarnations that used it.
+    pub actors: u64,
+    /// Transitions received over it.
+    pub transitions_received: u64,
+    /// Sum of its actors' env steps per second.
+    pub env_steps_per_second: f64,
+    /// Grant published -> the batch it allowed received, in microseconds (includes the
+    /// actor's stepping of the batch).
+    pub credit_round_trip_us: Percentiles,
+    /// Weights version published -> the first batch acted with it received, in
+    /// microseconds.
+    pub weights_round_trip_us: Percentiles,
+}
+
+/// The round trips of one transport.
+#[derive(Debug, Default)]
+struct RoundTrips {
+    credit: Latency,
+    weights: Latency,
 }
 
 /// Whether a received batch may be used.
@@ -185,6 +245,14 @@ pub struct Ledger {
     staleness: Latency,
     /// Policy lag of every batch, in versions.
     lag: Counts,
+    /// When each slot's batches were granted.
+    grants: GrantClock,
+    /// When each recent weights version was published.
+    publishes: PublishClock,
+    /// Round trips per transport, in [`Transport::ALL`] order.
+    round_trips: [RoundTrips; 2],
+    /// Remote messages dropped on a full queue.
+    pub overflowed: u64,
 }
 
 impl Ledger {
@@ -211,6 +279,10 @@ impl Ledger {
             transit: Latency::new(),
             staleness: Latency::new(),
             lag: Counts::new(),
+            grants: GrantClock::default(),
+            publishes: PublishClock::default(),
+            round_trips: Default::default(),
+            overflowed: 0,
         }
     }
 
@@ -247,6 +319,15 @@ impl Ledger {
         Admission::Accepted
     }
 
+    /// Counts remote bytes that were no message: another layout, or a length that is not
+    /// the header's.
+    pub fn malformed(&mut self, e: &dqn_common::wire::remote::codec::DecodeError) {
+        match e {
+            dqn_common::wire::remote::codec::DecodeError::Layout { .. } => self.bad_layout += 1,
+            _ => self.bad_header += 1,
+        }
+    }
+
     /// Counts a message from an actor that does not own its slot.
     pub fn unclaimed(&mut self) {
         self.unclaimed += 1;
@@ -257,9 +338,13 @@ impl Ledger {
         self.claims_refused += 1;
     }
 
-    /// Registers the accepted claim of slot `index` by `node` as incarnation `generation`.
-    pub fn claimed(&mut self, index: u32, generation: u32, node: u128) {
-        self.actor(index, generation).node = format!("{node:x}");
+    /// Registers the accepted claim of slot `index` by `node` over `transport` as
+    /// incarnation `generation`.
+    pub fn claimed(&mut self, index: u32, generation: u32, node: u128, transport: Transport) {
+        let a = self.actor(index, generation);
+        a.node = format!("{node:x}");
+        a.transport = transport;
+        self.grants.reset(index as usize);
         let pos = self
             .actors
             .iter()
@@ -318,22 +403,37 @@ impl Ledger {
         self.actor(index, generation).next_seq
     }
 
+    /// Notes that `slot` may have sent `granted` batches in all, as published at `now_ns`.
+    pub fn granted(&mut self, slot: usize, granted: u64, now_ns: u64) {
+        self.grants.granted(slot, granted, now_ns);
+    }
+
+    /// Notes that weights `version` were published at `now_ns`.
+    pub fn weights_published(&mut self, version: u64, now_ns: u64) {
+        self.publishes.published(version, now_ns);
+    }
+
     /// Counts the respawn of a dead actor.
     pub fn respawned(&mut self) {
         self.restarts += 1;
     }
 
-    /// Records one admitted header at `now_ns` while weights `version` are current. The
-    /// latencies are those of data batches: an actor's last message is sent when it is
-    /// told to stop, so its transit measures the shutdown, not the pipeline.
-    pub fn record(&mut self, h: &BatchHeader, now_ns: u64, version: u64) {
+    /// Records one admitted header that came over `transport` at `now_ns` while weights
+    /// `version` are current. The latencies are those of data batches: an actor's last
+    /// message is sent when it is told to stop, so its transit measures the shutdown, not
+    /// the pipeline. Transit and staleness compare the actor's clock with the learner's,
+    /// so they are kept for actors on this host only; the round trips, for all.
+    pub fn record(&mut self, h: &BatchHeader, now_ns: u64, version: u64, transport: Transport) {
         if !h.is_last() {
-            self.transit
-                .record_nanos(now_ns.saturating_sub(h.send_time_ns));
-            if h.weight_staleness_ns > 0 {
-                self.staleness.record_nanos(h.weight_staleness_ns);
+            if transport == Transport::Iceoryx2 {
+                self.transit
+                    .record_nanos(now_ns.saturating_sub(h.send_time_ns));
+                if h.weight_staleness_ns > 0 {
+                    self.staleness.record_nanos(h.weight_staleness_ns);
+                }
             }
             self.lag.record(version.saturating_sub(h.policy_version));
+            self.record_round_trips(h, now_ns, transport);
         }
         let a = self.actor(h.actor, h.generation);
         a.transitions_rejected_by_actor = a.transitions_rejected_by_actor.max(h.rejected);
@@ -360,6 +460,26 @@ impl Ledger {
             a.first_ns = h.send_time_ns;
         }
         a.last_ns = h.send_time_ns;
+    }
+
+    /// The credit round trip of data batch `h`, and its weights round trip when it is the
+    /// first its actor acted with its weights version.
+    fn record_round_trips(&mut self, h: &BatchHeader, now_ns: u64, transport: Transport) {
+        let rt = &mut self.round_trips[transport as usize];
+        if h.kind() == Some(Kind::Data)
+            && let Some(ns) = self.grants.received(h.actor as usize, h.seq, now_ns)
+        {
+            rt.credit.record_nanos(ns);
+        }
+        let newer = {
+            let a = self.actor(h.actor, h.generation);
+            h.policy_version > a.last_policy_version
+        };
+        if newer && let Some(at) = self.publishes.sent_at(h.policy_version) {
+            self.round_trips[transport as usize]
+                .weights
+                .record_nanos(now_ns.saturating_sub(at));
+        }
     }
 
     /// The transport's figures for TensorBoard: transit, weight staleness and policy lag
@@ -417,11 +537,34 @@ impl Ledger {
             learner_idle_waits: self.work.idle_waits,
             starved_grants: self.work.starved_grants,
             learner_context_switches: self.work.context_switches,
+            batches_overflowed: self.overflowed,
+            transports: self.transports(&actors),
             actors,
             batch_transit_us: self.transit.percentiles(),
             weight_staleness_us: self.staleness.percentiles(),
             policy_lag: self.lag.percentiles(),
         }
+    }
+}
+
+impl Ledger {
+    /// The figures of each transport that carried any actor.
+    fn transports(&self, actors: &[ActorStats]) -> Vec<TransportMetrics> {
+        Transport::ALL
+            .iter()
+            .filter_map(|&t| {
+                let of: Vec<&ActorStats> = actors.iter().filter(|a| a.transport == t).collect();
+                let rt = &self.round_trips[t as usize];
+                (!of.is_empty()).then(|| TransportMetrics {
+                    transport: t,
+                    actors: of.len() as u64,
+                    transitions_received: of.iter().map(|a| a.transitions_received).sum(),
+                    env_steps_per_second: of.iter().map(|a| a.env_steps_per_second).sum(),
+                    credit_round_trip_us: rt.credit.percentiles(),
+                    weights_round_trip_us: rt.weights.percentiles(),
+                })
+            })
+            .collect()
     }
 }
 
@@ -446,11 +589,11 @@ mod tests {
     fn gaps_are_counted_as_drops_and_sent_equals_received_plus_dropped() {
         let mut ledger = Ledger::new(4, None);
         for seq in [0, 1, 3, 4] {
-            ledger.record(&header(0, seq, 0), 5_000, 3);
+            ledger.record(&header(0, seq, 0), 5_000, 3, Transport::Iceoryx2);
         }
-        ledger.record(&header(0, 6, 1), 5_000, 3); // last message: 6 batches sent
+        ledger.record(&header(0, 6, 1), 5_000, 3, Transport::Iceoryx2); // last message: 6 batches sent
         for seq in 0..3 {
-            ledger.record(&header(1, seq, 0), 5_000, 3);
+            ledger.record(&header(1, seq, 0), 5_000, 3, Transport::Iceoryx2);
         }
         let m = ledger.metrics();
         let a = &m.actors[0];
@@ -472,15 +615,15 @@ mod tests {
     fn a_respawn_is_accounted_apart() {
         let mut ledger = Ledger::new(4, None);
         for seq in 0..3 {
-            ledger.record(&header(0, seq, 0), 5_000, 1);
+            ledger.record(&header(0, seq, 0), 5_000, 1, Transport::Iceoryx2);
         }
-        ledger.record(&header(1, 0, 0), 5_000, 1);
+        ledger.record(&header(1, 0, 0), 5_000, 1, Transport::Iceoryx2);
         ledger.crashed(0, 0, "killed by signal 9".into());
         assert_eq!(ledger.used(0, 0), 3);
         ledger.respawned();
         let mut h = header(0, 0, 0);
         h.generation = 7;
-        ledger.record(&h, 5_000, 1);
+        ledger.record(&h, 5_000, 1, Transport::Iceoryx2);
         let m = ledger.metrics();
         assert_eq!(m.actor_restarts, 1);
         let old = m.actors.iter().find(|a| a.index == 0 && a.generation == 0);
@@ -495,7 +638,7 @@ mod tests {
     fn a_resumed_ledger_continues_the_counts() {
         let mut ledger = Ledger::new(4, None);
         for seq in 0..3 {
-            ledger.record(&header(0, seq, 0), 5_000, 1);
+            ledger.record(&header(0, seq, 0), 5_000, 1, Transport::Iceoryx2);
         }
         ledger.unclaimed();
         let resumed = Ledger::new(4, Some(ledger.state()));

@@ -16,10 +16,17 @@
 //! stall timeout (while the learner is receiving) is declared stalled, its credit revoked
 //! and its slot freed, and a spawned one is killed and respawned like a crashed one; an
 //! owner joined by hand whose iceoryx2 node died loses its slot.
+//!
+//! With `listen`, actors on other hosts join over Zenoh into the remote slots, under the
+//! same contract: the learner takes messages from both transports in one loop (local
+//! first), publishes weights and credits on both, and loses a remote owner whose
+//! liveliness token disappeared. Round trips ([`roundtrip`]) are timed on the learner's
+//! clock for both, so that they compare.
 
 pub mod credits;
 pub mod launcher;
 pub mod ledger;
+pub mod roundtrip;
 pub mod slots;
 
 pub use launcher::{ActorsError, actor_binary};
@@ -34,9 +41,11 @@ use credits::FlowControl;
 use dqn_common::Episode;
 use dqn_common::clock::monotonic_ns;
 use dqn_common::launch::ActorArgs;
-use dqn_common::wire::{BatchHeader, BatchSample, Kind, LearnerLink, Settings};
+use dqn_common::wire::{
+    BatchHeader, Incoming, Kind, LearnerLink, RemoteLearnerLink, RemoteMessage, Settings,
+};
 use launcher::Actors;
-use ledger::{Admission, Ledger};
+use ledger::{Admission, Ledger, Transport};
 use slots::{Decision, Expected, Slots};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -77,6 +86,7 @@ pub struct Prepared {
     run_id: String,
     bin: PathBuf,
     link: LearnerLink,
+    remote: Option<RemoteLearnerLink>,
     settings: Settings,
     stale: dqn_common::wire::StaleCleanup,
 }
@@ -95,10 +105,26 @@ impl Prepared {
             env: cfg.hyper.env,
         };
         let (link, stale) = LearnerLink::create(&run_id, &settings)?;
+        let remote = match cfg.ipc.remote() {
+            Some(remote) => {
+                let waker = link.waker(&run_id)?;
+                // Room for every remote slot's credit and its claim and last message: a
+                // peer that keeps to its credit never finds the queue full.
+                let queue = (cfg.ipc.queue_depth + 2) * cfg.ipc.remote_actors;
+                Some(RemoteLearnerLink::listen(
+                    &run_id,
+                    &remote,
+                    queue,
+                    move || waker.wake(),
+                )?)
+            }
+            None => None,
+        };
         Ok(Self {
             run_id,
             bin,
             link,
+            remote,
             settings,
             stale,
         })
@@ -123,7 +149,8 @@ pub fn run(
     let Prepared {
         run_id,
         bin,
-        mut link,
+        link,
+        remote,
         settings,
         stale,
     } = prepared;
@@ -142,29 +169,41 @@ pub fn run(
             stale.cleaned
         ));
     }
-    link.publish(session.agent().online().params(), 0, false)?;
     let (next_generation, slot_steps, ledger_state) = match resumed {
         Some(s) => (s.next_generation, s.slot_steps, Some(s.ledger)),
         None => (0, Vec::new(), None),
     };
-    let slots = Slots::new(settings.max_actors, next_generation, &slot_steps);
-    let flow = FlowControl::new();
-    link.grant(&slots.credits(flow.granted()), [])?;
+    let remote_slots = cfg.ipc.remote_slots();
+    let slots = Slots::new(
+        settings.max_actors,
+        remote_slots.clone(),
+        next_generation,
+        &slot_steps,
+    );
     let switches_at_start = context_switches();
-    session.announce(if cfg.ipc.actors == 0 {
+    let local = if cfg.ipc.actors == 0 {
         format!(
-            "learner: run id {run_id}; waiting for actors to join it by hand (slots 0 to {})",
+            "waiting for actors to join it by hand (slots {} to {})",
+            remote_slots.end,
             settings.max_actors - 1
         )
     } else {
+        format!("starting {} actors", cfg.ipc.actors)
+    };
+    let listening = remote.as_ref().map_or_else(String::new, |r| {
         format!(
-            "learner: run id {run_id}; starting {} actors",
-            cfg.ipc.actors
+            "; listening on {} for {} remote actors (--connect {} --run {run_id} --index {} to {})",
+            r.endpoint(),
+            remote_slots.len(),
+            r.endpoint(),
+            remote_slots.start,
+            remote_slots.end - 1
         )
     });
+    session.announce(format!("learner: run id {run_id}; {local}{listening}"));
     let mut runner = Runner {
         ledger: Ledger::new(settings.max_actors, ledger_state),
-        flow,
+        flow: FlowControl::new(),
         slots,
         actors: Actors::default(),
         spawner: Spawner {
@@ -185,8 +224,11 @@ pub fn run(
         starved_since: None,
         producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
         link,
+        remote,
         session,
     };
+    runner.broadcast(false)?;
+    runner.publish_credits()?;
     // A signal that came before the actors would start leaves them unstarted.
     if runner.session.interruption().is_none() {
         for i in 0..cfg.ipc.actors {
@@ -204,6 +246,11 @@ pub fn run(
     let problems = actors.finish(STOP_TIMEOUT, || runner.drain());
     runner.drain();
     runner.await_joined_by_hand(STOP_TIMEOUT.saturating_sub(stopping.elapsed()));
+    if let Some(remote) = runner.remote.take() {
+        runner.ledger.overflowed = remote.overflowed();
+        // Remote actors still there see the learner's token go at once.
+        remote.close()?;
+    }
     let reason = outcome?;
     logged?;
     let engine = runner.state();
@@ -230,6 +277,16 @@ fn context_switches() -> u64 {
         u
     };
     (usage.ru_nvcsw + usage.ru_nivcsw).max(0) as u64
+}
+
+/// How an owner joined by hand over `via` is found gone.
+fn gone_how(via: Transport) -> &'static str {
+    match via {
+        Transport::Iceoryx2 => "its process is gone (iceoryx2 node dead)",
+        Transport::Zenoh => {
+            "its Zenoh liveliness token disappeared (process gone, host down, or link cut past the lease)"
+        }
+    }
 }
 
 /// What a checkpoint keeps of the ipc engine.
@@ -266,6 +323,8 @@ impl Spawner {
 struct Runner<'a> {
     session: Session<'a>,
     link: LearnerLink,
+    /// The Zenoh session for remote actors, with `listen`.
+    remote: Option<RemoteLearnerLink>,
     actors: Actors,
     ledger: Ledger,
     flow: FlowControl,
@@ -290,12 +349,35 @@ impl Runner<'_> {
         engine_state(&self.slots, &self.ledger)
     }
 
-    /// Publishes the credits and slot ownership, and wakes the actors of the slots that
-    /// changed.
+    /// Publishes the credits and slot ownership on both transports, and wakes the local
+    /// actors of the slots that changed; the grants' times are kept for round trips.
     fn publish_credits(&mut self) -> Result<(), RunError> {
         let credits = self.slots.credits(self.flow.granted());
         self.ledger.work.credits_published += 1;
-        Ok(self.link.grant(&credits, self.flow.take_changed())?)
+        let now = monotonic_ns();
+        let ledger = &mut self.ledger;
+        let changed = self
+            .flow
+            .take_changed()
+            .inspect(|&s| ledger.granted(s, credits.granted[s], now));
+        self.link.grant(&credits, changed)?;
+        if let Some(remote) = &self.remote {
+            remote.grant(&credits)?;
+        }
+        Ok(())
+    }
+
+    /// Publishes the online network's weights (or the stop order) on both transports;
+    /// returns the version.
+    fn broadcast(&mut self, stop: bool) -> Result<u64, RunError> {
+        let agent = self.session.agent();
+        let params = agent.online().params();
+        let h = self.link.publish(params, agent.updates(), stop)?;
+        if let Some(remote) = &self.remote {
+            remote.publish(&h, params)?;
+        }
+        self.ledger.weights_published(h.version, h.publish_time_ns);
+        Ok(h.version)
     }
 
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
@@ -304,10 +386,10 @@ impl Runner<'_> {
         let mut credits = self.slots.credits(self.flow.granted());
         credits.stop = 1;
         self.link.grant(&credits, [])?;
-        let agent = self.session.agent();
-        Ok(self
-            .link
-            .publish(agent.online().params(), agent.updates(), true)?)
+        if let Some(remote) = &self.remote {
+            remote.grant(&credits)?;
+        }
+        self.broadcast(true)
     }
 
     /// Starts an actor in slot `index`, with a generation reserved for it.
@@ -360,9 +442,7 @@ impl Runner<'_> {
                     .updates()
                     .is_multiple_of(ipc.weights_every)
                 {
-                    let agent = self.session.agent();
-                    self.link
-                        .publish(agent.online().params(), agent.updates(), false)?;
+                    self.broadcast(false)?;
                     self.ledger.work.weights_published += 1;
                 }
             }
@@ -442,49 +522,65 @@ impl Runner<'_> {
         Ok(STARVED_GRANT_AFTER)
     }
 
-    /// Takes the next queued message, if any; returns whether there was one. A message
-    /// whose header does not hold, or that does not come from its slot's owner, is counted
-    /// and dropped; invalid transitions (non-finite, bad action) are counted and never
-    /// stored, and transitions past the budget are counted as discarded.
+    /// Takes the next queued message, local first, if any; returns whether there was
+    /// one.
     fn store_next(&mut self) -> Result<bool, RunError> {
-        let Some(batch) = self.link.receive()? else {
-            return Ok(false);
-        };
-        let h = *batch.user_header();
-        if self.ledger.admit(&h, batch.payload().len()) != Admission::Accepted {
+        if let Some(batch) = self.link.receive()? {
+            self.store(&batch, Transport::Iceoryx2)?;
             return Ok(true);
         }
-        match h.kind() {
-            Some(Kind::Claim) => self.on_claim(&h)?,
-            Some(Kind::Data) if self.slots.is_owner(&h) => self.on_data(&h, &batch)?,
-            Some(Kind::Last) if self.slots.is_owner(&h) => self.on_last(&h)?,
-            _ => self.ledger.unclaimed(),
+        match self.remote.as_ref().and_then(RemoteLearnerLink::receive) {
+            Some(RemoteMessage::Batch(batch)) => self.store(&batch, Transport::Zenoh)?,
+            Some(RemoteMessage::Malformed(e)) => self.ledger.malformed(&e),
+            None => return Ok(false),
         }
         Ok(true)
     }
 
-    /// Answers a claim in the credits message.
-    fn on_claim(&mut self, h: &BatchHeader) -> Result<(), RunError> {
+    /// Uses one message that came by `via`. A message whose header does not hold, or
+    /// that does not come from its slot's owner by the slot's transport, is counted and
+    /// dropped; invalid transitions (non-finite, bad action) are counted and never stored,
+    /// and transitions past the budget are counted as discarded.
+    fn store(&mut self, batch: &impl Incoming, via: Transport) -> Result<(), RunError> {
+        let h = *batch.header();
+        if self.ledger.admit(&h, batch.transitions().len()) != Admission::Accepted {
+            return Ok(());
+        }
+        let remote = via == Transport::Zenoh;
+        match h.kind() {
+            Some(Kind::Claim) => self.on_claim(&h, via)?,
+            Some(Kind::Data) if self.slots.is_owner(&h, remote) => {
+                self.on_data(&h, batch.transitions(), via)?;
+            }
+            Some(Kind::Last) if self.slots.is_owner(&h, remote) => self.on_last(&h, via)?,
+            _ => self.ledger.unclaimed(),
+        }
+        Ok(())
+    }
+
+    /// Answers a claim that came by `via` in the credits message.
+    fn on_claim(&mut self, h: &BatchHeader, via: Transport) -> Result<(), RunError> {
         let slot = h.actor as usize;
         let mut live_nodes = None;
-        let link = &self.link;
-        let mut alive = |node: u128| {
-            let nodes = live_nodes.get_or_insert_with(|| link.live_nodes().unwrap_or_default());
-            nodes.contains(&node)
+        let (link, remote) = (&self.link, self.remote.as_ref());
+        let mut alive = |node: u128| match remote {
+            Some(r) if via == Transport::Zenoh => !r.is_gone(node),
+            _ => live_nodes
+                .get_or_insert_with(|| link.live_nodes().unwrap_or_default())
+                .contains(&node),
         };
-        match self.slots.decide(h, self.expected, &mut alive) {
+        match self
+            .slots
+            .decide(h, self.expected, via == Transport::Zenoh, &mut alive)
+        {
             Decision::Accept {
                 generation,
                 displaced,
             } => {
                 if let Some(old) = displaced {
-                    self.lose(
-                        slot,
-                        old.generation,
-                        "its process is gone (iceoryx2 node dead)",
-                    );
+                    self.lose(slot, old.generation, gone_how(via));
                 }
-                self.ledger.claimed(h.actor, generation, h.node_id());
+                self.ledger.claimed(h.actor, generation, h.node_id(), via);
                 self.flow.own(slot);
             }
             Decision::Refuse(why) => {
@@ -499,9 +595,15 @@ impl Runner<'_> {
     }
 
     /// Stores the transitions of an owner's batch.
-    fn on_data(&mut self, h: &BatchHeader, batch: &BatchSample) -> Result<(), RunError> {
+    fn on_data(
+        &mut self,
+        h: &BatchHeader,
+        transitions: &[dqn_common::Transition],
+        via: Transport,
+    ) -> Result<(), RunError> {
         let slot = h.actor as usize;
-        self.ledger.record(h, monotonic_ns(), self.link.version());
+        self.ledger
+            .record(h, monotonic_ns(), self.link.version(), via);
         self.flow
             .note_used(slot, self.ledger.used(h.actor, h.generation));
         self.slots.progress(slot, h.env_steps);
@@ -515,7 +617,7 @@ impl Runner<'_> {
         if stats.running.len() < lanes {
             stats.running.resize(lanes, (0.0, 0));
         }
-        for (i, t) in batch.payload().iter().enumerate() {
+        for (i, t) in transitions.iter().enumerate() {
             if session.exhausted().is_some() || session.interruption().is_some() {
                 stats.transitions_discarded += 1;
                 continue;
@@ -538,39 +640,91 @@ impl Runner<'_> {
     }
 
     /// An owner's final message: it sent everything and leaves; its slot is free again.
-    fn on_last(&mut self, h: &BatchHeader) -> Result<(), RunError> {
+    fn on_last(&mut self, h: &BatchHeader, via: Transport) -> Result<(), RunError> {
         let slot = h.actor as usize;
-        self.ledger.record(h, monotonic_ns(), self.link.version());
+        self.ledger
+            .record(h, monotonic_ns(), self.link.version(), via);
         let used = self.ledger.used(h.actor, h.generation);
         self.slots.free(slot);
         self.flow.release(slot, used);
         self.publish_credits()
     }
 
-    /// Takes in what is still queued after the stop order; nothing more is stored.
+    /// Takes in what is still queued on both transports after the stop order; nothing
+    /// more is stored.
     fn drain(&mut self) {
-        while let Ok(Some(batch)) = self.link.receive() {
-            let h = *batch.user_header();
-            if self.ledger.admit(&h, batch.payload().len()) != Admission::Accepted {
-                continue;
+        loop {
+            let mut any = false;
+            if let Ok(Some(batch)) = self.link.receive() {
+                self.drain_one(&batch, Transport::Iceoryx2);
+                any = true;
             }
-            if !self.slots.is_owner(&h) {
-                self.ledger.unclaimed();
-                continue;
+            match self.remote.as_ref().and_then(RemoteLearnerLink::receive) {
+                Some(RemoteMessage::Batch(batch)) => {
+                    self.drain_one(&batch, Transport::Zenoh);
+                    any = true;
+                }
+                Some(RemoteMessage::Malformed(e)) => {
+                    self.ledger.malformed(&e);
+                    any = true;
+                }
+                None => {}
             }
-            self.ledger.record(&h, monotonic_ns(), self.link.version());
-            match h.kind() {
-                Some(Kind::Data) => {
-                    self.ledger
-                        .actor(h.actor, h.generation)
-                        .transitions_discarded += u64::from(h.count);
-                }
-                Some(Kind::Last) => {
-                    self.slots.free(h.actor as usize);
-                }
-                _ => {}
+            if !any {
+                return;
             }
         }
+    }
+
+    /// Accounts for one message after the stop order: counted, freed on a last message.
+    fn drain_one(&mut self, batch: &impl Incoming, via: Transport) {
+        let h = *batch.header();
+        if self.ledger.admit(&h, batch.transitions().len()) != Admission::Accepted {
+            return;
+        }
+        if !self.slots.is_owner(&h, via == Transport::Zenoh) {
+            self.ledger.unclaimed();
+            return;
+        }
+        self.ledger
+            .record(&h, monotonic_ns(), self.link.version(), via);
+        match h.kind() {
+            Some(Kind::Data) => {
+                self.ledger
+                    .actor(h.actor, h.generation)
+                    .transitions_discarded += u64::from(h.count);
+            }
+            Some(Kind::Last) => {
+                self.slots.free(h.actor as usize);
+            }
+            _ => {}
+        }
+    }
+
+    /// The owners joined by hand (local or remote) that are gone: a local one whose
+    /// iceoryx2 node died, a remote one whose liveliness token disappeared.
+    fn gone_by_hand(&self) -> Result<Vec<(usize, slots::Owner)>, RunError> {
+        let by_hand: Vec<_> = self
+            .slots
+            .owned()
+            .filter(|(slot, o)| !self.actors.has(*slot, o.generation))
+            .collect();
+        let mut alive = None;
+        let mut gone = Vec::new();
+        for (slot, o) in by_hand {
+            let dead = if self.slots.is_remote(slot) {
+                self.remote.as_ref().is_some_and(|r| r.is_gone(o.node))
+            } else {
+                if alive.is_none() {
+                    alive = Some(self.link.live_nodes()?);
+                }
+                alive.as_ref().is_some_and(|a| !a.contains(&o.node))
+            };
+            if dead {
+                gone.push((slot, o));
+            }
+        }
+        Ok(gone)
     }
 
     /// After the stop order, takes in what the owners still send (actors joined by hand
@@ -582,14 +736,8 @@ impl Runner<'_> {
         while start.elapsed() < timeout && self.slots.owned().next().is_some() {
             if looked.elapsed() >= LIVENESS_EVERY {
                 looked = Instant::now();
-                if let Ok(alive) = self.link.live_nodes() {
-                    let dead: Vec<usize> = self
-                        .slots
-                        .owned()
-                        .filter(|(_, o)| !alive.contains(&o.node))
-                        .map(|(slot, _)| slot)
-                        .collect();
-                    for slot in dead {
+                if let Ok(gone) = self.gone_by_hand() {
+                    for (slot, _) in gone {
                         self.slots.free(slot);
                     }
                 }
@@ -683,36 +831,28 @@ impl Runner<'_> {
         self.detect_lost_owners()
     }
 
-    /// Frees the slots of owners joined by hand whose iceoryx2 node died (spawned actors
-    /// are reaped as children).
+    /// Frees the slots of owners joined by hand whose iceoryx2 node died or whose Zenoh
+    /// liveliness token disappeared (spawned actors are reaped as children), keeping the
+    /// complete batches they sent before.
     fn detect_lost_owners(&mut self) -> Result<(), RunError> {
         if self.last_liveness.elapsed() < LIVENESS_EVERY {
             return Ok(());
         }
         self.last_liveness = Instant::now();
-        let by_hand: Vec<_> = self
-            .slots
-            .owned()
-            .filter(|(slot, o)| !self.actors.has(*slot, o.generation))
-            .collect();
-        if by_hand.is_empty() {
-            return Ok(());
-        }
-        let alive = self.link.live_nodes()?;
-        let mut changed = false;
-        for (slot, o) in by_hand {
-            if !alive.contains(&o.node) {
-                while self.store_next()? {}
-                self.lose(
-                    slot,
-                    o.generation,
-                    "its process is gone (iceoryx2 node dead)",
-                );
-                self.session.println(format!(
-                    "learner: actor {slot} (joined by hand) is gone; its slot is free"
-                ));
-                changed = true;
-            }
+        let gone = self.gone_by_hand()?;
+        let changed = !gone.is_empty();
+        for (slot, o) in gone {
+            while self.store_next()? {}
+            let via = if self.slots.is_remote(slot) {
+                Transport::Zenoh
+            } else {
+                Transport::Iceoryx2
+            };
+            self.lose(slot, o.generation, gone_how(via));
+            self.session.println(format!(
+                "learner: actor {slot} (joined by hand over {}) is gone; its slot is free",
+                via.name()
+            ));
         }
         if changed {
             self.link.cleanup_dead_nodes();

@@ -25,6 +25,8 @@ struct Slot {
     steps: u64,
     refused: u128,
     refusal: u32,
+    /// A remote actor's slot (Zenoh), else a local one's (iceoryx2).
+    remote: bool,
 }
 
 /// What the learner answers a claim.
@@ -61,12 +63,19 @@ pub struct Expected {
 }
 
 impl Slots {
-    /// `count` free slots (at most [`MAX_ACTORS`]), whose env steps so far are `steps`
-    /// (missing entries: 0); generations are handed out from `next_generation`.
-    pub fn new(count: usize, next_generation: u32, steps: &[u64]) -> Self {
+    /// `count` free slots (at most [`MAX_ACTORS`]), those in `remote` for remote actors,
+    /// whose env steps so far are `steps` (missing entries: 0); generations are handed
+    /// out from `next_generation`.
+    pub fn new(
+        count: usize,
+        remote: std::ops::Range<usize>,
+        next_generation: u32,
+        steps: &[u64],
+    ) -> Self {
         let slots = (0..count.min(MAX_ACTORS))
             .map(|i| Slot {
                 steps: steps.get(i).copied().unwrap_or(0),
+                remote: remote.contains(&i),
                 ..Slot::default()
             })
             .collect();
@@ -106,11 +115,19 @@ impl Slots {
         self.slots.get_mut(slot).and_then(|s| s.owner.as_mut())
     }
 
-    /// True when `h` comes from the owner of the slot it names.
-    pub fn is_owner(&self, h: &BatchHeader) -> bool {
+    /// True when `h` came from the owner of the slot it names, by the slot's transport
+    /// (`via_remote`): a remote peer cannot pose as a local owner.
+    pub fn is_owner(&self, h: &BatchHeader, via_remote: bool) -> bool {
         h.slot()
-            .and_then(|s| self.owner(s))
+            .and_then(|s| self.slots.get(s))
+            .filter(|s| s.remote == via_remote)
+            .and_then(|s| s.owner)
             .is_some_and(|o| o.node == h.node_id() && o.generation == h.generation)
+    }
+
+    /// True when `slot` is a remote actor's.
+    pub fn is_remote(&self, slot: usize) -> bool {
+        self.slots.get(slot).is_some_and(|s| s.remote)
     }
 
     /// The owned slots, as (slot, owner).
@@ -121,12 +138,14 @@ impl Slots {
             .filter_map(|(i, s)| s.owner.map(|o| (i, o)))
     }
 
-    /// Decides the claim `h` (of a slot below the slot count); `alive` says whether a node
-    /// is still alive. An accepted claim takes the slot.
+    /// Decides the claim `h` (of a slot below the slot count) that came by the remote
+    /// transport or not (`via_remote`); `alive` says whether a node is still alive. An
+    /// accepted claim takes the slot.
     pub fn decide(
         &mut self,
         h: &BatchHeader,
         expected: Expected,
+        via_remote: bool,
         alive: &mut dyn FnMut(u128) -> bool,
     ) -> Decision {
         let slot = h.actor as usize;
@@ -138,6 +157,9 @@ impl Slots {
         };
         if slot >= self.slots.len() {
             return Decision::Refuse(Refusal::NoSuchSlot);
+        }
+        if self.slots[slot].remote != via_remote {
+            return refuse(&mut self.slots[slot], Refusal::Transport);
         }
         if h.batch_size as usize != expected.batch_size {
             return refuse(&mut self.slots[slot], Refusal::BatchSize);
@@ -254,16 +276,16 @@ mod tests {
 
     #[test]
     fn a_spawned_actor_gets_its_reserved_slot_and_a_taken_slot_is_refused() {
-        let mut slots = Slots::new(3, 0, &[]);
+        let mut slots = Slots::new(3, 0..0, 0, &[]);
         let g = slots.reserve(0);
         let mut alive = |_| true;
         // A hand-joined actor cannot take the slot kept for the spawned one.
         assert_eq!(
-            slots.decide(&claim(0, 7, ASSIGN_GENERATION), EXPECTED, &mut alive),
+            slots.decide(&claim(0, 7, ASSIGN_GENERATION), EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::Taken)
         );
         assert_eq!(
-            slots.decide(&claim(0, 5, g), EXPECTED, &mut alive),
+            slots.decide(&claim(0, 5, g), EXPECTED, false, &mut alive),
             Decision::Accept {
                 generation: g,
                 displaced: None
@@ -271,26 +293,32 @@ mod tests {
         );
         // Now owned by a live actor: refused, and the refusal names the claimant.
         assert_eq!(
-            slots.decide(&claim(0, 9, ASSIGN_GENERATION), EXPECTED, &mut alive),
+            slots.decide(&claim(0, 9, ASSIGN_GENERATION), EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::Taken)
         );
         let c = slots.credits(&[0; MAX_ACTORS]);
         assert_eq!(node_of(c.owner[0]), 5);
         assert_eq!(node_of(c.refused[0]), 9);
         assert_eq!(c.refusal[0], Refusal::Taken as u32);
-        assert!(slots.is_owner(&BatchHeader {
-            kind: Kind::Data as u32,
-            ..claim(0, 5, g)
-        }));
-        assert!(!slots.is_owner(&claim(0, 9, g)), "another node");
-        assert!(!slots.is_owner(&claim(0, 5, g + 1)), "a stale generation");
+        assert!(slots.is_owner(
+            &BatchHeader {
+                kind: Kind::Data as u32,
+                ..claim(0, 5, g)
+            },
+            false
+        ));
+        assert!(!slots.is_owner(&claim(0, 9, g), false), "another node");
+        assert!(
+            !slots.is_owner(&claim(0, 5, g + 1), false),
+            "a stale generation"
+        );
     }
 
     #[test]
     fn a_dead_owners_slot_goes_to_the_next_claimant_and_continues_its_steps() {
-        let mut slots = Slots::new(3, 4, &[0, 0, 1000]);
+        let mut slots = Slots::new(3, 0..0, 4, &[0, 0, 1000]);
         let mut alive = |n| n != 7;
-        let first = slots.decide(&claim(2, 7, ASSIGN_GENERATION), EXPECTED, &mut alive);
+        let first = slots.decide(&claim(2, 7, ASSIGN_GENERATION), EXPECTED, false, &mut alive);
         assert_eq!(
             first,
             Decision::Accept {
@@ -299,7 +327,7 @@ mod tests {
             }
         );
         slots.progress(2, 2500);
-        let second = slots.decide(&claim(2, 8, ASSIGN_GENERATION), EXPECTED, &mut alive);
+        let second = slots.decide(&claim(2, 8, ASSIGN_GENERATION), EXPECTED, false, &mut alive);
         let Decision::Accept {
             generation,
             displaced,
@@ -313,18 +341,18 @@ mod tests {
 
     #[test]
     fn another_batch_size_network_env_or_slot_is_refused() {
-        let mut slots = Slots::new(2, 0, &[]);
+        let mut slots = Slots::new(2, 0..0, 0, &[]);
         let mut alive = |_| true;
         let mut h = claim(1, 3, ASSIGN_GENERATION);
         h.batch_size = 32;
         assert_eq!(
-            slots.decide(&h, EXPECTED, &mut alive),
+            slots.decide(&h, EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::BatchSize)
         );
         let mut h = claim(1, 3, ASSIGN_GENERATION);
         h.num_params = 99;
         assert_eq!(
-            slots.decide(&h, EXPECTED, &mut alive),
+            slots.decide(&h, EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::Shape)
         );
         let acrobot = dqn_common::EnvId::Acrobot;
@@ -333,15 +361,50 @@ mod tests {
             let mut h = claim(1, 3, ASSIGN_GENERATION);
             (h.env, h.obs_dim, h.num_actions) = (env, obs_dim, num_actions);
             assert_eq!(
-                slots.decide(&h, EXPECTED, &mut alive),
+                slots.decide(&h, EXPECTED, false, &mut alive),
                 Decision::Refuse(Refusal::Env),
                 "{env} {obs_dim} {num_actions}"
             );
         }
         assert_eq!(
-            slots.decide(&claim(2, 3, ASSIGN_GENERATION), EXPECTED, &mut alive),
+            slots.decide(&claim(2, 3, ASSIGN_GENERATION), EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::NoSuchSlot)
         );
         assert!(slots.owner(1).is_none());
+    }
+
+    #[test]
+    fn each_slot_takes_claims_and_data_by_its_own_transport_only() {
+        let mut slots = Slots::new(4, 1..3, 0, &[]);
+        let mut alive = |_| true;
+        assert!(!slots.is_remote(0) && slots.is_remote(1) && slots.is_remote(2));
+        assert!(!slots.is_remote(3));
+        for (slot, remote) in [(0, true), (1, false), (3, true)] {
+            assert_eq!(
+                slots.decide(
+                    &claim(slot, 5, ASSIGN_GENERATION),
+                    EXPECTED,
+                    remote,
+                    &mut alive
+                ),
+                Decision::Refuse(Refusal::Transport),
+                "slot {slot} by {}",
+                if remote { "zenoh" } else { "iceoryx2" }
+            );
+        }
+        let Decision::Accept { generation, .. } =
+            slots.decide(&claim(1, 5, ASSIGN_GENERATION), EXPECTED, true, &mut alive)
+        else {
+            panic!("a remote claim of a remote slot is accepted");
+        };
+        let data = BatchHeader {
+            kind: Kind::Data as u32,
+            ..claim(1, 5, generation)
+        };
+        assert!(slots.is_owner(&data, true));
+        assert!(
+            !slots.is_owner(&data, false),
+            "a local sender cannot pose as the remote owner"
+        );
     }
 }

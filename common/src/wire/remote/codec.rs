@@ -1,0 +1,313 @@
+//! The messages of [`super::super::messages`] as bytes, for a transport that carries
+//! bytes (Zenoh): the same `#[repr(C)]` values, little-endian, header first, then the
+//! payload. Every length is checked on the way in, and the layout version before
+//! anything else is read: nothing from the wire is used before it holds.
+
+use super::super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
+use crate::Transition;
+use std::mem::size_of;
+
+#[cfg(not(target_endian = "little"))]
+compile_error!("the wire format is little-endian: a big-endian host would need byte swaps");
+
+/// Why received bytes are not a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    /// Shorter than the message's header.
+    #[error("{len} bytes, shorter than the {need}-byte header")]
+    Short {
+        /// Bytes received.
+        len: usize,
+        /// Bytes the header needs.
+        need: usize,
+    },
+    /// Another message layout: the peer was built from another version.
+    #[error("message layout {found}, this side speaks {LAYOUT_VERSION}")]
+    Layout {
+        /// The layout version found.
+        found: u32,
+    },
+    /// The payload is not what the header announces.
+    #[error("{len} payload bytes where the header announces {count} items of {item} bytes")]
+    Length {
+        /// Payload bytes received.
+        len: usize,
+        /// Items the header announces.
+        count: u64,
+        /// Bytes per item.
+        item: usize,
+    },
+}
+
+/// Plain data that every bit pattern is a valid value of (integers and floats only,
+/// `#[repr(C)]`, no padding the compiler may leave undefined).
+///
+/// # Safety
+/// Implement only for `#[repr(C)]` types of integer and float fields without padding.
+unsafe trait Pod: Copy + Default {}
+
+// SAFETY: each is `#[repr(C)]` with only u32/u64/f32/f64 fields (arrays of them), laid
+// out without padding (the offsets are checked against the Python actor's in tests).
+unsafe impl Pod for BatchHeader {}
+// SAFETY: as above.
+unsafe impl Pod for WeightsHeader {}
+// SAFETY: as above.
+unsafe impl Pod for Credits {}
+// SAFETY: as above.
+unsafe impl Pod for Transition {}
+// SAFETY: a float.
+unsafe impl Pod for f32 {}
+// SAFETY: a byte.
+unsafe impl Pod for u8 {}
+
+fn bytes_of<T: Pod>(values: &[T]) -> &[u8] {
+    // SAFETY: T is plain data; the slice covers exactly the values' bytes.
+    unsafe {
+        std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values))
+    }
+}
+
+/// Reads one `T` from the start of `bytes` (which must hold it), unaligned.
+fn read<T: Pod>(bytes: &[u8]) -> T {
+    assert!(bytes.len() >= size_of::<T>());
+    // SAFETY: the length was checked; any bit pattern is a valid T; unaligned read.
+    unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) }
+}
+
+/// Reads `count` values of `T` from `bytes` (exactly their length) into `out`.
+fn read_all<T: Pod>(bytes: &[u8], out: &mut Vec<T>) {
+    let count = bytes.len() / size_of::<T>();
+    out.clear();
+    out.reserve(count);
+    // SAFETY: `out` has room for `count` values; the bytes are copied into it whole,
+    // and any bit pattern is a valid T.
+    unsafe {
+        std::ptr::copy_nonoverlapping(
+            bytes.as_ptr(),
+            out.as_mut_ptr().cast::<u8>(),
+            count * size_of::<T>(),
+        );
+        out.set_len(count);
+    }
+}
+
+/// The layout version every message starts with, checked first.
+fn check_layout(bytes: &[u8], need: usize) -> Result<(), DecodeError> {
+    if bytes.len() < 4 {
+        return Err(DecodeError::Short {
+            len: bytes.len(),
+            need,
+        });
+    }
+    let found = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+    if found != LAYOUT_VERSION {
+        return Err(DecodeError::Layout { found });
+    }
+    if bytes.len() < need {
+        return Err(DecodeError::Short {
+            len: bytes.len(),
+            need,
+        });
+    }
+    Ok(())
+}
+
+/// The payload after a header of `need` bytes, which must be `count` items of `T`.
+fn payload<T: Pod>(bytes: &[u8], need: usize, count: u64) -> Result<&[u8], DecodeError> {
+    let rest = &bytes[need..];
+    let item = size_of::<T>();
+    if (rest.len() / item) as u64 != count || !rest.len().is_multiple_of(item) {
+        return Err(DecodeError::Length {
+            len: rest.len(),
+            count,
+            item,
+        });
+    }
+    Ok(rest)
+}
+
+/// Bytes of a batch: its header, then its transitions.
+pub fn encode_batch(header: &BatchHeader, transitions: &[Transition]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(size_of::<BatchHeader>() + std::mem::size_of_val(transitions));
+    out.extend_from_slice(bytes_of(std::slice::from_ref(header)));
+    out.extend_from_slice(bytes_of(transitions));
+    out
+}
+
+/// A batch's header, and its transitions read into `transitions`.
+pub fn decode_batch(
+    bytes: &[u8],
+    transitions: &mut Vec<Transition>,
+) -> Result<BatchHeader, DecodeError> {
+    let need = size_of::<BatchHeader>();
+    check_layout(bytes, need)?;
+    let header: BatchHeader = read(bytes);
+    let rest = payload::<Transition>(bytes, need, u64::from(header.count))?;
+    read_all(rest, transitions);
+    Ok(header)
+}
+
+/// Bytes of a weights broadcast: its header, then the flat parameters.
+pub fn encode_weights(header: &WeightsHeader, params: &[f32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(size_of::<WeightsHeader>() + std::mem::size_of_val(params));
+    out.extend_from_slice(bytes_of(std::slice::from_ref(header)));
+    out.extend_from_slice(bytes_of(params));
+    out
+}
+
+/// A weights broadcast's header, and its parameters read into `params`. The count is
+/// what the bytes hold; the receiver checks it against its network.
+pub fn decode_weights(bytes: &[u8], params: &mut Vec<f32>) -> Result<WeightsHeader, DecodeError> {
+    let need = size_of::<WeightsHeader>();
+    check_layout(bytes, need)?;
+    let header: WeightsHeader = read(bytes);
+    let rest = &bytes[need..];
+    let count = (rest.len() / size_of::<f32>()) as u64;
+    read_all(payload::<f32>(bytes, need, count)?, params);
+    Ok(header)
+}
+
+/// Bytes of a credits message.
+pub fn encode_credits(credits: &Credits) -> Vec<u8> {
+    bytes_of(std::slice::from_ref(credits)).to_vec()
+}
+
+/// A credits message, which must be exactly its size.
+pub fn decode_credits(bytes: &[u8]) -> Result<Credits, DecodeError> {
+    let need = size_of::<Credits>();
+    check_layout(bytes, need)?;
+    payload::<u8>(bytes, need, 0)?;
+    Ok(read(bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::messages::Kind;
+
+    fn batch() -> (BatchHeader, Vec<Transition>) {
+        let transitions: Vec<Transition> = (0..5)
+            .map(|i| Transition {
+                obs: [i as f32, -1.5, 0.25, 3.0, 0.0, 0.0],
+                next_obs: [f32::MIN_POSITIVE, 2.0, -0.0, 1e30, 0.0, 0.0],
+                action: i % 2,
+                reward: 1.0,
+                terminated: u32::from(i == 4),
+                truncated: 0,
+            })
+            .collect();
+        let header = BatchHeader {
+            layout: LAYOUT_VERSION,
+            kind: Kind::Data as u32,
+            actor: 3,
+            generation: 9,
+            node: [u64::MAX, 7],
+            seq: 41,
+            epsilon: 0.125,
+            count: transitions.len() as u32,
+            ..BatchHeader::default()
+        };
+        (header, transitions)
+    }
+
+    #[test]
+    fn the_messages_have_no_padding() {
+        assert_eq!(size_of::<Transition>(), 12 * 4 + 4 * 4);
+        assert_eq!(
+            size_of::<BatchHeader>(),
+            4 * 4 + 16 + 6 * 8 + 8 + 2 * 4 + 8 + 4 * 4
+        );
+        assert_eq!(size_of::<WeightsHeader>(), 6 * 4 + 3 * 8);
+        assert_eq!(size_of::<Credits>(), 4 * 4 + 64 * (8 + 16 + 4 + 8 + 16 + 4));
+    }
+
+    #[test]
+    fn a_batch_survives_the_round_trip_bit_for_bit() {
+        let (header, transitions) = batch();
+        let bytes = encode_batch(&header, &transitions);
+        assert_eq!(
+            bytes.len(),
+            size_of::<BatchHeader>() + 5 * size_of::<Transition>()
+        );
+        let mut out = Vec::new();
+        assert_eq!(decode_batch(&bytes, &mut out), Ok(header));
+        assert_eq!(out, transitions);
+    }
+
+    #[test]
+    fn weights_and_credits_survive_the_round_trip() {
+        let header = WeightsHeader {
+            layout: LAYOUT_VERSION,
+            version: 12,
+            updates: 99,
+            ..WeightsHeader::default()
+        };
+        let params = [0.5f32, -2.0, f32::EPSILON];
+        let mut out = Vec::new();
+        let bytes = encode_weights(&header, &params);
+        assert_eq!(decode_weights(&bytes, &mut out), Ok(header));
+        assert_eq!(out, params);
+        let mut credits = Credits::default();
+        credits.granted[63] = u64::MAX;
+        credits.owner[1] = [3, 4];
+        assert_eq!(decode_credits(&encode_credits(&credits)), Ok(credits));
+    }
+
+    #[test]
+    fn short_misaligned_or_miscounted_bytes_and_other_layouts_are_refused() {
+        let (header, transitions) = batch();
+        let bytes = encode_batch(&header, &transitions);
+        let mut out = Vec::new();
+        for cut in [0, 3, 4, size_of::<BatchHeader>() - 1] {
+            assert!(
+                matches!(
+                    decode_batch(&bytes[..cut], &mut out),
+                    Err(DecodeError::Short { .. })
+                ),
+                "cut at {cut}"
+            );
+        }
+        for cut in [bytes.len() - 1, bytes.len() - size_of::<Transition>()] {
+            assert!(matches!(
+                decode_batch(&bytes[..cut], &mut out),
+                Err(DecodeError::Length { .. })
+            ));
+        }
+        let mut lying = header;
+        lying.count = u32::MAX;
+        assert!(matches!(
+            decode_batch(&encode_batch(&lying, &transitions), &mut out),
+            Err(DecodeError::Length { .. })
+        ));
+        let mut other = header;
+        other.layout = LAYOUT_VERSION + 1;
+        assert_eq!(
+            decode_batch(&encode_batch(&other, &transitions), &mut out),
+            Err(DecodeError::Layout {
+                found: LAYOUT_VERSION + 1
+            })
+        );
+        let credits = encode_credits(&Credits::default());
+        assert!(decode_credits(&credits[..credits.len() - 1]).is_err());
+        let mut longer = credits.clone();
+        longer.push(0);
+        assert!(decode_credits(&longer).is_err());
+        let weights = encode_weights(&WeightsHeader::default(), &[1.0]);
+        assert!(matches!(
+            decode_weights(&weights, &mut Vec::new()),
+            Err(DecodeError::Layout { found: 0 })
+        ));
+        let mut odd = encode_weights(
+            &WeightsHeader {
+                layout: LAYOUT_VERSION,
+                ..WeightsHeader::default()
+            },
+            &[1.0],
+        );
+        odd.pop();
+        assert!(matches!(
+            decode_weights(&odd, &mut Vec::new()),
+            Err(DecodeError::Length { .. })
+        ));
+    }
+}

@@ -1,0 +1,440 @@
+//! Remote actors over Zenoh on loopback, with the real binaries and real sessions: a run
+//! fed by a local and a remote actor, a killed remote actor and its rejoin, a killed
+//! learner, and every way to get the connection wrong. Each run listens on a free port
+//! of 127.0.0.1 with scouting off.
+
+use integration_tests::{
+    KillOnDrop, Scratch, learner, metrics, signal, spawn, stderr_of, unique_run_id, wait_exit,
+    wait_for_line,
+};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// Tests here start ipc runs: they must not overlap.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+const LONG: Duration = Duration::from_secs(180);
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A loopback endpoint on a port nobody listens on now.
+fn free_endpoint() -> String {
+    let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a free port");
+    let port = probe.local_addr().expect("its address").port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Starts a learner on run `run` into `dir` listening at `endpoint`, with `args`.
+fn start_learner(run: &str, dir: &str, endpoint: &str, args: &[&str]) -> KillOnDrop {
+    let mut all = vec![
+        "train",
+        "--run-id",
+        run,
+        "--out",
+        dir,
+        "--no-tensorboard",
+        "--listen",
+        endpoint,
+    ];
+    all.extend(args);
+    spawn("learner", &all)
+}
+
+/// Starts a remote actor of run `run` at slot `index`, connecting to `endpoint`.
+fn remote_actor(run: &str, endpoint: &str, index: u32, args: &[&str]) -> KillOnDrop {
+    let index = index.to_string();
+    let mut all = vec![
+        "--connect",
+        endpoint,
+        "--run",
+        run,
+        "--index",
+        &index,
+        "--connect-timeout",
+        "60",
+    ];
+    all.extend(args);
+    spawn("actor", &all)
+}
+
+fn incarnations(m: &serde_json::Value, index: u64) -> Vec<serde_json::Value> {
+    m["actors"]
+        .as_array()
+        .expect("actors")
+        .iter()
+        .filter(|a| a["index"] == index)
+        .cloned()
+        .collect()
+}
+
+fn u(v: &serde_json::Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("a count, not {v}"))
+}
+
+fn transport<'a>(m: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    m["transports"]
+        .as_array()
+        .expect("transports")
+        .iter()
+        .find(|t| t["transport"] == name)
+        .unwrap_or_else(|| panic!("no {name} transport in {}", m["transports"]))
+}
+
+#[test]
+fn a_local_and_a_remote_actor_solve_cartpole_together_and_nothing_is_lost() {
+    let _s = serial();
+    let tmp = Scratch::new("remote-solve");
+    let dir = tmp.join("run");
+    let run = unique_run_id("rsolve");
+    let endpoint = free_endpoint();
+    // The remote actor first: it tries again until the learner answers.
+    let mut remote = remote_actor(&run, &endpoint, 1, &[]);
+    let mut l = start_learner(
+        &run,
+        &dir,
+        &endpoint,
+        &[
+            "--actors",
+            "1",
+            "--remote-actors",
+            "1",
+            "--until-solved",
+            "--max-env-steps",
+            "400000",
+        ],
+    );
+    let status = wait_exit(&mut l, LONG);
+    let err = stderr_of(&mut l);
+    assert!(status.success(), "{err}");
+    let r = wait_exit(&mut remote, LONG);
+    let remote_err = stderr_of(&mut remote);
+    assert!(r.success(), "{remote_err}");
+    let m = metrics(&dir);
+    assert_eq!(m["solved"], true, "{m}");
+    for (index, via) in [(0, "iceoryx2"), (1, "zenoh")] {
+        let a = incarnations(&m, index);
+        assert_eq!(a.len(), 1, "{a:?}");
+        let a = &a[0];
+        assert_eq!(a["transport"], via);
+        assert!(
+            u(&a["batches_received"]) > 0,
+            "{via} actor sent nothing: {a}"
+        );
+        assert_eq!(a["batches_sent"], a["batches_received"], "{a}");
+        assert_eq!(a["batches_dropped"], 0);
+        assert_eq!(a["finished"], true, "{a}");
+    }
+    assert_eq!(m["transitions_dropped"], 0);
+    assert_eq!(m["transitions_sent"], m["transitions_received"]);
+    assert_eq!(m["batches_overflowed"], 0);
+    let z = transport(&m, "zenoh");
+    assert!(u(&z["credit_round_trip_us"]["count"]) > 0, "{z}");
+    assert!(u(&z["weights_round_trip_us"]["count"]) > 0, "{z}");
+    let i = transport(&m, "iceoryx2");
+    assert!(u(&i["credit_round_trip_us"]["count"]) > 0, "{i}");
+    assert!(
+        remote_err.contains("claimed slot 1"),
+        "the remote actor says what it got: {remote_err}"
+    );
+}
+
+#[test]
+fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
+    let _s = serial();
+    let tmp = Scratch::new("remote-kill");
+    let dir = tmp.join("run");
+    let run = unique_run_id("rkill");
+    let endpoint = free_endpoint();
+    let mut l = start_learner(
+        &run,
+        &dir,
+        &endpoint,
+        &[
+            "--actors",
+            "1",
+            "--remote-actors",
+            "1",
+            "--max-env-steps",
+            "100000000",
+            "--max-seconds",
+            "150",
+        ],
+    );
+    let mut first = remote_actor(&run, &endpoint, 1, &[]);
+    wait_for_line(&mut first, "claimed slot 1", LONG);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(first.0.id(), libc::SIGKILL);
+    let _ = wait_exit(&mut first, LONG);
+    wait_for_line(&mut l, "actor 1 (joined by hand over zenoh) is gone", LONG);
+    let mut second = remote_actor(&run, &endpoint, 1, &[]);
+    wait_for_line(&mut second, "claimed slot 1", LONG);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(l.0.id(), libc::SIGINT);
+    let status = wait_exit(&mut l, LONG);
+    assert_eq!(status.code(), Some(130));
+    assert!(wait_exit(&mut second, LONG).success());
+    let m = metrics(&dir);
+    let slot = incarnations(&m, 1);
+    assert_eq!(slot.len(), 2, "{slot:?}");
+    let (lost, rejoined) = (&slot[0], &slot[1]);
+    let how = lost["crashed"].as_str().expect("the killed one is lost");
+    assert!(how.contains("liveliness token disappeared"), "{how}");
+    assert!(u(&lost["batches_received"]) > 0, "its batches are kept");
+    assert_eq!(lost["batches_dropped"], 0, "complete batches all arrived");
+    assert_eq!(rejoined["transport"], "zenoh");
+    assert_eq!(rejoined["finished"], true, "{rejoined}");
+    assert!(u(&rejoined["batches_received"]) > 0);
+    assert_eq!(rejoined["batches_sent"], rejoined["batches_received"]);
+    assert_ne!(lost["generation"], rejoined["generation"]);
+    let local = &incarnations(&m, 0)[0];
+    assert_eq!(
+        local["finished"], true,
+        "the run went on with its local actor"
+    );
+}
+
+#[test]
+fn a_remote_actor_exits_within_two_seconds_of_its_learner_being_killed() {
+    let _s = serial();
+    let tmp = Scratch::new("remote-learner-kill");
+    let dir = tmp.join("run");
+    let run = unique_run_id("rlk");
+    let endpoint = free_endpoint();
+    let mut l = start_learner(
+        &run,
+        &dir,
+        &endpoint,
+        &[
+            "--actors",
+            "0",
+            "--remote-actors",
+            "1",
+            "--max-env-steps",
+            "100000000",
+            "--max-seconds",
+            "150",
+        ],
+    );
+    let mut a = remote_actor(&run, &endpoint, 0, &[]);
+    wait_for_line(&mut a, "claimed slot 0", LONG);
+    std::thread::sleep(Duration::from_millis(300));
+    signal(l.0.id(), libc::SIGKILL);
+    let killed = Instant::now();
+    let status = wait_exit(&mut a, LONG);
+    let took = killed.elapsed();
+    let _ = wait_exit(&mut l, LONG);
+    eprintln!("the remote actor exited {took:?} after its learner was killed");
+    assert_eq!(status.code(), Some(1));
+    assert!(
+        took <= Duration::from_secs(2),
+        "a 1 s lease: the actor took {took:?}"
+    );
+}
+
+#[test]
+fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
+    let _s = serial();
+    let tmp = Scratch::new("remote-errors");
+    let run = unique_run_id("rerr");
+    let free = free_endpoint();
+
+    // An actor that finds nobody gives up after its connect timeout, saying so.
+    let out = std::process::Command::new(integration_tests::bin("actor"))
+        .args([
+            "--connect",
+            &free,
+            "--run",
+            &run,
+            "--index",
+            "0",
+            "--connect-timeout",
+            "1",
+        ])
+        .output()
+        .expect("actor starts");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("nothing answers at"), "{err}");
+    for (args, needle) in [
+        (vec!["--connect", "127.0.0.1:7447"], "--connect"),
+        (vec!["--connect", "tcp/127.0.0.1:0"], "port 0"),
+        (vec!["--connect", &free, "--lease", "0.01"], "--lease"),
+        (vec!["--lease", "1"], "--connect"),
+    ] {
+        let mut all = vec!["--run", "r", "--index", "0"];
+        all.extend(&args);
+        let out = std::process::Command::new(integration_tests::bin("actor"))
+            .args(&all)
+            .output()
+            .expect("actor starts");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+
+    // Learner usage errors.
+    let dir = tmp.join("never");
+    for (args, needle) in [
+        (
+            vec!["--listen", "udp/127.0.0.1:7447", "--remote-actors", "1"],
+            "--listen",
+        ),
+        (vec!["--remote-actors", "1"], "--listen"),
+        (vec!["--listen", free.as_str()], "--remote-actors"),
+        (
+            vec![
+                "--listen",
+                free.as_str(),
+                "--remote-actors",
+                "1",
+                "--lease",
+                "0",
+            ],
+            "--lease",
+        ),
+        (
+            vec![
+                "--listen",
+                free.as_str(),
+                "--remote-actors",
+                "1",
+                "--engine",
+                "sync",
+            ],
+            "ipc",
+        ),
+        (
+            vec![
+                "--actors",
+                "60",
+                "--remote-actors",
+                "3",
+                "--listen",
+                free.as_str(),
+            ],
+            "--remote-actors",
+        ),
+    ] {
+        let mut all = vec!["train", "--out", &dir, "--max-env-steps", "100"];
+        all.extend(&args);
+        let out = learner(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+
+    // A port in use.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let busy = format!("tcp/127.0.0.1:{}", taken.local_addr().expect("addr").port());
+    let out = learner(&[
+        "train",
+        "--out",
+        &dir,
+        "--listen",
+        &busy,
+        "--remote-actors",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("Address already in use"), "{err}");
+    assert!(err.contains("another port with --listen"), "{err}");
+    drop(taken);
+
+    // A live learner: another run id, another network, a local slot, another layout.
+    let endpoint = free_endpoint();
+    let live = tmp.join("live");
+    let mut l = start_learner(
+        &run,
+        &live,
+        &endpoint,
+        &[
+            "--actors",
+            "1",
+            "--remote-actors",
+            "1",
+            "--max-env-steps",
+            "100000000",
+            "--max-seconds",
+            "150",
+        ],
+    );
+    wait_for_line(&mut l, "listening on", LONG);
+    let refused = |index: &str, extra: &[&str], needle: &str| {
+        let mut all = vec![
+            "--connect",
+            endpoint.as_str(),
+            "--run",
+            run.as_str(),
+            "--index",
+            index,
+            "--connect-timeout",
+            "30",
+        ];
+        all.extend(extra);
+        let out = std::process::Command::new(integration_tests::bin("actor"))
+            .args(&all)
+            .output()
+            .expect("actor starts");
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(1), "{extra:?}: {err}");
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    };
+    refused("1", &["--hidden", "16"], "give the learner's --hidden");
+    refused("1", &["--env", "acrobot"], "--env");
+    refused("0", &[], "other transport");
+    refused("3", &[], "other transport");
+    let other_run = {
+        let out = std::process::Command::new(integration_tests::bin("actor"))
+            .args([
+                "--connect",
+                &endpoint,
+                "--run",
+                "no-such-run",
+                "--index",
+                "1",
+                "--connect-timeout",
+                "2",
+            ])
+            .output()
+            .expect("actor starts");
+        assert_eq!(out.status.code(), Some(1));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    assert!(
+        other_run.contains("no learner of run 'no-such-run' is there"),
+        "{other_run}"
+    );
+
+    // Bytes that are no message, straight from a Zenoh peer: counted, never used.
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("connect/endpoints", format!("[\"{endpoint}\"]")),
+        ("scouting/multicast/enabled", "false".into()),
+    ] {
+        config.insert_json5(k, &v).expect("config");
+    }
+    let session = zenoh::open(config)
+        .wait()
+        .expect("a session to the learner");
+    let key = format!("dqn/{run}/batches/1");
+    let publisher = session.declare_publisher(key).wait().expect("publisher");
+    let mut other_layout = vec![0u8; 120];
+    other_layout[0] = 99;
+    for bytes in [vec![1u8, 2, 3], other_layout] {
+        publisher.put(bytes).wait().expect("put");
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    drop(publisher);
+    session.close().wait().expect("close");
+    signal(l.0.id(), libc::SIGINT);
+    assert_eq!(wait_exit(&mut l, LONG).code(), Some(130));
+    let m = metrics(&live);
+    assert!(u(&m["batches_bad_layout"]) >= 1, "{m}");
+    assert!(u(&m["batches_bad_header"]) >= 1, "{m}");
+    assert!(u(&m["claims_refused"]) >= 2, "{m}");
+}
