@@ -1,9 +1,12 @@
 //! `learner bench pipeline`: the multi-process engine for a fixed time at several actor
-//! counts, ingest-only and with training, so users see how cost grows with actors.
+//! sets, ingest-only and with training, so users see how cost grows with actors, and
+//! what a remote actor (Zenoh over loopback) delivers next to a local one (iceoryx2), in
+//! the same run.
 
 use super::Error;
 use super::flags::flag_of;
 use crate::config::{Engine, Field, Preset, TrainConfig};
+use crate::engine::ipc::ledger::Transport;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
@@ -18,7 +21,8 @@ pub struct BenchArgs {
 
 #[derive(Debug, clap::Subcommand)]
 enum BenchWhat {
-    /// Actors -> learner throughput and latency over iceoryx2.
+    /// Actors -> learner throughput and latency over iceoryx2, and over Zenoh with
+    /// --remote-actors.
     #[command(allow_negative_numbers = true)]
     Pipeline(PipelineArgs),
 }
@@ -56,16 +60,45 @@ struct PipelineArgs {
     /// actors; median and range over repeated counts) into this directory.
     #[arg(long)]
     plot: Option<std::path::PathBuf>,
+    /// Remote actor counts to measure as well, e.g. 1,2: each R gives a row of R remote
+    /// actors alone and one of 1 local + R remote. The bench starts them on this host,
+    /// connected over Zenoh to the learner's --listen endpoint.
+    #[arg(long, value_delimiter = ',')]
+    remote_actors: Vec<usize>,
+    /// Where the learner listens for the remote actors (default: a free port of
+    /// 127.0.0.1).
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    listen: Option<String>,
 }
 
 /// The figures of one measured row that the summary and the figures use.
 #[derive(Debug, Clone, Copy)]
 struct Row {
     train: bool,
-    actors: usize,
+    set: Set,
     env_steps_per_s: f64,
     updates_per_s: f64,
     transit_p99_us: f64,
+    /// Env steps per second per local actor, and per remote actor.
+    per_local: f64,
+    per_remote: f64,
+}
+
+/// One actor set: local actors (iceoryx2) and remote ones (Zenoh).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Set {
+    local: usize,
+    remote: usize,
+}
+
+impl std::fmt::Display for Set {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.local, self.remote) {
+            (l, 0) => write!(f, "{l}"),
+            (0, r) => write!(f, "{r}R"),
+            (l, r) => write!(f, "{l}+{r}R"),
+        }
+    }
 }
 
 /// Median, low and high of `values` (not empty).
@@ -80,16 +113,16 @@ fn spread(mut values: Vec<f64>) -> (f64, f64, f64) {
     (median, values[0], values[n - 1])
 }
 
-/// The rows of each (load, actor count), in the order they were first measured.
-fn groups(rows: &[Row]) -> Vec<(bool, usize, Vec<Row>)> {
-    let mut out: Vec<(bool, usize, Vec<Row>)> = Vec::new();
+/// The rows of each (load, actor set), in the order they were first measured.
+fn groups(rows: &[Row]) -> Vec<(bool, Set, Vec<Row>)> {
+    let mut out: Vec<(bool, Set, Vec<Row>)> = Vec::new();
     for r in rows {
         match out
             .iter_mut()
-            .find(|(t, a, _)| *t == r.train && *a == r.actors)
+            .find(|(t, a, _)| *t == r.train && *a == r.set)
         {
             Some((_, _, v)) => v.push(*r),
-            None => out.push((r.train, r.actors, vec![*r])),
+            None => out.push((r.train, r.set, vec![*r])),
         }
     }
     out
@@ -105,7 +138,7 @@ fn print_summary(rows: &[Row]) {
     if groups.iter().all(|(_, _, v)| v.len() < 2) {
         return;
     }
-    println!("median [low-high] over the rows of each load and actor count:");
+    println!("median [low-high] over the rows of each load and actor set:");
     for (train, actors, v) in &groups {
         let f = |get: fn(&Row) -> f64| {
             let (m, lo, hi) = spread(v.iter().map(get).collect());
@@ -119,6 +152,43 @@ fn print_summary(rows: &[Row]) {
             f(|r| r.env_steps_per_s),
             f(|r| r.updates_per_s),
             f(|r| r.transit_p99_us),
+        );
+    }
+}
+
+/// Prints what a remote actor delivers against a local one, from rows of this run and
+/// load: in a mixed row, per remote actor over per local actor of the same row; in a
+/// remote-only row, over the local-only row with as many actors.
+fn print_remote_ratios(rows: &[Row]) {
+    let median_local = |train: bool, local: usize| {
+        let v: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.train == train && r.set == Set { local, remote: 0 })
+            .map(|r| r.per_local)
+            .collect();
+        (!v.is_empty()).then(|| spread(v).0)
+    };
+    for r in rows.iter().filter(|r| r.set.remote > 0) {
+        let (base, against) = if r.set.local > 0 {
+            (
+                Some(r.per_local),
+                "a local actor of the same row".to_string(),
+            )
+        } else {
+            (
+                median_local(r.train, r.set.remote),
+                format!("a local actor of row {}", r.set.remote),
+            )
+        };
+        let Some(base) = base else {
+            continue;
+        };
+        println!(
+            "{:<7} {:>6}  env steps/s per remote actor / {against}: {:.2} ({:.0} / {base:.0})",
+            load_name(r.train),
+            r.set.to_string(),
+            r.per_remote / base.max(1e-9),
+            r.per_remote
         );
     }
 }
@@ -160,9 +230,12 @@ fn plot(dir: &std::path::Path, rows: &[Row]) -> Result<Vec<std::path::PathBuf>, 
         bar_chart(&path, title, y, &[load_name(train)], &bars, None)?;
         written.push(path);
     }
-    let mut counts: Vec<usize> = groups.iter().map(|(_, a, _)| *a).collect();
-    counts.sort_unstable();
-    counts.dedup();
+    let mut counts: Vec<Set> = Vec::new();
+    for (_, a, _) in &groups {
+        if !counts.contains(a) {
+            counts.push(*a);
+        }
+    }
     let loads: Vec<bool> = [false, true]
         .into_iter()
         .filter(|&t| groups.iter().any(|(g, _, _)| *g == t))
@@ -207,11 +280,16 @@ impl Drop for Scratch {
     }
 }
 
-/// The run config of one row: `actors` actors, learning or ingest-only.
-fn row_config(p: &PipelineArgs, actors: usize) -> TrainConfig {
+/// The run config of one row: the actor set, learning or ingest-only; remote actors
+/// join at `endpoint`.
+fn row_config(p: &PipelineArgs, set: Set, endpoint: &str) -> TrainConfig {
     let mut cfg: TrainConfig = Preset::Default.config(p.env);
     cfg.hyper.engine = Engine::Ipc;
-    cfg.ipc.actors = actors;
+    cfg.ipc.actors = set.local;
+    if set.remote > 0 {
+        cfg.ipc.listen = Some(endpoint.to_string());
+        cfg.ipc.remote_actors = set.remote;
+    }
     cfg.ipc.actor_batch = p.actor_batch;
     cfg.budget.max_env_steps = crate::config::MAX_STEPS;
     cfg.budget.max_seconds = Some(p.seconds);
@@ -220,19 +298,118 @@ fn row_config(p: &PipelineArgs, actors: usize) -> TrainConfig {
     cfg
 }
 
+/// The actor sets to measure: each local count, then each remote count alone and
+/// beside one local actor.
+fn sets(p: &PipelineArgs) -> Vec<Set> {
+    let mut sets: Vec<Set> = p
+        .actors
+        .iter()
+        .map(|&local| Set { local, remote: 0 })
+        .collect();
+    for &remote in &p.remote_actors {
+        sets.push(Set { local: 0, remote });
+        sets.push(Set { local: 1, remote });
+    }
+    sets
+}
+
+/// A loopback endpoint on a port that is free now.
+fn free_endpoint() -> Result<String, Error> {
+    let system = |source| Error::System {
+        what: "finding a free port of 127.0.0.1 for the remote actors",
+        source,
+    };
+    let probe = std::net::TcpListener::bind("127.0.0.1:0").map_err(system)?;
+    Ok(format!(
+        "tcp/127.0.0.1:{}",
+        probe.local_addr().map_err(system)?.port()
+    ))
+}
+
+/// The remote actors of one row, started on this host and connected over Zenoh: they
+/// try until the learner listens, and stop when it says stop (or are killed when the
+/// row ends without them).
+struct RemoteActors(Vec<std::process::Child>);
+
+impl RemoteActors {
+    fn start(cfg: &TrainConfig, endpoint: &str, logs: &std::path::Path) -> Result<Self, Error> {
+        let bin = crate::engine::ipc::actor_binary(cfg.ipc.actor_bin.as_deref())
+            .map_err(crate::engine::RunError::from)?;
+        let run = cfg.ipc.run_id.clone().unwrap_or_default();
+        let mut children = Vec::new();
+        for index in cfg.ipc.remote_slots() {
+            let args = dqn_common::launch::ActorArgs {
+                run: run.clone(),
+                index: index as u32,
+                generation: dqn_common::wire::ASSIGN_GENERATION,
+                env: cfg.hyper.env,
+                schedule: cfg.hyper.schedule,
+                seed: cfg.hyper.seed,
+                batch_size: cfg.ipc.actor_batch,
+                hidden: cfg.hyper.hidden.clone(),
+            };
+            let log = std::fs::File::create(logs.join(format!("remote-{index}.log"))).map_err(
+                |source| Error::System {
+                    what: "creating a remote actor's log",
+                    source,
+                },
+            )?;
+            children.push(
+                std::process::Command::new(&bin)
+                    .args(args.to_args())
+                    .args(["--connect", endpoint, "--connect-timeout", "30"])
+                    .stdout(std::process::Stdio::null())
+                    .stderr(log)
+                    .spawn()
+                    .map_err(|source| Error::System {
+                        what: "starting a remote actor",
+                        source,
+                    })?,
+            );
+        }
+        Ok(Self(children))
+    }
+}
+
+impl Drop for RemoteActors {
+    fn drop(&mut self) {
+        let start = std::time::Instant::now();
+        for child in &mut self.0 {
+            while matches!(child.try_wait(), Ok(None))
+                && start.elapsed() < std::time::Duration::from_secs(10)
+            {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
 pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     let BenchWhat::Pipeline(p) = args.what;
     if p.actors.is_empty() {
         return Err(Error::Usage("--actors needs at least one count".into()));
     }
-    if p.actors.contains(&0) {
+    if p.actors.contains(&0) || p.remote_actors.contains(&0) {
         return Err(Error::Usage(
-            "--actors 0 must be >= 1: the bench spawns the actors it measures".into(),
+            "--actors and --remote-actors must be >= 1: the bench spawns the actors it measures"
+                .into(),
         ));
     }
+    if p.listen.is_some() && p.remote_actors.is_empty() {
+        return Err(Error::Usage(
+            "--listen is where remote actors join: give --remote-actors too".into(),
+        ));
+    }
+    let endpoint = match &p.listen {
+        Some(e) => e.clone(),
+        None => free_endpoint()?,
+    };
+    let sets = sets(&p);
     // Every row is checked before the table starts.
-    for &actors in &p.actors {
-        row_config(&p, actors).validate().map_err(|e| {
+    for &set in &sets {
+        row_config(&p, set, &endpoint).validate().map_err(|e| {
             Error::Usage(e.describe(&|f| match f {
                 Field::MaxSeconds => "--seconds".into(),
                 other => flag_of(other),
@@ -256,36 +433,49 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
         "pipeline: {} s per row, batches of {} transitions, default preset (2-core machine: actors and learner share the cores)",
         p.seconds, p.actor_batch
     );
+    if !p.remote_actors.is_empty() {
+        println!(
+            "actors: N local (iceoryx2), NR remote (Zenoh, loopback {endpoint}), N+MR both; rtt = round trip on the learner's clock (credit: grant -> its batch; weights: publish -> first batch acted with them)"
+        );
+    }
     println!(
-        "{:<7} {:>6} {:>13} {:>13} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8}",
+        "{:<7} {:>6} {:>13} {:>12} {:>12} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8}",
         "load",
         "actors",
         "env steps/s",
-        "transitions/s",
+        "per local",
+        "per remote",
         "updates/s",
         "transit50",
         "transit99",
-        "staleness50",
-        "staleness99",
+        "credit rtt99",
+        "weights rtt99",
         "lag p50",
         "dropped"
     );
     let mut rows = Vec::new();
     for &train in loads {
-        for &actors in &p.actors {
-            let cfg = row_config(&p, actors);
-            let dir = RunDir::create(&scratch.0.join(format!("{train}-{actors}")))?;
+        for &set in &sets {
+            let mut cfg = row_config(&p, set, &endpoint);
+            let name = format!("{}-{set}", load_name(train));
+            cfg.ipc.run_id = Some(format!("bench{}-{name}", std::process::id()).replace('+', "p"));
+            let dir = RunDir::create(&scratch.0.join(&name))?;
             let opts = RunOptions {
                 progress: Progress::Hidden,
                 learn: train,
                 tensorboard: false,
             };
+            let remote = if set.remote > 0 {
+                Some(RemoteActors::start(&cfg, &endpoint, dir.path())?)
+            } else {
+                None
+            };
             let outcome = engine::run(&cfg, &dir, opts, None)?;
+            drop(remote);
             let m = &outcome.metrics;
             let Some(pm) = outcome.pipeline else {
                 continue;
             };
-            let per_s = |v: u64| v as f64 / m.wall_seconds.max(1e-9);
             let us = |count: u64, v: f64| {
                 if count == 0 {
                     "-".to_string()
@@ -293,32 +483,55 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
                     format!("{v:.0}us")
                 }
             };
-            let st = &pm.weight_staleness_us;
-            println!(
-                "{:<7} {:>6} {:>13.0} {:>13.0} {:>10.0} {:>8.0}us {:>8.0}us {:>12} {:>12} {:>8.0} {:>8}",
-                load_name(train),
-                actors,
-                m.env_steps_per_second,
-                per_s(pm.transitions_received),
-                m.updates_per_second,
-                pm.batch_transit_us.p50,
-                pm.batch_transit_us.p99,
-                us(st.count, st.p50),
-                us(st.count, st.p99),
-                pm.policy_lag.p50,
-                pm.transitions_dropped
-            );
-            rows.push(Row {
+            let of = |t: Transport| pm.transports.iter().find(|x| x.transport == t);
+            let per_actor = |t: Transport, n: usize| {
+                of(t).map_or(0.0, |x| x.env_steps_per_second / n.max(1) as f64)
+            };
+            let rtt = |t: Transport, weights: bool| {
+                of(t).map_or("-".to_string(), |x| {
+                    let q = if weights {
+                        &x.weights_round_trip_us
+                    } else {
+                        &x.credit_round_trip_us
+                    };
+                    us(q.count, q.p99)
+                })
+            };
+            let remote_or_local = if set.remote > 0 {
+                Transport::Zenoh
+            } else {
+                Transport::Iceoryx2
+            };
+            let row = Row {
                 train,
-                actors,
+                set,
                 env_steps_per_s: m.env_steps_per_second,
                 updates_per_s: m.updates_per_second,
                 transit_p99_us: pm.batch_transit_us.p99,
-            });
+                per_local: per_actor(Transport::Iceoryx2, set.local),
+                per_remote: per_actor(Transport::Zenoh, set.remote),
+            };
+            println!(
+                "{:<7} {:>6} {:>13.0} {:>12.0} {:>12.0} {:>10.0} {:>10} {:>10} {:>12} {:>12} {:>8.0} {:>8}",
+                load_name(train),
+                set.to_string(),
+                m.env_steps_per_second,
+                row.per_local,
+                row.per_remote,
+                m.updates_per_second,
+                us(pm.batch_transit_us.count, pm.batch_transit_us.p50),
+                us(pm.batch_transit_us.count, pm.batch_transit_us.p99),
+                rtt(remote_or_local, false),
+                rtt(remote_or_local, true),
+                pm.policy_lag.p50,
+                pm.transitions_dropped
+            );
+            rows.push(row);
         }
     }
     drop(scratch);
     print_summary(&rows);
+    print_remote_ratios(&rows);
     if let Some(dir) = &p.plot {
         for path in plot(dir, &rows)? {
             println!("wrote {}", path.display());

@@ -30,6 +30,14 @@ pub enum Error {
     /// The run directory cannot be used.
     #[error("{}", describe_dir(.0))]
     RunDir(#[from] RunDirError),
+    /// The machine refused a step of the command (a port, a file, a process).
+    #[error("{what}: {source}")]
+    System {
+        /// What was being done.
+        what: &'static str,
+        /// Why it failed.
+        source: std::io::Error,
+    },
     /// Training diverged; the run directory keeps its last finite checkpoint.
     #[error(
         "training diverged at update {} after {} env steps (loss {}, gradient norm {}); metrics.json says stop_reason \"diverged\", and the run keeps its last periodic checkpoint, if it wrote one; a smaller --learning-rate or a --max-grad-norm may help",
@@ -49,7 +57,7 @@ impl Error {
             Self::Tabular(e) => e.is_usage(),
             // The directory given cannot be used: choose another.
             Self::RunDir(_) => true,
-            Self::Io(_) | Self::Diverged(_) => false,
+            Self::Io(_) | Self::Diverged(_) | Self::System { .. } => false,
         };
         if usage { 2 } else { 1 }
     }

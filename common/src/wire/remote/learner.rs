@@ -53,7 +53,11 @@ pub struct RemoteLearnerLink {
     overflowed: Arc<AtomicU64>,
     weights: Publisher<'static>,
     credits: Publisher<'static>,
+    /// The credits last published, sent again by [`Self::refresh`].
+    latest_credits: ZBytes,
     latest_weights: Arc<Mutex<ZBytes>>,
+    /// The version of staged weights not yet published.
+    unsent: Option<u64>,
     actors: Liveliness,
     endpoint: String,
     _token: LivelinessToken,
@@ -137,10 +141,13 @@ impl RemoteLearnerLink {
             .congestion_control(CongestionControl::Drop)
             .wait()
             .map_err(remote("declaring the publisher", key))?;
+        // Credits are latest-wins (each message holds every slot's state): dropped under
+        // congestion and sent again by `refresh`, so that a cut link can never block the
+        // learner, which serves its local actors meanwhile.
         let key = keys::credits(run);
         let credits = session
             .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
+            .congestion_control(CongestionControl::Drop)
             .wait()
             .map_err(remote("declaring the publisher", key))?;
         let actors: Liveliness = Arc::default();
@@ -171,7 +178,9 @@ impl RemoteLearnerLink {
             overflowed,
             weights,
             credits,
+            latest_credits: ZBytes::default(),
             latest_weights,
+            unsent: None,
             actors,
             endpoint: cfg.endpoint.clone(),
             _token: token,
@@ -195,28 +204,58 @@ impl RemoteLearnerLink {
         self.overflowed.load(Ordering::Relaxed)
     }
 
-    /// Publishes weights (the header the local transport sent with them, so that both
-    /// carry the same version) and keeps them for late joiners.
-    pub fn publish(&self, header: &WeightsHeader, params: &[f32]) -> Result<(), WireError> {
+    /// Keeps weights (with the header the local transport sent them with, so that both
+    /// carry the same version) as the latest: late joiners' queries get them, and
+    /// [`Self::send_weights`] publishes them.
+    pub fn stage(&mut self, header: &WeightsHeader, params: &[f32]) {
         let bytes = ZBytes::from(codec::encode_weights(header, params));
         *self
             .latest_weights
             .lock()
-            .unwrap_or_else(PoisonError::into_inner) = bytes.clone();
+            .unwrap_or_else(PoisonError::into_inner) = bytes;
+        self.unsent = Some(header.version);
+    }
+
+    /// Publishes the staged weights unless they were sent; returns the version sent.
+    pub fn send_weights(&mut self) -> Result<Option<u64>, WireError> {
+        let Some(version) = self.unsent.take() else {
+            return Ok(None);
+        };
+        let bytes = self
+            .latest_weights
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone();
         self.weights
             .put(bytes)
             .wait()
-            .map_err(remote("publishing", self.weights.key_expr().to_string()))
+            .map_err(remote("publishing", self.weights.key_expr().to_string()))?;
+        Ok(Some(version))
+    }
+
+    /// True while staged weights wait to be sent.
+    pub fn weights_unsent(&self) -> bool {
+        self.unsent.is_some()
     }
 
     /// Publishes the credits (the learner's pid means nothing on another host: it is
     /// left 0 there).
-    pub fn grant(&self, credits: &Credits) -> Result<(), WireError> {
+    pub fn grant(&mut self, credits: &Credits) -> Result<(), WireError> {
         let mut c = *credits;
         c.layout = LAYOUT_VERSION;
         c.learner_pid = 0;
+        self.latest_credits = ZBytes::from(codec::encode_credits(&c));
+        self.refresh()
+    }
+
+    /// Sends the latest credits again: one dropped under congestion is replaced (the
+    /// learner calls this every few milliseconds).
+    pub fn refresh(&self) -> Result<(), WireError> {
+        if self.latest_credits.is_empty() {
+            return Ok(());
+        }
         self.credits
-            .put(codec::encode_credits(&c))
+            .put(self.latest_credits.clone())
             .wait()
             .map_err(remote("publishing", self.credits.key_expr().to_string()))
     }

@@ -18,7 +18,7 @@
 //! | key | direction | what |
 //! |---|---|---|
 //! | `dqn/<run>/batches/<index>` | actor -> learner | claims, batches, last messages; reliable, congestion control Block |
-//! | `dqn/<run>/credits` | learner -> actors | [`super::Credits`]; reliable, Block |
+//! | `dqn/<run>/credits` | learner -> actors | [`super::Credits`]; latest wins (Drop under congestion: a cut link never blocks the learner), sent again every 50 ms |
 //! | `dqn/<run>/weights` | learner -> actors | weights; latest wins (Drop under congestion); a queryable serves the latest to late joiners |
 //! | `dqn/<run>/alive/learner` | learner | liveliness token |
 //! | `dqn/<run>/alive/actor/<node>` | each actor | liveliness token, node id in hex |

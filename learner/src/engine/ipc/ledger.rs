@@ -696,4 +696,44 @@ mod tests {
         );
         assert_eq!(m.transitions_received, 0);
     }
+
+    #[test]
+    fn remote_clocks_are_not_compared_and_round_trips_are_kept_per_transport() {
+        let mut ledger = Ledger::new(4, None);
+        ledger.claimed(0, 0, 11, Transport::Iceoryx2);
+        ledger.claimed(1, 0, 22, Transport::Zenoh);
+        ledger.granted(0, 1, 1_000);
+        ledger.granted(1, 1, 1_000);
+        ledger.weights_published(1, 2_000);
+        let mut remote = header(1, 0, 0);
+        // Another host's clock: far ahead of the learner's.
+        remote.send_time_ns = u64::MAX / 2;
+        remote.weight_staleness_ns = 123_456_789;
+        ledger.record(&header(0, 0, 0), 9_000, 1, Transport::Iceoryx2);
+        ledger.record(&remote, 11_000, 1, Transport::Zenoh);
+        let m = ledger.metrics();
+        assert_eq!(m.batch_transit_us.count, 1, "only the local batch is timed");
+        assert_eq!(m.weight_staleness_us.count, 0);
+        let of = |t: Transport| {
+            m.transports
+                .iter()
+                .find(|x| x.transport == t)
+                .expect("both transports")
+        };
+        let (local, zenoh) = (of(Transport::Iceoryx2), of(Transport::Zenoh));
+        assert_eq!((local.actors, zenoh.actors), (1, 1));
+        assert_eq!(local.credit_round_trip_us.count, 1);
+        assert_eq!(zenoh.credit_round_trip_us.count, 1);
+        assert!(
+            (zenoh.credit_round_trip_us.p50 - 10.0).abs() < 0.1,
+            "{:?}",
+            zenoh
+        );
+        assert!(
+            (zenoh.weights_round_trip_us.p50 - 9.0).abs() < 0.1,
+            "{:?}",
+            zenoh
+        );
+        assert_eq!(m.actors[1].transport, Transport::Zenoh);
+    }
 }

@@ -67,6 +67,12 @@ const INGEST_ROUND: usize = 16;
 const PEERS_EVERY: Duration = Duration::from_millis(10);
 /// How often the learner looks for owners whose iceoryx2 node died.
 const LIVENESS_EVERY: Duration = Duration::from_millis(250);
+/// How often the latest credits are sent again to remote actors (one dropped under
+/// congestion is replaced).
+const REMOTE_CREDITS_EVERY: Duration = Duration::from_millis(50);
+/// How long staged weights wait for a remote actor to act with the last ones sent
+/// before they go anyway.
+const REMOTE_WEIGHTS_AFTER: Duration = Duration::from_millis(50);
 /// How often the transport's figures go to TensorBoard.
 const LOG_EVERY: Duration = Duration::from_secs(1);
 
@@ -220,6 +226,12 @@ pub fn run(
         stall_timeout: Duration::from_secs_f64(cfg.ipc.stall_timeout),
         last_liveness: Instant::now(),
         last_peers: Instant::now(),
+        last_refresh: Instant::now(),
+        remote_weights: RemoteWeights {
+            sent: 0,
+            acked: 0,
+            at: Instant::now(),
+        },
         last_logged: Instant::now(),
         starved_since: None,
         producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
@@ -319,6 +331,21 @@ impl Spawner {
     }
 }
 
+/// Weights to remote actors are clocked by what they acknowledge: a new version goes out
+/// once a remote actor's batch says it acted with the last one sent (or after
+/// [`REMOTE_WEIGHTS_AFTER`]), so a slow link carries one weights message at a time, not a
+/// queue of stale ones in front of the credits (a 50 Mbit/s link saw 200 ms credit round
+/// trips behind queued weights).
+#[derive(Debug, Clone, Copy)]
+struct RemoteWeights {
+    /// The version last sent.
+    sent: u64,
+    /// The newest version a remote actor's batch was acted with.
+    acked: u64,
+    /// When the last was sent.
+    at: Instant,
+}
+
 /// The learner's side of a running ipc session.
 struct Runner<'a> {
     session: Session<'a>,
@@ -334,6 +361,10 @@ struct Runner<'a> {
     stall_timeout: Duration,
     last_liveness: Instant,
     last_peers: Instant,
+    /// When the remote actors last got the credits again.
+    last_refresh: Instant,
+    /// Weights to remote actors, clocked by their acknowledgements.
+    remote_weights: RemoteWeights,
     /// When the transport's figures last went to TensorBoard.
     last_logged: Instant,
     /// Since when a training-bound learner has had nothing to train (None: it has).
@@ -361,7 +392,7 @@ impl Runner<'_> {
             .take_changed()
             .inspect(|&s| ledger.granted(s, credits.granted[s], now));
         self.link.grant(&credits, changed)?;
-        if let Some(remote) = &self.remote {
+        if let Some(remote) = &mut self.remote {
             remote.grant(&credits)?;
         }
         Ok(())
@@ -373,11 +404,29 @@ impl Runner<'_> {
         let agent = self.session.agent();
         let params = agent.online().params();
         let h = self.link.publish(params, agent.updates(), stop)?;
-        if let Some(remote) = &self.remote {
-            remote.publish(&h, params)?;
+        if let Some(remote) = &mut self.remote {
+            remote.stage(&h, params);
         }
-        self.ledger.weights_published(h.version, h.publish_time_ns);
+        if stop || self.remote_weights.acked >= self.remote_weights.sent {
+            self.send_remote_weights()?;
+        }
+        // The initial weights' round trip would time the actors' start-up, not the
+        // pipeline: only trained weights are timed.
+        if h.updates > 0 {
+            self.ledger.weights_published(h.version, h.publish_time_ns);
+        }
         Ok(h.version)
+    }
+
+    /// Publishes the staged weights to remote actors, if any wait.
+    fn send_remote_weights(&mut self) -> Result<(), RunError> {
+        if let Some(remote) = &mut self.remote
+            && let Some(version) = remote.send_weights()?
+        {
+            self.remote_weights.sent = version;
+            self.remote_weights.at = Instant::now();
+        }
+        Ok(())
     }
 
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
@@ -386,7 +435,7 @@ impl Runner<'_> {
         let mut credits = self.slots.credits(self.flow.granted());
         credits.stop = 1;
         self.link.grant(&credits, [])?;
-        if let Some(remote) = &self.remote {
+        if let Some(remote) = &mut self.remote {
             remote.grant(&credits)?;
         }
         self.broadcast(true)
@@ -604,6 +653,14 @@ impl Runner<'_> {
         let slot = h.actor as usize;
         self.ledger
             .record(h, monotonic_ns(), self.link.version(), via);
+        if via == Transport::Zenoh {
+            // A remote actor acted with the weights sent last: the next may go.
+            let w = &mut self.remote_weights;
+            w.acked = w.acked.max(h.policy_version);
+            if w.acked >= w.sent {
+                self.send_remote_weights()?;
+            }
+        }
         self.flow
             .note_used(slot, self.ledger.used(h.actor, h.generation));
         self.slots.progress(slot, h.env_steps);
@@ -734,6 +791,13 @@ impl Runner<'_> {
         let start = Instant::now();
         let mut looked = start;
         while start.elapsed() < timeout && self.slots.owned().next().is_some() {
+            if let Some(remote) = &self.remote
+                && self.last_refresh.elapsed() >= REMOTE_CREDITS_EVERY
+            {
+                // The stop order again, for a remote actor whose copy was dropped.
+                self.last_refresh = Instant::now();
+                let _ = remote.refresh();
+            }
             if looked.elapsed() >= LIVENESS_EVERY {
                 looked = Instant::now();
                 if let Ok(gone) = self.gone_by_hand() {
@@ -826,6 +890,20 @@ impl Runner<'_> {
         }
         self.last_peers = Instant::now();
         self.link.connect_late_joiners()?;
+        if let Some(remote) = &self.remote
+            && self.last_refresh.elapsed() >= REMOTE_CREDITS_EVERY
+        {
+            self.last_refresh = Instant::now();
+            remote.refresh()?;
+        }
+        if self
+            .remote
+            .as_ref()
+            .is_some_and(RemoteLearnerLink::weights_unsent)
+            && self.remote_weights.at.elapsed() >= REMOTE_WEIGHTS_AFTER
+        {
+            self.send_remote_weights()?;
+        }
         self.handle_crashes()?;
         self.detect_stalls()?;
         self.detect_lost_owners()
