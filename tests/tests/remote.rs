@@ -167,8 +167,13 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
     wait_for_line(&mut first, "claimed slot 1", LONG);
     std::thread::sleep(Duration::from_millis(500));
     signal(first.0.id(), libc::SIGKILL);
+    let killed = Instant::now();
     let _ = wait_exit(&mut first, LONG);
     wait_for_line(&mut l, "actor 1 (joined by hand over zenoh) is gone", LONG);
+    eprintln!(
+        "the learner freed the killed remote actor's slot {:?} after the kill",
+        killed.elapsed()
+    );
     let mut second = remote_actor(&run, &endpoint, 1, &[]);
     wait_for_line(&mut second, "claimed slot 1", LONG);
     std::thread::sleep(Duration::from_millis(500));
