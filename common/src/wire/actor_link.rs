@@ -5,8 +5,11 @@ use super::error::{WireError, io};
 use super::liveness::process_alive;
 use super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
 use super::services::{Ipc, credits, events, transitions, weights};
-use super::transport::{self, ActorTransport, SlotView};
-use crate::{QNetwork, Transition};
+use super::transport::{
+    self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
+    WeightsPoll,
+};
+use crate::QNetwork;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -16,104 +19,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-/// Why an actor's link to its learner failed.
-#[derive(Debug, thiserror::Error)]
-pub enum LinkError {
-    /// The learner's services did not appear in time.
-    #[error("no learner for run '{run}' within {secs:.1} s: {detail}")]
-    NoLearner {
-        /// Run id.
-        run: String,
-        /// Seconds waited.
-        secs: f64,
-        /// What was missing.
-        detail: String,
-    },
-    /// The learner process is gone.
-    #[error("learner gone: {0}")]
-    LearnerGone(String),
-    /// The learner refused this actor's claim of its slot.
-    #[error("slot {index} refused: {reason}")]
-    Refused {
-        /// The slot.
-        index: u32,
-        /// Why, in words.
-        reason: String,
-    },
-    /// The learner gave the slot to another actor (this one was declared stalled or lost).
-    #[error("slot {0} was taken from this actor (the learner declared it stalled or lost)")]
-    SlotLost(u32),
-    /// A termination signal (SIGTERM, SIGINT) asked this actor to stop.
-    #[error("stopped by a signal")]
-    Interrupted,
-    /// Every actor slot of the run is in use.
-    #[error("run '{run}' has {slots} actor slots and all are in use")]
-    Full {
-        /// Run id.
-        run: String,
-        /// The run's actor slots.
-        slots: usize,
-    },
-    /// The learner speaks another message layout or has another network shape.
-    #[error("incompatible learner: {0}")]
-    Incompatible(String),
-    /// The actor slot does not exist.
-    #[error("actor index {0} is not below {MAX_ACTORS}")]
-    BadIndex(u32),
-    /// A transport operation failed.
-    #[error(transparent)]
-    Wire(#[from] WireError),
-}
-
 /// How long an idle actor sleeps before it looks at the learner's liveness again.
 const IDLE_WAIT: Duration = Duration::from_millis(500);
-
-/// What waiting for credit ended with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Credit {
-    /// The next batch may be produced.
-    Granted,
-    /// The learner asked the actor to finish.
-    Stop,
-}
-
-/// What a weights poll found.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum WeightsPoll {
-    /// Nothing newer.
-    Unchanged,
-    /// Newer weights, now loaded.
-    Applied(WeightsHeader),
-    /// The learner asked the actor to finish.
-    Stop,
-}
-
-/// Where an actor connects and how patient it is.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LinkConfig {
-    /// Run id of the learner.
-    pub run: String,
-    /// This actor's slot.
-    pub index: u32,
-    /// Transitions per batch.
-    pub batch_size: usize,
-    /// The environment this actor steps; the run's must be the same.
-    pub env: crate::EnvId,
-    /// How long to wait for the learner's services and first weights.
-    pub connect_timeout: Duration,
-    /// How long a send may wait on a full queue before the actor checks that the learner
-    /// still runs (it waits on while it does).
-    pub send_timeout: Duration,
-}
-
-/// What the learner gave a claimant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Claimed {
-    /// The incarnation number (for the actor's random streams and the learner's books).
-    pub generation: u32,
-    /// Env steps the slot had taken: the actor's schedule continues from here.
-    pub steps: u64,
-}
 
 /// The open ports of one actor.
 pub struct ActorLink {
@@ -415,26 +322,5 @@ impl ActorTransport for ActorLink {
         header.kind = Kind::Last as u32;
         self.send_batch(0, &mut header, &mut Farewell)?;
         Ok(())
-    }
-}
-
-/// Produces the transitions of one batch, then completes its header once they are written.
-pub trait BatchSource {
-    /// The next transition of the batch.
-    fn next(&mut self) -> Transition;
-    /// Fills the header fields known only after the batch (env steps, epsilon, send time).
-    fn finish(&mut self, header: &mut BatchHeader);
-}
-
-/// The empty source of a claim and the final message.
-pub(crate) struct Farewell;
-
-impl BatchSource for Farewell {
-    fn next(&mut self) -> Transition {
-        Transition::default()
-    }
-
-    fn finish(&mut self, header: &mut BatchHeader) {
-        header.send_time_ns = crate::clock::monotonic_ns();
     }
 }

@@ -18,7 +18,7 @@ pub mod remote;
 pub mod services;
 mod transport;
 
-pub use actor_link::{ActorLink, BatchSource, Claimed, Credit, LinkConfig, LinkError, WeightsPoll};
+pub use actor_link::ActorLink;
 pub use error::{RunIdError, WireError};
 pub use learner_link::{BatchSample, LearnerLink, StaleCleanup};
 pub use messages::{
@@ -27,7 +27,9 @@ pub use messages::{
 };
 pub use remote::{RemoteActorLink, RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
 pub use services::Settings;
-pub use transport::{ActorTransport, Incoming};
+pub use transport::{
+    ActorTransport, BatchSource, Claimed, Credit, Incoming, LinkConfig, LinkError, WeightsPoll,
+};
 
 /// Checks that a run id is usable in service names: 1-64 of `[A-Za-z0-9_-]`.
 pub fn validate_run_id(run: &str) -> Result<(), RunIdError> {

@@ -1,11 +1,11 @@
 //! An actor's end across hosts: a Zenoh client session connected to the learner's.
 
-use super::super::actor_link::{
-    BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, WeightsPoll,
-};
 use super::super::error::{WireError, remote};
 use super::super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
-use super::super::transport::{self, ActorTransport, SlotView};
+use super::super::transport::{
+    self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
+    WeightsPoll,
+};
 use super::{RemoteConfig, codec, keys, node_id, open_session};
 use crate::{QNetwork, Transition};
 use std::cell::Cell;
