@@ -456,7 +456,11 @@ fn python_actors_die_interrupted_or_killed_and_a_killed_learner_stops_them_withi
     first.0.wait().expect("reap");
     // The learner frees the slot of a hand-joined actor whose node died, as for a Rust
     // actor joined by hand; another takes it.
-    wait_for_line(&mut learner, "actor 1 (joined by hand over iceoryx2) is gone", LONG);
+    wait_for_line(
+        &mut learner,
+        "actor 1 (joined by hand over iceoryx2) is gone",
+        LONG,
+    );
     let mut second = python_actor(&["--run", &run, "--index", "1"], &log2);
     wait_for_log(&mut second, &log2, "claimed slot 1");
     // SIGINT: it sends its last message and exits 130, as the Rust actor does.

@@ -93,7 +93,8 @@ pub struct LinkConfig {
     /// How long to wait for the learner's services and first weights.
     pub connect_timeout: Duration,
     /// How long a send may wait on a full queue before the actor checks that the learner
-    /// still runs (it waits on while it does).
+    /// still runs (it waits on while it does). Over iceoryx2; over Zenoh a send waits on
+    /// the link, and the lease says when the learner is gone.
     pub send_timeout: Duration,
 }
 

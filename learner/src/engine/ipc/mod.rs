@@ -260,8 +260,13 @@ pub fn run(
     runner.await_joined_by_hand(STOP_TIMEOUT.saturating_sub(stopping.elapsed()));
     if let Some(remote) = runner.remote.take() {
         runner.ledger.overflowed = remote.overflowed();
-        // Remote actors still there see the learner's token go at once.
-        remote.close()?;
+        // Remote actors still there see the learner's token go at once; a failed close
+        // loses nothing (they see it go by the lease) and does not fail the run.
+        if let Err(e) = remote.close() {
+            runner
+                .session
+                .println(format!("learner: closing the Zenoh session: {e}"));
+        }
     }
     let reason = outcome?;
     logged?;
