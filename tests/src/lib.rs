@@ -70,6 +70,17 @@ pub fn metrics(dir: &str) -> serde_json::Value {
     serde_json::from_str(&text).expect("metrics.json is valid JSON")
 }
 
+/// The entries of `metrics.json`'s `actors` for slot `index`: its incarnations, in order.
+pub fn actor_stats(m: &serde_json::Value, index: u64) -> Vec<serde_json::Value> {
+    m["actors"]
+        .as_array()
+        .expect("actors")
+        .iter()
+        .filter(|a| a["index"] == index)
+        .cloned()
+        .collect()
+}
+
 /// A child process killed (with its process group) if the test ends before it does.
 #[derive(Debug)]
 pub struct KillOnDrop(pub std::process::Child);

@@ -10,7 +10,7 @@ use dqn_common::wire::{BatchHeader, Credits, WeightsHeader};
 use dqn_common::{EnvId, Transition};
 use iceoryx2::prelude::ZeroCopySend;
 use integration_tests::{
-    KillOnDrop, Scratch, metrics, signal, spawn, stderr_of, unique_run_id, wait_exit,
+    KillOnDrop, Scratch, actor_stats, metrics, signal, spawn, stderr_of, unique_run_id, wait_exit,
     wait_for_episodes, wait_for_line,
 };
 use std::path::{Path, PathBuf};
@@ -88,16 +88,6 @@ fn wait_for_log(child: &mut KillOnDrop, log: &str, needle: &str) {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-}
-
-fn actor_stats(m: &serde_json::Value, index: u64) -> Vec<serde_json::Value> {
-    m["actors"]
-        .as_array()
-        .expect("actors")
-        .iter()
-        .filter(|a| a["index"] == index)
-        .cloned()
-        .collect()
 }
 
 fn u(v: &serde_json::Value) -> u64 {

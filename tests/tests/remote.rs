@@ -4,8 +4,8 @@
 //! of 127.0.0.1 with scouting off.
 
 use integration_tests::{
-    KillOnDrop, Scratch, learner, metrics, signal, spawn, stderr_of, unique_run_id, wait_exit,
-    wait_for_line,
+    KillOnDrop, Scratch, actor_stats, learner, metrics, signal, spawn, stderr_of, unique_run_id,
+    wait_exit, wait_for_line,
 };
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -60,16 +60,6 @@ fn remote_actor(run: &str, endpoint: &str, index: u32, args: &[&str]) -> KillOnD
     spawn("actor", &all)
 }
 
-fn incarnations(m: &serde_json::Value, index: u64) -> Vec<serde_json::Value> {
-    m["actors"]
-        .as_array()
-        .expect("actors")
-        .iter()
-        .filter(|a| a["index"] == index)
-        .cloned()
-        .collect()
-}
-
 fn u(v: &serde_json::Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("a count, not {v}"))
 }
@@ -115,7 +105,7 @@ fn a_local_and_a_remote_actor_solve_cartpole_together_and_nothing_is_lost() {
     let m = metrics(&dir);
     assert_eq!(m["solved"], true, "{m}");
     for (index, via) in [(0, "iceoryx2"), (1, "zenoh")] {
-        let a = incarnations(&m, index);
+        let a = actor_stats(&m, index);
         assert_eq!(a.len(), 1, "{a:?}");
         let a = &a[0];
         assert_eq!(a["transport"], via);
@@ -182,7 +172,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
     assert_eq!(status.code(), Some(130));
     assert!(wait_exit(&mut second, LONG).success());
     let m = metrics(&dir);
-    let slot = incarnations(&m, 1);
+    let slot = actor_stats(&m, 1);
     assert_eq!(slot.len(), 2, "{slot:?}");
     let (lost, rejoined) = (&slot[0], &slot[1]);
     let how = lost["crashed"].as_str().expect("the killed one is lost");
@@ -194,7 +184,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
     assert!(u(&rejoined["batches_received"]) > 0);
     assert_eq!(rejoined["batches_sent"], rejoined["batches_received"]);
     assert_ne!(lost["generation"], rejoined["generation"]);
-    let local = &incarnations(&m, 0)[0];
+    let local = &actor_stats(&m, 0)[0];
     assert_eq!(
         local["finished"], true,
         "the run went on with its local actor"

@@ -12,7 +12,7 @@
 //! `DQN_NETNS_LOSS_PERMILLE` (default 10) set the link for the lossy test.
 
 use integration_tests::{
-    KillOnDrop, Scratch, bin, metrics, signal, unique_run_id, wait_exit, wait_for_line,
+    KillOnDrop, Scratch, actor_stats, bin, metrics, signal, unique_run_id, wait_exit, wait_for_line,
 };
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
@@ -246,16 +246,6 @@ fn actor_args<'a>(run: &'a str, endpoint: &'a str) -> Vec<&'a str> {
     ]
 }
 
-fn slot(m: &serde_json::Value, index: u64) -> Vec<serde_json::Value> {
-    m["actors"]
-        .as_array()
-        .expect("actors")
-        .iter()
-        .filter(|a| a["index"] == index)
-        .cloned()
-        .collect()
-}
-
 #[test]
 fn through_a_slow_lossy_link_no_transition_is_lost() {
     let _s = serial();
@@ -286,7 +276,7 @@ fn through_a_slow_lossy_link_no_transition_is_lost() {
     let actor_err = integration_tests::stderr_of(&mut a);
     assert!(actor_status.success(), "{actor_err}");
     let m = metrics(&dir);
-    let remote = slot(&m, 1);
+    let remote = actor_stats(&m, 1);
     assert_eq!(remote.len(), 1, "{remote:?}");
     let r = &remote[0];
     assert_eq!(r["transport"], "zenoh");
@@ -312,7 +302,7 @@ fn through_a_slow_lossy_link_no_transition_is_lost() {
         zenoh["weights_round_trip_us"]["p99"]
             .as_f64()
             .unwrap_or(0.0),
-        slot(&m, 0)[0]["env_steps_per_second"]
+        actor_stats(&m, 0)[0]["env_steps_per_second"]
             .as_f64()
             .unwrap_or(0.0),
     );
@@ -359,7 +349,7 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
     assert_eq!(wait_exit(&mut l, LONG).code(), Some(130));
     assert!(wait_exit(&mut second, LONG).success());
     let m = metrics(&dir);
-    let incarnations = slot(&m, 1);
+    let incarnations = actor_stats(&m, 1);
     assert_eq!(incarnations.len(), 2, "{incarnations:?}");
     let how = incarnations[0]["crashed"]
         .as_str()
@@ -371,5 +361,9 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
         incarnations[1]["batches_sent"],
         incarnations[1]["batches_received"]
     );
-    assert_eq!(slot(&m, 0)[0]["finished"], true, "the local actor went on");
+    assert_eq!(
+        actor_stats(&m, 0)[0]["finished"],
+        true,
+        "the local actor went on"
+    );
 }

@@ -211,27 +211,21 @@ impl ActorTransport for ActorLink {
         batch_size: usize,
         num_params: usize,
     ) -> Result<Claimed, LinkError> {
-        let mut header =
-            transport::claim_header(self.index, generation, batch_size, num_params, self.env);
-        self.send_batch(0, &mut header, &mut Farewell)?;
-        let start = Instant::now();
-        loop {
-            if let Some(c) = self.newest_credits()?
-                && let Some(answer) =
-                    transport::claim_answer(&c, self.index, self.node_id, self.env)
-            {
-                return answer;
-            }
-            self.check_learner()?;
-            if start.elapsed() >= self.connect_timeout {
-                return Err(LinkError::NoLearner {
-                    run: self.run.clone(),
-                    secs: start.elapsed().as_secs_f64(),
-                    detail: "the learner did not answer the slot claim".into(),
-                });
-            }
-            self.sleep_on_credits()?;
-        }
+        let who = transport::Claimant {
+            run: &self.run,
+            index: self.index,
+            env: self.env,
+            timeout: self.connect_timeout,
+            generation,
+            batch_size,
+            num_params,
+        };
+        transport::claim_slot(
+            self,
+            &who,
+            || self.newest_credits(),
+            || self.sleep_on_credits(),
+        )
     }
 
     /// Waits, asleep on this slot's credits event. Newer weights do not wake it: the

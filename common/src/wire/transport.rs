@@ -175,7 +175,7 @@ pub trait Incoming {
 }
 
 /// The claim message of an actor of `env` for slot `index`.
-pub(crate) fn claim_header(
+fn claim_header(
     index: usize,
     generation: u32,
     batch_size: usize,
@@ -193,6 +193,60 @@ pub(crate) fn claim_header(
         obs_dim: env.spec().obs_dim as u32,
         num_actions: env.spec().num_actions as u32,
         ..BatchHeader::default()
+    }
+}
+
+/// Who claims, and how long it waits for the answer.
+pub(crate) struct Claimant<'a> {
+    /// The run's id.
+    pub run: &'a str,
+    /// The slot claimed.
+    pub index: usize,
+    /// The env the claimant steps.
+    pub env: EnvId,
+    /// How long the answer may take.
+    pub timeout: Duration,
+    /// The generation asked for (or [`super::ASSIGN_GENERATION`]).
+    pub generation: u32,
+    /// Transitions per batch it will send.
+    pub batch_size: usize,
+    /// Parameters of its network.
+    pub num_params: usize,
+}
+
+/// Sends `link`'s claim of its slot and waits for the learner's answer, reading the
+/// newest credits with `newest` and sleeping with `sleep` between looks: one procedure
+/// for both transports, which differ only in how they read and wait.
+pub(crate) fn claim_slot(
+    link: &impl ActorTransport,
+    who: &Claimant<'_>,
+    mut newest: impl FnMut() -> Result<Option<Credits>, LinkError>,
+    mut sleep: impl FnMut() -> Result<(), LinkError>,
+) -> Result<Claimed, LinkError> {
+    let mut claim = claim_header(
+        who.index,
+        who.generation,
+        who.batch_size,
+        who.num_params,
+        who.env,
+    );
+    link.send_batch(0, &mut claim, &mut Farewell)?;
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(c) = newest()?
+            && let Some(answer) = claim_answer(&c, who.index, link.node_id(), who.env)
+        {
+            return answer;
+        }
+        link.check_learner()?;
+        if start.elapsed() >= who.timeout {
+            return Err(LinkError::NoLearner {
+                run: who.run.to_string(),
+                secs: start.elapsed().as_secs_f64(),
+                detail: "the learner did not answer the slot claim".into(),
+            });
+        }
+        sleep()?;
     }
 }
 

@@ -358,27 +358,24 @@ impl ActorTransport for RemoteActorLink {
         batch_size: usize,
         num_params: usize,
     ) -> Result<Claimed, LinkError> {
-        let mut header =
-            transport::claim_header(self.index, generation, batch_size, num_params, self.env);
-        self.send_batch(0, &mut header, &mut Farewell)?;
-        let start = Instant::now();
-        loop {
-            if let Some(c) = self.newest_credits()?
-                && let Some(answer) =
-                    transport::claim_answer(&c, self.index, self.node_id, self.env)
-            {
-                return answer;
-            }
-            self.check_learner()?;
-            if start.elapsed() >= self.connect_timeout {
-                return Err(LinkError::NoLearner {
-                    run: self.run.clone(),
-                    secs: start.elapsed().as_secs_f64(),
-                    detail: "the learner did not answer the slot claim".into(),
-                });
-            }
-            self.shared.sleep();
-        }
+        let who = transport::Claimant {
+            run: &self.run,
+            index: self.index,
+            env: self.env,
+            timeout: self.connect_timeout,
+            generation,
+            batch_size,
+            num_params,
+        };
+        transport::claim_slot(
+            self,
+            &who,
+            || self.newest_credits(),
+            || {
+                self.shared.sleep();
+                Ok(())
+            },
+        )
     }
 
     fn wait_for_credit(&self, seq: u64) -> Result<Credit, LinkError> {
