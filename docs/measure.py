@@ -8,7 +8,7 @@ repeated (`--repeat`, default 3) and given as median [min-max] over the repeats;
 do not depend on time (env steps of the deterministic sync engine) are given once.
 
 usage: python3 docs/measure.py [--repeat N] [--only a,b] [--soak-seconds S]
-sections: criterion per-ratio sweep compare learning-sync learning-ipc stay envs pipeline latency soak
+sections: criterion kernels sweep compare learning-sync learning-ipc stay envs pipeline latency soak
 """
 
 import argparse
@@ -188,22 +188,32 @@ def criterion(args):
     s.finish("\n".join(md))
 
 
-def per_ratio(args):
-    s = Section("per-ratio")
-    cmd = "cargo bench -p dqn-benches --bench per_ratio"
-    got = {}
+def kernels(args):
+    s = Section("kernels")
+    cmd = "./target/release/learner bench kernels --json"
+    runs = []
     for _ in range(args.repeat):
-        out = s.run(cmd.split())
-        for cap, u, p in re.findall(r"^\s*(\d+)\s+([\d.]+)\s+([\d.]+)\s+[\d.]+x$", out, re.M):
-            got.setdefault(cap, []).append((float(u), float(p)))
-    md = [s.stamp(cmd, f"{args.repeat} times") + " Median [min-max] over the runs.", ""]
-    md += ["| capacity | uniform sample | PER sample + update | PER / uniform |", "|---|---|---|---|"]
-    f = lambda x: f"{x:.3g} us"
-    for cap, v in got.items():
-        md.append(
-            f"| {int(cap):.0e} | {spread([u for u, _ in v], f)} | {spread([p for _, p in v], f)} "
-            f"| {spread([p / u for u, p in v], lambda x: f'{x:.1f}x')} |".replace("e+0", "e")
-        )
+        runs.append(json.loads(s.run(cmd.split())))
+    md = [
+        s.stamp(cmd, f"{args.repeat} times")
+        + f" {runs[0]['machine']['cpu']} ({runs[0]['machine']['simd']})."
+        + " Per call, median [min-max] over the runs of each run's median over 21 blocks;"
+        + " thread CPU time beside wall time.",
+        "",
+        "| kernel | size | wall | thread CPU |",
+        "|---|---|---|---|",
+    ]
+    f = lambda x: us(x)
+    for i, d in enumerate(runs[0]["detail"]):
+        wall = [r["detail"][i]["timing"]["wall_us"]["median"] for r in runs]
+        cpu = [r["detail"][i]["timing"]["cpu_us"]["median"] for r in runs]
+        md.append(f"| {d['kernel']} | {d['size']} | {spread(wall, f)} | {spread(cpu, f)} |")
+    md += ["", "| capacity | PER sample + update / uniform sample (wall) |", "|---|---|"]
+    for cap in runs[0]["per_over_uniform"]:
+        ratios = [r["per_over_uniform"][cap] for r in runs]
+        md.append(f"| {int(cap):.0e} | {spread(ratios, lambda x: f'{x:.1f}x')} |".replace("e+0", "e"))
+    small = [r["train_step_us"]["64x64"] for r in runs]
+    md += ["", f"64x64 train step: {spread([1e6 / x for x in small], si)} updates/s."]
     s.finish("\n".join(md))
 
 
@@ -494,7 +504,7 @@ def soak(args):
 
 SECTIONS = {
     "criterion": criterion,
-    "per-ratio": per_ratio,
+    "kernels": kernels,
     "sweep": sweep,
     "compare": compare,
     "learning-sync": learning_sync,

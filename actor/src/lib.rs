@@ -1,18 +1,21 @@
-//! The actor process: one environment, its own epsilon schedule and seed, and a copy of the
-//! Q-network. On the learner's host it writes transitions straight into loaned
-//! shared-memory batches (iceoryx2); from another host it sends them over Zenoh
-//! (`--connect`). Either way it applies newer weights as soon as they are published.
+//! The actor process: one environment (or several stepped together), its own epsilon
+//! schedule and seed, and a copy of the Q-network. On the learner's host it writes
+//! transitions straight into loaned shared-memory batches (iceoryx2); from another host it
+//! sends them over Zenoh (`--connect`). Either way it applies newer weights as soon as
+//! they are published.
 
 use dqn_common::clock::monotonic_ns;
 use dqn_common::launch::ActorArgs;
 use dqn_common::seed::{self, Stream};
 use dqn_common::stepper::actor_stream;
-use dqn_common::wire::remote::{RemoteActorConfig, check_endpoint, check_lease};
+use dqn_common::wire::remote::{RemoteActorConfig, check_endpoint, check_lease, check_security};
 use dqn_common::wire::{
     ActorLink, ActorTransport, BatchHeader, BatchSource, Claimed, Credit, Kind, LAYOUT_VERSION,
     LinkConfig, LinkError, MAX_ACTORS, RemoteActorLink, RemoteConfig, RunIdError, WeightsPoll,
 };
-use dqn_common::{Activations, EnvError, NetError, NetShape, QNetwork, Stepper, Transition};
+use dqn_common::{
+    Activations, EnvError, MAX_ENVS_PER_ACTOR, NetError, NetShape, QNetwork, Transition, VecStepper,
+};
 use std::time::Duration;
 
 /// Most transitions in one batch (the learner's cap too).
@@ -50,6 +53,9 @@ pub enum ConfigError {
     /// Batches of zero or too many transitions.
     #[error("batch size {0} must be in 1..={MAX_BATCH}")]
     BatchSize(usize),
+    /// No envs, or more than one actor may step.
+    #[error("{0} envs per actor: must be in 1..={MAX_ENVS_PER_ACTOR}")]
+    Envs(usize),
     /// The network shape is unusable.
     #[error(transparent)]
     Shape(#[from] NetError),
@@ -58,12 +64,15 @@ pub enum ConfigError {
         "this actor steps cartpole, acrobot or mountaincar; an external env's actors bring their own env (see python/)"
     )]
     External,
-    /// The learner's endpoint is not `tcp/HOST:PORT`.
+    /// The learner's endpoint is not `tcp/HOST:PORT` or `quic/HOST:PORT`.
     #[error("{0}")]
     Endpoint(String),
     /// The lease is out of bounds.
     #[error("{0}")]
     Lease(String),
+    /// TLS files given without a `quic/` endpoint, missing for one, or unreadable.
+    #[error("{0}")]
+    Tls(String),
 }
 
 /// Why an actor stopped with an error.
@@ -112,12 +121,16 @@ impl ActorConfig {
         if !(1..=MAX_BATCH).contains(&a.batch_size) {
             return Err(ConfigError::BatchSize(a.batch_size));
         }
+        if !(1..=MAX_ENVS_PER_ACTOR).contains(&a.envs) {
+            return Err(ConfigError::Envs(a.envs));
+        }
         if a.env.is_external() {
             return Err(ConfigError::External);
         }
         if let Some(r) = &self.remote {
             check_endpoint(&r.endpoint, false).map_err(ConfigError::Endpoint)?;
             check_lease(r.lease).map_err(ConfigError::Lease)?;
+            check_security(&r.endpoint, r.tls.as_ref()).map_err(ConfigError::Tls)?;
         }
         let shape = NetShape::for_env(a.env.spec(), &a.hidden)?;
         shape.check_fits()?;
@@ -127,7 +140,7 @@ impl ActorConfig {
 
 /// Acting in the env as the source of a batch.
 struct Acting<'a> {
-    stepper: &'a mut Stepper,
+    stepper: &'a mut VecStepper,
     net: &'a QNetwork,
     acts: &'a mut Activations,
     failure: Option<EnvError>,
@@ -200,7 +213,8 @@ fn drive(
     on_claimed(&claimed);
     report.generation = claimed.generation;
     let stream = actor_stream(a.index, claimed.generation);
-    let mut stepper = Stepper::new(a.env, a.schedule, a.seed, stream)?.continuing_at(claimed.steps);
+    let mut stepper = VecStepper::new(a.env, a.schedule, a.seed, stream, a.envs, &net)?
+        .continuing_at(claimed.steps);
     loop {
         let credit = match link
             .check_learner()

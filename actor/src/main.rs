@@ -4,7 +4,9 @@ use actor::{ActorConfig, ActorError, ConfigError};
 use clap::Parser;
 use dqn_common::launch::ActorArgs;
 use dqn_common::wire::LinkError;
+use dqn_common::wire::remote::{RunSecret, TlsFiles};
 use dqn_common::{EnvId, Schedule};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -37,6 +39,10 @@ struct Args {
     /// Hidden widths of the network; must match the learner's.
     #[arg(long, value_delimiter = ',', default_value = "128,128")]
     hidden: Vec<usize>,
+    /// Environments stepped together, each with its own seed streams and episodes; their
+    /// greedy actions come from one batched forward pass.
+    #[arg(long, default_value_t = 1)]
+    envs_per_actor: usize,
     /// Seconds to wait for the learner to appear.
     #[arg(long, default_value_t = 10.0)]
     connect_timeout: f64,
@@ -45,9 +51,24 @@ struct Args {
     #[arg(long, default_value_t = 5.0)]
     send_timeout: f64,
     /// Join a learner on another host over Zenoh: its `--listen` endpoint, reached at
-    /// tcp/HOST:PORT (without it: the learner on this host, over shared memory).
-    #[arg(long, value_name = "tcp/HOST:PORT")]
+    /// quic/HOST:PORT or tcp/HOST:PORT (without it: the learner on this host, over shared
+    /// memory).
+    #[arg(long, value_name = "quic/HOST:PORT")]
     connect: Option<String>,
+    /// The learner's run secret (the run-secret file of its run directory, copied here
+    /// with mode 0600); needed with --connect.
+    #[arg(long, value_name = "FILE", requires = "connect")]
+    run_secret_file: Option<PathBuf>,
+    /// With --connect quic/..: PEM file of the CA that signed the learner's certificate
+    /// (and this actor's).
+    #[arg(long, value_name = "PEM", requires = "connect")]
+    tls_ca: Option<PathBuf>,
+    /// With --connect quic/..: PEM file of this actor's certificate.
+    #[arg(long, value_name = "PEM", requires = "connect")]
+    tls_cert: Option<PathBuf>,
+    /// With --connect quic/..: PEM file of this actor's private key.
+    #[arg(long, value_name = "PEM", requires = "connect")]
+    tls_key: Option<PathBuf>,
     /// Seconds without a word on the Zenoh link after which the learner counts as gone
     /// (with --connect).
     #[arg(long, value_name = "SECS", default_value_t = 1.0, requires = "connect")]
@@ -67,10 +88,28 @@ impl Args {
             Ok(Duration::from_secs_f64(v))
         };
         let remote = match self.connect {
-            Some(endpoint) => Some(dqn_common::wire::RemoteConfig {
-                endpoint,
-                lease: seconds("--lease", self.lease)?,
-            }),
+            Some(endpoint) => {
+                let path = self.run_secret_file.ok_or_else(|| {
+                    "--connect needs --run-secret-file: the run-secret file of the learner's run directory".to_string()
+                })?;
+                let secret =
+                    RunSecret::read(&path).map_err(|e| format!("--run-secret-file: {e}"))?;
+                let tls = match (self.tls_ca, self.tls_cert, self.tls_key) {
+                    (Some(ca), Some(cert), Some(key)) => Some(TlsFiles { ca, cert, key }),
+                    (None, None, None) => None,
+                    _ => {
+                        return Err(
+                            "TLS needs all three of --tls-ca, --tls-cert and --tls-key".into()
+                        );
+                    }
+                };
+                Some(dqn_common::wire::RemoteConfig {
+                    endpoint,
+                    lease: seconds("--lease", self.lease)?,
+                    tls,
+                    secret,
+                })
+            }
             None => None,
         };
         let cfg = ActorConfig {
@@ -88,16 +127,19 @@ impl Args {
                 seed: self.seed,
                 batch_size: self.batch_size,
                 hidden: self.hidden,
+                envs: self.envs_per_actor,
             },
         };
         cfg.validate().map_err(|e| match e {
             ConfigError::RunId(e) => format!("--run: {e}"),
             ConfigError::Index(_) => format!("--index: {e}"),
             ConfigError::BatchSize(_) => format!("--batch-size: {e}"),
+            ConfigError::Envs(_) => format!("--envs-per-actor: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
             ConfigError::External => format!("--env: {e}"),
             ConfigError::Endpoint(_) => format!("--connect: {e}"),
             ConfigError::Lease(_) => format!("--lease: {e}"),
+            ConfigError::Tls(_) => e.to_string(),
         })?;
         Ok(cfg)
     }
@@ -115,10 +157,10 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let index = cfg.args.index;
+    let (index, envs) = (cfg.args.index, cfg.args.envs);
     let announce = |c: &dqn_common::wire::Claimed| {
         eprintln!(
-            "actor {index}: claimed slot {index} as generation {}; its schedule continues at env step {}",
+            "actor {index}: claimed slot {index} as generation {}, stepping {envs} env(s); its schedule continues at env step {}",
             c.generation, c.steps
         );
     };
@@ -165,6 +207,7 @@ mod tests {
             seed: 11,
             batch_size: 32,
             hidden: vec![16, 8],
+            envs: 4,
         };
         let argv = std::iter::once("actor".to_string()).chain(spawned.to_args());
         let cfg = Args::try_parse_from(argv)

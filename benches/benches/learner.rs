@@ -4,12 +4,13 @@
 //! `cargo bench -p dqn-benches --bench learner`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use dqn_benches::{BATCH, filled_buffer, random_batch, random_transition, sample_and_update};
 use dqn_common::seed::{self, Stream};
 use dqn_common::{NetShape, QNetwork};
-use learner::adam::AdamParams;
+use learner::bench::fixtures::{
+    BATCH, filled_buffer, random_batch, random_transition, sample_and_update, trainer_config,
+};
 use learner::replay::{Batch, ReplayKind};
-use learner::trainer::{Loss, Trainer, TrainerConfig};
+use learner::trainer::Trainer;
 use std::hint::black_box;
 
 fn train_step(c: &mut Criterion) {
@@ -18,13 +19,7 @@ fn train_step(c: &mut Criterion) {
     for width in [64usize, 256] {
         let shape = NetShape::cartpole(&[width, width]).expect("shape");
         let online = QNetwork::init(shape, &mut seed::rng(0, Stream::NetInit, 0));
-        let cfg = TrainerConfig {
-            adam: AdamParams::with_lr(1e-3),
-            gamma: 0.99,
-            loss: Loss::Huber,
-            double_dqn: true,
-            max_grad_norm: Some(10.0),
-        };
+        let cfg = trainer_config();
         let mut trainer = Trainer::new(online, cfg, BATCH);
         let batch = random_batch(&mut seed::rng(0, Stream::Replay, 0));
         group.bench_with_input(BenchmarkId::new("batch64", width), &width, |b, _| {
@@ -42,7 +37,7 @@ fn replay(c: &mut Criterion) {
     for capacity in [10_000usize, 100_000, 1_000_000] {
         for kind in [ReplayKind::Uniform, ReplayKind::Per] {
             let name = format!("{kind:?}").to_lowercase();
-            let mut buf = filled_buffer(kind, capacity, &mut rng);
+            let mut buf = filled_buffer(kind, capacity, &mut rng).expect("benchmark buffer");
             let t = random_transition(&mut rng);
             group.throughput(Throughput::Elements(1));
             group.bench_function(BenchmarkId::new(format!("{name}/push"), capacity), |b| {
@@ -51,7 +46,12 @@ fn replay(c: &mut Criterion) {
             group.throughput(Throughput::Elements(BATCH as u64));
             group.bench_function(
                 BenchmarkId::new(format!("{name}/sample+update"), capacity),
-                |b| b.iter(|| sample_and_update(&mut buf, &mut rng, &mut out, &mut td)),
+                |b| {
+                    b.iter(|| {
+                        sample_and_update(&mut buf, &mut rng, &mut out, &mut td)
+                            .expect("finite TD errors")
+                    })
+                },
             );
         }
     }

@@ -23,6 +23,8 @@ pub struct ActorArgs {
     pub batch_size: usize,
     /// Hidden widths of the network.
     pub hidden: Vec<usize>,
+    /// Environments the actor steps together (1..=[`crate::MAX_ENVS_PER_ACTOR`]).
+    pub envs: usize,
 }
 
 impl ActorArgs {
@@ -38,6 +40,7 @@ impl ActorArgs {
             ("--seed", self.seed.to_string()),
             ("--batch-size", self.batch_size.to_string()),
             ("--hidden", hidden.join(",")),
+            ("--envs-per-actor", self.envs.to_string()),
         ]
         .into_iter()
         .flat_map(|(flag, value)| [flag.to_string(), value])

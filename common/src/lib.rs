@@ -5,6 +5,7 @@
 
 pub mod clock;
 pub mod env;
+pub mod kernels;
 pub mod launch;
 pub mod linalg;
 pub mod memory;
@@ -12,8 +13,10 @@ pub mod qnet;
 pub mod schedule;
 pub mod seed;
 pub mod signal;
+pub mod simd;
 pub mod stepper;
 pub mod transition;
+pub mod vec_stepper;
 pub mod wire;
 
 pub use env::{
@@ -24,3 +27,4 @@ pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
 pub use schedule::{Decay, Schedule, ScheduleError};
 pub use stepper::{Episode, Step, Stepper, StepperState};
 pub use transition::Transition;
+pub use vec_stepper::{MAX_ENVS_PER_ACTOR, VecStepper};

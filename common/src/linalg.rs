@@ -116,8 +116,7 @@ pub fn gemm<R: Dim, C: Dim, S: RawStorageMut<f32, R, C>>(
 }
 
 /// `y[o] = bias[o] + dot(w[o, :], x)` for a row-major `w` of `y.len() x x.len()`: the
-/// single-observation layer. On x86-64 with AVX2 and FMA (checked once at run time) the
-/// same loop runs compiled for those instructions, about twice as fast.
+/// single-observation layer, compiled for the CPU's vector instructions.
 ///
 /// # Panics
 /// If the lengths do not agree (a programming error).
@@ -125,27 +124,11 @@ pub fn gemm<R: Dim, C: Dim, S: RawStorageMut<f32, R, C>>(
 pub fn affine_row_major(w: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) {
     assert_eq!(w.len(), y.len() * x.len(), "affine: weight shape differs");
     assert_eq!(bias.len(), y.len(), "affine: bias length differs");
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() {
-        // SAFETY: the CPU supports AVX2 and FMA (checked above), the only requirement
-        // of the `target_feature` function.
-        unsafe { affine_avx2(w, bias, x, y) };
-        return;
-    }
-    affine_portable(w, bias, x, y);
+    affine(w, bias, x, y);
 }
 
-#[cfg(target_arch = "x86_64")]
-fn has_avx2_fma() -> bool {
-    use std::sync::OnceLock;
-    static DETECTED: OnceLock<bool> = OnceLock::new();
-    *DETECTED.get_or_init(|| is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn affine_avx2(w: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) {
-    affine_portable(w, bias, x, y);
+crate::multiversioned! {
+    fn affine(w: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) => affine_portable
 }
 
 #[inline(always)]
@@ -169,6 +152,30 @@ fn affine_portable(w: &[f32], bias: &[f32], x: &[f32], y: &mut [f32]) {
         let tail: f32 = row_tail.iter().zip(x_tail).map(|(r, v)| r * v).sum();
         *out = acc.iter().sum::<f32>() + tail + b;
     }
+}
+
+/// `sum(x[i]^2)` in f64 (the squares of f32 values are exact in f64), over independent
+/// accumulators so that the adds do not wait on each other: the global gradient norm.
+pub fn sum_of_squares(x: &[f32]) -> f64 {
+    squares(x)
+}
+
+crate::multiversioned! {
+    fn squares(x: &[f32]) -> f64 => squares_portable
+}
+
+#[inline(always)]
+fn squares_portable(x: &[f32]) -> f64 {
+    let (head, tail) = x.as_chunks::<LANES>();
+    let mut acc = [0.0f64; LANES];
+    for chunk in head {
+        for k in 0..LANES {
+            let v = f64::from(chunk[k]);
+            acc[k] += v * v;
+        }
+    }
+    let tail: f64 = tail.iter().map(|v| f64::from(*v) * f64::from(*v)).sum();
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Independent accumulators in the dot product, so that the adds do not wait on each other
@@ -207,8 +214,8 @@ mod tests {
 
     #[test]
     fn both_affine_kernels_agree_bit_for_bit() {
-        // Rust does not contract a * b + c into an FMA, so the AVX2 build of the loop
-        // computes exactly what the portable one does.
+        // Rust does not contract a * b + c into an FMA, so the vector builds of the loop
+        // compute exactly what the portable one does.
         let n = 67;
         let w: Vec<f32> = (0..5 * n).map(|i| (i as f32 * 0.37).sin()).collect();
         let x: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
@@ -217,6 +224,19 @@ mod tests {
         affine_row_major(&w, &bias, &x, &mut a);
         affine_portable(&w, &bias, &x, &mut b);
         assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits));
+    }
+
+    #[test]
+    fn sum_of_squares_matches_a_serial_sum() {
+        for n in [0usize, 1, 15, 16, 17, 1000, 67_586] {
+            let x: Vec<f32> = (0..n).map(|i| (i as f32 * 0.01).sin() * 3.0).collect();
+            let serial: f64 = x.iter().map(|v| f64::from(*v).powi(2)).sum();
+            let got = sum_of_squares(&x);
+            assert!((got - serial).abs() <= 1e-12 * serial.max(1.0), "n={n}");
+            assert_eq!(got.to_bits(), squares_portable(&x).to_bits(), "n={n}");
+        }
+        assert!(sum_of_squares(&[f32::NAN, 1.0]).is_nan());
+        assert_eq!(sum_of_squares(&[f32::INFINITY]), f64::INFINITY);
     }
 
     #[test]

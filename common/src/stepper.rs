@@ -7,9 +7,10 @@ use crate::qnet::{Activations, QNetwork};
 use crate::schedule::Schedule;
 use crate::seed::{self, Rng, Stream};
 use crate::transition::Transition;
+use rand::RngExt;
 
 /// Consecutive refused transitions after which the env counts as broken.
-const MAX_CONSECUTIVE_REJECTS: u32 = 1000;
+pub(crate) const MAX_CONSECUTIVE_REJECTS: u32 = 1000;
 
 /// The stream index of actor `index` in incarnation `generation`: distinct for every pair,
 /// and never 0, which the synchronous engine's single stream uses.
@@ -140,26 +141,37 @@ impl Stepper {
     /// dropped, and its episode abandoned (the env is reset): it never reaches replay.
     pub fn step(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, EnvError> {
         for _ in 0..MAX_CONSECUTIVE_REJECTS {
-            let step = self.step_once(net, acts)?;
-            if step.transition.is_valid(self.env.spec()) {
+            let epsilon = self.schedule.epsilon(self.steps);
+            let action = net.epsilon_greedy(
+                &self.obs[..self.env.spec().obs_dim],
+                epsilon,
+                &mut self.explore_rng,
+                acts,
+            );
+            if let Some(step) = self.apply(action, epsilon)? {
                 return Ok(step);
             }
-            self.rejected += 1;
-            self.episode_return = 0.0;
-            self.obs = self.env.reset(&mut self.reset_rng);
         }
         Err(EnvError::NonFinite(MAX_CONSECUTIVE_REJECTS))
     }
 
-    /// One epsilon-greedy step; resets the env when the episode ends.
-    fn step_once(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, EnvError> {
-        let epsilon = self.schedule.epsilon(self.steps);
-        let action = net.epsilon_greedy(
-            &self.obs[..self.env.spec().obs_dim],
-            epsilon,
-            &mut self.explore_rng,
-            acts,
-        );
+    /// The exploration half of an epsilon-greedy choice at `epsilon`, drawn from this
+    /// stepper's stream exactly as [`QNetwork::epsilon_greedy`] draws it: a random
+    /// action, or None when the greedy one is to be taken.
+    pub(crate) fn explore(&mut self, epsilon: f64, actions: u32) -> Option<u32> {
+        (self.explore_rng.random::<f64>() < epsilon)
+            .then(|| self.explore_rng.random_range(0..actions))
+    }
+
+    /// The observation the next action is chosen in.
+    pub(crate) fn observation(&self) -> &[f32] {
+        &self.obs[..self.env.spec().obs_dim]
+    }
+
+    /// Takes `action` (chosen at `epsilon`); resets the env when the episode ends. None
+    /// when the transition had a NaN or infinite value: counted, dropped, and its
+    /// episode abandoned.
+    pub(crate) fn apply(&mut self, action: u32, epsilon: f64) -> Result<Option<Step>, EnvError> {
         let out = self.env.step(action)?;
         let transition = Transition {
             obs: self.obs,
@@ -183,11 +195,17 @@ impl Stepper {
             self.obs = out.obs;
             None
         };
-        Ok(Step {
+        if !transition.is_valid(self.env.spec()) {
+            self.rejected += 1;
+            self.episode_return = 0.0;
+            self.obs = self.env.reset(&mut self.reset_rng);
+            return Ok(None);
+        }
+        Ok(Some(Step {
             transition,
             epsilon,
             episode,
-        })
+        }))
     }
 
     /// Overwrites the env's physical state (tests use it to force non-finite values).

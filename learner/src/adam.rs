@@ -85,28 +85,89 @@ impl Adam {
             eps,
         } = self.params;
         let t = self.steps as i32;
-        let step_size = learning_rate / (1.0 - beta1.powi(t));
-        let bc2_sqrt = (1.0 - beta2.powi(t)).sqrt();
-        let mut finite = true;
-        for (((p, g), m), v) in params
-            .iter_mut()
-            .zip(grad)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            *m = flush_subnormal(beta1 * *m + (1.0 - beta1) * g);
-            *v = flush_subnormal(beta2 * *v + (1.0 - beta2) * g * g);
-            *p -= step_size * *m / (v.sqrt() / bc2_sqrt + eps);
-            finite &= p.is_finite();
-        }
-        finite
+        let c = Coefficients {
+            beta1,
+            beta2,
+            one_minus_beta1: 1.0 - beta1,
+            one_minus_beta2: 1.0 - beta2,
+            step_size: learning_rate / (1.0 - beta1.powi(t)),
+            bc2_sqrt: (1.0 - beta2.powi(t)).sqrt(),
+            eps,
+        };
+        update(params, grad, &mut self.m, &mut self.v, c)
     }
+}
+
+/// The scalars of one update, computed once per step.
+#[derive(Debug, Clone, Copy)]
+struct Coefficients {
+    beta1: f32,
+    beta2: f32,
+    one_minus_beta1: f32,
+    one_minus_beta2: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+    eps: f32,
+}
+
+dqn_common::multiversioned! {
+    /// The update over every parameter, true when all came out finite.
+    fn update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: Coefficients) -> bool
+        => update_portable
+}
+
+/// Parameters per vector step: the arithmetic of one lane is the scalar formula, so the
+/// result does not depend on the lane count or the instructions chosen.
+const LANES: usize = 16;
+
+#[inline(always)]
+fn update_portable(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    c: Coefficients,
+) -> bool {
+    let head = p.len() - p.len() % LANES;
+    let (p_head, p_tail) = p.split_at_mut(head);
+    let (g_head, g_tail) = g.split_at(head);
+    let (m_head, m_tail) = m.split_at_mut(head);
+    let (v_head, v_tail) = v.split_at_mut(head);
+    let mut finite = [true; LANES];
+    for (((p, g), m), v) in p_head
+        .as_chunks_mut::<LANES>()
+        .0
+        .iter_mut()
+        .zip(g_head.as_chunks::<LANES>().0)
+        .zip(m_head.as_chunks_mut::<LANES>().0)
+        .zip(v_head.as_chunks_mut::<LANES>().0)
+    {
+        for k in 0..LANES {
+            finite[k] &= one(&mut p[k], g[k], &mut m[k], &mut v[k], &c);
+        }
+    }
+    let mut tail_finite = true;
+    for (((p, g), m), v) in p_tail.iter_mut().zip(g_tail).zip(m_tail).zip(v_tail) {
+        tail_finite &= one(p, *g, m, v, &c);
+    }
+    tail_finite && finite.iter().all(|f| *f)
+}
+
+/// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)` for one parameter;
+/// true when `p` stays finite.
+#[inline(always)]
+fn one(p: &mut f32, g: f32, m: &mut f32, v: &mut f32, c: &Coefficients) -> bool {
+    *m = flush_subnormal(c.beta1 * *m + c.one_minus_beta1 * g);
+    *v = flush_subnormal(c.beta2 * *v + c.one_minus_beta2 * g * g);
+    *p -= c.step_size * *m / (v.sqrt() / c.bc2_sqrt + c.eps);
+    p.is_finite()
 }
 
 /// Moments of parameters whose gradient stays zero (dead ReLU units) decay geometrically
 /// into the subnormal range, where x86 arithmetic is tens of times slower (a measured 32x
-/// slowdown of the whole step); they are flushed to zero there instead.
-#[inline]
+/// slowdown of the whole step); they are flushed to zero there instead (a select, not a
+/// branch, so the loop stays vectorized).
+#[inline(always)]
 fn flush_subnormal(x: f32) -> f32 {
     if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
 }
@@ -144,6 +205,42 @@ mod tests {
         let mut adam = Adam::new(2, AdamParams::with_lr(1e38));
         let mut p = [f32::MAX, 0.0];
         assert!(!adam.step(&mut p, &[-1.0, 0.0]), "{p:?}");
+    }
+
+    #[test]
+    fn the_vector_update_is_the_scalar_formula_bit_for_bit() {
+        let n = 16 * 5 + 7;
+        let g: Vec<f32> = (0..n).map(|i| (i as f32 * 0.7).sin() * 1e-2).collect();
+        let mut fast = Adam::new(n, AdamParams::with_lr(3e-3));
+        let mut p_fast: Vec<f32> = (0..n).map(|i| (i as f32).cos()).collect();
+        let mut p_slow = p_fast.clone();
+        let (mut m, mut v) = (vec![0.0f32; n], vec![0.0f32; n]);
+        for t in 1..=50 {
+            assert!(fast.step(&mut p_fast, &g));
+            let (b1, b2, lr, eps) = (0.9f32, 0.999f32, 3e-3f32, 1e-8f32);
+            let step_size = lr / (1.0 - b1.powi(t));
+            let bc2 = (1.0 - b2.powi(t)).sqrt();
+            for i in 0..n {
+                m[i] = flush_subnormal(b1 * m[i] + (1.0 - b1) * g[i]);
+                v[i] = flush_subnormal(b2 * v[i] + (1.0 - b2) * g[i] * g[i]);
+                p_slow[i] -= step_size * m[i] / (v[i].sqrt() / bc2 + eps);
+            }
+        }
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&p_fast), bits(&p_slow));
+        assert_eq!(bits(&fast.m), bits(&m));
+        assert_eq!(bits(&fast.v), bits(&v));
+    }
+
+    #[test]
+    fn a_non_finite_parameter_in_the_tail_is_reported() {
+        let mut adam = Adam::new(17, AdamParams::with_lr(1e-3));
+        let mut p = vec![0.0f32; 17];
+        p[16] = f32::INFINITY;
+        assert!(!adam.step(&mut p, &[0.0; 17]));
+        p[16] = 0.0;
+        p[3] = f32::NAN;
+        assert!(!adam.step(&mut p, &[0.0; 17]));
     }
 
     #[test]

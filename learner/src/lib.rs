@@ -2,6 +2,8 @@
 //! DQN trainer, the engines, metrics and run directories.
 
 pub mod adam;
+pub mod bench;
+pub mod certs;
 pub mod cli;
 pub mod config;
 pub mod engine;

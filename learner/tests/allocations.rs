@@ -8,9 +8,8 @@
 
 use dqn_common::seed::{self, Stream};
 use dqn_common::{Activations, NetShape, QNetwork, Transition};
-use learner::adam::AdamParams;
 use learner::replay::{Batch, PerParams, ReplayBuffer, ReplayKind};
-use learner::trainer::{Loss, Trainer, TrainerConfig};
+use learner::trainer::Trainer;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -102,13 +101,7 @@ fn hot_paths_do_not_allocate() {
         assert_eq!(allocs, 0, "{kind:?}: push/sample/update allocated");
     }
 
-    let cfg = TrainerConfig {
-        adam: AdamParams::with_lr(1e-3),
-        gamma: 0.99,
-        loss: Loss::Huber,
-        double_dqn: true,
-        max_grad_norm: Some(10.0),
-    };
+    let cfg = learner::bench::fixtures::trainer_config();
     let mut trainer = Trainer::new(net, cfg, 64);
     let mut batch = Batch::with_capacity(64);
     for i in 0..64 {

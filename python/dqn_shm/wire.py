@@ -25,6 +25,7 @@ REFUSALS = {
     4: "the run has no such slot",
     5: "the run learns another environment",
     6: "the slot is one of the run's remote (Zenoh) slots",
+    7: "the claim did not carry the run secret's tag (remote actors only)",
 }
 
 # Wire codes of the learner's built-in envs, by Gymnasium id; any other env joins a run

@@ -334,3 +334,46 @@ pub mod safetensors {
         join(&header, &data)
     }
 }
+
+/// A CA, learner and actor certificates and a run secret made by `learner tls-certs`
+/// in `dir`, for remote actors.
+#[derive(Debug, Clone)]
+pub struct Credentials {
+    dir: String,
+}
+
+impl Credentials {
+    /// Makes a set in `dir` (named by hosts `localhost` and `127.0.0.1`).
+    pub fn make(dir: &str) -> Self {
+        ok(&learner(&[
+            "tls-certs",
+            "--out",
+            dir,
+            "--hosts",
+            "localhost,127.0.0.1",
+        ]));
+        Self { dir: dir.into() }
+    }
+
+    /// A file of the set.
+    pub fn file(&self, name: &str) -> String {
+        format!("{}/{name}", self.dir)
+    }
+
+    /// The run secret's flag, for learner and actors alike.
+    pub fn secret_args(&self) -> Vec<String> {
+        vec!["--run-secret-file".into(), self.file("run-secret")]
+    }
+
+    /// The TLS flags of `side` ("learner" or "actor") with this set's CA.
+    pub fn tls_args(&self, side: &str) -> Vec<String> {
+        vec![
+            "--tls-ca".into(),
+            self.file("ca.pem"),
+            "--tls-cert".into(),
+            self.file(&format!("{side}.pem")),
+            "--tls-key".into(),
+            self.file(&format!("{side}-key.pem")),
+        ]
+    }
+}

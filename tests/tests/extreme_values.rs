@@ -80,6 +80,7 @@ fn learner_train_refuses_every_extreme_value() {
         "--per-beta0",
         "--actors",
         "--actor-batch",
+        "--envs-per-actor",
         "--weights-every",
         "--rate-error-buffer",
         "--queue-depth",
@@ -107,6 +108,7 @@ fn learner_train_refuses_every_extreme_value() {
         "--final-eval-episodes",
         "--checkpoint-every",
         "--actor-batch",
+        "--envs-per-actor",
         "--weights-every",
         "--queue-depth",
         "--credit-window",
@@ -116,6 +118,7 @@ fn learner_train_refuses_every_extreme_value() {
     ] {
         refused("learner", &base, flag, "0", Some(&out));
     }
+    refused("learner", &base, "--envs-per-actor", "257", Some(&out));
     for v in ["1e400", "nan", "-1", "0"] {
         refused("learner", &base, "--learning-rate", v, Some(&out));
     }
@@ -195,9 +198,18 @@ fn the_study_commands_refuse_every_extreme_value() {
         Some(&out),
     );
     let bench = ["bench", "pipeline"];
-    for flag in ["--actors", "--seconds", "--actor-batch"] {
+    for flag in ["--actors", "--seconds", "--actor-batch", "--envs-per-actor"] {
         for v in EXTREMES.iter().chain(&["0"]) {
             refused("learner", &bench, flag, v, None);
+        }
+    }
+    let kernels = ["bench", "kernels"];
+    for flag in ["--blocks", "--block-ms", "--seed"] {
+        for v in EXTREMES.iter().chain(&["0"]) {
+            if flag == "--seed" && v.parse::<u64>().is_ok() {
+                continue;
+            }
+            refused("learner", &kernels, flag, v, None);
         }
     }
     // A refused bench prints nothing but the error: the table starts only once every
@@ -219,6 +231,7 @@ fn the_actor_refuses_every_extreme_value() {
     let base = ["--run", "nobody", "--index", "0", "--connect-timeout", "0"];
     for flag in [
         "--batch-size",
+        "--envs-per-actor",
         "--hidden",
         "--connect-timeout",
         "--send-timeout",
@@ -238,4 +251,7 @@ fn the_actor_refuses_every_extreme_value() {
         );
     }
     refused("actor", &base, "--hidden", "100000,100000", None);
+    for v in ["0", "257"] {
+        refused("actor", &base, "--envs-per-actor", v, None);
+    }
 }

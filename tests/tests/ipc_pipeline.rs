@@ -154,6 +154,48 @@ fn two_actors_train_losslessly_and_leave_nothing_behind() {
     );
 }
 
+#[test]
+fn actors_stepping_several_envs_each_solve_cartpole_losing_nothing() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let tmp = Scratch::new("ipc-envs");
+    let dir = tmp.join("run");
+    let run = unique_run_id("envs");
+    let out = learner(&[
+        "train",
+        "--engine",
+        "ipc",
+        "--actors",
+        "2",
+        "--envs-per-actor",
+        "8",
+        "--until-solved",
+        "--max-env-steps",
+        "150000",
+        "--run-id",
+        &run,
+        "--out",
+        &dir,
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "learner failed: {stderr}");
+    let m = metrics(&dir);
+    assert_eq!(m["solved"], true, "{m}");
+    assert_eq!(m["transitions_dropped"], 0);
+    assert_eq!(m["transitions_sent"], m["transitions_received"]);
+    let config = std::fs::read_to_string(format!("{dir}/config.json")).expect("config.json");
+    assert!(config.contains("\"envs_per_actor\": 8"), "{config}");
+    for a in m["actors"].as_array().expect("actors") {
+        assert_eq!(a["finished"], true, "{a}");
+        assert_eq!(a["batches_dropped"], 0, "{a}");
+        assert!(a["batches_received"].as_u64().expect("count") > 0, "{a}");
+    }
+    // The actors were told to step 8 envs each.
+    for i in 0..2 {
+        let log = std::fs::read_to_string(format!("{dir}/actor-{i}.log")).expect("actor log");
+        assert!(log.contains("stepping 8 env(s)"), "{log}");
+    }
+}
+
 /// Waits for `child` to exit (bounded, so that a hang fails instead of hanging).
 fn wait_exit(child: &mut KillOnDrop, what: &str) -> std::process::ExitStatus {
     let start = Instant::now();
@@ -250,16 +292,11 @@ fn actors_exit_when_the_learner_is_killed() {
     assert_eq!(new_shm_files(&shm_before), Vec::<String>::new());
 }
 
-#[test]
-fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let shm_before = shm_files();
-    let tmp = Scratch::new("ipc-stale");
-    let dir = tmp.join("run");
-    let run = unique_run_id("stale");
-    let mut child = start_endless_run(&run, &dir);
-    // The whole run dies at once: actors frozen, learner and actors killed.
-    let actors = actors_of(&run);
+/// Starts an endless run and kills it all at once: actors frozen, learner and actors
+/// killed, so nobody cleans up.
+fn crash_a_run(dir: &str, run: &str) {
+    let mut child = start_endless_run(run, dir);
+    let actors = actors_of(run);
     for &a in &actors {
         signal(a, libc::SIGSTOP);
     }
@@ -269,15 +306,34 @@ fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
         signal(a, libc::SIGKILL);
     }
     let start = Instant::now();
-    while !actors_of(&run).is_empty() {
+    while !actors_of(run).is_empty() {
         assert!(
             start.elapsed() < Duration::from_secs(30),
             "actors survived SIGKILL"
         );
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+#[test]
+fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let shm_before = shm_files();
+    let tmp = Scratch::new("ipc-stale");
+    // iceoryx2's dead-node cleanup is machine-wide, not per run: any other iceoryx2
+    // process that cleans up at that moment (an actor of an earlier test still exiting,
+    // say) can remove the crashed run's files before this test looks. Then the crash is
+    // staged again, a few times at most.
+    let mut staged = false;
+    for attempt in 0..3 {
+        crash_a_run(&tmp.join(&format!("run{attempt}")), &unique_run_id("stale"));
+        if !new_shm_files(&shm_before).is_empty() {
+            staged = true;
+            break;
+        }
+    }
     assert!(
-        !new_shm_files(&shm_before).is_empty(),
+        staged,
         "a crashed run leaves its shared memory (else this test checks nothing)"
     );
     let next = learner(&[

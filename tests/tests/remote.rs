@@ -3,9 +3,10 @@
 //! learner, and every way to get the connection wrong. Each run listens on a free port
 //! of 127.0.0.1 with scouting off.
 
+use dqn_common::wire::remote::RunSecret;
 use integration_tests::{
-    KillOnDrop, Scratch, actor_stats, learner, metrics, signal, spawn, stderr_of, unique_run_id,
-    wait_exit, wait_for_line,
+    Credentials, KillOnDrop, Scratch, actor_stats, learner, metrics, signal, spawn, stderr_of,
+    unique_run_id, wait_exit, wait_for_line,
 };
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -27,8 +28,16 @@ fn free_endpoint() -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
-/// Starts a learner on run `run` into `dir` listening at `endpoint`, with `args`.
-fn start_learner(run: &str, dir: &str, endpoint: &str, args: &[&str]) -> KillOnDrop {
+/// Starts a learner on run `run` into `dir` listening at `endpoint` with the run secret
+/// of `creds`, with `args`.
+fn start_learner(
+    run: &str,
+    dir: &str,
+    endpoint: &str,
+    creds: &Credentials,
+    args: &[&str],
+) -> KillOnDrop {
+    let secret = creds.secret_args();
     let mut all = vec![
         "train",
         "--run-id",
@@ -39,13 +48,22 @@ fn start_learner(run: &str, dir: &str, endpoint: &str, args: &[&str]) -> KillOnD
         "--listen",
         endpoint,
     ];
+    all.extend(secret.iter().map(String::as_str));
     all.extend(args);
     spawn("learner", &all)
 }
 
-/// Starts a remote actor of run `run` at slot `index`, connecting to `endpoint`.
-fn remote_actor(run: &str, endpoint: &str, index: u32, args: &[&str]) -> KillOnDrop {
+/// Starts a remote actor of run `run` at slot `index`, connecting to `endpoint` with the
+/// run secret of `creds`.
+fn remote_actor(
+    run: &str,
+    endpoint: &str,
+    index: u32,
+    creds: &Credentials,
+    args: &[&str],
+) -> KillOnDrop {
     let index = index.to_string();
+    let secret = creds.secret_args();
     let mut all = vec![
         "--connect",
         endpoint,
@@ -56,6 +74,7 @@ fn remote_actor(run: &str, endpoint: &str, index: u32, args: &[&str]) -> KillOnD
         "--connect-timeout",
         "60",
     ];
+    all.extend(secret.iter().map(String::as_str));
     all.extend(args);
     spawn("actor", &all)
 }
@@ -77,23 +96,26 @@ fn transport<'a>(m: &'a serde_json::Value, name: &str) -> &'a serde_json::Value 
 fn a_local_and_a_remote_actor_solve_cartpole_together_and_nothing_is_lost() {
     let _s = serial();
     let tmp = Scratch::new("remote-solve");
+    let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("rsolve");
     let endpoint = free_endpoint();
     // The remote actor first: it tries again until the learner answers.
-    let mut remote = remote_actor(&run, &endpoint, 1, &[]);
+    let mut remote = remote_actor(&run, &endpoint, 1, &creds, &[]);
     let mut l = start_learner(
         &run,
         &dir,
         &endpoint,
+        &creds,
         &[
             "--actors",
             "1",
             "--remote-actors",
             "1",
-            "--until-solved",
+            // A fixed budget, not --until-solved: the local actor alone solves CartPole in
+            // about 2 s, before a remote actor on a loaded machine may have joined.
             "--max-env-steps",
-            "400000",
+            "150000",
         ],
     );
     let status = wait_exit(&mut l, LONG);
@@ -135,6 +157,7 @@ fn a_local_and_a_remote_actor_solve_cartpole_together_and_nothing_is_lost() {
 fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
     let _s = serial();
     let tmp = Scratch::new("remote-kill");
+    let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("rkill");
     let endpoint = free_endpoint();
@@ -142,6 +165,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
         &run,
         &dir,
         &endpoint,
+        &creds,
         &[
             "--actors",
             "1",
@@ -153,7 +177,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
             "150",
         ],
     );
-    let mut first = remote_actor(&run, &endpoint, 1, &[]);
+    let mut first = remote_actor(&run, &endpoint, 1, &creds, &[]);
     wait_for_line(&mut first, "claimed slot 1", LONG);
     std::thread::sleep(Duration::from_millis(500));
     signal(first.0.id(), libc::SIGKILL);
@@ -164,7 +188,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
         "the learner freed the killed remote actor's slot {:?} after the kill",
         killed.elapsed()
     );
-    let mut second = remote_actor(&run, &endpoint, 1, &[]);
+    let mut second = remote_actor(&run, &endpoint, 1, &creds, &[]);
     wait_for_line(&mut second, "claimed slot 1", LONG);
     std::thread::sleep(Duration::from_millis(500));
     signal(l.0.id(), libc::SIGINT);
@@ -195,6 +219,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
 fn a_remote_actor_exits_within_two_seconds_of_its_learner_being_killed() {
     let _s = serial();
     let tmp = Scratch::new("remote-learner-kill");
+    let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("rlk");
     let endpoint = free_endpoint();
@@ -202,6 +227,7 @@ fn a_remote_actor_exits_within_two_seconds_of_its_learner_being_killed() {
         &run,
         &dir,
         &endpoint,
+        &creds,
         &[
             "--actors",
             "0",
@@ -213,7 +239,7 @@ fn a_remote_actor_exits_within_two_seconds_of_its_learner_being_killed() {
             "150",
         ],
     );
-    let mut a = remote_actor(&run, &endpoint, 0, &[]);
+    let mut a = remote_actor(&run, &endpoint, 0, &creds, &[]);
     wait_for_line(&mut a, "claimed slot 0", LONG);
     std::thread::sleep(Duration::from_millis(300));
     signal(l.0.id(), libc::SIGKILL);
@@ -233,9 +259,11 @@ fn a_remote_actor_exits_within_two_seconds_of_its_learner_being_killed() {
 fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
     let _s = serial();
     let tmp = Scratch::new("remote-errors");
+    let creds = Credentials::make(&tmp.join("creds"));
     let run = unique_run_id("rerr");
     let free = free_endpoint();
 
+    let secret = creds.secret_args();
     // An actor that finds nobody gives up after its connect timeout, saying so.
     let out = std::process::Command::new(integration_tests::bin("actor"))
         .args([
@@ -248,6 +276,7 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
             "--connect-timeout",
             "1",
         ])
+        .args(&secret)
         .output()
         .expect("actor starts");
     let err = String::from_utf8_lossy(&out.stderr);
@@ -261,6 +290,9 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
     ] {
         let mut all = vec!["--run", "r", "--index", "0"];
         all.extend(&args);
+        if args[0] == "--connect" {
+            all.extend(secret.iter().map(String::as_str));
+        }
         let out = std::process::Command::new(integration_tests::bin("actor"))
             .args(&all)
             .output()
@@ -346,6 +378,7 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
         &run,
         &live,
         &endpoint,
+        &creds,
         &[
             "--actors",
             "1",
@@ -369,6 +402,7 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
             "--connect-timeout",
             "30",
         ];
+        all.extend(secret.iter().map(String::as_str));
         all.extend(extra);
         let out = std::process::Command::new(integration_tests::bin("actor"))
             .args(&all)
@@ -394,6 +428,7 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
                 "--connect-timeout",
                 "2",
             ])
+            .args(&secret)
             .output()
             .expect("actor starts");
         assert_eq!(out.status.code(), Some(1));
@@ -404,7 +439,8 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
         "{other_run}"
     );
 
-    // Bytes that are no message, straight from a Zenoh peer: counted, never used.
+    // Bytes that are no message, straight from a Zenoh peer holding the run secret:
+    // counted, never used.
     let mut config = zenoh::Config::default();
     for (k, v) in [
         ("mode", "\"client\"".to_string()),
@@ -418,9 +454,11 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
         .expect("a session to the learner");
     let key = format!("dqn/{run}/batches/1");
     let publisher = session.declare_publisher(key).wait().expect("publisher");
+    let run_secret = RunSecret::read(creds.file("run-secret").as_ref()).expect("the run secret");
     let mut other_layout = vec![0u8; 120];
     other_layout[0] = 99;
-    for bytes in [vec![1u8, 2, 3], other_layout] {
+    for mut bytes in [vec![1u8, 2, 3], other_layout] {
+        run_secret.seal(&mut bytes);
         publisher.put(bytes).wait().expect("put");
     }
     std::thread::sleep(Duration::from_millis(500));

@@ -12,7 +12,8 @@
 //! `DQN_NETNS_LOSS_PERMILLE` (default 10) set the link for the lossy test.
 
 use integration_tests::{
-    KillOnDrop, Scratch, actor_stats, bin, metrics, signal, unique_run_id, wait_exit, wait_for_line,
+    Credentials, KillOnDrop, Scratch, actor_stats, bin, metrics, signal, unique_run_id, wait_exit,
+    wait_for_line,
 };
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
@@ -211,10 +212,13 @@ fn learner_args<'a>(
     run: &'a str,
     dir: &'a str,
     endpoint: &'a str,
+    secret: &'a str,
     extra: &[&'a str],
 ) -> Vec<&'a str> {
     let mut all = vec![
         "train",
+        "--run-secret-file",
+        secret,
         "--run-id",
         run,
         "--out",
@@ -233,8 +237,10 @@ fn learner_args<'a>(
     all
 }
 
-fn actor_args<'a>(run: &'a str, endpoint: &'a str) -> Vec<&'a str> {
+fn actor_args<'a>(run: &'a str, endpoint: &'a str, secret: &'a str) -> Vec<&'a str> {
     vec![
+        "--run-secret-file",
+        secret,
         "--connect",
         endpoint,
         "--run",
@@ -258,6 +264,8 @@ fn through_a_slow_lossy_link_no_transition_is_lost() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
     let tmp = Scratch::new("netns-lossy");
+    let creds = Credentials::make(&tmp.join("creds"));
+    let secret = creds.file("run-secret");
     let dir = tmp.join("run");
     let run = unique_run_id("nslossy");
     let endpoint = format!("tcp/{LEARNER_ADDR}:7447");
@@ -266,9 +274,9 @@ fn through_a_slow_lossy_link_no_transition_is_lost() {
     let mut l = hosts.start(
         &hosts.learner,
         "learner",
-        &learner_args(&run, &dir, &endpoint, &["--max-seconds", "8"]),
+        &learner_args(&run, &dir, &endpoint, &secret, &["--max-seconds", "8"]),
     );
-    let mut a = hosts.start(&hosts.actor, "actor", &actor_args(&run, &endpoint));
+    let mut a = hosts.start(&hosts.actor, "actor", &actor_args(&run, &endpoint, &secret));
     let status = wait_exit(&mut l, LONG);
     let err = integration_tests::stderr_of(&mut l);
     assert!(status.success(), "{err}");
@@ -315,6 +323,8 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
         return;
     }
     let tmp = Scratch::new("netns-partition");
+    let creds = Credentials::make(&tmp.join("creds"));
+    let secret = creds.file("run-secret");
     let dir = tmp.join("run");
     let run = unique_run_id("nspart");
     let endpoint = format!("tcp/{LEARNER_ADDR}:7447");
@@ -322,9 +332,9 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
     let mut l = hosts.start(
         &hosts.learner,
         "learner",
-        &learner_args(&run, &dir, &endpoint, &["--max-seconds", "150"]),
+        &learner_args(&run, &dir, &endpoint, &secret, &["--max-seconds", "150"]),
     );
-    let mut first = hosts.start(&hosts.actor, "actor", &actor_args(&run, &endpoint));
+    let mut first = hosts.start(&hosts.actor, "actor", &actor_args(&run, &endpoint, &secret));
     wait_for_line(&mut first, "claimed slot 1", LONG);
     std::thread::sleep(Duration::from_millis(500));
     hosts.link(false);
@@ -342,7 +352,7 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
         "the cut-off actor exits with an error"
     );
     hosts.link(true);
-    let mut second = hosts.start(&hosts.actor, "actor", &actor_args(&run, &endpoint));
+    let mut second = hosts.start(&hosts.actor, "actor", &actor_args(&run, &endpoint, &secret));
     wait_for_line(&mut second, "claimed slot 1", LONG);
     std::thread::sleep(Duration::from_millis(500));
     signal(l.0.id(), libc::SIGINT);

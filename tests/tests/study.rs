@@ -153,6 +153,32 @@ fn compare_replay_pairs_uniform_and_per_in_both_engines() {
         2,
         "{md}"
     );
+    // compare.json: the table's rows, one object per (engine, capacity), the ratio
+    // columns consistent with each other.
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{out}/compare.json")).expect("compare.json"),
+    )
+    .expect("compare.json parses");
+    let rows = json.as_array().expect("a list");
+    assert_eq!(rows.len(), 4, "{json}");
+    for r in rows {
+        assert!(
+            ["sync", "ipc"].contains(&r["engine"].as_str().expect("engine")),
+            "{r}"
+        );
+        assert!(
+            [2000, 5000].contains(&r["capacity"].as_u64().expect("capacity")),
+            "{r}"
+        );
+        let f = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k}: {r}"));
+        let (lo, mid, hi) = (
+            f("per_uniform_ratio_min"),
+            f("per_uniform_ratio_median"),
+            f("per_uniform_ratio_max"),
+        );
+        assert!(lo > 0.0 && lo <= mid && mid <= hi, "{r}");
+        assert!(f("per_seconds_per_1k_updates") > 0.0 && f("uniform_seconds_per_1k_updates") > 0.0);
+    }
     assert_png(&Path::new(&out).join("compare.png"));
 }
 

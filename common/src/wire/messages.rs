@@ -70,6 +70,8 @@ pub enum Refusal {
     /// The slot belongs to the other transport (a remote actor claimed a local slot, or
     /// a local actor a remote one).
     Transport = 6,
+    /// A remote actor's claim did not carry the run secret's tag.
+    Secret = 7,
 }
 
 impl Refusal {
@@ -82,6 +84,7 @@ impl Refusal {
             4 => Some(Self::NoSuchSlot),
             5 => Some(Self::Env),
             6 => Some(Self::Transport),
+            7 => Some(Self::Secret),
             _ => None,
         }
     }

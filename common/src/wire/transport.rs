@@ -281,6 +281,7 @@ pub(crate) fn claim_answer(
             env.spec().gym_id
         ),
         Some(Refusal::Transport) => "the slot is for the other transport: local actors take slots 0 to --actors - 1 and the spares after the remote ones, remote actors (--connect) take slots --actors to --actors + --remote-actors - 1".into(),
+        Some(Refusal::Secret) => "its messages do not carry the run secret's tag: give the learner's run-secret file (in its run directory) as --run-secret-file".into(),
         None => format!("reason code {}", c.refusal[index]),
     };
     Some(Err(LinkError::Refused {

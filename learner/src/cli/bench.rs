@@ -11,6 +11,7 @@ use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
 use dqn_common::EnvId;
+use std::path::Path;
 
 /// Flags of `learner bench`.
 #[derive(Debug, clap::Args)]
@@ -25,6 +26,10 @@ enum BenchWhat {
     /// --remote-actors.
     #[command(allow_negative_numbers = true)]
     Pipeline(PipelineArgs),
+    /// The learner's kernels in isolation: train step (64x64, 256x256), PER sample +
+    /// update and uniform sample at full 1e4/1e5/1e6 buffers; wall and thread-CPU time.
+    #[command(allow_negative_numbers = true)]
+    Kernels(super::kernels::KernelsArgs),
 }
 
 /// Which learner loads to measure.
@@ -52,6 +57,9 @@ struct PipelineArgs {
     /// Transitions per shared-memory batch.
     #[arg(long, default_value_t = 64)]
     actor_batch: usize,
+    /// Environments each actor steps together (one batched forward pass acts for all).
+    #[arg(long, default_value_t = 1)]
+    envs_per_actor: usize,
     /// Environment the actors step (cartpole, acrobot, mountaincar), with its default
     /// preset.
     #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole, value_parser = super::builtin_env)]
@@ -66,7 +74,8 @@ struct PipelineArgs {
     #[arg(long, value_delimiter = ',')]
     remote_actors: Vec<usize>,
     /// Where the learner listens for the remote actors (default: a free port of
-    /// 127.0.0.1).
+    /// 127.0.0.1); each remote row is measured over plain TCP and over TLS there,
+    /// whichever scheme is given.
     #[arg(long, value_name = "tcp/HOST:PORT")]
     listen: Option<String>,
 }
@@ -84,11 +93,23 @@ struct Row {
     per_remote: f64,
 }
 
-/// One actor set: local actors (iceoryx2) and remote ones (Zenoh).
+/// One actor set: local actors (iceoryx2) and remote ones (Zenoh over plain TCP, or
+/// over QUIC with TLS).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Set {
     local: usize,
     remote: usize,
+    tls: bool,
+}
+
+impl Set {
+    fn local(local: usize) -> Self {
+        Self {
+            local,
+            remote: 0,
+            tls: false,
+        }
+    }
 }
 
 impl std::fmt::Display for Set {
@@ -97,20 +118,18 @@ impl std::fmt::Display for Set {
             (l, 0) => write!(f, "{l}"),
             (0, r) => write!(f, "{r}R"),
             (l, r) => write!(f, "{l}+{r}R"),
+        }?;
+        if self.tls {
+            write!(f, "-tls")?;
         }
+        Ok(())
     }
 }
 
 /// Median, low and high of `values` (not empty).
-fn spread(mut values: Vec<f64>) -> (f64, f64, f64) {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    let median = if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        (values[n / 2 - 1] + values[n / 2]) / 2.0
-    };
-    (median, values[0], values[n - 1])
+fn spread(values: Vec<f64>) -> (f64, f64, f64) {
+    let s = crate::bench::kernels::Spread::of(values);
+    (s.median, s.min, s.max)
 }
 
 /// The rows of each (load, actor set), in the order they were first measured.
@@ -163,7 +182,7 @@ fn print_remote_ratios(rows: &[Row]) {
     let median_local = |train: bool, local: usize| {
         let v: Vec<f64> = rows
             .iter()
-            .filter(|r| r.train == train && r.set == Set { local, remote: 0 })
+            .filter(|r| r.train == train && r.set == Set::local(local))
             .map(|r| r.per_local)
             .collect();
         (!v.is_empty()).then(|| spread(v).0)
@@ -189,6 +208,39 @@ fn print_remote_ratios(rows: &[Row]) {
             r.set.to_string(),
             r.per_remote / base.max(1e-9),
             r.per_remote
+        );
+    }
+}
+
+/// Prints what TLS costs: per remote actor and in total, each TLS row's env steps/s
+/// over the median of the same actor set's plain TCP rows of this run.
+fn print_tls_ratios(rows: &[Row]) {
+    for (train, set, v) in groups(rows).iter().filter(|(_, s, _)| s.tls) {
+        let plain = Set { tls: false, ..*set };
+        let tcp: Vec<&Row> = rows
+            .iter()
+            .filter(|r| r.train == *train && r.set == plain)
+            .collect();
+        if tcp.is_empty() {
+            continue;
+        }
+        let median =
+            |rows: &[&Row], get: fn(&Row) -> f64| spread(rows.iter().map(|r| get(r)).collect()).0;
+        let tls: Vec<&Row> = v.iter().collect();
+        let (per_tls, per_tcp) = (
+            median(&tls, |r| r.per_remote),
+            median(&tcp, |r| r.per_remote),
+        );
+        let (all_tls, all_tcp) = (
+            median(&tls, |r| r.env_steps_per_s),
+            median(&tcp, |r| r.env_steps_per_s),
+        );
+        println!(
+            "{:<7} {:>6}  TLS / plain TCP: env steps/s per remote actor {:.2} ({per_tls:.0} / {per_tcp:.0}), all actors {:.2} ({all_tls:.0} / {all_tcp:.0})",
+            load_name(*train),
+            set.to_string(),
+            per_tls / per_tcp.max(1e-9),
+            all_tls / all_tcp.max(1e-9),
         );
     }
 }
@@ -281,16 +333,25 @@ impl Drop for Scratch {
 }
 
 /// The run config of one row: the actor set, learning or ingest-only; remote actors
-/// join at `endpoint`.
-fn row_config(p: &PipelineArgs, set: Set, endpoint: &str) -> TrainConfig {
+/// join at `address` (HOST:PORT) over TCP or TLS, with the run secret and certificates
+/// of `creds`.
+fn row_config(p: &PipelineArgs, set: Set, address: &str, creds: &Path) -> TrainConfig {
     let mut cfg: TrainConfig = Preset::Default.config(p.env);
     cfg.hyper.engine = Engine::Ipc;
     cfg.ipc.actors = set.local;
     if set.remote > 0 {
-        cfg.ipc.listen = Some(endpoint.to_string());
+        let scheme = if set.tls { "quic" } else { "tcp" };
+        cfg.ipc.listen = Some(format!("{scheme}/{address}"));
         cfg.ipc.remote_actors = set.remote;
+        cfg.ipc.run_secret_file = Some(creds.join("run-secret"));
+    }
+    if set.tls {
+        cfg.ipc.tls_ca = Some(creds.join("ca.pem"));
+        cfg.ipc.tls_cert = Some(creds.join("learner.pem"));
+        cfg.ipc.tls_key = Some(creds.join("learner-key.pem"));
     }
     cfg.ipc.actor_batch = p.actor_batch;
+    cfg.ipc.envs_per_actor = p.envs_per_actor;
     cfg.budget.max_env_steps = crate::config::MAX_STEPS;
     cfg.budget.max_seconds = Some(p.seconds);
     cfg.hyper.eval_every = crate::config::MAX_STEPS;
@@ -301,27 +362,26 @@ fn row_config(p: &PipelineArgs, set: Set, endpoint: &str) -> TrainConfig {
 /// The actor sets to measure: each local count, then each remote count alone and
 /// beside one local actor.
 fn sets(p: &PipelineArgs) -> Vec<Set> {
-    let mut sets: Vec<Set> = p
-        .actors
-        .iter()
-        .map(|&local| Set { local, remote: 0 })
-        .collect();
+    let mut sets: Vec<Set> = p.actors.iter().map(|&local| Set::local(local)).collect();
     for &remote in &p.remote_actors {
-        sets.push(Set { local: 0, remote });
-        sets.push(Set { local: 1, remote });
+        for local in [0, 1] {
+            for tls in [false, true] {
+                sets.push(Set { local, remote, tls });
+            }
+        }
     }
     sets
 }
 
-/// A loopback endpoint on a port that is free now.
-fn free_endpoint() -> Result<String, Error> {
+/// A loopback address (HOST:PORT) on a port that is free now.
+fn free_address() -> Result<String, Error> {
     let system = |source| Error::System {
         what: "finding a free port of 127.0.0.1 for the remote actors",
         source,
     };
     let probe = std::net::TcpListener::bind("127.0.0.1:0").map_err(system)?;
     Ok(format!(
-        "tcp/127.0.0.1:{}",
+        "127.0.0.1:{}",
         probe.local_addr().map_err(system)?.port()
     ))
 }
@@ -332,7 +392,20 @@ fn free_endpoint() -> Result<String, Error> {
 struct RemoteActors(Vec<std::process::Child>);
 
 impl RemoteActors {
-    fn start(cfg: &TrainConfig, endpoint: &str, logs: &std::path::Path) -> Result<Self, Error> {
+    fn start(cfg: &TrainConfig, creds: &Path, logs: &Path) -> Result<Self, Error> {
+        let endpoint = cfg.ipc.listen.clone().unwrap_or_default();
+        let secret = creds.join("run-secret");
+        let mut security = vec!["--run-secret-file".into(), secret.into_os_string()];
+        if cfg.ipc.tls().is_some() {
+            for (flag, file) in [
+                ("--tls-ca", "ca.pem"),
+                ("--tls-cert", "actor.pem"),
+                ("--tls-key", "actor-key.pem"),
+            ] {
+                security.push(flag.into());
+                security.push(creds.join(file).into_os_string());
+            }
+        }
         let bin = crate::engine::ipc::actor_binary(cfg.ipc.actor_bin.as_deref())
             .map_err(crate::engine::RunError::from)?;
         let run = cfg.ipc.run_id.clone().unwrap_or_default();
@@ -347,6 +420,7 @@ impl RemoteActors {
                 seed: cfg.hyper.seed,
                 batch_size: cfg.ipc.actor_batch,
                 hidden: cfg.hyper.hidden.clone(),
+                envs: cfg.ipc.envs_per_actor,
             };
             let log = std::fs::File::create(logs.join(format!("remote-{index}.log"))).map_err(
                 |source| Error::System {
@@ -357,7 +431,8 @@ impl RemoteActors {
             children.push(
                 std::process::Command::new(&bin)
                     .args(args.to_args())
-                    .args(["--connect", endpoint, "--connect-timeout", "30"])
+                    .args(["--connect", &endpoint, "--connect-timeout", "30"])
+                    .args(&security)
                     .stdout(std::process::Stdio::null())
                     .stderr(log)
                     .spawn()
@@ -387,7 +462,13 @@ impl Drop for RemoteActors {
 }
 
 pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
-    let BenchWhat::Pipeline(p) = args.what;
+    match args.what {
+        BenchWhat::Pipeline(p) => pipeline(p),
+        BenchWhat::Kernels(k) => super::kernels::run(k),
+    }
+}
+
+fn pipeline(p: PipelineArgs) -> Result<(), Error> {
     if p.actors.is_empty() {
         return Err(Error::Usage("--actors needs at least one count".into()));
     }
@@ -402,19 +483,40 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
             "--listen is where remote actors join: give --remote-actors too".into(),
         ));
     }
-    let endpoint = match &p.listen {
-        Some(e) => e.clone(),
-        None => free_endpoint()?,
+    let address = match &p.listen {
+        Some(e) => {
+            dqn_common::wire::remote::check_endpoint(e, true)
+                .map_err(|e| Error::Usage(format!("--listen: {e}")))?;
+            e.split_once('/').map_or(e.as_str(), |(_, a)| a).to_string()
+        }
+        None => free_address()?,
     };
     let sets = sets(&p);
+    let scratch =
+        Scratch(std::env::temp_dir().join(format!("dqn-bench-pipeline-{}", std::process::id())));
+    let creds = scratch.0.join("credentials");
+    if !p.remote_actors.is_empty() {
+        let host = address
+            .rsplit_once(':')
+            .map_or(address.as_str(), |(h, _)| h)
+            .trim_start_matches('[')
+            .trim_end_matches(']');
+        let mut hosts = vec!["127.0.0.1".to_string(), "localhost".to_string()];
+        if !hosts.iter().any(|h| h == host) {
+            hosts.push(host.to_string());
+        }
+        crate::certs::create(&creds, &hosts)?;
+    }
     // Every row is checked before the table starts.
     for &set in &sets {
-        row_config(&p, set, &endpoint).validate().map_err(|e| {
-            Error::Usage(e.describe(&|f| match f {
-                Field::MaxSeconds => "--seconds".into(),
-                other => flag_of(other),
-            }))
-        })?;
+        row_config(&p, set, &address, &creds)
+            .validate()
+            .map_err(|e| {
+                Error::Usage(e.describe(&|f| match f {
+                    Field::MaxSeconds => "--seconds".into(),
+                    other => flag_of(other),
+                }))
+            })?;
     }
     // So is the figures' directory: a bad one fails now, not after the measurements.
     if let Some(dir) = &p.plot {
@@ -427,15 +529,13 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
         Load::Train => &[true],
         Load::Both => &[false, true],
     };
-    let scratch =
-        Scratch(std::env::temp_dir().join(format!("dqn-bench-pipeline-{}", std::process::id())));
     println!(
-        "pipeline: {} s per row, batches of {} transitions, default preset (2-core machine: actors and learner share the cores)",
-        p.seconds, p.actor_batch
+        "pipeline: {} s per row, batches of {} transitions, {} env(s) per actor, default preset (2-core machine: actors and learner share the cores)",
+        p.seconds, p.actor_batch, p.envs_per_actor
     );
     if !p.remote_actors.is_empty() {
         println!(
-            "actors: N local (iceoryx2), NR remote (Zenoh, loopback {endpoint}), N+MR both; rtt = round trip on the learner's clock (credit: grant -> its batch; weights: publish -> first batch acted with them)"
+            "actors: N local (iceoryx2), NR remote (Zenoh, loopback {address}, plain TCP; -tls: over QUIC, TLS 1.3 with certificates both ways), N+MR both; rtt = round trip on the learner's clock (credit: grant -> its batch; weights: publish -> first batch acted with them)"
         );
     }
     println!(
@@ -456,7 +556,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     let mut rows = Vec::new();
     for &train in loads {
         for &set in &sets {
-            let mut cfg = row_config(&p, set, &endpoint);
+            let mut cfg = row_config(&p, set, &address, &creds);
             let name = format!("{}-{set}", load_name(train));
             cfg.ipc.run_id = Some(format!("bench{}-{name}", std::process::id()).replace('+', "p"));
             let dir = RunDir::create(&scratch.0.join(&name))?;
@@ -466,7 +566,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
                 tensorboard: false,
             };
             let remote = if set.remote > 0 {
-                Some(RemoteActors::start(&cfg, &endpoint, dir.path())?)
+                Some(RemoteActors::start(&cfg, &creds, dir.path())?)
             } else {
                 None
             };
@@ -532,6 +632,7 @@ pub(super) fn run(args: BenchArgs) -> Result<(), Error> {
     drop(scratch);
     print_summary(&rows);
     print_remote_ratios(&rows);
+    print_tls_ratios(&rows);
     if let Some(dir) = &p.plot {
         for path in plot(dir, &rows)? {
             println!("wrote {}", path.display());

@@ -38,6 +38,12 @@ pub enum Error {
         /// Why it failed.
         source: std::io::Error,
     },
+    /// A certificate set could not be made.
+    #[error("learner tls-certs: {0}")]
+    Certs(#[from] crate::certs::CertError),
+    /// The kernel benchmark could not run.
+    #[error("learner bench kernels: {0}")]
+    Kernels(#[from] crate::bench::kernels::KernelBenchError),
     /// Training diverged; the run directory keeps its last finite checkpoint.
     #[error(
         "training diverged at update {} after {} env steps (loss {}, gradient norm {}); metrics.json says stop_reason \"diverged\", and the run keeps its last periodic checkpoint, if it wrote one; a smaller --learning-rate or a --max-grad-norm may help",
@@ -54,7 +60,10 @@ impl Error {
             Self::Run(e) => e.is_usage(),
             Self::Study(StudyError::Interrupted) => return 130,
             Self::Study(e) => e.is_usage(),
+            Self::Kernels(crate::bench::kernels::KernelBenchError::Interrupted) => return 130,
+            Self::Kernels(_) => false,
             Self::Tabular(e) => e.is_usage(),
+            Self::Certs(e) => e.is_usage(),
             // The directory given cannot be used: choose another.
             Self::RunDir(_) => true,
             Self::Io(_) | Self::Diverged(_) | Self::System { .. } => false,

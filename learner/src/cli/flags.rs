@@ -175,6 +175,9 @@ overrides! {
     /// ipc: transitions per shared-memory batch.
     #[arg(long)]
     actor_batch: usize => Field::ActorBatch, Fixed, |c, v| c.ipc.actor_batch = v;
+    /// ipc: environments each actor steps together, acting with one batched forward pass.
+    #[arg(long)]
+    envs_per_actor: usize => Field::EnvsPerActor, Fixed, |c, v| c.ipc.envs_per_actor = v;
     /// ipc: broadcast weights every K gradient steps.
     #[arg(long)]
     weights_every: u64 => Field::WeightsEvery, Fixed, |c, v| c.ipc.weights_every = v;
@@ -203,9 +206,11 @@ overrides! {
     /// ipc: path of the actor binary (default: `actor` next to this executable).
     #[arg(long)]
     actor_bin: PathBuf => Field::ActorBin, Free, |c, v| c.ipc.actor_bin = Some(v);
-    /// ipc: also take actors from other hosts, over Zenoh: listen at tcp/HOST:PORT (e.g.
-    /// tcp/0.0.0.0:7447). Plain TCP: no authentication, keep it on a trusted network.
-    #[arg(long, value_name = "tcp/HOST:PORT")]
+    /// ipc: also take actors from other hosts, over Zenoh: listen at quic/HOST:PORT (with
+    /// --tls-ca, --tls-cert, --tls-key) or tcp/HOST:PORT (e.g. tcp/0.0.0.0:7447). Remote
+    /// actors must hold the run secret (run-secret in the run directory); plain TCP is
+    /// not encrypted: keep it on a trusted network.
+    #[arg(long, value_name = "quic/HOST:PORT")]
     listen: String => Field::Listen, Free, |c, v| c.ipc.listen = Some(v);
     /// ipc: slots for remote actors (with --listen): indices --actors to --actors + N - 1,
     /// joined with `actor --connect`.
@@ -214,6 +219,21 @@ overrides! {
     /// ipc: seconds without a word on a Zenoh link after which its peer counts as gone.
     #[arg(long, value_name = "SECS")]
     lease: f64 => Field::Lease, Free, |c, v| c.ipc.lease = v;
+    /// ipc, with --listen quic/..: PEM file of the CA that signed the remote actors'
+    /// certificates (and the learner's); `learner tls-certs` makes one.
+    #[arg(long, value_name = "PEM")]
+    tls_ca: PathBuf => Field::TlsCa, Free, |c, v| c.ipc.tls_ca = Some(v);
+    /// ipc, with --listen quic/..: PEM file of the learner's certificate, naming the host
+    /// the actors connect to.
+    #[arg(long, value_name = "PEM")]
+    tls_cert: PathBuf => Field::TlsCert, Free, |c, v| c.ipc.tls_cert = Some(v);
+    /// ipc, with --listen quic/..: PEM file of the learner's private key.
+    #[arg(long, value_name = "PEM")]
+    tls_key: PathBuf => Field::TlsKey, Free, |c, v| c.ipc.tls_key = Some(v);
+    /// ipc, with --listen: the run secret remote actors must hold, from this file
+    /// (`learner tls-certs` writes one) instead of run-secret in the run directory.
+    #[arg(long, value_name = "FILE")]
+    run_secret_file: PathBuf => Field::RunSecretFile, Free, |c, v| c.ipc.run_secret_file = Some(v);
 }
 
 #[cfg(test)]

@@ -1,9 +1,11 @@
 //! The `learner` command line: raw clap arguments, validated into library configs.
 
 mod bench;
+mod certs;
 mod compare;
 mod error;
 mod flags;
+mod kernels;
 mod qlearn;
 mod report;
 mod sweep;
@@ -56,6 +58,9 @@ enum Command {
     CompareReplay(compare::CompareArgs),
     /// Benchmarks that need the real processes (see also `cargo bench -p dqn-benches`).
     Bench(bench::BenchArgs),
+    /// A CA and a learner/actor certificate pair for remote actors over TLS (a test or
+    /// private set-up; give your own CA's files where you have one).
+    TlsCerts(certs::TlsCertsArgs),
 }
 
 /// How a command ended without an error.
@@ -83,6 +88,7 @@ pub fn run(cli: Cli) -> Result<Outcome, Error> {
     match cli.command {
         Command::Qlearn(args) => qlearn::run(args).map(Outcome::from_interrupted),
         Command::Bench(args) => bench::run(args).map(|()| Outcome::Done),
+        Command::TlsCerts(args) => certs::run(args).map(|()| Outcome::Done),
         Command::Sweep(args) => sweep::run_sweep(args).map(|()| Outcome::Done),
         Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
         Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),

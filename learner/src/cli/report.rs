@@ -89,11 +89,24 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             p.batches_unclaimed
         );
     }
-    if p.batches_overflowed > 0 {
-        println!(
-            "  remote queue           {} messages dropped on a full queue (a peer sent past its credit)",
-            p.batches_overflowed
-        );
+    if let Some(r) = &p.remote_refused {
+        let tls = r.tls_handshakes.unwrap_or(0);
+        let any = tls + r.unauthenticated + r.oversized + r.flooded + r.overflowed;
+        if any + p.batches_over_credit + p.batches_replayed > 0 {
+            let first = r
+                .first_tls_refusal
+                .as_ref()
+                .map_or_else(String::new, |why| format!(" (first: {why})"));
+            println!(
+                "  remote peers refused   {tls} TLS connections{first}; messages: {} without the run secret's tag, {} oversized, {} past the slot's share of the queue, {} on a full queue, {} batches beyond credit, {} sent again",
+                r.unauthenticated,
+                r.oversized,
+                r.flooded,
+                r.overflowed,
+                p.batches_over_credit,
+                p.batches_replayed
+            );
+        }
     }
     println!(
         "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14}",

@@ -40,6 +40,7 @@ pub enum Field {
     ActorSchedule,
     Apex,
     ActorBatch,
+    EnvsPerActor,
     WeightsEvery,
     RateErrorBuffer,
     QueueDepth,
@@ -52,6 +53,10 @@ pub enum Field {
     Listen,
     RemoteActors,
     Lease,
+    TlsCa,
+    TlsCert,
+    TlsKey,
+    RunSecretFile,
 }
 
 impl Field {
@@ -92,6 +97,7 @@ impl Field {
             Self::ActorSchedule => "ipc.actor_schedules",
             Self::Apex => "ipc.apex",
             Self::ActorBatch => "ipc.actor_batch",
+            Self::EnvsPerActor => "ipc.envs_per_actor",
             Self::WeightsEvery => "ipc.weights_every",
             Self::RateErrorBuffer => "ipc.rate_error_buffer",
             Self::QueueDepth => "ipc.queue_depth",
@@ -104,6 +110,10 @@ impl Field {
             Self::Listen => "ipc.listen",
             Self::RemoteActors => "ipc.remote_actors",
             Self::Lease => "ipc.lease",
+            Self::TlsCa => "ipc.tls_ca",
+            Self::TlsCert => "ipc.tls_cert",
+            Self::TlsKey => "ipc.tls_key",
+            Self::RunSecretFile => "ipc.run_secret_file",
         }
     }
 }

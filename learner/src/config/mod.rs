@@ -145,6 +145,10 @@ pub struct IpcConfig {
     pub apex: bool,
     /// Transitions per shared-memory batch.
     pub actor_batch: usize,
+    /// Environments each actor steps together, acting for all of them with one batched
+    /// forward pass (each keeps its own seed streams and episodes).
+    #[serde(default = "default_envs_per_actor")]
+    pub envs_per_actor: usize,
     /// Broadcast weights every this many gradient steps.
     pub weights_every: u64,
     /// Gradient steps the learner may fall behind the target sample-to-insert ratio
@@ -180,6 +184,20 @@ pub struct IpcConfig {
     /// remote actor's slot is freed; a remote actor whose learner went silent exits).
     #[serde(default = "default_lease")]
     pub lease: f64,
+    /// PEM file of the CA that remote actors' certificates must be signed by (with a
+    /// `quic/` endpoint); may change on resume, as may the certificate and key.
+    #[serde(default)]
+    pub tls_ca: Option<std::path::PathBuf>,
+    /// PEM file of the learner's certificate, naming the host remote actors connect to.
+    #[serde(default)]
+    pub tls_cert: Option<std::path::PathBuf>,
+    /// PEM file of the learner's private key.
+    #[serde(default)]
+    pub tls_key: Option<std::path::PathBuf>,
+    /// File of the run secret remote actors must hold (None: `run-secret` in the run
+    /// directory, made on the first run there); may change on resume.
+    #[serde(default)]
+    pub run_secret_file: Option<std::path::PathBuf>,
 }
 
 impl Default for IpcConfig {
@@ -189,6 +207,7 @@ impl Default for IpcConfig {
             actor_schedules: Vec::new(),
             apex: false,
             actor_batch: 64,
+            envs_per_actor: default_envs_per_actor(),
             weights_every: 10,
             rate_error_buffer: 250,
             run_id: None,
@@ -201,8 +220,16 @@ impl Default for IpcConfig {
             listen: None,
             remote_actors: 0,
             lease: default_lease(),
+            tls_ca: None,
+            tls_cert: None,
+            tls_key: None,
+            run_secret_file: None,
         }
     }
+}
+
+fn default_envs_per_actor() -> usize {
+    1
 }
 
 fn default_stall_timeout() -> f64 {
@@ -224,13 +251,31 @@ impl IpcConfig {
         self.actors..self.actors + n
     }
 
-    /// The Zenoh endpoint and lease to listen with, if the run listens.
-    pub fn remote(&self) -> Option<dqn_common::wire::RemoteConfig> {
+    /// The TLS files, when all three are given.
+    pub fn tls(&self) -> Option<dqn_common::wire::remote::TlsFiles> {
+        match (&self.tls_ca, &self.tls_cert, &self.tls_key) {
+            (Some(ca), Some(cert), Some(key)) => Some(dqn_common::wire::remote::TlsFiles {
+                ca: ca.clone(),
+                cert: cert.clone(),
+                key: key.clone(),
+            }),
+            _ => None,
+        }
+    }
+
+    /// The Zenoh endpoint, lease and TLS files to listen with, and the run's `secret`,
+    /// if the run listens.
+    pub fn remote(
+        &self,
+        secret: dqn_common::wire::remote::RunSecret,
+    ) -> Option<dqn_common::wire::RemoteConfig> {
         self.listen
             .as_ref()
             .map(|endpoint| dqn_common::wire::RemoteConfig {
                 endpoint: endpoint.clone(),
                 lease: std::time::Duration::from_secs_f64(self.lease),
+                tls: self.tls(),
+                secret,
             })
     }
 
@@ -621,6 +666,12 @@ impl TrainConfig {
             MAX_ACTOR_BATCH as u64,
         )?;
         between(
+            Field::EnvsPerActor,
+            ipc.envs_per_actor as u64,
+            1,
+            dqn_common::MAX_ENVS_PER_ACTOR as u64,
+        )?;
+        between(
             Field::QueueDepth,
             ipc.queue_depth as u64,
             2,
@@ -684,7 +735,37 @@ impl TrainConfig {
                 Rule::Other(lease_ok.unwrap_or_else(|| "give a number of seconds".into())),
             ));
         }
+        let tls = [
+            (Field::TlsCa, &ipc.tls_ca),
+            (Field::TlsCert, &ipc.tls_cert),
+            (Field::TlsKey, &ipc.tls_key),
+        ];
+        if tls.iter().any(|(_, p)| p.is_some())
+            && let Some((field, _)) = tls.iter().find(|(_, p)| p.is_none())
+        {
+            return Err(ConfigError::new(
+                *field,
+                "none",
+                Rule::Other("TLS needs all three of --tls-ca, --tls-cert and --tls-key".into()),
+            ));
+        }
         let Some(endpoint) = &ipc.listen else {
+            if let Some(path) = &ipc.run_secret_file {
+                return Err(ConfigError::new(
+                    Field::RunSecretFile,
+                    path.display(),
+                    Rule::Other("a run secret is for a learner that listens (--listen)".into()),
+                ));
+            }
+            if let Some((field, Some(path))) = tls.iter().find(|(_, p)| p.is_some()) {
+                return Err(ConfigError::new(
+                    *field,
+                    path.display(),
+                    Rule::Other(
+                        "TLS files are for a learner that listens (--listen quic/HOST:PORT)".into(),
+                    ),
+                ));
+            }
             if ipc.remote_actors > 0 {
                 return Err(ConfigError::new(
                     Field::RemoteActors,
@@ -699,6 +780,18 @@ impl TrainConfig {
         };
         if let Err(e) = dqn_common::wire::remote::check_endpoint(endpoint, true) {
             return Err(ConfigError::new(Field::Listen, endpoint, Rule::Other(e)));
+        }
+        if let Err(e) = dqn_common::wire::remote::check_security(endpoint, ipc.tls().as_ref()) {
+            let field = if e.starts_with("--tls-cert") {
+                Field::TlsCert
+            } else if e.starts_with("--tls-key") {
+                Field::TlsKey
+            } else if e.starts_with("--tls-ca") {
+                Field::TlsCa
+            } else {
+                Field::Listen
+            };
+            return Err(ConfigError::new(field, endpoint, Rule::Other(e)));
         }
         if self.hyper.engine != Engine::Ipc {
             return Err(ConfigError::new(

@@ -45,6 +45,9 @@ pub enum RunError {
     /// Actor processes could not be started or all went away.
     #[error(transparent)]
     Actors(#[from] ActorsError),
+    /// The run secret could not be made or read.
+    #[error(transparent)]
+    Secret(#[from] dqn_common::wire::remote::SecretError),
 }
 
 impl RunError {
@@ -65,6 +68,7 @@ impl RunError {
             Self::Checkpoint(e) => e.is_usage(),
             Self::Wire(e) => e.is_usage(),
             Self::Actors(e) => e.is_usage(),
+            Self::Secret(e) => !matches!(e, dqn_common::wire::remote::SecretError::Random(_)),
             Self::Io(_) | Self::Replay(_) | Self::Env(_) => false,
         }
     }

@@ -34,7 +34,7 @@ pub fn run(
     cfg.validate()?;
     // What can fail before the run starts fails before anything is written.
     let prepared = match cfg.hyper.engine {
-        Engine::Ipc => Some(ipc::Prepared::new(cfg)?),
+        Engine::Ipc => Some(ipc::Prepared::new(cfg, dir)?),
         Engine::Sync => None,
     };
     dir.write_json("config.json", cfg)?;

@@ -2,6 +2,7 @@
 //! and proportional prioritized replay. Sampled batches land in caller-owned [`Batch`]
 //! storage, so sampling allocates nothing.
 
+mod pages;
 mod prioritized;
 mod recent;
 mod sumtree;
@@ -119,6 +120,15 @@ impl Batch {
     }
 }
 
+/// One ring slot: a transition on a cache line of its own (a 64-byte transition read
+/// at random then costs one miss, not two).
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct Slot(Transition);
+
+// The memory estimate counts one transition per slot.
+const _: () = assert!(size_of::<Slot>() == size_of::<Transition>());
+
 /// A fixed-capacity ring of transitions, shared by every buffer kind.
 ///
 /// With a terminal reserve of `r`, a slot holding a terminated transition is passed over
@@ -127,7 +137,7 @@ impl Batch {
 /// network forgets where the episode ends and its Q-values drift up.
 #[derive(Debug, Clone)]
 struct Ring {
-    slots: Vec<Transition>,
+    slots: Vec<Slot>,
     capacity: usize,
     next: usize,
     /// Most terminated transitions kept from being overwritten (always < capacity).
@@ -141,8 +151,10 @@ impl Ring {
         if capacity == 0 {
             return Err(ReplayError::ZeroCapacity);
         }
+        let slots = Vec::with_capacity(capacity.min(1 << 20));
+        pages::advise_huge(&slots);
         Ok(Self {
-            slots: Vec::with_capacity(capacity.min(1 << 20)),
+            slots,
             capacity,
             next: 0,
             reserve: 0,
@@ -166,25 +178,35 @@ impl Ring {
     fn push(&mut self, t: &Transition) -> usize {
         if self.slots.len() < self.capacity {
             let slot = self.slots.len();
-            self.slots.push(*t);
+            let grows = slot == self.slots.capacity();
+            self.slots.push(Slot(*t));
+            if grows {
+                pages::advise_huge(&self.slots);
+            }
             self.terminals += usize::from(t.terminated != 0);
             self.next = (slot + 1) % self.capacity;
             return slot;
         }
         // Ends: at most `reserve < capacity` slots are protected.
-        while self.terminals <= self.reserve && self.slots[self.next].terminated != 0 {
+        while self.terminals <= self.reserve && self.slots[self.next].0.terminated != 0 {
             self.next = (self.next + 1) % self.capacity;
         }
         let slot = self.next;
-        self.terminals -= usize::from(self.slots[slot].terminated != 0);
+        self.terminals -= usize::from(self.slots[slot].0.terminated != 0);
         self.terminals += usize::from(t.terminated != 0);
-        self.slots[slot] = *t;
+        self.slots[slot] = Slot(*t);
         self.next = (slot + 1) % self.capacity;
         slot
     }
 
     fn len(&self) -> usize {
         self.slots.len()
+    }
+
+    /// The transition in `slot` (`< len`).
+    #[inline]
+    fn get(&self, slot: usize) -> &Transition {
+        &self.slots[slot].0
     }
 }
 
@@ -205,7 +227,7 @@ pub struct ReplaySnapshot {
 impl Ring {
     fn snapshot(&self) -> ReplaySnapshot {
         ReplaySnapshot {
-            transitions: self.slots.clone(),
+            transitions: self.slots.iter().map(|s| s.0).collect(),
             next: self.next,
             ..ReplaySnapshot::default()
         }
@@ -226,9 +248,11 @@ impl Ring {
             )));
         }
         self.slots.clear();
-        self.slots.extend_from_slice(&s.transitions);
+        self.slots.reserve(len);
+        pages::advise_huge(&self.slots);
+        self.slots.extend(s.transitions.iter().copied().map(Slot));
         self.next = s.next;
-        self.terminals = self.slots.iter().filter(|t| t.terminated != 0).count();
+        self.terminals = s.transitions.iter().filter(|t| t.terminated != 0).count();
         Ok(())
     }
 }

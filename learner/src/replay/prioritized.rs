@@ -231,11 +231,14 @@ impl Prioritized {
         for k in 0..size {
             let mass = ((k as f64 + rng.random::<f64>()) * segment).min(total);
             let slot = self.tree.find(mass);
-            out.transitions.push(self.ring.slots[slot]);
             out.indices.push(slot);
             out.weights
                 .push((self.tree.get(slot) / p_min).powf(-self.beta) as f32);
         }
+        // Gathered after the descents, whose chains of dependent loads would otherwise
+        // keep these independent misses from overlapping.
+        out.transitions
+            .extend(out.indices.iter().map(|&slot| *self.ring.get(slot)));
         true
     }
 }

@@ -42,7 +42,7 @@ impl Recent {
         let cap = self.ring.capacity;
         for k in 0..size {
             let slot = (self.ring.next + cap - size + k) % cap;
-            out.transitions.push(self.ring.slots[slot]);
+            out.transitions.push(*self.ring.get(slot));
             out.indices.push(slot);
             out.weights.push(1.0);
         }

@@ -11,6 +11,14 @@
 //! an ancestor's value does not change, and recomputes a node only when the child that
 //! held its minimum grew.
 
+/// A level of `len` nodes set to `value`, on huge pages where it spans any.
+fn level(len: usize, value: f64) -> Vec<f64> {
+    let mut v = Vec::with_capacity(len);
+    super::pages::advise_huge(&v);
+    v.resize(len, value);
+    v
+}
+
 /// Children per node.
 pub const FANOUT: usize = 16;
 
@@ -33,8 +41,8 @@ impl SumMinTree {
         let mut len = n;
         loop {
             let padded = len.div_ceil(FANOUT) * FANOUT;
-            sum.push(vec![0.0; padded]);
-            min.push(vec![f64::INFINITY; padded]);
+            sum.push(level(padded, 0.0));
+            min.push(level(padded, f64::INFINITY));
             len = padded / FANOUT;
             if len == 1 {
                 break;

@@ -43,7 +43,7 @@ impl Uniform {
         }
         for _ in 0..size {
             let slot = rng.random_range(0..len);
-            out.transitions.push(self.ring.slots[slot]);
+            out.transitions.push(*self.ring.get(slot));
             out.indices.push(slot);
             out.weights.push(1.0);
         }

@@ -356,7 +356,58 @@ pub fn markdown(comparisons: &[Comparison]) -> String {
     md
 }
 
-/// Writes compare_runs.csv (every run), compare.md and compare.png into `root`.
+/// One row of compare.json: compare.md's columns under names a script can read.
+#[derive(Debug, serde::Serialize)]
+struct JsonRow {
+    engine: &'static str,
+    capacity: usize,
+    seeds: usize,
+    uniform_seconds_per_1k_updates: f64,
+    per_seconds_per_1k_updates: f64,
+    per_uniform_ratio_median: f64,
+    per_uniform_ratio_min: f64,
+    per_uniform_ratio_max: f64,
+    uniform_replay_share: f64,
+    per_replay_share: f64,
+    uniform_solved: usize,
+    per_solved: usize,
+    uniform_seconds_to_solve: Option<f64>,
+    per_seconds_to_solve: Option<f64>,
+    per_uniform_to_solve_median: Option<f64>,
+    per_uniform_to_solve_min: Option<f64>,
+    per_uniform_to_solve_max: Option<f64>,
+}
+
+/// compare.json: a list with one object per (engine, capacity), the table's figures.
+pub fn json(comparisons: &[Comparison]) -> String {
+    let rows: Vec<JsonRow> = comparisons
+        .iter()
+        .map(|c| JsonRow {
+            engine: c.engine.name(),
+            capacity: c.capacity,
+            seeds: c.seeds,
+            uniform_seconds_per_1k_updates: c.per_1k.0,
+            per_seconds_per_1k_updates: c.per_1k.1,
+            per_uniform_ratio_median: c.per_1k_ratio.0,
+            per_uniform_ratio_min: c.per_1k_ratio.1,
+            per_uniform_ratio_max: c.per_1k_ratio.2,
+            uniform_replay_share: c.replay_share.0,
+            per_replay_share: c.replay_share.1,
+            uniform_solved: c.solved.0,
+            per_solved: c.solved.1,
+            uniform_seconds_to_solve: c.to_solve.0,
+            per_seconds_to_solve: c.to_solve.1,
+            per_uniform_to_solve_median: c.to_solve_ratio.map(|r| r.0),
+            per_uniform_to_solve_min: c.to_solve_ratio.map(|r| r.1),
+            per_uniform_to_solve_max: c.to_solve_ratio.map(|r| r.2),
+        })
+        .collect();
+    // Plain numbers and strings: serialising them cannot fail (a NaN becomes null).
+    serde_json::to_string_pretty(&rows).unwrap_or_else(|_| "[]".into()) + "\n"
+}
+
+/// Writes compare_runs.csv (every run), compare.md, compare.json and compare.png into
+/// `root`.
 pub fn write(
     root: &Path,
     runs: &[Measured],
@@ -384,6 +435,7 @@ pub fn write(
     }
     write_file(&root.join("compare_runs.csv"), csv)?;
     write_file(&root.join("compare.md"), markdown(comparisons))?;
+    write_file(&root.join("compare.json"), json(comparisons))?;
     let groups: Vec<BarGroup> = comparisons
         .iter()
         .map(|c| BarGroup {
@@ -438,5 +490,10 @@ mod tests {
         assert_eq!(c.to_solve_ratio, Some((3.0, 3.0, 3.0)));
         assert!((c.replay_share.0 - 0.1).abs() < 1e-9);
         assert!(compare(100, Engine::Ipc, &runs).is_none());
+        let json: serde_json::Value = serde_json::from_str(&json(&[c])).expect("json");
+        assert_eq!(json[0]["engine"], "sync");
+        assert_eq!(json[0]["capacity"], 100);
+        assert_eq!(json[0]["per_uniform_ratio_max"], 1.5);
+        assert_eq!(json[0]["per_uniform_to_solve_median"], 3.0);
     }
 }

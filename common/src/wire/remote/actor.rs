@@ -6,7 +6,7 @@ use super::super::transport::{
     self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
     WeightsPoll,
 };
-use super::{RemoteConfig, codec, keys, node_id, open_session};
+use super::{RemoteConfig, RunSecret, codec, keys, node_id, open_session, tls};
 use crate::{QNetwork, Transition};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -108,6 +108,7 @@ pub struct RemoteActorLink {
     connect_timeout: Duration,
     lease: Duration,
     node_id: u128,
+    secret: RunSecret,
     _token: LivelinessToken,
     session: zenoh::Session,
 }
@@ -125,8 +126,9 @@ impl std::fmt::Debug for RemoteActorLink {
 /// Opens a session to the learner, trying again until the connect timeout (a learner
 /// that starts a little later is found) or a signal.
 fn reach(cfg: &RemoteActorConfig, start: Instant) -> Result<zenoh::Session, LinkError> {
+    let warnings = tls::zenoh_warnings();
     loop {
-        match open_session(&cfg.remote, false) {
+        match open_session(&cfg.remote, false, None) {
             Ok(session) => return Ok(session),
             Err(e) => {
                 if crate::signal::termination_requested() {
@@ -139,7 +141,14 @@ fn reach(cfg: &RemoteActorConfig, start: Instant) -> Result<zenoh::Session, Link
                         secs: start.elapsed().as_secs_f64(),
                         detail: match e {
                             WireError::Session { source, .. } => {
-                                format!("nothing answers at {} ({source})", cfg.remote.endpoint)
+                                let why = warnings
+                                    .and_then(tls::ZenohWarnings::last_connect_failure)
+                                    .unwrap_or_else(|| source.to_string());
+                                format!(
+                                    "nothing answers at {} ({why}); {}",
+                                    cfg.remote.endpoint,
+                                    refusal_hint(&cfg.remote.endpoint)
+                                )
                             }
                             other => other.to_string(),
                         },
@@ -148,6 +157,15 @@ fn reach(cfg: &RemoteActorConfig, start: Instant) -> Result<zenoh::Session, Link
                 std::thread::sleep(RETRY_EVERY.min(left));
             }
         }
+    }
+}
+
+/// What a learner that refuses the connection may be refusing.
+fn refusal_hint(endpoint: &str) -> &'static str {
+    if endpoint.starts_with("quic/") {
+        "a learner there refuses this actor unless its --tls-ca signed this actor's --tls-cert, and this actor's --tls-ca must have signed the learner's certificate, which must name the host of --connect"
+    } else {
+        "a learner that listens on quic/ refuses tcp/: connect with quic/ and --tls-ca, --tls-cert, --tls-key"
     }
 }
 
@@ -239,6 +257,7 @@ impl RemoteActorLink {
             connect_timeout: link.connect_timeout,
             lease: cfg.remote.lease,
             node_id: node,
+            secret: cfg.remote.secret.clone(),
             _token: token,
             session,
         };
@@ -419,7 +438,8 @@ impl ActorTransport for RemoteActorLink {
         let transitions: Vec<Transition> = (0..count).map(|_| source.next()).collect();
         source.finish(header);
         header.node = node_words(self.node_id);
-        let bytes = codec::encode_batch(header, &transitions);
+        let mut bytes = codec::encode_batch(header, &transitions);
+        self.secret.seal(&mut bytes);
         if let Err(e) = self.batches.put(bytes).wait() {
             self.check_alive()?;
             return Err(WireError::Remote {

@@ -1,15 +1,21 @@
 //! The learner's end across hosts: a Zenoh session listening for remote actors.
 
 use super::super::error::{Source, WireError, remote};
-use super::super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
+use super::super::messages::{
+    BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader,
+};
 use super::super::transport::Incoming;
 use super::codec::{self, DecodeError};
+use super::secret::{RunSecret, TAG_LEN};
+use super::tls::{self, HandshakeRefusals};
 use super::{RemoteConfig, keys, open_session};
 use crate::Transition;
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::mem::size_of;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::bytes::ZBytes;
 use zenoh::liveliness::LivelinessToken;
@@ -17,7 +23,8 @@ use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
-/// One batch from a remote actor, decoded (its header not yet checked by the learner).
+/// One batch from a remote actor, its tag checked and decoded (its header not yet
+/// checked by the learner).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RemoteBatch {
     header: BatchHeader,
@@ -37,20 +44,182 @@ impl Incoming for RemoteBatch {
 /// What arrived from a remote actor.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RemoteMessage {
-    /// A message that decodes: a claim, a batch, a last message.
+    /// A message with the run secret's tag that decodes: a claim, a batch, a last message.
     Batch(RemoteBatch),
-    /// Bytes that are no message (another layout, a wrong length): to be counted.
+    /// Bytes with the run secret's tag that are no message (another layout, a wrong
+    /// length): to be counted.
     Malformed(DecodeError),
+    /// A claim without the run secret's tag (already counted): to be refused, so that
+    /// its sender learns why. Nothing else in it is used.
+    UnauthenticatedClaim(BatchHeader),
 }
 
-/// Remote actors' liveliness, as their tokens say: true while a node's token is there,
-/// false once it disappeared. A node never seen is in neither state.
-type Liveliness = Arc<Mutex<HashMap<u128, bool>>>;
+/// How much one remote slot may have in the learner's queue, and how large a message
+/// may be: a peer past either has its messages refused and counted, so that no peer can
+/// exhaust the learner's memory or crowd out the others.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ListenLimits {
+    /// Transitions in a batch (the run's actor batch size).
+    pub batch_size: usize,
+    /// Messages of one slot waiting in the queue (its credit window, its claim and its
+    /// last message).
+    pub per_slot: usize,
+}
+
+impl ListenLimits {
+    /// Bytes of the largest message a remote actor may send.
+    pub fn max_message(&self) -> usize {
+        size_of::<BatchHeader>()
+            .saturating_add(self.batch_size.saturating_mul(size_of::<Transition>()))
+            .saturating_add(TAG_LEN)
+    }
+}
+
+/// Unauthenticated claims waiting at most, whoever sent them: past this they are only
+/// counted, so a peer without the secret cannot fill the queue.
+const UNAUTHENTICATED_IN_QUEUE: u32 = 4;
+/// Zenoh itself drops received messages this many times the largest allowed (they are
+/// not reassembled, so never held in memory; Zenoh does not report them).
+const ZENOH_DROPS_BEYOND: usize = 16;
+
+/// What the learner refused from remote peers before using anything in it.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RemoteRefusals {
+    /// Connections refused in the TLS handshake (no certificate, one of another CA,
+    /// plain TCP to a TLS port); `None` where they could not be counted.
+    pub tls_handshakes: Option<u64>,
+    /// Why the first was refused, in Zenoh's words.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_tls_refusal: Option<String>,
+    /// Messages without the run secret's tag (another secret, or none).
+    pub unauthenticated: u64,
+    /// Messages larger than the largest batch of the run.
+    pub oversized: u64,
+    /// Messages of a slot that already had its whole window waiting in the queue (a peer
+    /// sending past its credit).
+    pub flooded: u64,
+    /// Messages dropped because the whole queue was full.
+    pub overflowed: u64,
+}
+
+/// Counts of the checks run on Zenoh's threads, before a message is queued.
+#[derive(Debug)]
+struct GateCounts {
+    unauthenticated: AtomicU64,
+    oversized: AtomicU64,
+    flooded: AtomicU64,
+    overflowed: AtomicU64,
+    /// Messages of each slot in the queue now.
+    queued: [AtomicU32; MAX_ACTORS],
+    unauthenticated_queued: AtomicU32,
+}
+
+/// What every received message passes before it is queued: its size, its tag, its
+/// slot's share of the queue.
+struct Gate {
+    secret: RunSecret,
+    limits: ListenLimits,
+    counts: Arc<GateCounts>,
+    tx: Sender<RemoteMessage>,
+}
+
+/// Takes one of at most `bound` places of `counter`; false when none is free.
+fn take_place(counter: &AtomicU32, bound: u32) -> bool {
+    counter
+        .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+            (n < bound).then_some(n + 1)
+        })
+        .is_ok()
+}
+
+impl Gate {
+    fn pass(&self, sealed: &[u8]) {
+        let c = &self.counts;
+        if sealed.len() > self.limits.max_message() {
+            c.oversized.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        let Some(bytes) = self.secret.open(sealed) else {
+            c.unauthenticated.fetch_add(1, Ordering::Relaxed);
+            self.answer_unauthenticated(sealed);
+            return;
+        };
+        let mut transitions = Vec::new();
+        let message = match codec::decode_batch(bytes, &mut transitions) {
+            Ok(header) => {
+                let slot = header.actor as usize;
+                let bound = u32::try_from(self.limits.per_slot).unwrap_or(u32::MAX);
+                if slot >= MAX_ACTORS || !take_place(&c.queued[slot], bound) {
+                    c.flooded.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                RemoteMessage::Batch(RemoteBatch {
+                    header,
+                    transitions,
+                })
+            }
+            Err(e) => RemoteMessage::Malformed(e),
+        };
+        self.enqueue(message);
+    }
+
+    /// Queues a claim without the secret's tag to be refused (a few at most).
+    fn answer_unauthenticated(&self, sealed: &[u8]) {
+        let c = &self.counts;
+        let mut none = Vec::new();
+        let unsealed = &sealed[..sealed.len().saturating_sub(TAG_LEN)];
+        if let Ok(h) = codec::decode_batch(unsealed, &mut none)
+            && h.kind() == Some(Kind::Claim)
+            && take_place(&c.unauthenticated_queued, UNAUTHENTICATED_IN_QUEUE)
+        {
+            self.enqueue(RemoteMessage::UnauthenticatedClaim(h));
+        }
+    }
+
+    /// Never blocks Zenoh's thread: a full queue drops the message and counts it (the
+    /// sender's sequence gap shows what was lost).
+    fn enqueue(&self, message: RemoteMessage) {
+        if let Err(TrySendError::Full(m)) = self.tx.try_send(message) {
+            self.counts.overflowed.fetch_add(1, Ordering::Relaxed);
+            self.counts.release(&m);
+        }
+    }
+}
+
+impl Default for GateCounts {
+    fn default() -> Self {
+        Self {
+            unauthenticated: AtomicU64::new(0),
+            oversized: AtomicU64::new(0),
+            flooded: AtomicU64::new(0),
+            overflowed: AtomicU64::new(0),
+            queued: std::array::from_fn(|_| AtomicU32::new(0)),
+            unauthenticated_queued: AtomicU32::new(0),
+        }
+    }
+}
+
+impl GateCounts {
+    /// Frees the queue place `message` held.
+    fn release(&self, message: &RemoteMessage) {
+        let counter = match message {
+            RemoteMessage::Batch(b) => &self.queued[b.header.actor as usize],
+            RemoteMessage::UnauthenticatedClaim(_) => &self.unauthenticated_queued,
+            RemoteMessage::Malformed(_) => return,
+        };
+        counter.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// Remote actors' liveliness, as their tokens say: `None` while a node's token is there,
+/// the instant it disappeared once it did. A node never seen is in neither state.
+type Liveliness = Arc<Mutex<HashMap<u128, Option<Instant>>>>;
 
 /// The learner's Zenoh session and its declarations for one run.
 pub struct RemoteLearnerLink {
     incoming: Receiver<RemoteMessage>,
-    overflowed: Arc<AtomicU64>,
+    counts: Arc<GateCounts>,
+    handshakes: Option<&'static HandshakeRefusals>,
     weights: Publisher<'static>,
     credits: Publisher<'static>,
     /// The credits last published, sent again by [`Self::refresh`].
@@ -72,47 +241,44 @@ impl std::fmt::Debug for RemoteLearnerLink {
     }
 }
 
-/// The queue from Zenoh's receiving threads to the learner: never blocks them. A full
-/// queue (a peer sending past its credit) drops the message and counts it; the sender's
-/// sequence gap shows what was lost.
-fn enqueue(tx: &Sender<RemoteMessage>, overflowed: &AtomicU64, message: RemoteMessage) {
-    match tx.try_send(message) {
-        Ok(()) | Err(TrySendError::Disconnected(_)) => {}
-        Err(TrySendError::Full(_)) => {
-            overflowed.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-}
-
 impl RemoteLearnerLink {
     /// Listens on `cfg.endpoint` for the remote actors of run `run`: at most `queue`
-    /// received messages wait for the learner; `wake` is called after each arrives (it
-    /// wakes the learner's sleep on local data).
+    /// received messages wait for the learner, within `limits`; `wake` is called after
+    /// each arrives (it wakes the learner's sleep on local data).
     pub fn listen(
         run: &str,
         cfg: &RemoteConfig,
         queue: usize,
+        limits: ListenLimits,
         wake: impl Fn() + Send + Sync + 'static,
     ) -> Result<Self, WireError> {
         super::super::validate_run_id(run)?;
-        let session = open_session(cfg, true)?;
+        let handshakes = cfg
+            .tls
+            .as_ref()
+            .and(tls::zenoh_warnings())
+            .map(|w| &w.refused);
+        let zenoh_limit = limits.max_message().saturating_mul(ZENOH_DROPS_BEYOND);
+        let session = open_session(cfg, true, Some(zenoh_limit.max(1 << 20)))?;
         let (tx, incoming) = bounded(queue.max(1));
-        let overflowed = Arc::new(AtomicU64::new(0));
-        let counted = Arc::clone(&overflowed);
+        let counts = Arc::new(GateCounts::default());
+        let gate = Gate {
+            secret: cfg.secret.clone(),
+            limits,
+            counts: Arc::clone(&counts),
+            tx,
+        };
         let key = keys::all_batches(run);
         session
             .declare_subscriber(&key)
             .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
-                let mut transitions = Vec::new();
-                let message = match codec::decode_batch(&bytes, &mut transitions) {
-                    Ok(header) => RemoteMessage::Batch(RemoteBatch {
-                        header,
-                        transitions,
-                    }),
-                    Err(e) => RemoteMessage::Malformed(e),
-                };
-                enqueue(&tx, &counted, message);
+                let payload = sample.payload();
+                // Refused by its size before its bytes are copied out of Zenoh's buffers.
+                if payload.len() > gate.limits.max_message() {
+                    gate.counts.oversized.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                gate.pass(&payload.to_bytes());
                 wake();
             })
             .background()
@@ -161,7 +327,7 @@ impl RemoteLearnerLink {
                 if let Some(node) = keys::node_of_token(sample.key_expr().as_str()) {
                     seen.lock()
                         .unwrap_or_else(PoisonError::into_inner)
-                        .insert(node, sample.kind() == SampleKind::Put);
+                        .insert(node, (sample.kind() != SampleKind::Put).then(Instant::now));
                 }
             })
             .background()
@@ -175,7 +341,8 @@ impl RemoteLearnerLink {
             .map_err(remote("declaring the liveliness token", key))?;
         Ok(Self {
             incoming,
-            overflowed,
+            counts,
+            handshakes,
             weights,
             credits,
             latest_credits: ZBytes::default(),
@@ -196,12 +363,22 @@ impl RemoteLearnerLink {
     /// The next message from a remote actor, if one arrived.
     #[inline]
     pub fn receive(&self) -> Option<RemoteMessage> {
-        self.incoming.try_recv().ok()
+        let message = self.incoming.try_recv().ok()?;
+        self.counts.release(&message);
+        Some(message)
     }
 
-    /// Messages dropped so far because the learner's queue was full.
-    pub fn overflowed(&self) -> u64 {
-        self.overflowed.load(Ordering::Relaxed)
+    /// What was refused so far before it reached the learner.
+    pub fn refusals(&self) -> RemoteRefusals {
+        let c = &self.counts;
+        RemoteRefusals {
+            tls_handshakes: self.handshakes.map(HandshakeRefusals::count),
+            first_tls_refusal: self.handshakes.and_then(HandshakeRefusals::first),
+            unauthenticated: c.unauthenticated.load(Ordering::Relaxed),
+            oversized: c.oversized.load(Ordering::Relaxed),
+            flooded: c.flooded.load(Ordering::Relaxed),
+            overflowed: c.overflowed.load(Ordering::Relaxed),
+        }
     }
 
     /// Keeps weights (with the header the local transport sent them with, so that both
@@ -263,11 +440,21 @@ impl RemoteLearnerLink {
     /// True once remote node `node` was seen alive and its token has disappeared (its
     /// process died, its host went down, or its link was cut past the lease).
     pub fn is_gone(&self, node: u128) -> bool {
+        self.gone_for(node).is_some()
+    }
+
+    /// How long ago remote node `node`'s token disappeared, if it did. Zenoh sends the
+    /// token's undeclaration ahead of data still queued, and runs the liveliness and data
+    /// callbacks apart, so an actor's last message can arrive just after its token is
+    /// seen gone: whoever waits for that message gives it a moment.
+    pub fn gone_for(&self, node: u128) -> Option<Duration> {
         self.actors
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .get(&node)
-            == Some(&false)
+            .copied()
+            .flatten()
+            .map(|at| at.elapsed())
     }
 
     /// True while remote node `node`'s token is there.
@@ -276,7 +463,7 @@ impl RemoteLearnerLink {
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .get(&node)
-            == Some(&true)
+            == Some(&None)
     }
 
     /// Closes the session: remote actors see the learner's token disappear at once.

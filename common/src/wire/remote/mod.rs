@@ -23,15 +23,22 @@
 //! | `dqn/<run>/alive/learner` | learner | liveliness token |
 //! | `dqn/<run>/alive/actor/<node>` | each actor | liveliness token, node id in hex |
 //!
-//! Plain TCP has no authentication or encryption: anyone who reaches the port can join
-//! the run. Keep the port on a trusted network (see README).
+//! Who may join: every message of a remote actor carries a tag keyed with the run's
+//! secret ([`secret`]), checked before anything in it is used; with `quic/` endpoints
+//! both sides also show certificates of the run's CA ([`tls`]), and the link is
+//! encrypted. Plain TCP (`tcp/`) authenticates messages but does not hide them: keep it
+//! on a trusted network (see README).
 
 mod actor;
 pub mod codec;
 mod learner;
+pub mod secret;
+pub mod tls;
 
 pub use actor::{RemoteActorConfig, RemoteActorLink};
-pub use learner::{RemoteBatch, RemoteLearnerLink, RemoteMessage};
+pub use learner::{ListenLimits, RemoteBatch, RemoteLearnerLink, RemoteMessage, RemoteRefusals};
+pub use secret::{RunSecret, SecretError};
+pub use tls::TlsFiles;
 
 use super::error::{WireError, remote};
 use std::time::Duration;
@@ -43,22 +50,39 @@ pub const MAX_LEASE: Duration = Duration::from_secs(3600);
 /// The lease unless asked otherwise: a dead peer is noticed within about a second.
 pub const DEFAULT_LEASE: Duration = Duration::from_secs(1);
 
-/// Where a Zenoh session listens or connects, and how soon a silent peer counts as gone.
+/// How long one try of an actor to open a session waits for the learner's answer.
+const OPEN_TIMEOUT_MS: u64 = 2000;
+
+/// Where a Zenoh session listens or connects, how soon a silent peer counts as gone,
+/// and what admits a peer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RemoteConfig {
-    /// `tcp/HOST:PORT` (checked by [`check_endpoint`]).
+    /// `tcp/HOST:PORT` or `quic/HOST:PORT` (checked by [`check_endpoint`]).
     pub endpoint: String,
     /// A link that carries nothing (not even keep-alives) for this long is closed, and
     /// the peers on it count as gone.
     pub lease: Duration,
+    /// Certificates and key, exactly for a `quic/` endpoint ([`check_security`]).
+    pub tls: Option<TlsFiles>,
+    /// The run's secret, which keys the tag of every message of a remote actor.
+    pub secret: RunSecret,
 }
 
-/// Checks that `endpoint` is `tcp/HOST:PORT` with a host and a port (0 only where
-/// `listening`: any free port), so that a typo gets a clear message, not Zenoh's.
+/// Checks that `endpoint` is `tcp/HOST:PORT` or `quic/HOST:PORT` with a host and a port
+/// (0 only where `listening`: any free port), so that a typo gets a clear message, not
+/// Zenoh's.
 pub fn check_endpoint(endpoint: &str, listening: bool) -> Result<(), String> {
-    let Some(address) = endpoint.strip_prefix("tcp/") else {
+    if endpoint.starts_with("tls/") {
         return Err(format!(
-            "'{endpoint}' is not tcp/HOST:PORT (only tcp is built in)"
+            "'{endpoint}': Zenoh's tls/ link is not offered, as it reads and writes one TLS connection from two threads at once and drops links under load (eclipse-zenoh/zenoh#2557); quic/HOST:PORT is TLS 1.3 with the same certificates"
+        ));
+    }
+    let Some(address) = endpoint
+        .strip_prefix("tcp/")
+        .or_else(|| endpoint.strip_prefix("quic/"))
+    else {
+        return Err(format!(
+            "'{endpoint}' is not tcp/HOST:PORT or quic/HOST:PORT (the transports built in)"
         ));
     };
     let Some((host, port)) = address.rsplit_once(':') else {
@@ -77,6 +101,38 @@ pub fn check_endpoint(endpoint: &str, listening: bool) -> Result<(), String> {
         Ok(_) => Ok(()),
         Err(_) => Err(format!("'{endpoint}': '{port}' is not a port (0-65535)")),
     }
+}
+
+/// Checks that TLS files are given exactly for a `quic/` endpoint, and are there.
+pub fn check_security(endpoint: &str, tls: Option<&TlsFiles>) -> Result<(), String> {
+    match (endpoint.starts_with("quic/"), tls) {
+        (true, Some(files)) => files.check(),
+        (true, None) => Err(format!(
+            "'{endpoint}' is TLS: give --tls-ca, --tls-cert and --tls-key (learner tls-certs makes a set)"
+        )),
+        (false, Some(_)) => Err(format!(
+            "--tls-ca, --tls-cert and --tls-key need a quic/HOST:PORT endpoint, not '{endpoint}'"
+        )),
+        (false, None) => Ok(()),
+    }
+}
+
+/// Whether a plain TCP `endpoint` can be reached from other hosts (anything but a
+/// loopback address or `localhost`): the learner warns that its traffic is readable.
+pub fn exposed_in_clear(endpoint: &str) -> bool {
+    let Some(address) = endpoint.strip_prefix("tcp/") else {
+        return false;
+    };
+    let host = address
+        .rsplit_once(':')
+        .map_or(address, |(host, _)| host)
+        .trim_start_matches('[')
+        .trim_end_matches(']');
+    let loopback = host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback());
+    !loopback
 }
 
 /// Checks a lease against [`MIN_LEASE`]..=[`MAX_LEASE`].
@@ -134,8 +190,13 @@ pub(crate) mod keys {
 
 /// A Zenoh configuration: `mode` (peer for the learner, client for actors) at
 /// `endpoint` (listened on or connected to), scouting off (peers are named, never
-/// discovered), the lease of `cfg`.
-fn session_config(cfg: &RemoteConfig, listen: bool) -> Result<zenoh::Config, WireError> {
+/// discovered), the lease and TLS files of `cfg`, and at most `max_message` bytes in
+/// one received message (larger ones Zenoh drops before reassembling them).
+fn session_config(
+    cfg: &RemoteConfig,
+    listen: bool,
+    max_message: Option<usize>,
+) -> Result<zenoh::Config, WireError> {
     let mut c = zenoh::Config::default();
     let lease_ms = cfg.lease.as_millis().to_string();
     let endpoints = format!("[\"{}\"]", cfg.endpoint);
@@ -157,17 +218,44 @@ fn session_config(cfg: &RemoteConfig, listen: bool) -> Result<zenoh::Config, Wir
         ("connect/timeout_ms", "0"),
         ("listen/timeout_ms", "0"),
     ];
-    for (key, value) in settings {
+    let mut extra = match &cfg.tls {
+        Some(files) => files.settings(listen).map_err(|e| WireError::Session {
+            endpoint: cfg.endpoint.clone(),
+            listening: listen,
+            source: e.into(),
+        })?,
+        None => Vec::new(),
+    };
+    if let Some(bytes) = max_message {
+        extra.push(("transport/link/rx/max_message_size", bytes.to_string()));
+    }
+    if !listen {
+        // One try waits this long for the learner's answer (10 s by default): over QUIC
+        // (UDP) a learner not yet listening never refuses, it is only silent.
+        extra.push((
+            "transport/unicast/open_timeout",
+            OPEN_TIMEOUT_MS.to_string(),
+        ));
+    }
+    for (key, value) in settings
+        .into_iter()
+        .chain(extra.iter().map(|(k, v)| (*k, v.as_str())))
+    {
         c.insert_json5(key, value)
             .map_err(remote("configuring the session", "zenoh"))?;
     }
     Ok(c)
 }
 
-/// Opens a Zenoh session for `cfg`, listening (the learner) or connecting (an actor).
-fn open_session(cfg: &RemoteConfig, listen: bool) -> Result<zenoh::Session, WireError> {
+/// Opens a Zenoh session for `cfg`, listening (the learner) or connecting (an actor),
+/// receiving messages of at most `max_message` bytes.
+fn open_session(
+    cfg: &RemoteConfig,
+    listen: bool,
+    max_message: Option<usize>,
+) -> Result<zenoh::Session, WireError> {
     use zenoh::Wait;
-    let config = session_config(cfg, listen)?;
+    let config = session_config(cfg, listen, max_message)?;
     zenoh::open(config).wait().map_err(|e| WireError::Session {
         endpoint: cfg.endpoint.clone(),
         listening: listen,
@@ -196,13 +284,19 @@ mod tests {
 
     #[test]
     fn endpoints_are_checked_before_zenoh_sees_them() {
-        for ok in ["tcp/127.0.0.1:7447", "tcp/host-a.lan:1", "tcp/[::1]:7447"] {
+        for ok in [
+            "tcp/127.0.0.1:7447",
+            "tcp/host-a.lan:1",
+            "tcp/[::1]:7447",
+            "quic/host-a.lan:7447",
+        ] {
             assert_eq!(check_endpoint(ok, false), Ok(()), "{ok}");
         }
         assert_eq!(check_endpoint("tcp/0.0.0.0:0", true), Ok(()));
         for bad in [
             "127.0.0.1:7447",
             "udp/127.0.0.1:7447",
+            "tls/127.0.0.1:7447",
             "tcp/127.0.0.1",
             "tcp/:7447",
             "tcp/127.0.0.1:70000",
@@ -212,6 +306,34 @@ mod tests {
         ] {
             assert!(check_endpoint(bad, false).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn plain_tcp_beyond_loopback_is_exposed_and_tls_needs_its_files() {
+        for exposed in [
+            "tcp/0.0.0.0:7447",
+            "tcp/[::]:7447",
+            "tcp/10.0.0.2:1",
+            "tcp/host-a:1",
+        ] {
+            assert!(exposed_in_clear(exposed), "{exposed}");
+        }
+        for private in [
+            "tcp/127.0.0.1:0",
+            "tcp/[::1]:7447",
+            "tcp/localhost:1",
+            "quic/0.0.0.0:1",
+        ] {
+            assert!(!exposed_in_clear(private), "{private}");
+        }
+        assert!(check_security("quic/0.0.0.0:1", None).is_err());
+        assert!(check_security("tcp/0.0.0.0:1", None).is_ok());
+        let files = TlsFiles {
+            ca: "ca.pem".into(),
+            cert: "c.pem".into(),
+            key: "k.pem".into(),
+        };
+        assert!(check_security("tcp/0.0.0.0:1", Some(&files)).is_err());
     }
 
     #[test]

@@ -3,6 +3,7 @@
 
 use super::roundtrip::{GrantClock, PublishClock};
 use crate::metrics::{Counts, Latency, Percentiles};
+use dqn_common::wire::remote::RemoteRefusals;
 use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
 
 /// Which transport carried an actor's messages.
@@ -142,6 +143,15 @@ pub struct PipelineMetrics {
     /// Remote messages dropped because the learner's queue was full (a peer sending past
     /// its credit); their batches also show as dropped in the sender's sequence.
     pub batches_overflowed: u64,
+    /// Batches of a remote owner beyond the credit it was granted: dropped, never stored
+    /// (a well-behaved actor never sends one).
+    pub batches_over_credit: u64,
+    /// Data batches whose sequence number their sender had already sent (a message
+    /// captured and sent again): dropped, never stored twice.
+    pub batches_replayed: u64,
+    /// What the learner's Zenoh session refused from remote peers before anything in it
+    /// was used (with --listen; this process's counts, not kept across a resume).
+    pub remote_refused: Option<RemoteRefusals>,
     /// Per actor.
     pub actors: Vec<ActorStats>,
     /// Per transport that carried any actor: its actors' totals and round trips.
@@ -251,8 +261,12 @@ pub struct Ledger {
     publishes: PublishClock,
     /// Round trips per transport, in [`Transport::ALL`] order.
     round_trips: [RoundTrips; 2],
-    /// Remote messages dropped on a full queue.
-    pub overflowed: u64,
+    /// What the Zenoh session refused before the learner saw it (with `listen`).
+    pub remote: Option<RemoteRefusals>,
+    /// Remote owners' batches beyond their credit.
+    over_credit: u64,
+    /// Data batches whose sequence number their incarnation had already sent.
+    replayed: u64,
 }
 
 impl Ledger {
@@ -282,7 +296,9 @@ impl Ledger {
             grants: GrantClock::default(),
             publishes: PublishClock::default(),
             round_trips: Default::default(),
-            overflowed: 0,
+            remote: None,
+            over_credit: 0,
+            replayed: 0,
         }
     }
 
@@ -331,6 +347,22 @@ impl Ledger {
     /// Counts a message from an actor that does not own its slot.
     pub fn unclaimed(&mut self) {
         self.unclaimed += 1;
+    }
+
+    /// Counts a remote owner's batch beyond its credit (dropped, never stored).
+    pub fn over_credit(&mut self) {
+        self.over_credit += 1;
+    }
+
+    /// True (and counted) for a data batch whose sequence number its incarnation already
+    /// sent: a message sent again (a replay captured on the way), never stored twice.
+    /// Both transports deliver an actor's batches in order, so an honest one never does.
+    pub fn replayed(&mut self, h: &BatchHeader) -> bool {
+        let seen = h.seq < self.actor(h.actor, h.generation).next_seq;
+        if seen {
+            self.replayed += 1;
+        }
+        seen
     }
 
     /// Counts a refused claim.
@@ -537,7 +569,10 @@ impl Ledger {
             learner_idle_waits: self.work.idle_waits,
             starved_grants: self.work.starved_grants,
             learner_context_switches: self.work.context_switches,
-            batches_overflowed: self.overflowed,
+            batches_overflowed: self.remote.as_ref().map_or(0, |r| r.overflowed),
+            batches_over_credit: self.over_credit,
+            batches_replayed: self.replayed,
+            remote_refused: self.remote.clone(),
             transports: self.transports(&actors),
             actors,
             batch_transit_us: self.transit.percentiles(),

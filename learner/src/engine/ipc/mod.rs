@@ -41,6 +41,7 @@ use credits::FlowControl;
 use dqn_common::Episode;
 use dqn_common::clock::monotonic_ns;
 use dqn_common::launch::ActorArgs;
+use dqn_common::wire::remote::{ListenLimits, RunSecret};
 use dqn_common::wire::{
     BatchHeader, Incoming, Kind, LearnerLink, RemoteLearnerLink, RemoteMessage, Settings,
 };
@@ -67,6 +68,9 @@ const INGEST_ROUND: usize = 16;
 const PEERS_EVERY: Duration = Duration::from_millis(10);
 /// How often the learner looks for owners whose iceoryx2 node died.
 const LIVENESS_EVERY: Duration = Duration::from_millis(250);
+/// How long a remote owner's token must have been gone before its slot is freed: its
+/// last message, sent before the token went, may still be on the way behind it.
+const REMOTE_GONE_AFTER: Duration = Duration::from_millis(500);
 /// How often the latest credits are sent again to remote actors (one dropped under
 /// congestion is replaced).
 const REMOTE_CREDITS_EVERY: Duration = Duration::from_millis(50);
@@ -97,9 +101,36 @@ pub struct Prepared {
     stale: dqn_common::wire::StaleCleanup,
 }
 
+/// The file in the run directory that holds the run secret.
+pub const SECRET_FILE: &str = "run-secret";
+
+/// Where the run secret of `cfg` in `dir` is: its `run_secret_file`, or `run-secret`
+/// in the run directory.
+pub fn secret_path(cfg: &crate::config::TrainConfig, dir: &RunDir) -> PathBuf {
+    cfg.ipc
+        .run_secret_file
+        .clone()
+        .unwrap_or_else(|| dir.path().join(SECRET_FILE))
+}
+
+/// The run secret of `cfg` in `dir`: the one its file holds, or, in the run directory,
+/// a new one written there (mode 0600). The run directory's is kept for its later runs
+/// (a resume, a rerun) so that actors given it stay admitted; deleting the file makes a
+/// new one.
+pub fn run_secret(cfg: &crate::config::TrainConfig, dir: &RunDir) -> Result<RunSecret, RunError> {
+    let path = secret_path(cfg, dir);
+    if cfg.ipc.run_secret_file.is_some() || path.exists() {
+        return Ok(RunSecret::read(&path)?);
+    }
+    let secret = RunSecret::generate()?;
+    secret.write_new(&path)?;
+    Ok(secret)
+}
+
 impl Prepared {
-    /// Finds the actor binary and creates the run's services for `cfg`.
-    pub fn new(cfg: &crate::config::TrainConfig) -> Result<Self, RunError> {
+    /// Finds the actor binary and creates the run's services for `cfg` (and, if it
+    /// listens for remote actors, the run secret in `dir`).
+    pub fn new(cfg: &crate::config::TrainConfig, dir: &RunDir) -> Result<Self, RunError> {
         let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
         let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
         let shape = dqn_common::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
@@ -111,16 +142,26 @@ impl Prepared {
             env: cfg.hyper.env,
         };
         let (link, stale) = LearnerLink::create(&run_id, &settings)?;
-        let remote = match cfg.ipc.remote() {
+        let listen = match cfg.ipc.listen {
+            Some(_) => cfg.ipc.remote(run_secret(cfg, dir)?),
+            None => None,
+        };
+        let remote = match listen {
             Some(remote) => {
                 let waker = link.waker(&run_id)?;
                 // Room for every remote slot's credit and its claim and last message: a
-                // peer that keeps to its credit never finds the queue full.
-                let queue = (cfg.ipc.queue_depth + 2) * cfg.ipc.remote_actors;
+                // peer that keeps to its credit never finds the queue full, and one that
+                // does not finds only its own share full.
+                let per_slot = cfg.ipc.queue_depth + 2;
+                let limits = ListenLimits {
+                    batch_size: cfg.ipc.actor_batch,
+                    per_slot,
+                };
                 Some(RemoteLearnerLink::listen(
                     &run_id,
                     &remote,
-                    queue,
+                    per_slot * cfg.ipc.remote_actors,
+                    limits,
                     move || waker.wake(),
                 )?)
             }
@@ -197,16 +238,30 @@ pub fn run(
         format!("starting {} actors", cfg.ipc.actors)
     };
     let listening = remote.as_ref().map_or_else(String::new, |r| {
+        let tls = if cfg.ipc.tls().is_some() {
+            " --tls-ca CA --tls-cert CERT --tls-key KEY"
+        } else {
+            ""
+        };
         format!(
-            "; listening on {} for {} remote actors (--connect {} --run {run_id} --index {} to {})",
+            "; listening on {} for {} remote actors (--connect {}{tls} --run-secret-file {} --run {run_id} --index {} to {})",
             r.endpoint(),
             remote_slots.len(),
             r.endpoint(),
+            secret_path(cfg, dir).display(),
             remote_slots.start,
             remote_slots.end - 1
         )
     });
     session.announce(format!("learner: run id {run_id}; {local}{listening}"));
+    if let Some(r) = &remote
+        && dqn_common::wire::remote::exposed_in_clear(r.endpoint())
+    {
+        session.println(format!(
+            "learner: warning: {} is plain TCP beyond loopback: remote actors' messages are authenticated by the run secret but anyone on the network can read them and the weights; listen on quic/HOST:PORT with --tls-ca, --tls-cert and --tls-key to encrypt them",
+            r.endpoint()
+        ));
+    }
     let mut runner = Runner {
         ledger: Ledger::new(settings.max_actors, ledger_state),
         flow: FlowControl::new(),
@@ -259,7 +314,7 @@ pub fn run(
     runner.drain();
     runner.await_joined_by_hand(STOP_TIMEOUT.saturating_sub(stopping.elapsed()));
     if let Some(remote) = runner.remote.take() {
-        runner.ledger.overflowed = remote.overflowed();
+        runner.ledger.remote = Some(remote.refusals());
         // Remote actors still there see the learner's token go at once; a failed close
         // loses nothing (they see it go by the lease) and does not fail the run.
         if let Err(e) = remote.close() {
@@ -459,6 +514,7 @@ impl Runner<'_> {
             seed: cfg.hyper.seed,
             batch_size: cfg.ipc.actor_batch,
             hidden: cfg.hyper.hidden.clone(),
+            envs: cfg.ipc.envs_per_actor,
         };
         let log = self.spawner.log(index, generation);
         self.actors.spawn(&self.spawner.bin, &args, &log)?;
@@ -586,9 +642,38 @@ impl Runner<'_> {
         match self.remote.as_ref().and_then(RemoteLearnerLink::receive) {
             Some(RemoteMessage::Batch(batch)) => self.store(&batch, Transport::Zenoh)?,
             Some(RemoteMessage::Malformed(e)) => self.ledger.malformed(&e),
+            Some(RemoteMessage::UnauthenticatedClaim(h)) => self.refuse_unauthenticated(&h)?,
             None => return Ok(false),
         }
         Ok(true)
+    }
+
+    /// Answers a claim without the run secret's tag with a refusal, so that its sender
+    /// learns why (nothing else in it is used, and no slot changes hands).
+    fn refuse_unauthenticated(&mut self, h: &BatchHeader) -> Result<(), RunError> {
+        self.ledger.claim_refused();
+        self.slots.refuse(
+            h.actor as usize,
+            h.node_id(),
+            dqn_common::wire::Refusal::Secret,
+        );
+        self.session.println(format!(
+            "learner: refused a claim of actor slot {} without the run secret's tag",
+            h.actor
+        ));
+        self.publish_credits()
+    }
+
+    /// True for a remote owner's batch beyond the credit it was granted (counted): a
+    /// peer that does not keep to its credit gets nothing stored.
+    fn beyond_credit(&mut self, h: &BatchHeader, via: Transport) -> bool {
+        let beyond = via == Transport::Zenoh
+            && h.kind() == Some(Kind::Data)
+            && h.seq >= self.flow.granted()[h.actor as usize];
+        if beyond {
+            self.ledger.over_credit();
+        }
+        beyond
     }
 
     /// Uses one message that came by `via`. A message whose header does not hold, or
@@ -604,7 +689,9 @@ impl Runner<'_> {
         match h.kind() {
             Some(Kind::Claim) => self.on_claim(&h, via)?,
             Some(Kind::Data) if self.slots.is_owner(&h, remote) => {
-                self.on_data(&h, batch.transitions(), via)?;
+                if !self.beyond_credit(&h, via) && !self.ledger.replayed(&h) {
+                    self.on_data(&h, batch.transitions(), via)?;
+                }
             }
             Some(Kind::Last) if self.slots.is_owner(&h, remote) => self.on_last(&h, via)?,
             _ => self.ledger.unclaimed(),
@@ -730,6 +817,10 @@ impl Runner<'_> {
                     self.ledger.malformed(&e);
                     any = true;
                 }
+                Some(RemoteMessage::UnauthenticatedClaim(_)) => {
+                    self.ledger.claim_refused();
+                    any = true;
+                }
                 None => {}
             }
             if !any {
@@ -748,6 +839,10 @@ impl Runner<'_> {
             self.ledger.unclaimed();
             return;
         }
+        if self.beyond_credit(&h, via) || (h.kind() == Some(Kind::Data) && self.ledger.replayed(&h))
+        {
+            return;
+        }
         self.ledger
             .record(&h, monotonic_ns(), self.link.version(), via);
         match h.kind() {
@@ -764,7 +859,8 @@ impl Runner<'_> {
     }
 
     /// The owners joined by hand (local or remote) that are gone: a local one whose
-    /// iceoryx2 node died, a remote one whose liveliness token disappeared.
+    /// iceoryx2 node died, a remote one whose liveliness token disappeared at least
+    /// [`REMOTE_GONE_AFTER`] ago.
     fn gone_by_hand(&self) -> Result<Vec<(usize, slots::Owner)>, RunError> {
         let by_hand: Vec<_> = self
             .slots
@@ -775,7 +871,10 @@ impl Runner<'_> {
         let mut gone = Vec::new();
         for (slot, o) in by_hand {
             let dead = if self.slots.is_remote(slot) {
-                self.remote.as_ref().is_some_and(|r| r.is_gone(o.node))
+                self.remote
+                    .as_ref()
+                    .and_then(|r| r.gone_for(o.node))
+                    .is_some_and(|d| d >= REMOTE_GONE_AFTER)
             } else {
                 if alive.is_none() {
                     alive = Some(self.link.live_nodes()?);
@@ -803,18 +902,21 @@ impl Runner<'_> {
                 self.last_refresh = Instant::now();
                 let _ = remote.refresh();
             }
+            if self.link.wait_for_data(Duration::from_millis(2)).is_err() {
+                break;
+            }
+            // Everything queued first: an actor sends its last message and then exits, so
+            // its token may vanish while that message still waits in the queue.
+            self.drain();
             if looked.elapsed() >= LIVENESS_EVERY {
                 looked = Instant::now();
                 if let Ok(gone) = self.gone_by_hand() {
+                    self.drain();
                     for (slot, _) in gone {
                         self.slots.free(slot);
                     }
                 }
             }
-            if self.link.wait_for_data(Duration::from_millis(2)).is_err() {
-                break;
-            }
-            self.drain();
         }
     }
 

@@ -228,6 +228,15 @@ impl Slots {
         self.next_generation
     }
 
+    /// Records a refusal of `node`'s claim of `slot` decided before the claim could be
+    /// read (it did not carry the run secret's tag); a slot beyond the run's is ignored.
+    pub fn refuse(&mut self, slot: usize, node: u128, why: Refusal) {
+        if let Some(s) = self.slots.get_mut(slot) {
+            s.refused = node;
+            s.refusal = why as u32;
+        }
+    }
+
     /// The credits message: `granted` with every slot's ownership and last refusal.
     pub fn credits(&self, granted: &[u64; MAX_ACTORS]) -> Credits {
         let mut c = Credits {

@@ -2,12 +2,15 @@
 //! `dqn_common`, TD targets from a target network (optionally Double DQN), Huber or MSE
 //! loss with importance weights, global-norm gradient clipping and Adam.
 
+mod passes;
+
 use crate::adam::{Adam, AdamParams};
 use crate::replay::Batch;
-use dqn_common::linalg::{self, MatRef};
+use dqn_common::linalg;
 use dqn_common::qnet::argmax;
 use dqn_common::{Activations, NetError, QNetwork};
-use nalgebra::{DMatrix, DMatrixViewMut};
+use nalgebra::DMatrix;
+use passes::Transposed;
 
 /// The regression loss on TD errors.
 #[derive(
@@ -54,6 +57,9 @@ pub struct Trainer {
     cfg: TrainerConfig,
     online: QNetwork,
     target: QNetwork,
+    /// The narrow layers' weights of each network, transposed for the forward pass.
+    online_t: Transposed,
+    target_t: Transposed,
     adam: Adam,
     cur: Activations,
     next_online: Activations,
@@ -61,6 +67,8 @@ pub struct Trainer {
     /// Loss gradient with respect to each layer's output, `fan_out x capacity`.
     deltas: Vec<DMatrix<f32>>,
     grad: Vec<f32>,
+    /// A transposed weight gradient on its way into `grad`.
+    scratch: Vec<f32>,
     td: Vec<f32>,
     updates: u64,
 }
@@ -74,6 +82,8 @@ impl Trainer {
         Self {
             cfg,
             target: online.clone(),
+            online_t: Transposed::of(&online),
+            target_t: Transposed::of(&online),
             adam: Adam::new(n, cfg.adam),
             cur: Activations::new(&shape, batch_capacity),
             next_online: Activations::new(&shape, batch_capacity),
@@ -83,6 +93,7 @@ impl Trainer {
                 .map(|&w| DMatrix::zeros(w, batch_capacity.max(1)))
                 .collect(),
             grad: vec![0.0; n],
+            scratch: Vec::new(),
             td: Vec::with_capacity(batch_capacity),
             online,
             updates: 0,
@@ -131,6 +142,8 @@ impl Trainer {
                 shape: format!("{:?} (Adam moments)", self.online.shape().sizes()),
             });
         }
+        self.online_t.refresh(&self.online);
+        self.target_t.refresh(&self.target);
         self.updates = updates;
         Ok(())
     }
@@ -149,12 +162,7 @@ impl Trainer {
     /// gradient skips the update (and is reported as not finite).
     pub fn train_step(&mut self, batch: &Batch) -> StepReport {
         let loss = self.compute_gradients(batch);
-        let norm = self
-            .grad
-            .iter()
-            .map(|g| f64::from(*g).powi(2))
-            .sum::<f64>()
-            .sqrt() as f32;
+        let norm = linalg::sum_of_squares(&self.grad).sqrt() as f32;
         if !(loss.is_finite() && norm.is_finite()) {
             return StepReport {
                 loss,
@@ -169,6 +177,7 @@ impl Trainer {
             self.grad.iter_mut().for_each(|g| *g *= scale);
         }
         let finite = self.adam.step(self.online.params_mut(), &self.grad);
+        self.online_t.refresh(&self.online);
         self.updates += 1;
         StepReport {
             loss,
@@ -189,6 +198,7 @@ impl Trainer {
                 *t = tau * o + (1.0 - tau) * *t;
             }
         }
+        self.target_t.refresh(&self.target);
     }
 
     /// Fills [`Self::gradient`] with d(loss)/d(params) for `batch` and returns the loss.
@@ -219,10 +229,10 @@ impl Trainer {
                     .copy_from_slice(&t.next_obs[..d]);
             }
         }
-        self.online.forward_batch(&mut self.cur, n);
-        self.target.forward_batch(&mut self.next_target, n);
+        passes::forward(&self.online, &self.online_t, &mut self.cur, n);
+        passes::forward(&self.target, &self.target_t, &mut self.next_target, n);
         if self.cfg.double_dqn {
-            self.online.forward_batch(&mut self.next_online, n);
+            passes::forward(&self.online, &self.online_t, &mut self.next_online, n);
         }
 
         let last = self.deltas.len() - 1;
@@ -257,61 +267,15 @@ impl Trainer {
             loss += f64::from(w * l);
             out_delta[(a, j)] = w * dl / n as f32;
         }
-        self.backward(n);
+        passes::backward(
+            &self.online,
+            &self.cur,
+            &mut self.deltas,
+            &mut self.grad,
+            &mut self.scratch,
+            n,
+        );
         (loss / n as f64) as f32
-    }
-
-    /// Back-propagates `deltas[last]` through the online network into `grad`.
-    fn backward(&mut self, n: usize) {
-        let params = self.online.params();
-        for (l, layer) in self.online.layers().iter().enumerate().rev() {
-            let (below, here) = self.deltas.split_at_mut(l);
-            let delta = here[0].columns(0, n);
-            let input = self.cur.layer(l).columns(0, n);
-            // grad W is [fan_out, fan_in] row-major, i.e. column-major grad W^T:
-            // grad W^T = input * delta^T.
-            let mut grad_wt = DMatrixViewMut::from_slice(
-                &mut self.grad[layer.weights()],
-                layer.fan_in,
-                layer.fan_out,
-            );
-            linalg::gemm(
-                1.0,
-                MatRef::of(&input),
-                MatRef::of(&delta).t(),
-                0.0,
-                &mut grad_wt,
-            );
-            let grad_b = &mut self.grad[layer.bias()];
-            grad_b.fill(0.0);
-            let delta_slice = &here[0].as_slice()[..layer.fan_out * n];
-            for col in delta_slice.chunks_exact(layer.fan_out) {
-                for (g, d) in grad_b.iter_mut().zip(col) {
-                    *g += d;
-                }
-            }
-            if l == 0 {
-                break;
-            }
-            // delta of the layer below = W^T delta, masked by that layer's ReLU.
-            let below = &mut below[l - 1];
-            linalg::gemm(
-                1.0,
-                layer.weight_ref(params).t(),
-                MatRef::of(&delta),
-                0.0,
-                &mut below.columns_mut(0, n),
-            );
-            let active = &self.cur.layer(l).as_slice()[..layer.fan_in * n];
-            for (d, a) in below.as_mut_slice()[..layer.fan_in * n]
-                .iter_mut()
-                .zip(active)
-            {
-                if *a <= 0.0 {
-                    *d = 0.0;
-                }
-            }
-        }
     }
 }
 
@@ -377,6 +341,7 @@ mod tests {
         let mut rng = seed::rng(2, Stream::NetInit, 0);
         let other = QNetwork::init(t.online.shape().clone(), &mut rng);
         t.target.params_mut().copy_from_slice(other.params());
+        t.target_t.refresh(&t.target);
         t
     }
 
@@ -440,14 +405,16 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        for (env, loss, double) in [
-            (EnvId::CartPole, Loss::Huber, true),
-            (EnvId::CartPole, Loss::Mse, false),
-            (EnvId::CartPole, Loss::Huber, false),
-            (EnvId::Acrobot, Loss::Huber, true),
-            (EnvId::MountainCar, Loss::Mse, false),
+        // Narrow layers only (scalar tails, dot products), and wide hidden layers beside
+        // a narrow input layer (its transposed gradient) and action head.
+        for (env, loss, double, hidden) in [
+            (EnvId::CartPole, Loss::Huber, true, &[7, 5][..]),
+            (EnvId::CartPole, Loss::Mse, false, &[7, 5]),
+            (EnvId::CartPole, Loss::Huber, false, &[20, 17]),
+            (EnvId::Acrobot, Loss::Huber, true, &[16, 33]),
+            (EnvId::MountainCar, Loss::Mse, false, &[7, 5]),
         ] {
-            let mut t = trainer_of(env, &[7, 5], loss, double);
+            let mut t = trainer_of(env, hidden, loss, double);
             let b = batch_of(env, 12, 4);
             let reported = t.compute_gradients(&b);
             let p0: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
@@ -467,8 +434,36 @@ mod tests {
             }
             assert!(
                 worst < 1e-2,
-                "{env} {loss:?} double={double}: worst relative error {worst}"
+                "{env} {loss:?} double={double} {hidden:?}: worst relative error {worst}"
             );
+        }
+    }
+
+    #[test]
+    fn the_batched_passes_match_the_reference_forward() {
+        for hidden in [&[64, 64][..], &[256, 256], &[20, 17], &[7, 5]] {
+            let t = trainer(hidden, Loss::Huber, true);
+            let b = batch(16, 3);
+            let shape = t.online.shape().clone();
+            let mut fast = Activations::new(&shape, 16);
+            let mut reference = Activations::new(&shape, 16);
+            for (j, tr) in b.transitions.iter().enumerate() {
+                fast.input_mut().column_mut(j).copy_from_slice(&tr.obs[..4]);
+                reference
+                    .input_mut()
+                    .column_mut(j)
+                    .copy_from_slice(&tr.obs[..4]);
+            }
+            passes::forward(&t.online, &t.online_t, &mut fast, 16);
+            t.online.forward_batch(&mut reference, 16);
+            for l in 1..shape.sizes().len() {
+                let (f, r) = (fast.layer(l), reference.layer(l));
+                let worst = (f - r).abs().max();
+                assert!(
+                    worst <= 1e-5 * (1.0 + r.abs().max()),
+                    "{hidden:?} layer {l}: {worst}"
+                );
+            }
         }
     }
 

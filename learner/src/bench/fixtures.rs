@@ -1,0 +1,79 @@
+//! Random transitions, batches and full buffers: the inputs every kernel benchmark times
+//! (`learner bench kernels` and the criterion benches of `dqn-benches`), in one place so
+//! both measure the same work.
+
+use crate::adam::AdamParams;
+use crate::replay::{Batch, PerParams, ReplayBuffer, ReplayError, ReplayKind};
+use crate::trainer::{Loss, TrainerConfig};
+use dqn_common::Transition;
+use dqn_common::seed::Rng;
+use rand::RngExt;
+
+/// Batch size every replay and train-step benchmark uses (the default preset's).
+pub const BATCH: usize = 64;
+
+/// The train step every benchmark times: the default loss and optimiser (Huber, Double
+/// DQN, gradient norm clipped at 10, Adam at 1e-3, gamma 0.99).
+pub fn trainer_config() -> TrainerConfig {
+    TrainerConfig {
+        adam: AdamParams::with_lr(1e-3),
+        gamma: 0.99,
+        loss: Loss::Huber,
+        double_dqn: true,
+        max_grad_norm: Some(10.0),
+    }
+}
+
+/// A CartPole-shaped transition with random observations.
+pub fn random_transition(rng: &mut Rng) -> Transition {
+    Transition {
+        obs: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+        next_obs: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+        action: rng.random_range(0..2),
+        reward: 1.0,
+        terminated: u32::from(rng.random_bool(0.05)),
+        truncated: 0,
+    }
+}
+
+/// A batch of [`BATCH`] random transitions with unit weights.
+pub fn random_batch(rng: &mut Rng) -> Batch {
+    let mut b = Batch::with_capacity(BATCH);
+    for _ in 0..BATCH {
+        b.transitions.push(random_transition(rng));
+        b.indices.push(0);
+        b.weights.push(1.0);
+    }
+    b
+}
+
+/// A buffer of `kind` filled to `capacity` with random transitions.
+pub fn filled_buffer(
+    kind: ReplayKind,
+    capacity: usize,
+    rng: &mut Rng,
+) -> Result<ReplayBuffer, ReplayError> {
+    let mut buf = ReplayBuffer::new(kind, capacity, BATCH, PerParams::default())?;
+    for _ in 0..capacity {
+        buf.push(&random_transition(rng));
+    }
+    Ok(buf)
+}
+
+/// One sample and, for PER, one priority update with fresh TD errors: the replay work of
+/// one training step.
+pub fn sample_and_update(
+    buf: &mut ReplayBuffer,
+    rng: &mut Rng,
+    out: &mut Batch,
+    td: &mut [f32],
+) -> Result<(), ReplayError> {
+    buf.sample(BATCH, rng, out);
+    if buf.is_prioritized() {
+        for d in td.iter_mut() {
+            *d = rng.random_range(0.0..2.0);
+        }
+        buf.update_priorities(&out.indices, td)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,229 @@
+//! `learner bench kernels`: the learner's inner loops timed in isolation — the train step
+//! at two widths, PER's sample + priority update and uniform sampling at full buffers of
+//! three sizes — as the median over blocks of wall and thread-CPU time, so that a figure
+//! taken on a busy machine can be told from one taken on a quiet one.
+
+use super::fixtures::{BATCH, filled_buffer, random_batch, sample_and_update, trainer_config};
+use crate::replay::{Batch, ReplayError, ReplayKind};
+use crate::trainer::Trainer;
+use dqn_common::clock::thread_cpu_ns;
+use dqn_common::seed::{self, Stream};
+use dqn_common::signal::termination_requested;
+use dqn_common::{NetError, NetShape, QNetwork};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+/// Hidden widths of the timed train steps (two hidden layers each).
+pub const WIDTHS: [usize; 2] = [64, 256];
+
+/// Replay capacities of the timed sample (+ update) calls.
+pub const CAPACITIES: [usize; 3] = [10_000, 100_000, 1_000_000];
+
+/// How long to measure.
+#[derive(Debug, Clone, Copy)]
+pub struct KernelOptions {
+    /// Timed blocks per kernel; the figures are over blocks.
+    pub blocks: usize,
+    /// Target duration of one block (its call count is calibrated once, in a warm-up of
+    /// the same length).
+    pub block: Duration,
+    /// Seed of the networks, batches and buffers.
+    pub seed: u64,
+}
+
+/// Median, lowest and highest of per-call times over the blocks, in microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Spread {
+    /// Median over blocks.
+    pub median: f64,
+    /// Fastest block.
+    pub min: f64,
+    /// Slowest block.
+    pub max: f64,
+}
+
+impl Spread {
+    /// The spread of `values` (not empty).
+    pub fn of(mut values: Vec<f64>) -> Self {
+        values.sort_by(f64::total_cmp);
+        let n = values.len();
+        let median = if n % 2 == 1 {
+            values[n / 2]
+        } else {
+            (values[n / 2 - 1] + values[n / 2]) / 2.0
+        };
+        Self {
+            median,
+            min: values[0],
+            max: values[n - 1],
+        }
+    }
+}
+
+/// What one kernel costs per call.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Timing {
+    /// Wall-clock microseconds per call.
+    pub wall_us: Spread,
+    /// Microseconds of this thread's CPU time per call: what the work cost when other
+    /// processes took the core away for part of the wall time.
+    pub cpu_us: Spread,
+    /// Calls per block.
+    pub calls_per_block: u64,
+}
+
+/// One timed kernel.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Measured {
+    /// `train_step`, `per_sample_update` or `uniform_sample`.
+    pub kernel: &'static str,
+    /// `64x64` and `256x256` for the train step, the capacity for replay.
+    pub size: String,
+    /// Its cost.
+    pub timing: Timing,
+}
+
+/// Why the kernels could not be measured.
+#[derive(Debug, thiserror::Error)]
+pub enum KernelBenchError {
+    /// The benchmark network could not be built.
+    #[error("benchmark network: {0}")]
+    Net(#[from] NetError),
+    /// A benchmark buffer could not be built or updated.
+    #[error("benchmark replay buffer: {0}")]
+    Replay(#[from] ReplayError),
+    /// A termination signal stopped the measurement.
+    #[error("interrupted by a termination signal")]
+    Interrupted,
+}
+
+/// Runs `call` for `opts.blocks` blocks of a calibrated number of calls each; a
+/// termination signal stops it between blocks.
+fn time(opts: &KernelOptions, mut call: impl FnMut()) -> Result<Timing, KernelBenchError> {
+    let warm = Instant::now();
+    let mut calls = 0u64;
+    while warm.elapsed() < opts.block || calls == 0 {
+        call();
+        calls += 1;
+    }
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    for _ in 0..opts.blocks.max(1) {
+        if termination_requested() {
+            return Err(KernelBenchError::Interrupted);
+        }
+        let (w0, c0) = (Instant::now(), thread_cpu_ns());
+        for _ in 0..calls {
+            call();
+        }
+        let (c1, w1) = (thread_cpu_ns(), w0.elapsed());
+        wall.push(w1.as_secs_f64() * 1e6 / calls as f64);
+        cpu.push(c1.saturating_sub(c0) as f64 / 1e3 / calls as f64);
+    }
+    Ok(Timing {
+        wall_us: Spread::of(wall),
+        cpu_us: Spread::of(cpu),
+        calls_per_block: calls,
+    })
+}
+
+/// The train step of `learner train`'s default loss and optimiser (Huber, Double DQN,
+/// clipping at 10, Adam), batch [`BATCH`], two hidden layers of `width`.
+fn train_step(opts: &KernelOptions, width: usize) -> Result<Timing, KernelBenchError> {
+    let shape = NetShape::cartpole(&[width, width])?;
+    let online = QNetwork::init(shape, &mut seed::rng(opts.seed, Stream::NetInit, 0));
+    let cfg = trainer_config();
+    let mut trainer = Trainer::new(online, cfg, BATCH);
+    let batch = random_batch(&mut seed::rng(opts.seed, Stream::Replay, 0));
+    time(opts, || {
+        black_box(trainer.train_step(black_box(&batch)));
+    })
+}
+
+/// One replay call per training step at a full buffer of `capacity`: sample + priority
+/// update for PER, sample for uniform.
+fn replay(
+    opts: &KernelOptions,
+    kind: ReplayKind,
+    capacity: usize,
+) -> Result<Timing, KernelBenchError> {
+    let rng = &mut seed::rng(opts.seed, Stream::Replay, 1);
+    let mut buf = filled_buffer(kind, capacity, rng)?;
+    let mut out = Batch::with_capacity(BATCH);
+    let mut td = vec![0.0f32; BATCH];
+    let mut failed = None;
+    let timing = time(opts, || {
+        if let Err(e) = sample_and_update(&mut buf, rng, &mut out, &mut td) {
+            failed = Some(e);
+        }
+        black_box(&out);
+    })?;
+    match failed {
+        Some(e) => Err(e.into()),
+        None => Ok(timing),
+    }
+}
+
+/// Times every kernel, calling `progress` with each result as it is measured.
+pub fn measure(
+    opts: &KernelOptions,
+    mut progress: impl FnMut(&Measured),
+) -> Result<Vec<Measured>, KernelBenchError> {
+    let mut out = Vec::new();
+    let mut keep = |m: Measured| {
+        progress(&m);
+        out.push(m);
+    };
+    for width in WIDTHS {
+        keep(Measured {
+            kernel: "train_step",
+            size: format!("{width}x{width}"),
+            timing: train_step(opts, width)?,
+        });
+    }
+    for capacity in CAPACITIES {
+        for (kernel, kind) in [
+            ("uniform_sample", ReplayKind::Uniform),
+            ("per_sample_update", ReplayKind::Per),
+        ] {
+            keep(Measured {
+                kernel,
+                size: capacity.to_string(),
+                timing: replay(opts, kind, capacity)?,
+            });
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_is_median_low_and_high() {
+        let s = Spread::of(vec![5.0, 1.0, 3.0, 9.0]);
+        assert_eq!((s.median, s.min, s.max), (4.0, 1.0, 9.0));
+        assert_eq!(Spread::of(vec![2.0, 7.0, 1.0]).median, 2.0);
+    }
+
+    #[test]
+    fn timing_counts_every_call_of_every_block() {
+        let opts = KernelOptions {
+            blocks: 3,
+            block: Duration::from_millis(2),
+            seed: 0,
+        };
+        let mut calls = 0u64;
+        let t = time(&opts, || {
+            calls += 1;
+            std::thread::sleep(Duration::from_micros(200));
+        })
+        .expect("no signal in a test");
+        assert_eq!(calls, 4 * t.calls_per_block);
+        assert!(t.wall_us.min >= 200.0, "{t:?}");
+        assert!(
+            t.cpu_us.median < t.wall_us.median,
+            "sleeping is not CPU: {t:?}"
+        );
+    }
+}

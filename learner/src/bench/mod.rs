@@ -1,0 +1,5 @@
+//! Benchmarks run by `learner bench`: the kernels in isolation, and the shared inputs the
+//! criterion benches of `dqn-benches` time as well.
+
+pub mod fixtures;
+pub mod kernels;

@@ -1,0 +1,174 @@
+//! `learner bench kernels`: prints the kernel timings of [`crate::bench::kernels`] as a
+//! table with ratios, or as JSON.
+
+use super::Error;
+use crate::bench::kernels::{self, KernelOptions, Measured, Spread};
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+/// Flags of `learner bench kernels`.
+#[derive(Debug, clap::Args)]
+pub(super) struct KernelsArgs {
+    /// Print one JSON object on stdout instead of the table (progress goes to stderr).
+    #[arg(long)]
+    json: bool,
+    /// Timed blocks per kernel (1-10000); figures are the median and range over blocks.
+    #[arg(long, default_value_t = 21)]
+    blocks: u64,
+    /// Target milliseconds per block (1-60000).
+    #[arg(long, default_value_t = 50)]
+    block_ms: u64,
+    /// Seed of the benchmark networks, batches and buffers.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// The machine a figure was taken on, printed with it.
+#[derive(Debug, serde::Serialize)]
+struct Machine {
+    cpu: String,
+    simd: &'static str,
+    cores: usize,
+    load_average_1min: Option<f64>,
+}
+
+impl Machine {
+    fn here() -> Self {
+        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find_map(|l| l.strip_prefix("model name"))
+                    .map(|l| l.trim_start_matches([' ', '\t', ':']).to_string())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        let load_average_1min = std::fs::read_to_string("/proc/loadavg")
+            .ok()
+            .and_then(|s| s.split_whitespace().next()?.parse().ok());
+        Self {
+            cpu,
+            simd: dqn_common::simd::level().name(),
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            load_average_1min,
+        }
+    }
+}
+
+/// The JSON report: per-call wall medians in microseconds under the keys users check,
+/// with the full spreads (wall and thread CPU) under `detail`.
+#[derive(Debug, serde::Serialize)]
+struct Report<'a> {
+    machine: Machine,
+    blocks: u64,
+    block_ms: u64,
+    train_step_us: BTreeMap<&'a str, f64>,
+    per_sample_update_us: BTreeMap<&'a str, f64>,
+    uniform_sample_us: BTreeMap<&'a str, f64>,
+    per_over_uniform: BTreeMap<&'a str, f64>,
+    detail: &'a [Measured],
+}
+
+fn medians<'a>(measured: &'a [Measured], kernel: &str) -> BTreeMap<&'a str, f64> {
+    measured
+        .iter()
+        .filter(|m| m.kernel == kernel)
+        .map(|m| (m.size.as_str(), m.timing.wall_us.median))
+        .collect()
+}
+
+fn row(m: &Measured) -> String {
+    let spread = |s: Spread| format!("{:.2} [{:.2}-{:.2}]", s.median, s.min, s.max);
+    format!(
+        "{:<18} {:>8}  {:>25}  {:>25}  {:>8}",
+        m.kernel,
+        m.size,
+        spread(m.timing.wall_us),
+        spread(m.timing.cpu_us),
+        m.timing.calls_per_block
+    )
+}
+
+pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
+    if !(1..=10_000).contains(&args.blocks) {
+        return Err(Error::Usage(format!(
+            "--blocks {} is out of range: give 1 to 10000",
+            args.blocks
+        )));
+    }
+    if !(1..=60_000).contains(&args.block_ms) {
+        return Err(Error::Usage(format!(
+            "--block-ms {} is out of range: give 1 to 60000",
+            args.block_ms
+        )));
+    }
+    let opts = KernelOptions {
+        blocks: args.blocks as usize,
+        block: Duration::from_millis(args.block_ms),
+        seed: args.seed,
+    };
+    let machine = Machine::here();
+    let header = format!(
+        "{} ({}, {} cores), load average {} at start; {} blocks of ~{} ms per kernel, batch {}",
+        machine.cpu,
+        machine.simd,
+        machine.cores,
+        machine
+            .load_average_1min
+            .map_or("unknown".into(), |l| format!("{l:.2}")),
+        args.blocks,
+        args.block_ms,
+        crate::bench::fixtures::BATCH,
+    );
+    let columns = format!(
+        "{:<18} {:>8}  {:>25}  {:>25}  {:>8}",
+        "kernel", "size", "wall us median [min-max]", "cpu us median [min-max]", "calls"
+    );
+    let say = |line: &str| {
+        if args.json {
+            eprintln!("{line}");
+        } else {
+            println!("{line}");
+        }
+    };
+    say(&header);
+    say(&columns);
+    let measured = kernels::measure(&opts, |m| say(&row(m)))?;
+    let (per, uniform) = (
+        medians(&measured, "per_sample_update"),
+        medians(&measured, "uniform_sample"),
+    );
+    let per_over_uniform: BTreeMap<&str, f64> = per
+        .iter()
+        .filter_map(|(size, p)| Some((*size, p / uniform.get(size)?.max(1e-9))))
+        .collect();
+    if args.json {
+        let report = Report {
+            machine,
+            blocks: args.blocks,
+            block_ms: args.block_ms,
+            train_step_us: medians(&measured, "train_step"),
+            per_sample_update_us: per,
+            uniform_sample_us: uniform,
+            per_over_uniform,
+            detail: &measured,
+        };
+        let json = serde_json::to_string_pretty(&report).map_err(|e| Error::System {
+            what: "writing the kernel report as JSON",
+            source: std::io::Error::other(e),
+        })?;
+        println!("{json}");
+        return Ok(());
+    }
+    let train = medians(&measured, "train_step");
+    if let (Some(small), Some(big)) = (train.get("64x64"), train.get("256x256")) {
+        println!(
+            "train step 256x256 / 64x64 (wall medians): {:.2}x; 64x64 is {:.0} updates/s",
+            big / small.max(1e-9),
+            1e6 / small.max(1e-9)
+        );
+    }
+    for (size, ratio) in &per_over_uniform {
+        println!("PER sample+update / uniform sample at {size}: {ratio:.2}x (wall medians)");
+    }
+    Ok(())
+}

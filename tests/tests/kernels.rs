@@ -1,0 +1,66 @@
+//! `learner bench kernels --json`: the keys users check, with figures that are per-call
+//! times of the real kernels (finite, positive, thread CPU within wall) and ratios that
+//! are the quotients of the figures beside them.
+
+use integration_tests::learner;
+
+#[test]
+fn the_kernel_report_has_every_key_and_consistent_figures() {
+    let out = learner(&[
+        "bench",
+        "kernels",
+        "--json",
+        "--blocks",
+        "2",
+        "--block-ms",
+        "1",
+    ]);
+    integration_tests::ok(&out);
+    let report: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    let figure = |key: &str, size: &str| {
+        let v = report[key][size]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key}.{size} missing: {report}"));
+        assert!(v.is_finite() && v > 0.0, "{key}.{size} = {v}");
+        v
+    };
+    let small = figure("train_step_us", "64x64");
+    let big = figure("train_step_us", "256x256");
+    assert!(
+        big > small,
+        "a 256-wide step costs more than a 64-wide one: {report}"
+    );
+    for size in ["10000", "100000", "1000000"] {
+        let (per, uniform) = (
+            figure("per_sample_update_us", size),
+            figure("uniform_sample_us", size),
+        );
+        let ratio = figure("per_over_uniform", size);
+        assert!((ratio - per / uniform).abs() < 1e-9 * ratio, "{report}");
+    }
+    let detail = report["detail"].as_array().expect("detail");
+    assert_eq!(detail.len(), 8, "{report}");
+    for d in detail {
+        let (wall, cpu) = (&d["timing"]["wall_us"], &d["timing"]["cpu_us"]);
+        for s in [wall, cpu] {
+            let (lo, mid, hi) = (
+                s["min"].as_f64().expect("min"),
+                s["median"].as_f64().expect("median"),
+                s["max"].as_f64().expect("max"),
+            );
+            assert!(lo <= mid && mid <= hi, "{d}");
+        }
+        // One thread cannot use more CPU than the wall time of the same block (clock
+        // granularity aside), so neither can the median block.
+        let (w, c) = (
+            wall["median"].as_f64().expect("wall"),
+            cpu["median"].as_f64().expect("cpu"),
+        );
+        assert!(c <= w * 1.05 + 1.0, "{d}");
+    }
+    assert_eq!(
+        report["machine"]["cores"].as_u64().map(|c| c > 0),
+        Some(true)
+    );
+}
