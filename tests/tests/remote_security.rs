@@ -196,6 +196,7 @@ fn over_tls_a_remote_actor_joins_and_the_run_solves_losing_nothing() {
         "{remote}"
     );
     assert_eq!(remote["batches_dropped"], 0);
+    assert_eq!(remote["finished"], true, "its last message came: {remote}");
     assert_eq!(m["transitions_dropped"], 0);
     assert_eq!(m["transitions_sent"], m["transitions_received"]);
     let r = &m["remote_refused"];

@@ -308,6 +308,11 @@ impl SlotView {
         self.stop = c.stop != 0;
     }
 
+    /// Whether the newest credits name `me` as the slot's owner.
+    pub(crate) fn held_by(&self, me: u128) -> bool {
+        self.owner == me
+    }
+
     /// Whether batch `seq` of the owner `me` of slot `index` may be produced: `None`
     /// while it must wait.
     pub(crate) fn credit(

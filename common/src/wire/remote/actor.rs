@@ -22,6 +22,9 @@ use zenoh::sample::SampleKind;
 const IDLE_WAIT: Duration = Duration::from_millis(100);
 /// Pause between two tries to reach the learner.
 const RETRY_EVERY: Duration = Duration::from_millis(200);
+/// How long a finishing actor waits for the learner to take its last message (the
+/// learner waits 5 s for its actors after the stop order).
+const LAST_MESSAGE_WAIT: Duration = Duration::from_secs(2);
 
 /// Where a remote actor connects and how patient it is.
 #[derive(Debug, Clone, PartialEq)]
@@ -307,6 +310,21 @@ impl RemoteActorLink {
         Ok(())
     }
 
+    /// Waits, at most [`LAST_MESSAGE_WAIT`], until the learner's credits show this slot
+    /// freed (it took the last message) or the learner is gone. Closing the session at
+    /// once could lose the last message: a QUIC link writes each priority on a stream of
+    /// its own and drops what it has not delivered when it closes.
+    fn await_release(&self) {
+        let start = Instant::now();
+        while start.elapsed() < LAST_MESSAGE_WAIT {
+            let released = self.newest_credits().is_err() || !self.slot.get().held_by(self.node_id);
+            if released || self.check_alive().is_err() {
+                return;
+            }
+            self.shared.sleep();
+        }
+    }
+
     /// The newest credits, checked, applied to this slot's view.
     fn newest_credits(&self) -> Result<Option<Credits>, LinkError> {
         let newest = {
@@ -456,7 +474,7 @@ impl ActorTransport for RemoteActorLink {
         let mut header = *header;
         header.kind = Kind::Last as u32;
         self.send_batch(0, &mut header, &mut Farewell)?;
-        // Closing waits for what is queued to leave: the last message is not lost.
+        self.await_release();
         self.session
             .close()
             .wait()

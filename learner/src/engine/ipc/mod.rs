@@ -43,7 +43,7 @@ use dqn_common::clock::monotonic_ns;
 use dqn_common::launch::ActorArgs;
 use dqn_common::wire::remote::{ListenLimits, RunSecret};
 use dqn_common::wire::{
-    BatchHeader, Incoming, Kind, LearnerLink, RemoteLearnerLink, RemoteMessage, Settings,
+    BatchHeader, Credits, Incoming, Kind, LearnerLink, RemoteLearnerLink, RemoteMessage, Settings,
 };
 use launcher::Actors;
 use ledger::{Admission, Ledger, Transport};
@@ -492,13 +492,19 @@ impl Runner<'_> {
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
     /// and in the weights.
     fn stop_actors(&mut self) -> Result<u64, RunError> {
-        let mut credits = self.slots.credits(self.flow.granted());
-        credits.stop = 1;
+        let credits = self.stop_credits();
         self.link.grant(&credits, [])?;
         if let Some(remote) = &mut self.remote {
             remote.grant(&credits)?;
         }
         self.broadcast(true)
+    }
+
+    /// The stop order, with the slots' owners as they are now.
+    fn stop_credits(&self) -> Credits {
+        let mut credits = self.slots.credits(self.flow.granted());
+        credits.stop = 1;
+        credits
     }
 
     /// Starts an actor in slot `index`, with a generation reserved for it.
@@ -853,8 +859,21 @@ impl Runner<'_> {
             }
             Some(Kind::Last) => {
                 self.slots.free(h.actor as usize);
+                if via == Transport::Zenoh {
+                    self.confirm_last_message();
+                }
             }
             _ => {}
+        }
+    }
+
+    /// Shows remote actors their freed slots: one waits for this before it closes its
+    /// session (closing a QUIC link drops what it has not delivered). Credits lost under
+    /// congestion go again with the next refresh.
+    fn confirm_last_message(&mut self) {
+        let credits = self.stop_credits();
+        if let Some(remote) = &mut self.remote {
+            let _ = remote.grant(&credits);
         }
     }
 
