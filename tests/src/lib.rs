@@ -3,7 +3,33 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::{Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
+
+/// Holds the tests of one test binary that start ipc runs or look at /dev/shm apart: each
+/// takes this guard first (a test that panicked does not poison it for the others).
+pub fn serial() -> MutexGuard<'static, ()> {
+    static SERIAL: Mutex<()> = Mutex::new(());
+    SERIAL.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// A metrics count; the test fails naming the value when it is none.
+pub fn u(v: &serde_json::Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("a count, not {v}"))
+}
+
+/// A loopback endpoint of Zenoh `scheme` (`tcp` or `quic`) on a port nobody listens on
+/// now.
+pub fn free_endpoint(scheme: &str) -> String {
+    let port = if scheme == "quic" {
+        let probe = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind a free UDP port");
+        probe.local_addr().expect("its address").port()
+    } else {
+        let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a free port");
+        probe.local_addr().expect("its address").port()
+    };
+    format!("{scheme}/127.0.0.1:{port}")
+}
 
 /// Path of the workspace binary `name`, built by the same `cargo test` run (it sits next
 /// to the test executable's `deps/` directory). `DQN_BIN_DIR` overrides the directory.

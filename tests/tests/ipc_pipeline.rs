@@ -1,15 +1,11 @@
 //! The multi-process engine with real `learner` and `actor` processes over iceoryx2.
 
 use integration_tests::{
-    KillOnDrop, Scratch, actor_of, actors_of, bin, learner, metrics, new_shm_files, shm_files,
-    signal, unique_run_id,
+    KillOnDrop, Scratch, actor_of, actors_of, bin, learner, metrics, new_shm_files, serial,
+    shm_files, signal, unique_run_id,
 };
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
-
-/// Tests here check /dev/shm before and after, so they must not overlap.
-static SERIAL: Mutex<()> = Mutex::new(());
 
 /// Starts a learner with 2 actors and an endless budget, and waits until it is training
 /// (episodes are being recorded).
@@ -51,7 +47,7 @@ fn start_run(run: &str, dir: &str, extra: &[&str]) -> KillOnDrop {
 
 #[test]
 fn two_actors_train_losslessly_and_leave_nothing_behind() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let shm_before = shm_files();
     let tmp = Scratch::new("ipc-two");
     let dir = tmp.join("run");
@@ -156,7 +152,7 @@ fn two_actors_train_losslessly_and_leave_nothing_behind() {
 
 #[test]
 fn actors_stepping_several_envs_each_solve_cartpole_losing_nothing() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let tmp = Scratch::new("ipc-envs");
     let dir = tmp.join("run");
     let run = unique_run_id("envs");
@@ -228,7 +224,7 @@ fn sigterm_stops_learner_and_actors_and_keeps_the_results() {
 }
 
 fn stops_cleanly_on(sig: libc::c_int, tag: &str) {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let shm_before = shm_files();
     let tmp = Scratch::new(tag);
     let dir = tmp.join("run");
@@ -261,7 +257,7 @@ fn stops_cleanly_on(sig: libc::c_int, tag: &str) {
 
 #[test]
 fn actors_exit_when_the_learner_is_killed() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let shm_before = shm_files();
     let tmp = Scratch::new("ipc-kill");
     let dir = tmp.join("run");
@@ -317,7 +313,7 @@ fn crash_a_run(dir: &str, run: &str) {
 
 #[test]
 fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let shm_before = shm_files();
     let tmp = Scratch::new("ipc-stale");
     // iceoryx2's dead-node cleanup is machine-wide, not per run: any other iceoryx2
@@ -366,7 +362,7 @@ fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
 
 #[test]
 fn a_killed_actor_is_respawned_and_nothing_is_lost() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let shm_before = shm_files();
     let tmp = Scratch::new("ipc-actor-kill");
     let dir = tmp.join("run");
@@ -407,7 +403,7 @@ fn a_killed_actor_is_respawned_and_nothing_is_lost() {
 
 #[test]
 fn with_no_restarts_left_the_run_goes_on_with_the_other_actor() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let tmp = Scratch::new("ipc-no-restart");
     let dir = tmp.join("run");
     let run = unique_run_id("no-restart");
@@ -429,7 +425,7 @@ fn with_no_restarts_left_the_run_goes_on_with_the_other_actor() {
 
 #[test]
 fn two_concurrent_runs_never_see_each_others_data() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let tmp = Scratch::new("ipc-isolation");
     let (run_a, run_b) = (unique_run_id("iso-a"), unique_run_id("iso-b"));
     let (dir_a, dir_b) = (tmp.join("a"), tmp.join("b"));
@@ -487,7 +483,7 @@ fn actor_summary(log: &str) -> Option<(u64, u64)> {
 
 #[test]
 fn many_actors_all_deliver_and_idle_ones_sleep_through_weight_broadcasts() {
-    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let _serial = serial();
     let tmp = Scratch::new("ipc-many");
     let dir = tmp.join("run");
     let run = unique_run_id("many");

@@ -10,22 +10,14 @@ use dqn_common::wire::{BatchHeader, Credits, WeightsHeader};
 use dqn_common::{EnvId, Transition};
 use iceoryx2::prelude::ZeroCopySend;
 use integration_tests::{
-    KillOnDrop, Scratch, actor_stats, metrics, signal, spawn, stderr_of, unique_run_id, wait_exit,
-    wait_for_episodes, wait_for_line,
+    KillOnDrop, Scratch, actor_stats, metrics, serial, signal, spawn, stderr_of, u, unique_run_id,
+    wait_exit, wait_for_episodes, wait_for_line,
 };
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Tests here start ipc runs: they must not overlap.
-static SERIAL: Mutex<()> = Mutex::new(());
-
 const LONG: Duration = Duration::from_secs(180);
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -88,10 +80,6 @@ fn wait_for_log(child: &mut KillOnDrop, log: &str, needle: &str) {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-}
-
-fn u(v: &serde_json::Value) -> u64 {
-    v.as_u64().expect("a count")
 }
 
 /// (size, alignment, iceoryx2 type name) of a wire type.

@@ -3,20 +3,12 @@
 //! divergence, and a run directory that must never be overwritten by accident.
 
 use integration_tests::{
-    KillOnDrop, Scratch, actor_of, actors_of, learner, metrics, new_shm_files, shm_files, signal,
-    spawn, stderr_of, unique_run_id, wait_exit, wait_for_episodes, wait_for_line,
+    KillOnDrop, Scratch, actor_of, actors_of, learner, metrics, new_shm_files, serial, shm_files,
+    signal, spawn, stderr_of, unique_run_id, wait_exit, wait_for_episodes, wait_for_line,
 };
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Tests here start ipc runs and check /dev/shm: they must not overlap.
-static SERIAL: Mutex<()> = Mutex::new(());
-
 const LONG: Duration = Duration::from_secs(120);
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 fn code(out: &std::process::Output) -> Option<i32> {
     out.status.code()

@@ -5,28 +5,13 @@
 
 use dqn_common::wire::remote::RunSecret;
 use integration_tests::{
-    Credentials, KillOnDrop, Scratch, actor_stats, learner, metrics, signal, spawn, stderr_of,
-    unique_run_id, wait_exit, wait_for_line,
+    Credentials, KillOnDrop, Scratch, actor_stats, free_endpoint, learner, metrics, serial, signal,
+    spawn, stderr_of, u, unique_run_id, wait_exit, wait_for_line,
 };
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// Tests here start ipc runs: they must not overlap.
-static SERIAL: Mutex<()> = Mutex::new(());
-
 const LONG: Duration = Duration::from_secs(180);
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-/// A loopback endpoint on a port nobody listens on now.
-fn free_endpoint() -> String {
-    let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a free port");
-    let port = probe.local_addr().expect("its address").port();
-    format!("tcp/127.0.0.1:{port}")
-}
 
 /// Starts a learner on run `run` into `dir` listening at `endpoint` with the run secret
 /// of `creds`, with `args`.
@@ -79,10 +64,6 @@ fn remote_actor(
     spawn("actor", &all)
 }
 
-fn u(v: &serde_json::Value) -> u64 {
-    v.as_u64().unwrap_or_else(|| panic!("a count, not {v}"))
-}
-
 fn transport<'a>(m: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
     m["transports"]
         .as_array()
@@ -99,7 +80,7 @@ fn a_local_and_a_remote_actor_solve_cartpole_together_and_nothing_is_lost() {
     let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("rsolve");
-    let endpoint = free_endpoint();
+    let endpoint = free_endpoint("tcp");
     // The remote actor first: it tries again until the learner answers.
     let mut remote = remote_actor(&run, &endpoint, 1, &creds, &[]);
     let mut l = start_learner(
@@ -160,7 +141,7 @@ fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
     let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("rkill");
-    let endpoint = free_endpoint();
+    let endpoint = free_endpoint("tcp");
     let mut l = start_learner(
         &run,
         &dir,
@@ -222,7 +203,7 @@ fn a_remote_actor_exits_within_two_seconds_of_its_learner_being_killed() {
     let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("rlk");
-    let endpoint = free_endpoint();
+    let endpoint = free_endpoint("tcp");
     let mut l = start_learner(
         &run,
         &dir,
@@ -261,7 +242,7 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
     let tmp = Scratch::new("remote-errors");
     let creds = Credentials::make(&tmp.join("creds"));
     let run = unique_run_id("rerr");
-    let free = free_endpoint();
+    let free = free_endpoint("tcp");
 
     let secret = creds.secret_args();
     // An actor that finds nobody gives up after its connect timeout, saying so.
@@ -372,7 +353,7 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
     drop(taken);
 
     // A live learner: another run id, another network, a local slot, another layout.
-    let endpoint = free_endpoint();
+    let endpoint = free_endpoint("tcp");
     let live = tmp.join("live");
     let mut l = start_learner(
         &run,

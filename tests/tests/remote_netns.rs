@@ -12,23 +12,15 @@
 //! `DQN_NETNS_LOSS_PERMILLE` (default 10) set the link for the lossy test.
 
 use integration_tests::{
-    Credentials, KillOnDrop, Scratch, actor_stats, bin, metrics, signal, unique_run_id, wait_exit,
-    wait_for_line,
+    Credentials, KillOnDrop, Scratch, actor_stats, bin, metrics, serial, signal, unique_run_id,
+    wait_exit, wait_for_line,
 };
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
-
-/// Tests here build namespaces and start ipc runs: they must not overlap.
-static SERIAL: Mutex<()> = Mutex::new(());
 
 const LONG: Duration = Duration::from_secs(180);
 const LEARNER_ADDR: &str = "198.18.0.1";
 const ACTOR_ADDR: &str = "198.18.0.2";
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 /// Runs a setup command; its failure is a failure of the test's set-up, with its stderr.
 fn sh(cmd: &[&str]) -> Result<(), String> {

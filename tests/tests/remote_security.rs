@@ -11,32 +11,13 @@ use dqn_common::wire::remote::{RunSecret, codec};
 use dqn_common::wire::{ASSIGN_GENERATION, BatchHeader, Kind, LAYOUT_VERSION, node_words};
 use dqn_common::{EnvId, NetShape, Transition};
 use integration_tests::{
-    Credentials, KillOnDrop, Scratch, actor_stats, metrics, signal, spawn, stderr_of,
-    unique_run_id, wait_exit,
+    Credentials, KillOnDrop, Scratch, actor_stats, free_endpoint, metrics, serial, signal, spawn,
+    stderr_of, u, unique_run_id, wait_exit,
 };
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// Tests here start ipc runs: they must not overlap.
-static SERIAL: Mutex<()> = Mutex::new(());
-
 const LONG: Duration = Duration::from_secs(180);
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-/// A loopback QUIC endpoint on a UDP port nobody listens on now.
-fn free_tls_endpoint() -> String {
-    let probe = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind a free port");
-    let port = probe.local_addr().expect("its address").port();
-    format!("quic/127.0.0.1:{port}")
-}
-
-fn u(v: &serde_json::Value) -> u64 {
-    v.as_u64().unwrap_or_else(|| panic!("a count, not {v}"))
-}
 
 /// A learner of run `run` into `dir`, listening over TLS with `creds`, with `args`.
 fn tls_learner(
@@ -154,7 +135,7 @@ fn over_tls_a_remote_actor_joins_and_the_run_solves_losing_nothing() {
     let creds = Credentials::make(&tmp.join("creds"));
     let dir = tmp.join("run");
     let run = unique_run_id("tsolve");
-    let endpoint = free_tls_endpoint();
+    let endpoint = free_endpoint("quic");
     let secret = creds.file("run-secret");
     let mut actor = spawn(
         "actor",
@@ -212,7 +193,7 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
     let other = Credentials::make(&tmp.join("other"));
     let dir = tmp.join("run");
     let run = unique_run_id("trefuse");
-    let endpoint = free_tls_endpoint();
+    let endpoint = free_endpoint("quic");
     let secret = creds.file("run-secret");
     let tls = creds.tls_args("actor");
     let mut l = tls_learner(
