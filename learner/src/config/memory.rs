@@ -24,8 +24,9 @@ const TRANSITION: u64 = std::mem::size_of::<Transition>() as u64;
 /// Bytes per transition of a checkpoint of replay: the snapshot, its tensors and the
 /// serialised file in memory, all at once while it is written.
 const CHECKPOINT_PER_TRANSITION: u64 = TRANSITION + 2 * 42;
-/// Bytes per leaf of PER's sum and min trees (f64, 16-ary, with padding).
-const PER_TREE_PER_LEAF: u64 = 18;
+/// Bytes per leaf of PER's sum and min trees (f64, 16-ary, sharing the leaves:
+/// 8 + 2 * 8 / 15, with padding).
+const PER_TREE_PER_LEAF: u64 = 10;
 /// A process's own code, stacks and small allocations.
 const PROCESS_BASE: u64 = 16 << 20;
 

@@ -3,6 +3,7 @@
 //! storage, so sampling allocates nothing.
 
 mod pages;
+mod prefetch;
 mod prioritized;
 mod recent;
 mod sumtree;
@@ -172,6 +173,12 @@ impl Ring {
         // Floor of at most half the capacity: always < capacity.
         self.reserve = (share * self.capacity as f64) as usize;
         Ok(())
+    }
+
+    /// Starts loading slot `slot`'s transition into the cache (see [`prefetch::prefetch`]).
+    #[inline]
+    fn prefetch(&self, slot: usize) {
+        prefetch::prefetch(&self.slots[slot]);
     }
 
     /// Stores `t` and returns the slot it went to.

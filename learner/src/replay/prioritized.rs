@@ -70,6 +70,8 @@ pub struct Prioritized {
     max_leaf: f64,
     /// Scratch for batched tree updates.
     dirty: Vec<usize>,
+    /// Scratch for the masses a batch's descents look for.
+    masses: Vec<f64>,
 }
 
 impl Prioritized {
@@ -126,12 +128,14 @@ impl Prioritized {
             max_priority: 1.0,
             max_leaf: 1.0,
             dirty: Vec::new(),
+            masses: Vec::new(),
         })
     }
 
     /// Makes room for priority updates of `batch` slots, so that they never allocate.
     pub fn reserve(&mut self, batch: usize) {
         self.dirty.reserve(batch);
+        self.masses.reserve(batch);
     }
 
     /// Stores one transition at the current maximum priority.
@@ -226,17 +230,23 @@ impl Prioritized {
             return false;
         }
         let segment = total / size as f64;
+        self.masses.clear();
+        self.masses
+            .extend((0..size).map(|k| ((k as f64 + rng.random::<f64>()) * segment).min(total)));
+        out.indices.resize(size, 0);
+        self.tree.find_each(&mut self.masses, &mut out.indices);
+        // The transitions' misses overlap with the weights' arithmetic.
+        for &slot in &out.indices {
+            self.ring.prefetch(slot);
+        }
         // max_j w_j = (N * P_min)^-beta; so w_i / max_j w_j = (p_i / p_min)^-beta.
         let p_min = self.tree.min();
-        for k in 0..size {
-            let mass = ((k as f64 + rng.random::<f64>()) * segment).min(total);
-            let slot = self.tree.find(mass);
-            out.indices.push(slot);
-            out.weights
-                .push((self.tree.get(slot) / p_min).powf(-self.beta) as f32);
-        }
-        // Gathered after the descents, whose chains of dependent loads would otherwise
-        // keep these independent misses from overlapping.
+        let beta = self.beta;
+        out.weights.extend(
+            out.indices
+                .iter()
+                .map(|&slot| (self.tree.get(slot) / p_min).powf(-beta) as f32),
+        );
         out.transitions
             .extend(out.indices.iter().map(|&slot| *self.ring.get(slot)));
         true

@@ -3,13 +3,23 @@
 //! Each node has [`FANOUT`] children stored side by side, so a descent or an update
 //! touches one or two cache lines per level and a tree over 10^6 leaves is 5 levels deep
 //! (a binary tree is 20). Every level is padded to a whole number of nodes with empty
-//! slots (0 in the sum tree, +inf in the min tree), which makes any capacity work.
+//! slots (0 in the sum tree, +inf in the min tree), which makes any capacity work. The
+//! two trees share their leaves: a leaf of 0 is empty to the min tree, which keeps no
+//! leaf array of its own (an update at a random leaf then misses in one array, not two).
 //!
 //! Drift: an update recomputes each sum ancestor from its children instead of adding a
 //! delta, so a node is always the rounded sum of its current children and errors never
 //! accumulate over updates. Minima are exact, so the min tree stops climbing as soon as
 //! an ancestor's value does not change, and recomputes a node only when the child that
 //! held its minimum grew.
+//!
+//! [`SumMinTree::find_each`] descends for a whole batch level by level, fetching each
+//! sample's next node while it works on the others, so the misses of 64 descents overlap
+//! instead of following one another (a mispredicted branch no longer holds back the next
+//! descent's loads); each descent makes the same choices with the same arithmetic as one
+//! descent at a time, so the same leaves are drawn.
+
+use super::prefetch::prefetch;
 
 /// A level of `len` nodes set to `value`, on huge pages where it spans any.
 fn level(len: usize, value: f64) -> Vec<f64> {
@@ -22,13 +32,22 @@ fn level(len: usize, value: f64) -> Vec<f64> {
 /// Children per node.
 pub const FANOUT: usize = 16;
 
-/// Sums (f64) and minima of non-negative leaf values; empty leaves are 0 in the sum tree
-/// and +inf in the min tree.
+/// A leaf as the min tree sees it: 0 is empty.
+#[inline]
+fn as_min(leaf: f64) -> f64 {
+    if leaf > 0.0 { leaf } else { f64::INFINITY }
+}
+
+/// Sums (f64) and minima of non-negative leaf values; a leaf of 0 counts as empty for the
+/// minimum (it can never be drawn either).
 #[derive(Debug, Clone)]
 pub struct SumMinTree {
     n: usize,
     /// `sum[0]` holds the leaves; `sum[k][j]` is the sum of `sum[k - 1][j*F..(j+1)*F]`.
     sum: Vec<Vec<f64>>,
+    /// `min[k - 1]` is level `k` of the min tree: `min[0][j]` is the smallest non-zero
+    /// leaf of `sum[0][j*F..(j+1)*F]` (+inf if none), `min[k][j]` the smallest of
+    /// `min[k - 1][j*F..(j+1)*F]`.
     min: Vec<Vec<f64>>,
 }
 
@@ -42,7 +61,9 @@ impl SumMinTree {
         loop {
             let padded = len.div_ceil(FANOUT) * FANOUT;
             sum.push(level(padded, 0.0));
-            min.push(level(padded, f64::INFINITY));
+            if sum.len() > 1 {
+                min.push(level(padded, f64::INFINITY));
+            }
             len = padded / FANOUT;
             if len == 1 {
                 break;
@@ -62,7 +83,7 @@ impl SumMinTree {
     #[inline]
     pub fn set(&mut self, i: usize, value: f64) {
         debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
-        self.sum[0][i] = value;
+        let old = std::mem::replace(&mut self.sum[0][i], value);
         let mut node = i;
         for k in 1..self.sum.len() {
             let parent = node / FANOUT;
@@ -71,7 +92,7 @@ impl SumMinTree {
             above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| a + b);
             node = parent;
         }
-        self.set_min(i, value);
+        self.set_min(i, old, value);
     }
 
     /// Sets several leaves (a later entry for the same leaf wins), recomputing each sum
@@ -85,8 +106,8 @@ impl SumMinTree {
         dirty.clear();
         for (i, value) in leaves {
             debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
-            self.sum[0][i] = value;
-            self.set_min(i, value);
+            let old = std::mem::replace(&mut self.sum[0][i], value);
+            self.set_min(i, old, value);
             dirty.push(i / FANOUT);
         }
         dirty.sort_unstable();
@@ -104,17 +125,16 @@ impl SumMinTree {
         }
     }
 
-    /// The min-tree half of [`Self::set`]. Leaves are never NaN (checked before they reach
-    /// the tree), so plain compares give exact minima.
+    /// The min-tree half of [`Self::set`], once leaf `i` went from `old` to `new` in the
+    /// sum tree. Leaves are never NaN (checked before they reach the tree), so plain
+    /// compares give exact minima.
     #[inline]
-    fn set_min(&mut self, i: usize, value: f64) {
-        let mut old_child = self.min[0][i];
-        let mut new_child = value;
-        self.min[0][i] = value;
+    fn set_min(&mut self, i: usize, old: f64, new: f64) {
+        let (mut old_child, mut new_child) = (as_min(old), as_min(new));
         let mut node = i;
-        for k in 1..self.min.len() {
+        for k in 1..self.sum.len() {
             let parent = node / FANOUT;
-            let current = self.min[k][parent];
+            let current = self.min[k - 1][parent];
             let updated = if new_child <= current {
                 new_child
             } else if old_child > current {
@@ -123,14 +143,21 @@ impl SumMinTree {
             } else {
                 // The child that held the minimum grew: look at all of them.
                 let first = parent * FANOUT;
-                reduce(&self.min[k - 1][first..first + FANOUT], |a, b| {
-                    if b < a { b } else { a }
-                })
+                if k == 1 {
+                    reduce(&self.sum[0][first..first + FANOUT], |a, b| {
+                        let (a, b) = (as_min(a), as_min(b));
+                        if b < a { b } else { a }
+                    })
+                } else {
+                    reduce(&self.min[k - 2][first..first + FANOUT], |a, b| {
+                        if b < a { b } else { a }
+                    })
+                }
             };
             if updated == current {
                 return;
             }
-            self.min[k][parent] = updated;
+            self.min[k - 1][parent] = updated;
             (old_child, new_child) = (current, updated);
             node = parent;
         }
@@ -146,40 +173,54 @@ impl SumMinTree {
         self.sum[self.sum.len() - 1][0]
     }
 
-    /// Smallest set leaf (+inf when none is set).
+    /// Smallest non-zero leaf (+inf when there is none).
     pub fn min(&self) -> f64 {
         self.min[self.min.len() - 1][0]
     }
 
-    /// The leaf where the running sum, in leaf order, first exceeds `mass`
-    /// (`0 <= mass < total`). Never returns a zero leaf while `total() > 0`: mass that
-    /// rounding carries past the end lands on the last non-empty child.
-    #[inline]
-    pub fn find(&self, mut mass: f64) -> usize {
-        let mut node = 0;
-        for level in self.sum[..self.sum.len() - 1].iter().rev() {
-            let first = node * FANOUT;
-            let children = &level[first..first + FANOUT];
-            let mut chosen = None;
-            let mut last_nonzero = 0;
-            for (c, &s) in children.iter().enumerate() {
-                if s > 0.0 {
-                    last_nonzero = c;
-                    if mass < s {
-                        chosen = Some(c);
-                        break;
-                    }
-                    mass -= s;
+    /// For each mass in `masses` (`0 <= mass < total`), the leaf where the running sum,
+    /// in leaf order, first exceeds it, into `leaves` (as long as `masses`, which is used
+    /// up). Never a zero leaf while `total() > 0`: mass that rounding carries past the
+    /// end lands on the last non-empty child.
+    pub fn find_each(&self, masses: &mut [f64], leaves: &mut [usize]) {
+        debug_assert_eq!(masses.len(), leaves.len());
+        leaves.fill(0);
+        let levels = &self.sum[..self.sum.len() - 1];
+        for (depth, level) in levels.iter().enumerate().rev() {
+            let next = depth.checked_sub(1).map(|d| &levels[d]);
+            for (node, mass) in leaves.iter_mut().zip(masses.iter_mut()) {
+                let first = *node * FANOUT;
+                let (c, left) = child(&level[first..first + FANOUT], *mass);
+                *node = first + c;
+                *mass = left;
+                if let Some(next) = next {
+                    // A node's 128 bytes start anywhere within a cache line: up to 3 lines.
+                    let below = *node * FANOUT;
+                    prefetch(&next[below]);
+                    prefetch(&next[below + FANOUT / 2]);
+                    prefetch(&next[below + FANOUT - 1]);
                 }
             }
-            let c = chosen.unwrap_or_else(|| {
-                mass = children[last_nonzero];
-                last_nonzero
-            });
-            node = first + c;
         }
-        node
     }
+}
+
+/// Which of one node's children holds `mass`, and the mass left within it: the first
+/// non-zero child whose sum exceeds what the ones before it left, or, when rounding
+/// carried the mass past them all, the last non-zero child with its whole sum.
+#[inline(always)]
+fn child(children: &[f64], mut mass: f64) -> (usize, f64) {
+    let mut last_nonzero = 0;
+    for (c, &s) in children.iter().enumerate() {
+        if s > 0.0 {
+            last_nonzero = c;
+            if mass < s {
+                return (c, mass);
+            }
+            mass -= s;
+        }
+    }
+    (last_nonzero, children[last_nonzero])
 }
 
 /// Pairwise reduction of one node's children: a dependency chain 4 deep instead of 16.
@@ -202,6 +243,70 @@ mod tests {
     use dqn_common::seed::{self, Stream};
     use rand::RngExt;
 
+    /// One descent by [`SumMinTree::find_each`].
+    fn find(t: &SumMinTree, mass: f64) -> usize {
+        let mut leaf = [0];
+        t.find_each(&mut [mass], &mut leaf);
+        leaf[0]
+    }
+
+    /// The descent as it was written before `find_each`, one sample at a time with
+    /// branches: the leaves drawn must not change.
+    fn reference_find(t: &SumMinTree, mut mass: f64) -> usize {
+        let mut node = 0;
+        for level in t.sum[..t.sum.len() - 1].iter().rev() {
+            let first = node * FANOUT;
+            let children = &level[first..first + FANOUT];
+            let mut chosen = None;
+            let mut last_nonzero = 0;
+            for (c, &s) in children.iter().enumerate() {
+                if s > 0.0 {
+                    last_nonzero = c;
+                    if mass < s {
+                        chosen = Some(c);
+                        break;
+                    }
+                    mass -= s;
+                }
+            }
+            let c = chosen.unwrap_or_else(|| {
+                mass = children[last_nonzero];
+                last_nonzero
+            });
+            node = first + c;
+        }
+        node
+    }
+
+    #[test]
+    fn batched_descents_find_the_leaves_one_descent_at_a_time_finds() {
+        let mut rng = seed::rng(5, Stream::Replay, 0);
+        for n in [1usize, 15, 16, 17, 255, 4097, 70_000] {
+            let mut t = SumMinTree::new(n);
+            for i in 0..n {
+                // Some leaves empty, the rest spread over many magnitudes.
+                let v = if rng.random_range(0..5) == 0 {
+                    0.0
+                } else {
+                    rng.random::<f64>() * 10f64.powi(rng.random_range(-8..4))
+                };
+                t.set(i, v);
+            }
+            let total = t.total();
+            for _ in 0..200 {
+                // Stratified as PER draws them, plus the edges rounding can reach.
+                let mut masses: Vec<f64> = (0..64)
+                    .map(|k| ((k as f64 + rng.random::<f64>()) * total / 64.0).min(total))
+                    .collect();
+                masses.extend([0.0, total, total * (1.0 + 1e-15), total * 2.0]);
+                let want: Vec<usize> = masses.iter().map(|&m| reference_find(&t, m)).collect();
+                let mut got = vec![usize::MAX; masses.len()];
+                t.find_each(&mut masses, &mut got);
+                assert_eq!(got, want, "n={n}");
+            }
+        }
+    }
+
     #[test]
     fn any_capacity_sums_and_mins_every_leaf() {
         for n in [1usize, 2, 3, 5, 7, 16, 17, 100, 255, 256, 257, 1000, 4097] {
@@ -216,7 +321,7 @@ mod tests {
             let mut hits = vec![0usize; n];
             // Every unit of mass maps to the leaf that owns it.
             for m in 0..(want as usize) {
-                hits[t.find(m as f64 + 0.5)] += 1;
+                hits[find(&t, m as f64 + 0.5)] += 1;
             }
             for (i, h) in hits.iter().enumerate() {
                 assert_eq!(*h, i + 1, "n={n} leaf {i}");
@@ -241,7 +346,12 @@ mod tests {
                 };
                 t.set(i, v);
                 leaves[i] = v;
-                let want = leaves.iter().copied().fold(f64::INFINITY, f64::min);
+                // A leaf of 0 is empty to the minimum.
+                let want = leaves
+                    .iter()
+                    .copied()
+                    .filter(|&v| v > 0.0)
+                    .fold(f64::INFINITY, f64::min);
                 assert_eq!(t.min(), want, "n {n}, step {step}");
             }
         }
@@ -275,12 +385,12 @@ mod tests {
         t.set(4, 3.0);
         t.set(33, 0.5);
         for k in 0..1000 {
-            let leaf = t.find(t.total() * k as f64 / 1000.0);
+            let leaf = find(&t, t.total() * k as f64 / 1000.0);
             assert!([2, 4, 33].contains(&leaf), "{leaf}");
         }
         // Mass at or past the total (rounding at the edge) still lands on a set leaf.
-        assert!(t.get(t.find(t.total())) > 0.0);
-        assert!(t.get(t.find(t.total() * 2.0)) > 0.0);
+        assert!(t.get(find(&t, t.total())) > 0.0);
+        assert!(t.get(find(&t, t.total() * 2.0)) > 0.0);
     }
 
     #[test]
@@ -297,7 +407,11 @@ mod tests {
         }
         let exact: f64 = leaves.iter().sum();
         assert!((t.total() - exact).abs() <= 1e-12 * exact);
-        let m = leaves.iter().cloned().fold(f64::INFINITY, f64::min);
+        let m = leaves
+            .iter()
+            .copied()
+            .filter(|&v| v > 0.0)
+            .fold(f64::INFINITY, f64::min);
         assert_eq!(t.min(), m);
     }
 }

@@ -41,12 +41,15 @@ impl Uniform {
         if size == 0 || size > len {
             return false;
         }
-        for _ in 0..size {
-            let slot = rng.random_range(0..len);
-            out.transitions.push(*self.ring.get(slot));
-            out.indices.push(slot);
-            out.weights.push(1.0);
+        out.indices
+            .extend((0..size).map(|_| rng.random_range(0..len)));
+        // All the misses in flight before the first copy waits for one.
+        for &slot in &out.indices {
+            self.ring.prefetch(slot);
         }
+        out.transitions
+            .extend(out.indices.iter().map(|&slot| *self.ring.get(slot)));
+        out.weights.resize(size, 1.0);
         true
     }
 }
