@@ -6,9 +6,29 @@
 //! PyTorch's `nn.Linear` layout (`[out, in]`, row-major), then the bias (`[out]`). A
 //! PyTorch `state_dict` of the same `nn.Sequential` is therefore the same bytes.
 
+use crate::kernels::{self, Broadcast, Dims, Dots, Finish, LANES, Start, Strided};
 use crate::linalg::{self, MatRef};
 use nalgebra::DMatrix;
 use rand::RngExt;
+use std::sync::OnceLock;
+
+/// Most rows for which a hidden layer's batched product reads the weights in place
+/// ([`Broadcast`]): packing them, as the general GEMM does on every call, costs the
+/// same for any number of rows, and pays for itself only over many (an actor stepping
+/// 16 envs asks for 16 rows; the trainer's 64-row products were faster on the GEMM).
+const IN_PLACE_ROWS: usize = 32;
+/// Largest hidden weight matrix (in values) read in place: the product walks it once per
+/// block of 6 rows, from L1 or L2 (128 x 128 is 64 KB). For an actor stepping 16 or 32
+/// envs of the default 128 x 128 network this beat the packing GEMM by 15-50% in env
+/// steps per second; wider layers stay on the GEMM.
+const IN_PLACE_WEIGHTS: usize = 128 * 128;
+
+/// Whether a batched forward may read `layer`'s transposed weights in place: its output
+/// is at least a vector wide, and its input narrow or its weights small.
+fn reads_transposed(layer: &LayerLayout) -> bool {
+    layer.fan_out >= LANES
+        && (layer.fan_in < LANES || layer.fan_in * layer.fan_out <= IN_PLACE_WEIGHTS)
+}
 
 /// Where one layer's parameters sit in the flat vector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -109,10 +129,11 @@ impl NetShape {
             .saturating_mul(copies)
     }
 
-    /// Refuses a network whose working set (its parameters, the weights received, scratch)
-    /// does not fit in the memory available.
+    /// Refuses a network whose working set (its parameters, their transposes for the
+    /// batched forward, the weights received, scratch) does not fit in the memory
+    /// available.
     pub fn check_fits(&self) -> Result<(), NetError> {
-        crate::memory::ensure(self.param_bytes(4)).map_err(|source| NetError::NoMemory {
+        crate::memory::ensure(self.param_bytes(5)).map_err(|source| NetError::NoMemory {
             shape: self.to_string(),
             source,
         })
@@ -233,11 +254,22 @@ impl Activations {
 }
 
 /// An MLP Q-network with its flat parameter vector.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct QNetwork {
     shape: NetShape,
     layers: Vec<LayerLayout>,
     params: Vec<f32>,
+    /// Per layer, its weights transposed (`fan_in x fan_out`, row-major) where
+    /// [`reads_transposed`], else empty: what the batched forward reads in place. Built
+    /// on first use, dropped whenever the parameters change.
+    transposed: OnceLock<Vec<Vec<f32>>>,
+}
+
+impl PartialEq for QNetwork {
+    /// The same shape and parameters (the transposes are derived from them).
+    fn eq(&self, other: &Self) -> bool {
+        self.shape == other.shape && self.params == other.params
+    }
 }
 
 impl QNetwork {
@@ -256,6 +288,7 @@ impl QNetwork {
             shape,
             layers,
             params,
+            transposed: OnceLock::new(),
         }
     }
 
@@ -266,6 +299,7 @@ impl QNetwork {
             layers: shape.layers(),
             shape,
             params,
+            transposed: OnceLock::new(),
         })
     }
 
@@ -286,18 +320,46 @@ impl QNetwork {
 
     /// The flat parameter vector, for an optimiser to update in place.
     pub fn params_mut(&mut self) -> &mut [f32] {
+        self.transposed = OnceLock::new();
         &mut self.params
     }
 
     /// Overwrites the parameters with `src` (e.g. weights received from the learner).
     pub fn load_params(&mut self, src: &[f32]) -> Result<(), NetError> {
         check_params(&self.shape, src)?;
-        self.params.copy_from_slice(src);
+        self.params_mut().copy_from_slice(src);
         Ok(())
     }
 
+    /// The transposed weights of the layers that [`reads_transposed`], built if the
+    /// parameters changed since they were last needed.
+    fn transposed(&self) -> &[Vec<f32>] {
+        self.transposed.get_or_init(|| {
+            self.layers
+                .iter()
+                .map(|layer| {
+                    if !reads_transposed(layer) {
+                        return Vec::new();
+                    }
+                    let mut t = vec![0.0; layer.fan_in * layer.fan_out];
+                    kernels::transpose(
+                        &self.params[layer.weights()],
+                        layer.fan_out,
+                        layer.fan_in,
+                        &mut t,
+                    );
+                    t
+                })
+                .collect()
+        })
+    }
+
     /// Forward pass for the first `n` columns of `acts`' input; the Q-values land in
-    /// `acts.output()`.
+    /// `acts.output()`. One observation runs on the matrix-vector kernel; a batch runs
+    /// its action head as dot products, its narrow input layer (and, for a few rows, a
+    /// hidden layer of at most 128 x 128) as a product that reads the transposed weights
+    /// in place, and the rest on the packing GEMM. The paths agree within rounding
+    /// (1e-5 here), not to the bit.
     ///
     /// # Panics
     /// If `acts` was made for another shape or `n` exceeds its capacity (a programming
@@ -319,6 +381,44 @@ impl QNetwork {
                 if l != last {
                     y.iter_mut().for_each(|v| *v = v.max(0.0));
                 }
+                continue;
+            }
+            let (i, o) = (layer.fan_in, layer.fan_out);
+            let dims = Dims { m: n, n: o, k: i };
+            let start = Start::Bias(bias);
+            let finish = if l == last {
+                Finish::Keep
+            } else {
+                Finish::Relu
+            };
+            if o < LANES {
+                // The action head: one dot product per Q-value.
+                Dots {
+                    dims,
+                    a: input.as_slice(),
+                    lda: i,
+                    bt: &self.params[layer.weights()],
+                    ldbt: i,
+                    start,
+                    finish,
+                }
+                .run(out.as_mut_slice(), o);
+                continue;
+            }
+            if reads_transposed(layer) && (i < LANES || n <= IN_PLACE_ROWS) {
+                Broadcast {
+                    dims,
+                    a: Strided {
+                        data: input.as_slice(),
+                        rs: i,
+                        cs: 1,
+                    },
+                    b: &self.transposed()[l],
+                    ldb: o,
+                    start,
+                    finish,
+                }
+                .run(out.as_mut_slice(), o);
                 continue;
             }
             linalg::gemm(
@@ -486,6 +586,46 @@ mod tests {
                         (batched[(a, j)] - expect[a]).abs() < 1e-4,
                         "{hidden:?} batch"
                     );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_batch_size_and_width_matches_the_reference_after_each_weights_change() {
+        // Batches of 2..=33 rows cross from the in-place products to the packing GEMM
+        // (over 32 rows, over 128 x 128 weights), and widths below a vector, at it and
+        // above it; the transposes must follow every change of the parameters.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+        for hidden in [&[128, 128][..], &[16, 48], &[17, 15], &[64], &[129, 128]] {
+            let mut q = net(hidden, 3);
+            for change in 0..3 {
+                for n in [2usize, 7, 16, 32, 33] {
+                    let batch: Vec<[f32; 4]> = (0..n)
+                        .map(|_| std::array::from_fn(|_| rng.random_range(-2.0..2.0)))
+                        .collect();
+                    let mut acts = Activations::new(q.shape(), n);
+                    for (j, obs) in batch.iter().enumerate() {
+                        acts.input_mut().column_mut(j).copy_from_slice(obs);
+                    }
+                    q.forward_batch(&mut acts, n);
+                    for (j, obs) in batch.iter().enumerate() {
+                        let expect = reference(&q, obs);
+                        for (a, e) in expect.iter().enumerate() {
+                            let got = acts.output()[(a, j)];
+                            assert!(
+                                (got - e).abs() < 1e-4,
+                                "{hidden:?} n={n} change {change}: {got} against {e}"
+                            );
+                        }
+                    }
+                }
+                // New weights, once loaded and once changed in place.
+                let fresh = net(hidden, 100 + change);
+                if change == 0 {
+                    q.load_params(fresh.params()).expect("same shape");
+                } else {
+                    q.params_mut().copy_from_slice(fresh.params());
                 }
             }
         }

@@ -48,7 +48,7 @@ pub fn estimate(cfg: &TrainConfig, shape: &NetShape) -> Vec<Part> {
             what: "networks, optimiser and their checkpoint copies",
             field: Field::Hidden,
             value: format!("{:?}", h.hidden),
-            bytes: shape.param_bytes(12),
+            bytes: shape.param_bytes(13),
         },
         Part {
             what: "training batches",
@@ -86,7 +86,7 @@ pub fn estimate(cfg: &TrainConfig, shape: &NetShape) -> Vec<Part> {
             field: Field::Actors,
             value: ipc.actors.to_string(),
             bytes: (ipc.actors as u64)
-                .saturating_mul(shape.param_bytes(4).saturating_add(PROCESS_BASE)),
+                .saturating_mul(shape.param_bytes(5).saturating_add(PROCESS_BASE)),
         });
         parts.push(Part {
             what: "shared-memory weights",
