@@ -3,6 +3,7 @@
 //! storage, so sampling allocates nothing.
 
 mod pages;
+mod powers;
 mod prefetch;
 mod prioritized;
 mod recent;

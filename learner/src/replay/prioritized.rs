@@ -6,6 +6,7 @@
 //! `w_i = (N P(i))^-beta / max_j w_j`, the max over the whole buffer (from the min tree),
 //! and beta is annealed linearly from `beta0` to 1 over the run.
 
+use super::powers::{power, powers};
 use super::{Batch, ReplayError, ReplaySnapshot, Ring, SumMinTree};
 use dqn_common::Transition;
 use dqn_common::seed::Rng;
@@ -72,6 +73,8 @@ pub struct Prioritized {
     dirty: Vec<usize>,
     /// Scratch for the masses a batch's descents look for.
     masses: Vec<f64>,
+    /// Scratch for a batch's powers (new leaves, weights).
+    scratch: Vec<f64>,
 }
 
 impl Prioritized {
@@ -113,7 +116,7 @@ impl Prioritized {
             self.tree.set(i, p);
         }
         self.max_priority = s.max_priority;
-        self.max_leaf = s.max_priority.powf(self.params.alpha);
+        self.max_leaf = power(s.max_priority, self.params.alpha);
         Ok(())
     }
 
@@ -129,6 +132,7 @@ impl Prioritized {
             max_leaf: 1.0,
             dirty: Vec::new(),
             masses: Vec::new(),
+            scratch: Vec::new(),
         })
     }
 
@@ -136,6 +140,7 @@ impl Prioritized {
     pub fn reserve(&mut self, batch: usize) {
         self.dirty.reserve(batch);
         self.masses.reserve(batch);
+        self.scratch.reserve(batch);
     }
 
     /// Stores one transition at the current maximum priority.
@@ -186,9 +191,9 @@ impl Prioritized {
         }
         if priority > self.max_priority {
             self.max_priority = priority;
-            self.max_leaf = priority.powf(self.params.alpha);
+            self.max_leaf = power(priority, self.params.alpha);
         }
-        self.tree.set(index, priority.powf(self.params.alpha));
+        self.tree.set(index, power(priority, self.params.alpha));
         Ok(())
     }
 
@@ -206,18 +211,19 @@ impl Prioritized {
             return Err(ReplayError::BadIndex { index, len });
         }
         let (eps, alpha) = (self.params.eps, self.params.alpha);
-        for &d in td {
-            let priority = f64::from(d.abs()) + eps;
-            if priority > self.max_priority {
-                self.max_priority = priority;
-                self.max_leaf = priority.powf(alpha);
-            }
+        let leaves = &mut self.scratch;
+        leaves.clear();
+        leaves.extend(td.iter().map(|&d| f64::from(d.abs()) + eps));
+        let largest = leaves.iter().copied().fold(0.0, f64::max);
+        if largest > self.max_priority {
+            self.max_priority = largest;
+            self.max_leaf = power(largest, alpha);
         }
-        let leaves = indices
-            .iter()
-            .zip(td)
-            .map(|(&i, &d)| (i, (f64::from(d.abs()) + eps).powf(alpha)));
-        self.tree.set_many(leaves, &mut self.dirty);
+        powers(leaves, alpha);
+        self.tree.set_many(
+            indices.iter().copied().zip(leaves.iter().copied()),
+            &mut self.dirty,
+        );
         Ok(())
     }
 
@@ -241,12 +247,11 @@ impl Prioritized {
         }
         // max_j w_j = (N * P_min)^-beta; so w_i / max_j w_j = (p_i / p_min)^-beta.
         let p_min = self.tree.min();
-        let beta = self.beta;
-        out.weights.extend(
-            out.indices
-                .iter()
-                .map(|&slot| (self.tree.get(slot) / p_min).powf(-beta) as f32),
-        );
+        let ratios = &mut self.scratch;
+        ratios.clear();
+        ratios.extend(out.indices.iter().map(|&slot| self.tree.get(slot) / p_min));
+        powers(ratios, -self.beta);
+        out.weights.extend(ratios.iter().map(|&w| w as f32));
         out.transitions
             .extend(out.indices.iter().map(|&slot| *self.ring.get(slot)));
         true

@@ -187,40 +187,111 @@ impl SumMinTree {
         leaves.fill(0);
         let levels = &self.sum[..self.sum.len() - 1];
         for (depth, level) in levels.iter().enumerate().rev() {
-            let next = depth.checked_sub(1).map(|d| &levels[d]);
-            for (node, mass) in leaves.iter_mut().zip(masses.iter_mut()) {
-                let first = *node * FANOUT;
-                let (c, left) = child(&level[first..first + FANOUT], *mass);
-                *node = first + c;
-                *mass = left;
-                if let Some(next) = next {
-                    // A node's 128 bytes start anywhere within a cache line: up to 3 lines.
-                    let below = *node * FANOUT;
-                    prefetch(&next[below]);
-                    prefetch(&next[below + FANOUT / 2]);
-                    prefetch(&next[below + FANOUT - 1]);
-                }
+            let below = depth.checked_sub(1).map(|d| levels[d].as_slice());
+            descend(level, below, masses, leaves);
+        }
+    }
+}
+
+/// Descents side by side in [`descend`]: one vector of f64 lanes.
+const LANES: usize = 4;
+
+dqn_common::multiversioned! {
+    /// One level of every descent: each `node` of `level` becomes the child holding its
+    /// `mass`, and the mass becomes what is left within it; the child's own children in
+    /// `below` are fetched for the next level.
+    fn descend(level: &[f64], below: Option<&[f64]>, masses: &mut [f64], nodes: &mut [usize])
+        => descend_portable
+}
+
+#[inline(always)]
+fn descend_portable(level: &[f64], below: Option<&[f64]>, masses: &mut [f64], nodes: &mut [usize]) {
+    let (mass_lanes, mass_tail) = masses.as_chunks_mut::<LANES>();
+    let (node_lanes, node_tail) = nodes.as_chunks_mut::<LANES>();
+    for (mass, node) in mass_lanes.iter_mut().zip(node_lanes) {
+        let first = node.map(|n| n * FANOUT);
+        let children: [&[f64; FANOUT]; LANES] =
+            std::array::from_fn(|j| children_of(level, first[j]));
+        // `child` for LANES descents at once, lane by lane the same arithmetic.
+        let mut left = *mass;
+        let mut kept = *mass;
+        let mut passed = [0.0f64; LANES];
+        for sums in (0..FANOUT).map(|c| children.map(|lane| lane[c])) {
+            for j in 0..LANES {
+                left[j] -= sums[j];
+                let over = left[j] >= 0.0;
+                kept[j] = if over { left[j] } else { kept[j] };
+                passed[j] += if over { 1.0 } else { 0.0 };
             }
         }
+        for j in 0..LANES {
+            let (c, rest) = if passed[j] < FANOUT as f64 {
+                (passed[j] as usize, kept[j])
+            } else {
+                past_the_end(children[j])
+            };
+            (node[j], mass[j]) = (first[j] + c, rest);
+            fetch_children(below, node[j]);
+        }
+    }
+    for (mass, node) in mass_tail.iter_mut().zip(node_tail) {
+        let first = *node * FANOUT;
+        let (c, rest) = child(children_of(level, first), *mass);
+        (*node, *mass) = (first + c, rest);
+        fetch_children(below, *node);
+    }
+}
+
+/// The children of the node whose first child is at `first`.
+#[inline(always)]
+fn children_of(level: &[f64], first: usize) -> &[f64; FANOUT] {
+    level[first..first + FANOUT]
+        .try_into()
+        .expect("a node has FANOUT children")
+}
+
+/// Starts loading the children of `node` in `below`, if there is a level below.
+#[inline(always)]
+fn fetch_children(below: Option<&[f64]>, node: usize) {
+    if let Some(below) = below {
+        // A node's 128 bytes start anywhere within a cache line: up to 3 lines.
+        let first = node * FANOUT;
+        prefetch(&below[first]);
+        prefetch(&below[first + FANOUT / 2]);
+        prefetch(&below[first + FANOUT - 1]);
     }
 }
 
 /// Which of one node's children holds `mass`, and the mass left within it: the first
 /// non-zero child whose sum exceeds what the ones before it left, or, when rounding
 /// carried the mass past them all, the last non-zero child with its whole sum.
+///
+/// Without a branch on the data: the masses left after each child, `m - s_0`,
+/// `m - s_0 - s_1`, ..., are computed in that order (the same roundings as stopping at the
+/// child), and never grow, so the children they leave non-negative are the ones passed
+/// over (`m - s < 0` exactly when `m < s`; an empty child subtracts nothing). Counting
+/// them replaces a mispredicted exit per level, and the next descent no longer waits.
 #[inline(always)]
-fn child(children: &[f64], mut mass: f64) -> (usize, f64) {
-    let mut last_nonzero = 0;
-    for (c, &s) in children.iter().enumerate() {
-        if s > 0.0 {
-            last_nonzero = c;
-            if mass < s {
-                return (c, mass);
-            }
-            mass -= s;
-        }
+fn child(children: &[f64; FANOUT], mass: f64) -> (usize, f64) {
+    let mut left = [0.0; FANOUT + 1];
+    left[0] = mass;
+    for c in 0..FANOUT {
+        left[c + 1] = left[c] - children[c];
     }
-    (last_nonzero, children[last_nonzero])
+    let passed: usize = left[1..].iter().map(|&m| usize::from(m >= 0.0)).sum();
+    if passed < FANOUT {
+        (passed, left[passed])
+    } else {
+        past_the_end(children)
+    }
+}
+
+/// Where a mass that rounding carried past every child lands: the last non-zero child,
+/// with its whole sum.
+#[inline(always)]
+fn past_the_end(children: &[f64; FANOUT]) -> (usize, f64) {
+    let last = children.iter().rposition(|&s| s > 0.0).unwrap_or(0);
+    (last, children[last])
 }
 
 /// Pairwise reduction of one node's children: a dependency chain 4 deep instead of 16.
@@ -298,7 +369,10 @@ mod tests {
                 let mut masses: Vec<f64> = (0..64)
                     .map(|k| ((k as f64 + rng.random::<f64>()) * total / 64.0).min(total))
                     .collect();
-                masses.extend([0.0, total, total * (1.0 + 1e-15), total * 2.0]);
+                // Both in the vector lanes and in the tail after them (71 = 17 * 4 + 3).
+                let edges = [0.0, total, total * (1.0 + 1e-15), total * 2.0];
+                masses.extend(edges);
+                masses.extend(&edges[1..]);
                 let want: Vec<usize> = masses.iter().map(|&m| reference_find(&t, m)).collect();
                 let mut got = vec![usize::MAX; masses.len()];
                 t.find_each(&mut masses, &mut got);
