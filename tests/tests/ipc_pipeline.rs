@@ -266,8 +266,8 @@ fn actors_exit_when_the_learner_is_killed() {
     child.0.kill().expect("SIGKILL the learner");
     child.0.wait().expect("reap the learner");
     let killed = Instant::now();
-    // Actors check the learner's pid at every wait and every batch: they exit within
-    // milliseconds, well inside the 2 s a user can expect.
+    // Actors look at the learner's process at every wait and before batches (at most
+    // every 10 ms): they exit within milliseconds, well inside the 2 s a user expects.
     while !actors_of(&run).is_empty() {
         assert!(
             killed.elapsed() < Duration::from_secs(30),

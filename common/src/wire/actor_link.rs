@@ -2,7 +2,7 @@
 //! ports: transitions out, weights and credits in, a wake-up event each way.
 
 use super::error::{WireError, io};
-use super::liveness::process_alive;
+use super::liveness::{LOOK_EVERY, ProcessWatch, process_alive};
 use super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
 use super::services::{Ipc, credits, events, transitions, weights};
 use super::transport::{
@@ -37,6 +37,8 @@ pub struct ActorLink {
     /// The learner's pid, from its weights (0 until the first weights arrive); shared with
     /// the send path's back-pressure handler.
     learner_pid: Arc<AtomicU32>,
+    /// Looks at the learner's process before each batch, at most every [`LOOK_EVERY`].
+    learner_watch: ProcessWatch,
     node_id: u128,
     _node: Node<Ipc>,
 }
@@ -140,6 +142,7 @@ impl ActorLink {
             env: cfg.env,
             connect_timeout: cfg.connect_timeout,
             learner_pid,
+            learner_watch: ProcessWatch::new(LOOK_EVERY),
             node_id: node.id().value(),
             _node: node,
         };
@@ -157,6 +160,17 @@ impl ActorLink {
             }
         })?;
         Ok(link)
+    }
+
+    /// Fails if the learner's process is known and `alive` says it is not.
+    fn learner_gone(&self, alive: impl Fn(u32) -> bool) -> Result<(), LinkError> {
+        let pid = self.learner_pid.load(Ordering::Relaxed);
+        if pid != 0 && !alive(pid) {
+            return Err(LinkError::LearnerGone(format!(
+                "learner process {pid} exited"
+            )));
+        }
+        Ok(())
     }
 
     /// Reads the newest credits, if any arrived.
@@ -192,13 +206,18 @@ impl ActorTransport for ActorLink {
         self.node_id
     }
 
-    /// Fails once the learner process is gone (known from its weights and credits).
+    /// Fails once the learner process is gone (known from its weights and credits),
+    /// looking now.
     fn check_alive(&self) -> Result<(), LinkError> {
-        let pid = self.learner_pid.load(Ordering::Relaxed);
-        if pid != 0 && !process_alive(pid) {
-            return Err(LinkError::LearnerGone(format!(
-                "learner process {pid} exited"
-            )));
+        self.learner_gone(process_alive)
+    }
+
+    /// [`Self::check_alive`] by a look at most [`LOOK_EVERY`] old (it runs before every
+    /// batch), and fails once a signal asked this actor to stop.
+    fn check_learner(&self) -> Result<(), LinkError> {
+        self.learner_gone(|pid| self.learner_watch.alive(pid))?;
+        if crate::signal::termination_requested() {
+            return Err(LinkError::Interrupted);
         }
         Ok(())
     }

@@ -1,5 +1,8 @@
 //! Whether a peer process on this host still runs.
 
+use std::cell::Cell;
+use std::time::{Duration, Instant};
+
 /// True while process `pid` is running. A zombie (dead but not yet reaped by its parent)
 /// counts as dead: a crashed learner can stay a zombie for a long time.
 pub fn process_alive(pid: u32) -> bool {
@@ -17,19 +20,76 @@ pub fn process_alive(pid: u32) -> bool {
     }
 }
 
+/// How long an actor trusts a look at the learner's process before it looks again.
+pub const LOOK_EVERY: Duration = Duration::from_millis(10);
+
+/// [`process_alive`] for a peer asked about before every batch, looked up at most once
+/// per period: a look reads `/proc` (~8 us), which before every batch cost an actor a
+/// fifth of its time at 12k batches a second. A death is still seen within a period of
+/// the next question; a dead answer is kept, since a process never comes back.
+#[derive(Debug)]
+pub struct ProcessWatch {
+    period: Duration,
+    /// The pid last looked at, when, and what was seen.
+    last: Cell<Option<(u32, Instant, bool)>>,
+}
+
+impl ProcessWatch {
+    /// A watch that looks again once `period` has passed since its last look.
+    pub fn new(period: Duration) -> Self {
+        Self {
+            period,
+            last: Cell::new(None),
+        }
+    }
+
+    /// True while process `pid` is running, as of a look at most a period old.
+    pub fn alive(&self, pid: u32) -> bool {
+        let now = Instant::now();
+        if let Some((seen, at, alive)) = self.last.get()
+            && seen == pid
+            && (!alive || now.duration_since(at) < self.period)
+        {
+            return alive;
+        }
+        let alive = process_alive(pid);
+        self.last.set(Some((pid, now, alive)));
+        alive
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn this_process_is_alive_and_a_reaped_child_is_not() {
-        assert!(process_alive(std::process::id()));
+    fn reaped_child() -> u32 {
         let mut child = std::process::Command::new("true")
             .spawn()
             .expect("spawn true");
         let pid = child.id();
         child.wait().expect("reap");
-        assert!(!process_alive(pid));
+        pid
+    }
+
+    #[test]
+    fn a_watch_looks_again_only_once_its_period_passed() {
+        let me = std::process::id();
+        let dead = reaped_child();
+        let always = ProcessWatch::new(Duration::ZERO);
+        assert!(always.alive(me));
+        assert!(!always.alive(dead));
+        // A long period keeps the first answer for the same pid: the cost it saves.
+        let lazy = ProcessWatch::new(Duration::from_secs(3600));
+        assert!(lazy.alive(me));
+        assert!(!lazy.alive(dead), "another pid is looked up");
+        assert!(!lazy.alive(dead), "a dead answer is kept");
+        assert!(lazy.alive(me), "going back to a pid looks again");
+    }
+
+    #[test]
+    fn this_process_is_alive_and_a_reaped_child_is_not() {
+        assert!(process_alive(std::process::id()));
+        assert!(!process_alive(reaped_child()));
     }
 
     #[test]

@@ -132,9 +132,10 @@ impl BatchSource for Farewell {
 pub trait ActorTransport {
     /// This actor's identity on the wire (an iceoryx2 node id, or a Zenoh session id).
     fn node_id(&self) -> u128;
-    /// Fails once the learner is known to be gone.
+    /// Fails once the learner is known to be gone, as of now.
     fn check_alive(&self) -> Result<(), LinkError>;
-    /// Fails once the learner is gone, or a signal asked this actor to stop.
+    /// Fails once the learner is gone, or a signal asked this actor to stop. It runs
+    /// before every batch: a transport may answer from a look a few milliseconds old.
     fn check_learner(&self) -> Result<(), LinkError> {
         self.check_alive()?;
         if crate::signal::termination_requested() {
