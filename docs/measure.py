@@ -31,6 +31,11 @@ FIGURES = ROOT / "docs" / "figures"
 README = ROOT / "README.md"
 
 
+def times(n):
+    """How many runs a figure is over, in words."""
+    return "once" if n == 1 else f"{n} times"
+
+
 def cpu_times():
     """(busy, steal, total) jiffies of all CPUs, from /proc/stat."""
     with open("/proc/stat") as f:
@@ -182,7 +187,7 @@ def criterion(args):
         ),
         ("replay push, uniform / PER, capacity 1e6", f"{t('push_u', ns)} / {t('push_p', ns)}", ""),
     ]
-    md = [s.stamp(cmd, f"{args.repeat} times") + " Median [min-max] of criterion's medians.", ""]
+    md = [s.stamp(cmd, times(args.repeat)) + " Median [min-max] of criterion's medians.", ""]
     md += ["| what | time | rate |", "|---|---|---|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     s.finish("\n".join(md))
@@ -195,7 +200,7 @@ def kernels(args):
     for _ in range(args.repeat):
         runs.append(json.loads(s.run(cmd.split())))
     md = [
-        s.stamp(cmd, f"{args.repeat} times")
+        s.stamp(cmd, times(args.repeat))
         + f" {runs[0]['machine']['cpu']} ({runs[0]['machine']['simd']})."
         + " Per call, median [min-max] over the runs of each run's median over 21 blocks;"
         + " CPU time beside wall time (of the thread; of the process for `train_step_threads`,"
@@ -303,7 +308,7 @@ def learning_sync(args):
         m = re.search(r"zoo preset, seed 0, 2 learner threads: (\d+) env steps, (\d+) updates in ([\d.]+) s.*final eval ([\d.]+), solved: (\w+)", out)
         if m:
             zoo2.append(m.groups())
-    md = [s.stamp(cmd, f"{args.repeat} times") + " Seconds and updates/s: median [min-max] over the runs.", ""]
+    md = [s.stamp(cmd, times(args.repeat)) + " Seconds and updates/s: median [min-max] over the runs.", ""]
     md += [
         "| replay | solved | median env steps to solve | median wall seconds to solve | updates/s |",
         "|---|---|---|---|---|",
