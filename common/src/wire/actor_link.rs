@@ -2,7 +2,7 @@
 //! ports: transitions out, weights and credits in, a wake-up event each way.
 
 use super::error::{WireError, io};
-use super::liveness::{LOOK_EVERY, ProcessWatch, process_alive};
+use super::liveness::{LOOK_EVERY, ProcessWatch};
 use super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
 use super::services::{Ipc, credits, events, transitions, weights};
 use super::transport::{
@@ -121,9 +121,10 @@ impl ActorLink {
         };
         let learner_pid = Arc::new(AtomicU32::new(0));
         let pid = Arc::clone(&learner_pid);
+        let watch = ProcessWatch::new(Duration::ZERO);
         let learner_alive = move || {
             let p = pid.load(Ordering::Relaxed);
-            (p == 0 || process_alive(p)) && !crate::signal::termination_requested()
+            (p == 0 || watch.alive_now(p)) && !crate::signal::termination_requested()
         };
         let batches =
             transitions::publisher(&t_service, cfg.batch_size, cfg.send_timeout, learner_alive)
@@ -209,7 +210,7 @@ impl ActorTransport for ActorLink {
     /// Fails once the learner process is gone (known from its weights and credits),
     /// looking now.
     fn check_alive(&self) -> Result<(), LinkError> {
-        self.learner_gone(process_alive)
+        self.learner_gone(|pid| self.learner_watch.alive_now(pid))
     }
 
     /// [`Self::check_alive`] by a look at most [`LOOK_EVERY`] old (it runs before every

@@ -27,9 +27,17 @@ pub const LOOK_EVERY: Duration = Duration::from_millis(10);
 /// per period: a look reads `/proc` (~8 us), which before every batch cost an actor a
 /// fifth of its time at 12k batches a second. A death is still seen within a period of
 /// the next question; a dead answer is kept, since a process never comes back.
+///
+/// A peer that was this process's parent when the watch was made is gone as soon as it
+/// no longer is (a cheap `getppid`, asked every time): a dying parent hands its children
+/// to another process, and sends a spawned actor its parent-death signal, before `/proc`
+/// shows it as a zombie, so a look at `/proc` right after that signal can still see it
+/// running.
 #[derive(Debug)]
 pub struct ProcessWatch {
     period: Duration,
+    /// This process's parent when the watch was made.
+    parent: u32,
     /// The pid last looked at, when, and what was seen.
     last: Cell<Option<(u32, Instant, bool)>>,
 }
@@ -39,12 +47,16 @@ impl ProcessWatch {
     pub fn new(period: Duration) -> Self {
         Self {
             period,
+            parent: std::os::unix::process::parent_id(),
             last: Cell::new(None),
         }
     }
 
     /// True while process `pid` is running, as of a look at most a period old.
     pub fn alive(&self, pid: u32) -> bool {
+        if self.left_us(pid) {
+            return false;
+        }
         let now = Instant::now();
         if let Some((seen, at, alive)) = self.last.get()
             && seen == pid
@@ -52,6 +64,20 @@ impl ProcessWatch {
         {
             return alive;
         }
+        self.look(pid, now)
+    }
+
+    /// True while process `pid` is running, looking now.
+    pub fn alive_now(&self, pid: u32) -> bool {
+        !self.left_us(pid) && self.look(pid, Instant::now())
+    }
+
+    /// True when `pid` was this process's parent and no longer is.
+    fn left_us(&self, pid: u32) -> bool {
+        pid == self.parent && std::os::unix::process::parent_id() != pid
+    }
+
+    fn look(&self, pid: u32, now: Instant) -> bool {
         let alive = process_alive(pid);
         self.last.set(Some((pid, now, alive)));
         alive
@@ -84,6 +110,10 @@ mod tests {
         assert!(!lazy.alive(dead), "another pid is looked up");
         assert!(!lazy.alive(dead), "a dead answer is kept");
         assert!(lazy.alive(me), "going back to a pid looks again");
+        assert!(!lazy.alive_now(dead));
+        // This test's parent (cargo's runner or a shell) is still its parent.
+        let parent = std::os::unix::process::parent_id();
+        assert!(lazy.alive(parent) && lazy.alive_now(parent));
     }
 
     #[test]
