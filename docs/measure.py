@@ -295,19 +295,22 @@ def compare(args):
 def learning_sync(args):
     s = Section("learning-sync")
     cmd = "cargo bench -p dqn-benches --bench learning_quality"
-    rows, zoo, zoo2 = {}, [], []
+    # The zoo preset's lines: on one thread, then on two.
+    zoo_runs = {"": [], ", 2 learner threads": []}
+    rows = {}
     for _ in range(args.repeat):
         out = s.run(cmd.split())
         for name, solved, steps, secs, ups in re.findall(
             r"^(none|uniform|per)\s+(\d+/\d+)\s+(\S+)\s+(\S+)\s+(\d+)$", out, re.M
         ):
             rows.setdefault(name, []).append((solved, steps, secs, float(ups)))
-        m = re.search(r"zoo preset, seed 0: (\d+) env steps, (\d+) updates in ([\d.]+) s.*final eval ([\d.]+), solved: (\w+)", out)
-        if m:
-            zoo.append(m.groups())
-        m = re.search(r"zoo preset, seed 0, 2 learner threads: (\d+) env steps, (\d+) updates in ([\d.]+) s.*final eval ([\d.]+), solved: (\w+)", out)
-        if m:
-            zoo2.append(m.groups())
+        for threads, runs in zoo_runs.items():
+            m = re.search(
+                rf"zoo preset, seed 0{threads}: (\d+) env steps, (\d+) updates in ([\d.]+) s.*final eval ([\d.]+), solved: (\w+)",
+                out,
+            )
+            if m:
+                runs.append(m.groups())
     md = [s.stamp(cmd, times(args.repeat)) + " Seconds and updates/s: median [min-max] over the runs.", ""]
     md += [
         "| replay | solved | median env steps to solve | median wall seconds to solve | updates/s |",
@@ -319,21 +322,20 @@ def learning_sync(args):
             f"| {name} | {v[0][0]} | {v[0][1]} | {spread(secs, lambda x: f'{x:.2f}') if secs else '-'} "
             f"| {spread([x[3] for x in v], lambda x: f'{x:,.0f}')} |"
         )
-    if zoo:
-        secs = [float(z[2]) for z in zoo]
+    heads = {
+        "": lambda z: f"`zoo` preset, seed 0: {z[0]} env steps and {z[1]} updates in ",
+        ", 2 learner threads": lambda z: f"The same run with `--learner-threads 2`: {z[1]} updates in ",
+    }
+    for threads, runs in zoo_runs.items():
+        if not runs:
+            continue
+        secs = [float(z[2]) for z in runs]
+        updates = float(runs[0][1])
         md += [
             "",
-            f"`zoo` preset, seed 0: {zoo[0][0]} env steps and {zoo[0][1]} updates in "
-            f"{spread(secs, lambda x: f'{x:.1f}')} s ({spread([float(zoo[0][1]) / x for x in secs], lambda x: f'{x:,.0f}')} updates/s); "
-            f"final 100-episode evaluation {zoo[0][3]}, solved: {zoo[0][4]}.",
-        ]
-    if zoo2:
-        secs = [float(z[2]) for z in zoo2]
-        md += [
-            "",
-            f"The same run with `--learner-threads 2`: {zoo2[0][1]} updates in "
-            f"{spread(secs, lambda x: f'{x:.1f}')} s ({spread([float(zoo2[0][1]) / x for x in secs], lambda x: f'{x:,.0f}')} updates/s); "
-            f"final 100-episode evaluation {zoo2[0][3]}, solved: {zoo2[0][4]}.",
+            heads[threads](runs[0])
+            + f"{spread(secs, lambda x: f'{x:.1f}')} s ({spread([updates / x for x in secs], lambda x: f'{x:,.0f}')} updates/s); "
+            f"final 100-episode evaluation {runs[0][3]}, solved: {runs[0][4]}.",
         ]
     qcmd = [BIN / "learner", "qlearn", "--episodes", "10000", "--schedule", "exp:0.9999", "--seed", "0"]
     q_secs, q_out = [], ""
