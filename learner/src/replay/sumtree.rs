@@ -209,36 +209,58 @@ fn descend_portable(level: &[f64], below: Option<&[f64]>, masses: &mut [f64], no
     let (mass_lanes, mass_tail) = masses.as_chunks_mut::<LANES>();
     let (node_lanes, node_tail) = nodes.as_chunks_mut::<LANES>();
     for (mass, node) in mass_lanes.iter_mut().zip(node_lanes) {
-        let first = node.map(|n| n * FANOUT);
-        let children: [&[f64; FANOUT]; LANES] =
-            std::array::from_fn(|j| children_of(level, first[j]));
-        // `child` for LANES descents at once, lane by lane the same arithmetic.
-        let mut left = *mass;
-        let mut kept = *mass;
-        let mut passed = [0.0f64; LANES];
-        for sums in (0..FANOUT).map(|c| children.map(|lane| lane[c])) {
-            for j in 0..LANES {
-                left[j] -= sums[j];
-                let over = left[j] >= 0.0;
-                kept[j] = if over { left[j] } else { kept[j] };
-                passed[j] += if over { 1.0 } else { 0.0 };
-            }
-        }
+        descend_lanes(level, below, mass, node);
+    }
+    if !mass_tail.is_empty() {
+        // The last few descents padded with empty ones at node 0 (which every level has).
+        let (mut mass, mut node) = ([0.0; LANES], [0; LANES]);
+        let n = mass_tail.len();
+        mass[..n].copy_from_slice(mass_tail);
+        node[..n].copy_from_slice(node_tail);
+        descend_lanes(level, below, &mut mass, &mut node);
+        mass_tail.copy_from_slice(&mass[..n]);
+        node_tail.copy_from_slice(&node[..n]);
+    }
+}
+
+/// One level of [`LANES`] descents: which child of each `node` holds its `mass`, and the
+/// mass left within it: the first non-zero child whose sum exceeds what the ones before
+/// it left, or, when rounding carried the mass past them all, the last non-zero child
+/// with its whole sum.
+///
+/// Without a branch on the data: the masses left after each child, `m - s_0`,
+/// `m - s_0 - s_1`, ..., are computed in that order (the same roundings as stopping at the
+/// child), and never grow, so the children they leave non-negative are the ones passed
+/// over (`m - s < 0` exactly when `m < s`; an empty child subtracts nothing). Counting
+/// them replaces a mispredicted exit per level, and the next descent no longer waits.
+#[inline(always)]
+fn descend_lanes(
+    level: &[f64],
+    below: Option<&[f64]>,
+    mass: &mut [f64; LANES],
+    node: &mut [usize; LANES],
+) {
+    let first = node.map(|n| n * FANOUT);
+    let children: [&[f64; FANOUT]; LANES] = std::array::from_fn(|j| children_of(level, first[j]));
+    let mut left = *mass;
+    let mut kept = *mass;
+    let mut passed = [0.0f64; LANES];
+    for sums in (0..FANOUT).map(|c| children.map(|lane| lane[c])) {
         for j in 0..LANES {
-            let (c, rest) = if passed[j] < FANOUT as f64 {
-                (passed[j] as usize, kept[j])
-            } else {
-                past_the_end(children[j])
-            };
-            (node[j], mass[j]) = (first[j] + c, rest);
-            fetch_children(below, node[j]);
+            left[j] -= sums[j];
+            let over = left[j] >= 0.0;
+            kept[j] = if over { left[j] } else { kept[j] };
+            passed[j] += if over { 1.0 } else { 0.0 };
         }
     }
-    for (mass, node) in mass_tail.iter_mut().zip(node_tail) {
-        let first = *node * FANOUT;
-        let (c, rest) = child(children_of(level, first), *mass);
-        (*node, *mass) = (first + c, rest);
-        fetch_children(below, *node);
+    for j in 0..LANES {
+        let (c, rest) = if passed[j] < FANOUT as f64 {
+            (passed[j] as usize, kept[j])
+        } else {
+            past_the_end(children[j])
+        };
+        (node[j], mass[j]) = (first[j] + c, rest);
+        fetch_children(below, node[j]);
     }
 }
 
@@ -259,30 +281,6 @@ fn fetch_children(below: Option<&[f64]>, node: usize) {
         prefetch(&below[first]);
         prefetch(&below[first + FANOUT / 2]);
         prefetch(&below[first + FANOUT - 1]);
-    }
-}
-
-/// Which of one node's children holds `mass`, and the mass left within it: the first
-/// non-zero child whose sum exceeds what the ones before it left, or, when rounding
-/// carried the mass past them all, the last non-zero child with its whole sum.
-///
-/// Without a branch on the data: the masses left after each child, `m - s_0`,
-/// `m - s_0 - s_1`, ..., are computed in that order (the same roundings as stopping at the
-/// child), and never grow, so the children they leave non-negative are the ones passed
-/// over (`m - s < 0` exactly when `m < s`; an empty child subtracts nothing). Counting
-/// them replaces a mispredicted exit per level, and the next descent no longer waits.
-#[inline(always)]
-fn child(children: &[f64; FANOUT], mass: f64) -> (usize, f64) {
-    let mut left = [0.0; FANOUT + 1];
-    left[0] = mass;
-    for c in 0..FANOUT {
-        left[c + 1] = left[c] - children[c];
-    }
-    let passed: usize = left[1..].iter().map(|&m| usize::from(m >= 0.0)).sum();
-    if passed < FANOUT {
-        (passed, left[passed])
-    } else {
-        past_the_end(children)
     }
 }
 
