@@ -2,6 +2,7 @@
 //! made from the sweep's run directories, and the PER-versus-uniform cost comparison.
 
 pub mod aggregate;
+pub mod canvas;
 pub mod compare;
 pub mod figures;
 pub mod grid;

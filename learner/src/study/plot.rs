@@ -1,9 +1,9 @@
 //! PNG figures through plotters: panels of mean lines with a band across seeds, and a
-//! grouped bar chart with whiskers. Text needs a system sans-serif font (fontconfig).
+//! grouped bar chart with whiskers, on the canvas of [`super::canvas`].
 
 use super::StudyError;
 use super::aggregate::Band;
-use plotters::coord::Shift;
+use super::canvas::{Canvas, FAMILY, draw_err, render};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
@@ -50,13 +50,6 @@ pub struct BarGroup {
     pub bars: Vec<(f64, f64, f64)>,
 }
 
-fn draw_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> StudyError + '_ {
-    move |e| StudyError::Plot {
-        path: path.to_path_buf(),
-        msg: e.to_string(),
-    }
-}
-
 /// The legend box, top left, as every figure here draws it.
 fn draw_legend<'a, DB: DrawingBackend + 'a>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
@@ -71,11 +64,7 @@ fn draw_legend<'a, DB: DrawingBackend + 'a>(
         .map_err(draw_err(path))
 }
 
-fn draw_panel(
-    area: &DrawingArea<BitMapBackend<'_>, Shift>,
-    panel: &Panel,
-    path: &Path,
-) -> Result<(), StudyError> {
+fn draw_panel(area: &Canvas<'_>, panel: &Panel, path: &Path) -> Result<(), StudyError> {
     let err = draw_err(path);
     let len = panel
         .lines
@@ -96,7 +85,7 @@ fn draw_panel(
     }
     let pad = ((hi - lo) * 0.05).max(1e-9);
     let mut chart = ChartBuilder::on(area)
-        .caption(&panel.title, ("sans-serif", 22))
+        .caption(&panel.title, (FAMILY, 22))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(70)
@@ -151,18 +140,16 @@ pub fn line_panels(
     panels: &[Panel],
     cols: usize,
 ) -> Result<(), StudyError> {
-    let err = draw_err(path);
     let cols = cols.clamp(1, panels.len().max(1));
     let rows = panels.len().div_ceil(cols).max(1);
     let size = (600 * cols as u32 + 100, 420 * rows as u32 + 60);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE).map_err(&err)?;
-    let root = root.titled(title, ("sans-serif", 28)).map_err(&err)?;
-    for (area, panel) in root.split_evenly((rows, cols)).iter().zip(panels) {
-        draw_panel(area, panel, path)?;
-    }
-    root.present().map_err(&err)?;
-    Ok(())
+    render(path, size, |root| {
+        let root = root.titled(title, (FAMILY, 28)).map_err(draw_err(path))?;
+        for (area, panel) in root.split_evenly((rows, cols)).iter().zip(panels) {
+            draw_panel(area, panel, path)?;
+        }
+        Ok(())
+    })
 }
 
 /// Draws a grouped bar chart: one group per entry of `groups`, one bar per `series`
@@ -183,69 +170,69 @@ pub fn bar_chart(
         .fold(0.0_f64, f64::max)
         .max(1e-9)
         * 1.15;
-    let root =
-        BitMapBackend::new(path, (220 * groups.len().max(2) as u32 + 160, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(&err)?;
-    let n = groups.len().max(1);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(14)
-        .x_label_area_size(50)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0f64..n as f64, 0f64..top)
-        .map_err(&err)?;
-    let labels: Vec<String> = groups.iter().map(|g| g.label.clone()).collect();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(n * 2 + 1)
-        .x_label_formatter(&|x| {
-            let i = x.floor() as usize;
-            if (x - x.floor() - 0.5).abs() < 1e-6 {
-                labels.get(i).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
-        .y_desc(y_label)
-        .draw()
-        .map_err(&err)?;
-    let width = 0.8 / series.len().max(1) as f64;
-    for (s, name) in series.iter().enumerate() {
-        let colour = COLOURS[s % COLOURS.len()];
-        let x0 = |g: usize| g as f64 + 0.1 + s as f64 * width;
-        chart
-            .draw_series(groups.iter().enumerate().map(|(g, grp)| {
-                let v = grp.bars.get(s).map_or(0.0, |b| b.0);
-                Rectangle::new([(x0(g), 0.0), (x0(g) + width * 0.9, v)], colour.filled())
-            }))
-            .map_err(&err)?
-            .label(*name)
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled()));
-        chart
-            .draw_series(groups.iter().enumerate().filter_map(|(g, grp)| {
-                let b = grp.bars.get(s)?;
-                let xm = x0(g) + width * 0.45;
-                Some(PathElement::new(
-                    vec![(xm, b.1), (xm, b.2)],
-                    BLACK.stroke_width(2),
-                ))
-            }))
+    let size = (220 * groups.len().max(2) as u32 + 160, 560);
+    render(path, size, |root| {
+        let n = groups.len().max(1);
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FAMILY, 24))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0f64..n as f64, 0f64..top)
             .map_err(&err)?;
-    }
-    if let Some(r) = reference {
+        let labels: Vec<String> = groups.iter().map(|g| g.label.clone()).collect();
         chart
-            .draw_series(DashedLineSeries::new(
-                vec![(0.0, r), (n as f64, r)],
-                8,
-                6,
-                BLACK.stroke_width(1),
-            ))
-            .map_err(&err)?
-            .label(format!("target {r}"))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    }
-    draw_legend(&mut chart, path)?;
-    root.present().map_err(&err)?;
-    Ok(())
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = x.floor() as usize;
+                if (x - x.floor() - 0.5).abs() < 1e-6 {
+                    labels.get(i).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc(y_label)
+            .draw()
+            .map_err(&err)?;
+        let width = 0.8 / series.len().max(1) as f64;
+        for (s, name) in series.iter().enumerate() {
+            let colour = COLOURS[s % COLOURS.len()];
+            let x0 = |g: usize| g as f64 + 0.1 + s as f64 * width;
+            chart
+                .draw_series(groups.iter().enumerate().map(|(g, grp)| {
+                    let v = grp.bars.get(s).map_or(0.0, |b| b.0);
+                    Rectangle::new([(x0(g), 0.0), (x0(g) + width * 0.9, v)], colour.filled())
+                }))
+                .map_err(&err)?
+                .label(*name)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled())
+                });
+            chart
+                .draw_series(groups.iter().enumerate().filter_map(|(g, grp)| {
+                    let b = grp.bars.get(s)?;
+                    let xm = x0(g) + width * 0.45;
+                    Some(PathElement::new(
+                        vec![(xm, b.1), (xm, b.2)],
+                        BLACK.stroke_width(2),
+                    ))
+                }))
+                .map_err(&err)?;
+        }
+        if let Some(r) = reference {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(0.0, r), (n as f64, r)],
+                    8,
+                    6,
+                    BLACK.stroke_width(1),
+                ))
+                .map_err(&err)?
+                .label(format!("target {r}"))
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+        }
+        draw_legend(&mut chart, path)
+    })
 }
