@@ -53,6 +53,30 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// The repository's root (the parent of this crate).
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the tests crate sits in the repository")
+        .to_path_buf()
+}
+
+/// The Python the tests run: `var` when it is set, else the test venv that `scripts/test`
+/// makes (`target/test-venv`: the actor package from `python/`, and the pinned packages of
+/// `tests/python/requirements.txt`). Without either the test fails, saying how to make it.
+pub fn python(var: &str) -> PathBuf {
+    if let Some(p) = std::env::var_os(var) {
+        return PathBuf::from(p);
+    }
+    let venv = repo().join("target/test-venv/bin/python");
+    assert!(
+        venv.is_file(),
+        "no test venv at {}: `scripts/test` makes it (and runs the whole suite), or set {var} to a Python with the packages of tests/python/requirements.txt",
+        venv.display()
+    );
+    venv
+}
+
 /// Runs `learner` with `args` and returns its output.
 pub fn learner(args: &[&str]) -> Output {
     Command::new(bin("learner"))

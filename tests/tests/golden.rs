@@ -3,19 +3,20 @@
 //! f32 observation, the reward, terminated and truncated.
 //!
 //! The CSV paths come from `CARTPOLE_GOLDEN`, `ACROBOT_GOLDEN` and `MOUNTAINCAR_GOLDEN`
-//! when set, else `../shared/data/<env>_golden.csv` relative to the repository root. A
-//! missing, unparsable or empty file fails the test; it never skips.
+//! when set, else `tests/data/<env>_golden.csv` in this repository. A missing, unparsable
+//! or empty file fails the test; it never skips. `tests/data/record_golden.py` records the
+//! files from Gymnasium, and one test here runs it to check they are what Gymnasium gives.
 
 use dqn_common::{AnyEnv, Env, EnvId};
+use integration_tests::{ok, python, repo};
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::process::Command;
 
 fn golden_path(var: &str, file: &str) -> PathBuf {
     match std::env::var_os(var) {
         Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/data")
-            .join(file),
+        None => repo().join("tests/data").join(file),
     }
 }
 
@@ -205,4 +206,16 @@ fn mountaincar_matches_gymnasium_bit_for_bit() {
         "mountaincar_golden.csv",
         &Columns::numbered(2, 2),
     );
+}
+
+/// The committed files are what Gymnasium 1.4.0 records today, byte for byte: the script
+/// that made them is run again (in the test venv, which pins Gymnasium and numpy).
+#[test]
+fn the_files_are_what_gymnasium_records() {
+    let out = Command::new(python("DQN_PY_ACTOR_PYTHON"))
+        .arg(repo().join("tests/data/record_golden.py"))
+        .arg("--check")
+        .output()
+        .expect("python starts");
+    ok(&out);
 }

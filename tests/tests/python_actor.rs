@@ -1,43 +1,25 @@
 //! Python actors (`python/dqn_shm`) against the real learner: the wire types both sides
 //! name, a Python actor beside a Rust actor, an external env only Python steps, and
-//! crashes on either side. The Python comes from `DQN_PY_ACTOR_PYTHON`, else the venv
-//! that `.ci/run` creates (`target/py-venv`, with `pip install -e python`, which brings
-//! iceoryx2 0.10.0, gymnasium and numpy); without either these tests fail, saying how to
-//! make one. The package is imported from `python/` itself, so the code under test is
-//! this checkout's.
+//! crashes on either side. The Python comes from `DQN_PY_ACTOR_PYTHON`, else the test
+//! venv that `scripts/test` makes (`target/test-venv`, which brings iceoryx2 0.10.0,
+//! gymnasium and numpy); without either these tests fail, saying how to make one. The
+//! package is imported from `python/` itself, so the code under test is this checkout's.
 
 use dqn_common::wire::{BatchHeader, Credits, WeightsHeader};
 use dqn_common::{EnvId, Transition};
 use iceoryx2::prelude::ZeroCopySend;
 use integration_tests::{
-    KillOnDrop, Scratch, actor_stats, metrics, serial, signal, spawn, stderr_of, u, unique_run_id,
-    wait_exit, wait_for_episodes, wait_for_line,
+    KillOnDrop, Scratch, actor_stats, metrics, python, repo, serial, signal, spawn, stderr_of, u,
+    unique_run_id, wait_exit, wait_for_episodes, wait_for_line,
 };
-use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 const LONG: Duration = Duration::from_secs(180);
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("DQN_PY_ACTOR_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = repo().join("target/py-venv/bin/python");
-    assert!(
-        venv.is_file(),
-        "no Python with the actor's packages: run `python3 -m venv target/py-venv && target/py-venv/bin/pip install -e python` (as .ci/run does), or set DQN_PY_ACTOR_PYTHON"
-    );
-    venv
-}
-
 /// A Python command with `python/` first on its path.
 fn py() -> Command {
-    let mut c = Command::new(python());
+    let mut c = Command::new(python("DQN_PY_ACTOR_PYTHON"));
     c.env("PYTHONPATH", repo().join("python"));
     c
 }

@@ -4,16 +4,13 @@
 //! reads the snippet out of README.md and checks with `safetensors` + numpy what torch
 //! would: the imports, the exact keys and shapes its own state-dict expression yields for
 //! its `nn.Sequential` (strict loading), and the Q-values of that network, which must equal
-//! the learner's. Needs `python3` (or `DQN_PYTHON`) with numpy and safetensors.
+//! the learner's. The Python (with numpy and safetensors) comes from `DQN_PYTHON`, else
+//! the test venv that `scripts/test` makes.
 
 use dqn_common::{Activations, NetShape, QNetwork};
-use integration_tests::{Scratch, learner};
+use integration_tests::{Scratch, learner, python, repo};
 use std::path::Path;
 use std::process::Command;
-
-fn python() -> String {
-    std::env::var("DQN_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
 
 #[test]
 fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
@@ -53,24 +50,21 @@ fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
     ];
     let obs_json = serde_json::to_string(&obs).expect("json");
 
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = repo();
     let script = root.join("tests/python/readme_pytorch_snippet.py");
-    let run = Command::new(python())
+    let py = python("DQN_PYTHON");
+    let run = Command::new(&py)
         .arg(&script)
         .arg(root.join("README.md"))
         .arg(format!("{dir}/checkpoint.safetensors"))
         .arg(&obs_json)
         .output()
-        .unwrap_or_else(|e| {
-            panic!(
-                "cannot start {} ({e}); install Python 3 with `pip install numpy safetensors`, or set DQN_PYTHON",
-                python()
-            )
-        });
+        .unwrap_or_else(|e| panic!("cannot start {} ({e})", py.display()));
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(
         run.status.success(),
-        "the README snippet check failed (needs `pip install numpy safetensors`): {stderr}"
+        "the README snippet check failed with {}: {stderr}",
+        py.display()
     );
     let q: Vec<Vec<f32>> = serde_json::from_slice(&run.stdout).expect("Q-values as JSON");
     assert_eq!(q.len(), obs.len());

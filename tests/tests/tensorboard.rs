@@ -1,30 +1,18 @@
 //! Every run's TensorBoard log, read back with TensorBoard's own reader
 //! (`EventAccumulator`, through `tests/python/read_tensorboard.py`) and checked against
-//! the run's CSVs. The Python comes from `DQN_TB_PYTHON`, else the venv that `.ci/run`
-//! creates (`target/tb-venv`, with `pip install tensorboard`); without either it fails,
+//! the run's CSVs. The Python comes from `DQN_TB_PYTHON`, else the test venv that
+//! `scripts/test` makes (`target/test-venv`, with tensorboard); without either it fails,
 //! saying how to make one.
 
-use integration_tests::{Scratch, learner, ok, spawn};
-use std::path::{Path, PathBuf};
+use integration_tests::{Scratch, learner, ok, python, spawn};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("DQN_TB_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/tb-venv/bin/python");
-    assert!(
-        venv.is_file(),
-        "no Python with tensorboard: run `python3 -m venv target/tb-venv && target/tb-venv/bin/pip install tensorboard` (as .ci/run does), or set DQN_TB_PYTHON"
-    );
-    venv
-}
 
 /// Every scalar of the run in `dir`: tag -> [(step, value)].
 fn scalars(dir: &str) -> serde_json::Map<String, serde_json::Value> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_tensorboard.py");
-    let out = Command::new(python())
+    let out = Command::new(python("DQN_TB_PYTHON"))
         .arg(script)
         .arg(dir)
         .output()

@@ -232,7 +232,11 @@ mod tests {
         let (w, i) = (scaled.glyph_id('w'), scaled.glyph_id('i'));
         let ink_x = |id: ab_glyph::GlyphId, pen: f32| {
             let glyph = id.with_scale_and_position(scaled.scale(), point(pen, 0.0));
-            font.outline_glyph(glyph).expect("an outline").px_bounds().min.x as i64
+            font.outline_glyph(glyph)
+                .expect("an outline")
+                .px_bounds()
+                .min
+                .x as i64
         };
         let pen_i = scaled.h_advance(w) + scaled.kern(w, i);
         let expected = ink_x(i, pen_i) - ink_x(w, 0.0);
@@ -259,7 +263,10 @@ mod tests {
         let info = reader.next_frame(&mut rgb).expect("its pixels");
         assert_eq!((info.width, info.height), (120, 50));
         assert!(rgb.iter().any(|&v| v < 128), "the text has ink");
-        assert!(rgb[..3].iter().all(|&v| v == 255), "the background is white");
+        assert!(
+            rgb[..3].iter().all(|&v| v == 255),
+            "the background is white"
+        );
         std::fs::remove_dir_all(&dir).expect("removed");
     }
 }
