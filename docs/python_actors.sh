@@ -4,13 +4,14 @@
 # slot 1 of a run whose spawned Rust actor is slot 0 (0 envs: the Rust actor alone).
 # Each count runs REPEATS times, alternating; prints the median [min-max] of each actor's
 # env steps/s, the Python actor's share, the learner's ingest and updates/s, and then the
-# time from kill -9 of the learner to the Python actor's exit. Needs target/py-venv (see
-# README) and a release build; run it on a quiet machine.
+# time from kill -9 of the learner to the Python actor's exit. Needs the test venv that
+# scripts/test makes (target/test-venv; DQN_PY_ACTOR_PYTHON picks another Python) and a
+# release build; run it on a quiet machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS=${STEPS:-200000}
 REPEATS=${REPEATS:-3}
-PY=${DQN_PY_ACTOR_PYTHON:-target/py-venv/bin/python}
+PY=${DQN_PY_ACTOR_PYTHON:-target/test-venv/bin/python}
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 for r in $(seq "$REPEATS"); do

@@ -4,9 +4,11 @@
 //! bandwidth limit (tc tbf) and random packet loss (nftables) no transition may be lost;
 //! a partition past the lease is noticed on both sides and a new actor rejoins after it.
 //!
-//! Needs root, `ip`, `tc`, `nft` (Debian's nftables; `.ci/run` installs it) and `unshare`.
-//! Without them each test says so and passes, except under CI (`CI` set), where a missing
-//! prerequisite fails it. The addresses (198.18.0.0/30, the benchmarking range) exist only
+//! Needs root, `ip`, `tc`, `nft` (Debian's nftables; `.ci/run` installs it) and `unshare`,
+//! so cargo ignores these tests unless asked (`--include-ignored`): `scripts/test` asks
+//! where those are present and counts them as skipped, with the reason, where they are not
+//! (under CI their absence fails it). Run without them, each test fails saying what is
+//! missing. The addresses (198.18.0.0/30, the benchmarking range) exist only
 //! inside the two namespaces; every namespace and process a test made is removed when it
 //! ends, also when it fails. `DQN_NETNS_RATE` (default 50mbit) and
 //! `DQN_NETNS_LOSS_PERMILLE` (default 10) set the link for the lossy test.
@@ -58,18 +60,11 @@ fn missing_prerequisite() -> Option<String> {
     None
 }
 
-/// False (after saying why) when the tests cannot run here; under CI a missing
-/// prerequisite fails instead.
-fn can_run(test: &str) -> bool {
-    let Some(why) = missing_prerequisite() else {
-        return true;
-    };
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "{test} must run under CI, but {why}"
-    );
-    eprintln!("SKIPPED {test}: {why}");
-    false
+/// Fails the test, saying what is missing, unless it can run here.
+fn require_prerequisites() {
+    if let Some(why) = missing_prerequisite() {
+        panic!("this test needs root, ip, tc, nft and unshare, but {why}");
+    }
 }
 
 /// Two network namespaces joined by a veth pair; removed (with every process in them)
@@ -245,11 +240,10 @@ fn actor_args<'a>(run: &'a str, endpoint: &'a str, secret: &'a str) -> Vec<&'a s
 }
 
 #[test]
+#[ignore = "needs root, ip, tc, nft and unshare (scripts/test runs it where they are)"]
 fn through_a_slow_lossy_link_no_transition_is_lost() {
     let _s = serial();
-    if !can_run("through_a_slow_lossy_link_no_transition_is_lost") {
-        return;
-    }
+    require_prerequisites();
     let rate = std::env::var("DQN_NETNS_RATE").unwrap_or_else(|_| "50mbit".into());
     let permille: u32 = std::env::var("DQN_NETNS_LOSS_PERMILLE")
         .ok()
@@ -309,11 +303,10 @@ fn through_a_slow_lossy_link_no_transition_is_lost() {
 }
 
 #[test]
+#[ignore = "needs root, ip, tc, nft and unshare (scripts/test runs it where they are)"]
 fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
     let _s = serial();
-    if !can_run("a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins") {
-        return;
-    }
+    require_prerequisites();
     let tmp = Scratch::new("netns-partition");
     let creds = Credentials::make(&tmp.join("creds"));
     let secret = creds.file("run-secret");
