@@ -4,6 +4,7 @@
 //! stepping of an environment into transitions, and the wire protocol between them.
 
 pub mod clock;
+pub mod console;
 pub mod env;
 pub mod kernels;
 pub mod launch;

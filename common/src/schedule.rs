@@ -81,6 +81,9 @@ pub enum ScheduleError {
         "empty schedule spec; expected e.g. exp:0.9999, linear:25000, log:10, inverse:0.003, sin:0.9999:0.5, const:0.1"
     )]
     Empty,
+    /// An option was given twice (`end=0.02,end=0.1`): which one was meant is unknown.
+    #[error("option '{0}' is given twice")]
+    DuplicateOption(String),
     /// The name is not one of the known schedules.
     #[error("unknown schedule '{0}'; expected one of exp, linear, log, inverse, sin, const")]
     UnknownName(String),
@@ -160,6 +163,9 @@ impl Schedule {
     }
 }
 
+/// The schedule names a spec may start with.
+const KNOWN: [&str; 6] = ["exp", "linear", "log", "inverse", "sin", "const"];
+
 impl FromStr for Schedule {
     type Err = ScheduleError;
 
@@ -173,13 +179,26 @@ impl FromStr for Schedule {
         let mut fields = head.split(':');
         let name = fields.next().unwrap_or_default().trim();
         let params: Vec<&str> = fields.collect();
+        if !KNOWN.contains(&name) {
+            return Err(if name.is_empty() {
+                ScheduleError::Empty
+            } else {
+                ScheduleError::UnknownName(name.to_string())
+            });
+        }
         let mut min = 0.0;
         let mut end = None;
+        let mut seen: Vec<&str> = Vec::new();
         for option in parts {
             let (key, value) = option
                 .split_once('=')
                 .ok_or_else(|| ScheduleError::UnknownOption(option.to_string()))?;
-            match key.trim() {
+            let key = key.trim();
+            if seen.contains(&key) {
+                return Err(ScheduleError::DuplicateOption(key.to_string()));
+            }
+            seen.push(key);
+            match key {
                 "min" => min = in_range("min", number("min", value)?, 0.0, 1.0)?,
                 "end" if name == "linear" => {
                     let v = number("end", value)?;
@@ -532,6 +551,18 @@ mod tests {
         assert_eq!(
             err("exp,floor"),
             ScheduleError::UnknownOption("floor".into())
+        );
+        assert_eq!(
+            err("linear:100,end=0.02,end=0.1"),
+            ScheduleError::DuplicateOption("end".into())
+        );
+        assert_eq!(
+            err("exp,min=0.1,min=0.1"),
+            ScheduleError::DuplicateOption("min".into())
+        );
+        assert_eq!(
+            err("piecewise:0:1,100:0.1"),
+            ScheduleError::UnknownName("piecewise".into())
         );
         for empty in ["exp:", "sin:0.9999:", "linear: ,end=0.1"] {
             assert!(

@@ -130,6 +130,19 @@ impl EnvId {
         (spec.obs_dim == obs_dim as usize && spec.num_actions == num_actions as usize)
             .then_some(env)
     }
+
+    /// Whether a run on this env takes an actor stepping `actor`: a built-in env takes
+    /// only itself; an external env takes any env of its sizes (the one rule of both
+    /// sides of the wire, for Rust and Python actors alike).
+    pub fn admits(self, actor: EnvId) -> bool {
+        let (run, theirs) = (self.spec(), actor.spec());
+        match self {
+            EnvId::External { .. } => {
+                run.obs_dim == theirs.obs_dim && run.num_actions == theirs.num_actions
+            }
+            builtin => builtin == actor,
+        }
+    }
 }
 
 impl fmt::Display for EnvId {
@@ -513,6 +526,18 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand::rngs::Xoshiro256PlusPlus;
+
+    #[test]
+    fn a_builtin_run_admits_itself_and_an_external_run_any_env_of_its_sizes() {
+        let ext = |d, a| EnvId::external(d, a).expect("sizes");
+        assert!(EnvId::MountainCar.admits(EnvId::MountainCar));
+        assert!(!EnvId::MountainCar.admits(ext(2, 3)));
+        assert!(!EnvId::CartPole.admits(EnvId::Acrobot));
+        assert!(ext(2, 3).admits(EnvId::MountainCar));
+        assert!(ext(2, 3).admits(ext(2, 3)));
+        assert!(!ext(2, 3).admits(EnvId::CartPole));
+        assert!(ext(4, 2).admits(EnvId::CartPole));
+    }
 
     #[test]
     fn names_and_codes_round_trip_and_specs_fit_a_transition() {

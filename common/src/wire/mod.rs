@@ -26,7 +26,7 @@ pub use messages::{
     WeightsHeader, node_of, node_words,
 };
 pub use remote::{RemoteActorLink, RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
-pub use services::Settings;
+pub use services::{Settings, SharedMemory, shared_memory_free};
 pub use transport::{
     ActorTransport, BatchSource, Claimed, Credit, Incoming, LinkConfig, LinkError, WeightsPoll,
 };

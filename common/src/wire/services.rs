@@ -49,6 +49,84 @@ impl Settings {
     }
 }
 
+/// iceoryx2's defaults that size a publisher's data segment (its config's
+/// `subscriber-max-borrowed-samples` and `publisher-max-loaned-samples`).
+const BORROWED_PER_SUBSCRIBER: usize = 2;
+const LOANED_PER_PUBLISHER: usize = 2;
+/// Bytes of iceoryx2's own header in front of every sample, rounded up.
+const SAMPLE_HEADER: usize = 64;
+/// Bytes of a service's management segments (its dynamic config, port lists, event
+/// ids), rounded up: iceoryx2 keeps them in shared memory beside the data.
+const SERVICE_OVERHEAD: u64 = 64 * 1024;
+
+/// The shared memory (under `/dev/shm`) a run's services take once every port exists and
+/// every sample has been written: iceoryx2 maps its segments sparse, so a full `/dev/shm`
+/// shows only as a SIGBUS at the first write past what it can back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SharedMemory {
+    /// The learner's own publishers (weights, credits) and the services' management.
+    pub learner: u64,
+    /// One actor's publisher of transition batches.
+    pub per_actor: u64,
+}
+
+impl SharedMemory {
+    /// The whole run's, with `actors` actors on this host.
+    pub fn total(&self, actors: usize) -> u64 {
+        self.learner
+            .saturating_add(self.per_actor.saturating_mul(actors as u64))
+    }
+}
+
+/// Bytes of a publisher's data segment: its samples (what its subscribers may queue and
+/// borrow, its history, its own loans) of `sample` bytes each, each behind iceoryx2's
+/// header, rounded up to whole pages.
+fn data_segment(subscribers: usize, buffer: usize, history: usize, sample: usize) -> u64 {
+    let samples = subscribers * (buffer + BORROWED_PER_SUBSCRIBER) + history + LOANED_PER_PUBLISHER;
+    let chunk = (SAMPLE_HEADER + sample).next_multiple_of(64) as u64;
+    (chunk * samples as u64).next_multiple_of(4096)
+}
+
+impl Settings {
+    /// What the run's services take in shared memory with batches of `batch` transitions
+    /// (an estimate from iceoryx2's sizing rules, on the high side).
+    pub fn shared_memory(&self, batch: usize) -> SharedMemory {
+        let weights = data_segment(
+            self.max_actors,
+            1,
+            1,
+            std::mem::size_of::<WeightsHeader>() + 4 * self.num_params,
+        );
+        let credits = data_segment(self.max_actors, 1, 1, std::mem::size_of::<Credits>());
+        let services = 4 + self.max_actors as u64;
+        SharedMemory {
+            learner: weights + credits + SERVICE_OVERHEAD * services,
+            per_actor: data_segment(
+                1,
+                self.queue_depth,
+                0,
+                std::mem::size_of::<BatchHeader>() + batch * std::mem::size_of::<Transition>(),
+            ),
+        }
+    }
+}
+
+/// Bytes free for shared memory on this host: what an unprivileged writer may still take
+/// under `/dev/shm`, where iceoryx2's segments live.
+pub fn shared_memory_free() -> std::io::Result<u64> {
+    let path = c"/dev/shm";
+    // SAFETY: statvfs writes into the zeroed struct it is given; the path is a valid C
+    // string.
+    let st = unsafe {
+        let mut st: libc::statvfs = std::mem::zeroed();
+        if libc::statvfs(path.as_ptr(), &mut st) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        st
+    };
+    Ok((st.f_bavail as u64).saturating_mul(st.f_frsize as u64))
+}
+
 fn name(service: &'static str, run: &str, suffix: &str) -> Result<ServiceName, WireError> {
     ServiceName::new(&format!("dqn/{run}/{suffix}")).map_err(io(service, "naming"))
 }

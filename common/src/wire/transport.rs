@@ -278,7 +278,7 @@ pub(crate) fn claim_answer(
         Some(Refusal::Shape) => "its network is not the run's (give the learner's --hidden)".into(),
         Some(Refusal::NoSuchSlot) => "the run has no such slot".into(),
         Some(Refusal::Env) => format!(
-            "the run learns another environment than {} (give the learner's --env)",
+            "the run learns another environment than {} with its sizes (an actor joins a run of its own env, or an external run of its env's sizes)",
             env.spec().gym_id
         ),
         Some(Refusal::Transport) => "the slot is for the other transport: local actors take slots 0 to --actors - 1 and the spares after the remote ones, remote actors (--connect) take slots --actors to --actors + --remote-actors - 1".into(),
@@ -352,19 +352,17 @@ pub(crate) fn check_weights(h: &WeightsHeader, run: &str, env: EnvId) -> Result<
         )));
     }
     let spec = env.spec();
-    let same = h.env == env.code()
-        && h.obs_dim as usize == spec.obs_dim
-        && h.num_actions as usize == spec.num_actions;
-    if same {
+    let run_env = EnvId::of_wire(h.env, h.obs_dim, h.num_actions);
+    if run_env.is_some_and(|r| r.admits(env)) {
         return Ok(());
     }
-    let theirs = EnvId::of_wire(h.env, h.obs_dim, h.num_actions).map_or_else(
+    let theirs = run_env.map_or_else(
         || format!("an unknown environment (code {})", h.env),
         |e| format!("{} (--env {e})", e.spec().gym_id),
     );
     Err(LinkError::Incompatible(format!(
-        "run '{run}' learns {theirs} with {} observations and {} actions; this actor steps {} (--env {env}): give the learner's --env",
-        h.obs_dim, h.num_actions, spec.gym_id
+        "run '{run}' learns {theirs} with {} observations and {} actions; this actor steps {} (--env {env}) with {} and {}: an actor joins a run of its own env, or an external run of its env's sizes",
+        h.obs_dim, h.num_actions, spec.gym_id, spec.obs_dim, spec.num_actions
     )))
 }
 

@@ -31,6 +31,7 @@
 
 mod actor;
 pub mod codec;
+pub mod keyfile;
 mod learner;
 pub mod secret;
 pub mod tls;
@@ -69,7 +70,7 @@ pub struct RemoteConfig {
 }
 
 /// Checks that `endpoint` is `tcp/HOST:PORT` or `quic/HOST:PORT` with a host and a port
-/// (0 only where `listening`: any free port), so that a typo gets a clear message, not
+/// (never port 0, which no actor could be told), so that a typo gets a clear message, not
 /// Zenoh's.
 pub fn check_endpoint(endpoint: &str, listening: bool) -> Result<(), String> {
     if endpoint.starts_with("tls/") {
@@ -97,7 +98,10 @@ pub fn check_endpoint(endpoint: &str, listening: bool) -> Result<(), String> {
         return Err(format!("'{endpoint}' has no usable host"));
     }
     match port.parse::<u16>() {
-        Ok(0) if !listening => Err(format!("'{endpoint}': port 0 can only be listened on")),
+        Ok(0) if listening => Err(format!(
+            "'{endpoint}': port 0 would listen on a port chosen by the system, which the actors' --connect could not name: give the port to listen on"
+        )),
+        Ok(0) => Err(format!("'{endpoint}': port 0 is not a port to connect to")),
         Ok(_) => Ok(()),
         Err(_) => Err(format!("'{endpoint}': '{port}' is not a port (0-65535)")),
     }
@@ -292,7 +296,7 @@ mod tests {
         ] {
             assert_eq!(check_endpoint(ok, false), Ok(()), "{ok}");
         }
-        assert_eq!(check_endpoint("tcp/0.0.0.0:0", true), Ok(()));
+        assert!(check_endpoint("tcp/0.0.0.0:0", true).is_err());
         for bad in [
             "127.0.0.1:7447",
             "udp/127.0.0.1:7447",

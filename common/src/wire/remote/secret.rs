@@ -5,12 +5,13 @@
 //! cannot claim a slot or put a transition into replay. The secret itself never goes on
 //! the wire, not even over plain TCP.
 
+use super::keyfile::{self, Access, KeyFileError};
 use hmac::{Hmac, Mac};
 use rand::TryRng;
 use sha3::Sha3_256;
 use std::fs::OpenOptions;
 use std::io::Write;
-use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 /// Bytes of a tag at the end of every remote actor's message.
@@ -21,13 +22,21 @@ const SECRET_LEN: usize = 32;
 /// Why a run secret could not be made, read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum SecretError {
-    /// Reading or writing the file failed.
+    /// Writing the file failed.
     #[error("run secret {path}: {source}")]
     Io {
         /// The file.
         path: PathBuf,
         /// What failed.
         source: std::io::Error,
+    },
+    /// The file is not a readable regular file of a secret's size.
+    #[error("run secret {path}: {source}")]
+    Unreadable {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        source: KeyFileError,
     },
     /// The file holds no secret of this format.
     #[error(
@@ -88,20 +97,19 @@ impl RunSecret {
         file.sync_all().map_err(io)
     }
 
-    /// Reads the secret at `path`, refusing a file that others than its owner may read.
+    /// Reads the secret at `path`: a regular file that only its owner may read (a FIFO
+    /// or device there is refused at once, never waited on).
     pub fn read(path: &Path) -> Result<Self, SecretError> {
-        let io = |source| SecretError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mode = std::fs::metadata(path).map_err(io)?.permissions().mode() & 0o777;
-        if mode & 0o077 != 0 {
-            return Err(SecretError::Exposed {
+        let text = keyfile::read(path, Access::OwnerOnly).map_err(|e| match e {
+            KeyFileError::Exposed(mode) => SecretError::Exposed {
                 path: path.to_path_buf(),
                 mode,
-            });
-        }
-        let text = std::fs::read_to_string(path).map_err(io)?;
+            },
+            source => SecretError::Unreadable {
+                path: path.to_path_buf(),
+                source,
+            },
+        })?;
         Self::parse(text.trim_end_matches('\n')).ok_or_else(|| SecretError::Format {
             path: path.to_path_buf(),
         })
@@ -144,6 +152,7 @@ impl RunSecret {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::os::unix::fs::PermissionsExt;
 
     #[test]
     fn only_the_same_secret_opens_a_sealed_message_and_any_change_breaks_it() {

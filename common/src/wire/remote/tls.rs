@@ -6,6 +6,7 @@
 //! and an actor reads why its connection failed from Zenoh's warnings
 //! ([`ZenohWarnings`]).
 
+use super::keyfile::{self, Access};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock, PoisonError};
@@ -26,15 +27,31 @@ pub struct TlsFiles {
 }
 
 impl TlsFiles {
-    /// Checks that each file is there and holds what it should, so that a wrong path
-    /// gets a message naming the flag, not Zenoh's.
+    /// Checks that each file is there, a regular file, holds what it should, and that
+    /// the private key is readable by its owner only (as the run secret must be), so
+    /// that a wrong path gets a message naming the flag, not Zenoh's.
     pub fn check(&self) -> Result<(), String> {
-        for (flag, path, marker) in [
-            ("--tls-ca", &self.ca, "-----BEGIN CERTIFICATE-----"),
-            ("--tls-cert", &self.cert, "-----BEGIN CERTIFICATE-----"),
-            ("--tls-key", &self.key, "PRIVATE KEY-----"),
+        for (flag, path, marker, access) in [
+            (
+                "--tls-ca",
+                &self.ca,
+                "-----BEGIN CERTIFICATE-----",
+                Access::Public,
+            ),
+            (
+                "--tls-cert",
+                &self.cert,
+                "-----BEGIN CERTIFICATE-----",
+                Access::Public,
+            ),
+            (
+                "--tls-key",
+                &self.key,
+                "PRIVATE KEY-----",
+                Access::OwnerOnly,
+            ),
         ] {
-            let text = std::fs::read_to_string(path)
+            let text = keyfile::read(path, access)
                 .map_err(|e| format!("{flag} {}: {e}", path.display()))?;
             if !text.contains(marker) {
                 return Err(format!(
@@ -289,6 +306,7 @@ mod tests {
 
     #[test]
     fn tls_files_are_checked_and_quoted_for_zenoh() {
+        use std::os::unix::fs::PermissionsExt;
         let dir = std::env::temp_dir().join(format!("dqn-tls-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let cert = dir.join("a \"cert\".pem");
@@ -300,6 +318,10 @@ mod tests {
             cert: cert.clone(),
             key: key.clone(),
         };
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let e = files.check().unwrap_err();
+        assert!(e.starts_with("--tls-key") && e.contains("chmod 600"), "{e}");
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
         assert_eq!(files.check(), Ok(()));
         let settings = files.settings(true).unwrap();
         assert!(
