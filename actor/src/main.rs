@@ -153,20 +153,21 @@ fn main() -> ExitCode {
     let cfg = match Args::parse().resolve() {
         Ok(cfg) => cfg,
         Err(msg) => {
-            eprintln!("error: {msg}");
+            dqn_common::errln!("error: {msg}");
             return ExitCode::from(2);
         }
     };
     let (index, envs) = (cfg.args.index, cfg.args.envs);
     let announce = |c: &dqn_common::wire::Claimed| {
-        eprintln!(
+        dqn_common::errln!(
             "actor {index}: claimed slot {index} as generation {}, stepping {envs} env(s); its schedule continues at env step {}",
-            c.generation, c.steps
+            c.generation,
+            c.steps
         );
     };
     match actor::run(&cfg, announce) {
         Ok(r) => {
-            eprintln!(
+            dqn_common::errln!(
                 "actor {index}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
                 r.batches_sent,
                 r.batches_undelivered,
@@ -182,7 +183,7 @@ fn main() -> ExitCode {
             }
         }
         Err(e) => {
-            eprintln!("actor {index}: error: {e}");
+            dqn_common::errln!("actor {index}: error: {e}");
             ExitCode::from(match e {
                 ActorError::Config(_) => 2,
                 ActorError::Link(LinkError::Interrupted) => 130,

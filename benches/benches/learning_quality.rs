@@ -81,12 +81,13 @@ fn main() {
             format!(", {threads} learner threads")
         };
         println!(
-            "zoo preset, seed 0{on}: {} env steps, {} updates in {:.1} s ({:.0} updates/s), final eval {:.1}, solved: {}",
+            "zoo preset, seed 0{on}: {} env steps, {} updates in {:.1} s ({:.0} updates/s), final eval {}, solved: {}",
             m.env_steps,
             m.updates,
             m.wall_seconds,
             m.updates_per_second,
-            m.final_eval_mean_return,
+            m.final_eval_mean_return
+                .map_or_else(|| "none".into(), |r| format!("{r:.1}")),
             m.solved
         );
     }

@@ -155,7 +155,7 @@ fn main() {
                 label,
                 median(&stayed).unwrap_or(0.0),
                 stayed.iter().copied().fold(f64::INFINITY, f64::min),
-                count(&|m| m.final_eval_mean_return >= THRESHOLD),
+                count(&|m| m.final_eval_mean_return.is_some_and(|r| r >= THRESHOLD)),
                 median(&to_solve).map_or("-".into(), |s| format!("{s:.0}")),
                 count(&|m| m.env_steps_to_solve.is_some_and(|s| s <= 50_000)),
                 median(&best).map_or("-".into(), |b| format!("{b:.1}")),

@@ -39,6 +39,14 @@ pub enum CertError {
         "{0} exists: a certificate set is never overwritten (choose another --out or remove it)"
     )]
     Exists(PathBuf),
+    /// `--out` is not a directory this process may write into.
+    #[error("--out {}: {why}", dir.display())]
+    Unwritable {
+        /// The directory given.
+        dir: PathBuf,
+        /// Why it cannot be written into.
+        why: String,
+    },
     /// Making a key or a certificate failed.
     #[error("making a certificate: {0}")]
     Make(#[from] rcgen::Error),
@@ -53,7 +61,10 @@ pub enum CertError {
 impl CertError {
     /// True when the user's input is at fault (exit code 2).
     pub fn is_usage(&self) -> bool {
-        matches!(self, Self::Host(_) | Self::NoHost | Self::Exists(_))
+        matches!(
+            self,
+            Self::Host(_) | Self::NoHost | Self::Exists(_) | Self::Unwritable { .. }
+        )
     }
 }
 
@@ -88,8 +99,11 @@ fn leaf(
 }
 
 /// Writes a CA, a learner certificate for `hosts` and an actor certificate into `dir`
-/// (created if needed; keys mode 0600); refuses before writing anything if a file of
-/// the set is there. Returns the paths written.
+/// (created if needed; keys mode 0600), all or nothing: the set is written into a
+/// staging directory inside `dir` and linked into place file by file, and a failure at
+/// any point removes every file of it again. Refuses before writing anything if a file
+/// of the set is there, or `dir` is not a directory it may write into. Returns the
+/// paths written.
 pub fn create(dir: &Path, hosts: &[String]) -> Result<Vec<PathBuf>, CertError> {
     if hosts.is_empty() {
         return Err(CertError::NoHost);
@@ -101,6 +115,61 @@ pub fn create(dir: &Path, hosts: &[String]) -> Result<Vec<PathBuf>, CertError> {
     if let Some(p) = paths.iter().find(|p| p.exists()) {
         return Err(CertError::Exists(p.clone()));
     }
+    check_out_dir(dir)?;
+    let contents = make_set(hosts)?;
+    let created = !dir.exists();
+    std::fs::create_dir_all(dir).map_err(|e| CertError::Unwritable {
+        dir: dir.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    let staging = dir.join(format!(".tls-certs-{}.partial", std::process::id()));
+    let written = stage(&staging, &contents).and_then(|()| publish(&staging, &paths));
+    let _ = std::fs::remove_dir_all(&staging);
+    if written.is_err() && created {
+        let _ = std::fs::remove_dir(dir);
+    }
+    written.map(|()| paths)
+}
+
+/// Refuses an `--out` that is a file, or a directory (or the nearest existing parent
+/// of a new one) this process may not write into.
+fn check_out_dir(dir: &Path) -> Result<(), CertError> {
+    let unwritable = |why: &str| {
+        Err(CertError::Unwritable {
+            dir: dir.to_path_buf(),
+            why: why.into(),
+        })
+    };
+    let Some(existing) = dir
+        .ancestors()
+        .find(|a| a.as_os_str().is_empty() || a.exists())
+    else {
+        return Ok(());
+    };
+    let existing = if existing.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        existing
+    };
+    if !existing.is_dir() {
+        return unwritable(&format!("{} is not a directory", existing.display()));
+    }
+    let Ok(c) = std::ffi::CString::new(existing.as_os_str().as_encoded_bytes()) else {
+        return unwritable("the path holds a NUL byte");
+    };
+    // SAFETY: a valid NUL-terminated path.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+        return unwritable(&format!(
+            "{} is not writable: {}",
+            existing.display(),
+            std::io::Error::last_os_error()
+        ));
+    }
+    Ok(())
+}
+
+/// The PEM text of each file of [`FILES`] but the run secret, with its mode.
+fn make_set(hosts: &[String]) -> Result<Vec<(String, u32)>, CertError> {
     let ca_key = KeyPair::generate()?;
     let mut ca = CertificateParams::new(Vec::<String>::new())?;
     // A name of its own, so that a certificate of another set's CA is refused as of an
@@ -129,26 +198,44 @@ pub fn create(dir: &Path, hosts: &[String]) -> Result<Vec<PathBuf>, CertError> {
         ExtendedKeyUsagePurpose::ClientAuth,
     )?
     .signed_by(&actor_key, &issuer)?;
-    std::fs::create_dir_all(dir).map_err(crate::rundir::IoError::at(
-        "creating the certificate directory",
-        dir,
-    ))?;
-    let contents = [
-        (ca_cert.pem(), false),
-        (ca_key.serialize_pem(), true),
-        (learner.pem(), false),
-        (learner_key.serialize_pem(), true),
-        (actor.pem(), false),
-        (actor_key.serialize_pem(), true),
-    ];
-    for (path, (text, private)) in paths.iter().zip(contents) {
-        write_new(path, &text, if private { 0o600 } else { 0o644 })?;
+    Ok(vec![
+        (ca_cert.pem(), 0o644),
+        (ca_key.serialize_pem(), 0o600),
+        (learner.pem(), 0o644),
+        (learner_key.serialize_pem(), 0o600),
+        (actor.pem(), 0o644),
+        (actor_key.serialize_pem(), 0o600),
+    ])
+}
+
+/// Writes the whole set, run secret included, into the new directory `staging`.
+fn stage(staging: &Path, contents: &[(String, u32)]) -> Result<(), CertError> {
+    std::fs::create_dir(staging).map_err(crate::rundir::IoError::at("creating", staging))?;
+    for (name, (text, mode)) in FILES.iter().zip(contents) {
+        write_new(&staging.join(name), text, *mode)?;
     }
     let secret = RunSecret::generate().map_err(CertError::Secret)?;
     secret
-        .write_new(&paths[FILES.len() - 1])
-        .map_err(CertError::Secret)?;
-    Ok(paths)
+        .write_new(&staging.join(FILES[FILES.len() - 1]))
+        .map_err(CertError::Secret)
+}
+
+/// Links every staged file to its place (a link never replaces a file), removing the
+/// ones already placed if one fails.
+fn publish(staging: &Path, paths: &[PathBuf]) -> Result<(), CertError> {
+    for (i, (name, path)) in FILES.iter().zip(paths).enumerate() {
+        if let Err(e) = std::fs::hard_link(staging.join(name), path) {
+            for placed in &paths[..i] {
+                let _ = std::fs::remove_file(placed);
+            }
+            return Err(if e.kind() == std::io::ErrorKind::AlreadyExists {
+                CertError::Exists(path.clone())
+            } else {
+                crate::rundir::IoError::new("linking", path, e).into()
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Writes `text` to a new file at `path` with `mode`.

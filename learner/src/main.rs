@@ -1,5 +1,5 @@
 //! `learner`: parse the command line, run it, map outcomes to exit codes
-//! (2 for usage errors, 1 for run failures, 130 after a termination signal).
+//! (2 for usage errors, 1 for run failures, 130 after a stop signal).
 
 use clap::Parser;
 use std::process::ExitCode;
@@ -9,12 +9,19 @@ fn main() -> ExitCode {
     dqn_common::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = learner::cli::Cli::parse();
-    match learner::cli::run(cli) {
+    let code = match learner::cli::run(cli) {
         Ok(learner::cli::Outcome::Done) => ExitCode::SUCCESS,
-        Ok(learner::cli::Outcome::Interrupted) => ExitCode::from(130),
+        Ok(learner::cli::Outcome::Interrupted) => {
+            if let Some(signal) = dqn_common::signal::requested_signal() {
+                dqn_common::errln!("learner: stopped by {signal}; the results so far are written");
+            }
+            ExitCode::from(130)
+        }
         Err(e) => {
-            eprintln!("error: {e}");
+            dqn_common::errln!("error: {e}");
             ExitCode::from(e.exit_code())
         }
-    }
+    };
+    dqn_common::console::report_lost_stdout("learner");
+    code
 }

@@ -2,7 +2,7 @@
 //! metrics, so that results can be inspected and compared after the fact.
 
 use std::fs::{self, File};
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, Seek, Write};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -92,18 +92,75 @@ pub enum Existing {
 pub struct RunDir {
     path: PathBuf,
     _lock: Arc<File>,
+    /// What was there before this process opened it, for [`RunDir::undo_start`].
+    before: Arc<Before>,
+}
+
+/// A directory's state before a run opened it.
+#[derive(Debug)]
+enum Before {
+    /// It did not exist.
+    Absent,
+    /// It held these entries.
+    Entries(std::collections::BTreeSet<std::ffi::OsString>),
 }
 
 impl RunDir {
     /// Creates `path` (and its parents) and locks it: a directory whose runs are managed
     /// by the caller (a sweep's or a comparison's, which resume run by run).
     pub fn create(path: &Path) -> Result<Self, RunDirError> {
+        let before = match fs::read_dir(path) {
+            Ok(entries) => Before::Entries(
+                entries
+                    .filter_map(|e| e.ok())
+                    .map(|e| e.file_name())
+                    .collect(),
+            ),
+            Err(_) => Before::Absent,
+        };
         fs::create_dir_all(path).map_err(IoError::at("creating the run directory", path))?;
-        let lock = lock(path)?;
+        let lock = match lock(path) {
+            Ok(lock) => lock,
+            Err(e) => {
+                if matches!(before, Before::Absent) {
+                    let _ = fs::remove_dir_all(path);
+                }
+                return Err(e);
+            }
+        };
         Ok(Self {
             path: path.to_path_buf(),
             _lock: Arc::new(lock),
+            before: Arc::new(before),
         })
+    }
+
+    /// Removes what this process added to the directory (the directory itself, if it
+    /// made it): for a start that was refused before its run began, which leaves
+    /// nothing behind (no lock file, no fresh run secret, no empty event file). Files
+    /// that were there before are kept.
+    pub fn undo_start(&self) {
+        match &*self.before {
+            Before::Absent => {
+                let _ = fs::remove_dir_all(&self.path);
+            }
+            Before::Entries(kept) => {
+                let Ok(entries) = fs::read_dir(&self.path) else {
+                    return;
+                };
+                for e in entries.filter_map(|e| e.ok()) {
+                    if kept.contains(&e.file_name()) {
+                        continue;
+                    }
+                    let p = e.path();
+                    let _ = if p.is_dir() {
+                        fs::remove_dir_all(&p)
+                    } else {
+                        fs::remove_file(&p)
+                    };
+                }
+            }
+        }
     }
 
     /// Creates and locks `path` for a new run; a directory that already holds a run is
@@ -117,6 +174,7 @@ impl RunDir {
             .collect();
         if !held.is_empty() {
             if existing == Existing::Refuse {
+                dir.undo_start();
                 return Err(RunDirError::HoldsRun(path.to_path_buf()));
             }
             for f in held {
@@ -194,60 +252,89 @@ impl RunDir {
     pub fn csv(&self, name: &str, header: &[&str]) -> Result<CsvWriter, IoError> {
         let path = self.path.join(name);
         let file = File::create(&path).map_err(IoError::at("creating", &path))?;
-        let mut out = BufWriter::new(file);
-        writeln!(out, "{}", header.join(",")).map_err(IoError::at("writing", &path))?;
-        Ok(CsvWriter {
-            out,
-            path,
-            columns: header.len(),
-            flushed: Instant::now(),
-        })
+        let mut csv = CsvWriter::new(file, path, header.len(), 0);
+        csv.pending.extend_from_slice(header.join(",").as_bytes());
+        csv.pending.push(b'\n');
+        csv.flush()?;
+        Ok(csv)
     }
 
-    /// Reopens the CSV file `name` for appending after its first `rows` data rows (later
-    /// rows are cut); the file must exist with exactly `header`.
-    pub fn csv_continue(
-        &self,
-        name: &str,
-        header: &[&str],
-        rows: u64,
-    ) -> Result<CsvWriter, IoError> {
+    /// Reads the CSV file `name` of a run to continue: it must exist with exactly
+    /// `header` and at least `rows` data rows (the checkpoint's count). Nothing is
+    /// written: a damaged file refuses the resume before any file changes.
+    pub fn csv_kept(&self, name: &str, header: &[&str], rows: u64) -> Result<KeptCsv, DamagedFile> {
         let path = self.path.join(name);
-        let bad = |msg: String| {
-            IoError::new(
-                "continuing",
-                &path,
-                std::io::Error::new(std::io::ErrorKind::InvalidData, msg),
-            )
+        let damaged = |problem: String| DamagedFile {
+            path: path.clone(),
+            problem,
         };
-        let text = fs::read_to_string(&path).map_err(IoError::at("reading", &path))?;
+        let text = fs::read_to_string(&path).map_err(|e| damaged(e.to_string()))?;
         let mut lines = text.lines();
         let want = header.join(",");
         if lines.next() != Some(want.as_str()) {
-            return Err(bad(format!("it does not start with the header {want}")));
+            return Err(damaged(format!("it does not start with the header {want}")));
         }
-        let kept: Vec<&str> = lines.take(rows.min(usize::MAX as u64) as usize).collect();
+        let kept: Vec<String> = lines
+            .take(rows.min(usize::MAX as u64) as usize)
+            .map(str::to_string)
+            .collect();
         if (kept.len() as u64) < rows {
-            return Err(bad(format!(
+            return Err(damaged(format!(
                 "it has {} rows, the checkpoint counted {rows}",
                 kept.len()
             )));
         }
-        self.write_atomically(name, |f| {
-            writeln!(f, "{want}")?;
-            kept.iter().try_for_each(|line| writeln!(f, "{line}"))
+        Ok(KeptCsv {
+            name: name.to_string(),
+            header: want,
+            rows: kept,
+            columns: header.len(),
+        })
+    }
+
+    /// Rewrites `kept`'s file with its header and kept rows only (rows written after the
+    /// checkpoint are cut) and opens it for appending.
+    pub fn csv_continue(&self, kept: KeptCsv) -> Result<CsvWriter, IoError> {
+        let KeptCsv {
+            name,
+            header,
+            rows,
+            columns,
+        } = kept;
+        let path = self.write_atomically(&name, |f| {
+            writeln!(f, "{header}")?;
+            rows.iter().try_for_each(|line| writeln!(f, "{line}"))
         })?;
         let file = fs::OpenOptions::new()
             .append(true)
             .open(&path)
             .map_err(IoError::at("opening", &path))?;
-        Ok(CsvWriter {
-            out: BufWriter::new(file),
-            path,
-            columns: header.len(),
-            flushed: Instant::now(),
-        })
+        let len = file
+            .metadata()
+            .map_err(IoError::at("reading", &path))?
+            .len();
+        Ok(CsvWriter::new(file, path, columns, len))
     }
+}
+
+/// A CSV file of a run to continue, read and checked, not yet rewritten.
+#[derive(Debug)]
+pub struct KeptCsv {
+    name: String,
+    header: String,
+    rows: Vec<String>,
+    columns: usize,
+}
+
+/// A run file that cannot be continued (missing, or not what its checkpoint counted):
+/// the user's to fix or to start afresh (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("cannot continue {}: {problem}", path.display())]
+pub struct DamagedFile {
+    /// The file.
+    pub path: PathBuf,
+    /// What is wrong with it.
+    pub problem: String,
 }
 
 /// Takes the exclusive lock of directory `path`.
@@ -308,11 +395,19 @@ impl std::fmt::Display for Seconds {
 /// -f`, a plot, a test) while it goes, however slowly rows fill the buffer.
 pub const CSV_FLUSH_EVERY: Duration = Duration::from_millis(200);
 
+/// Bytes of rows held before they are written whatever the interval.
+const CSV_BUFFER: usize = 64 * 1024;
+
 /// A buffered CSV file of numeric rows, flushed at least every [`CSV_FLUSH_EVERY`] of
-/// rows.
+/// rows. The file holds whole rows only: a write that fails part way (a full disk) is
+/// cut back to the last whole row before the error is returned.
 #[derive(Debug)]
 pub struct CsvWriter {
-    out: BufWriter<File>,
+    file: File,
+    /// Whole rows not yet written.
+    pending: Vec<u8>,
+    /// Bytes of the file that are whole rows.
+    committed: u64,
     path: PathBuf,
     columns: usize,
     /// When the buffer was last written out.
@@ -320,30 +415,59 @@ pub struct CsvWriter {
 }
 
 impl CsvWriter {
+    fn new(file: File, path: PathBuf, columns: usize, committed: u64) -> Self {
+        Self {
+            file,
+            pending: Vec::with_capacity(CSV_BUFFER),
+            committed,
+            path,
+            columns,
+            flushed: Instant::now(),
+        }
+    }
+
     /// Appends one row; every field is written with its `Display` form.
     pub fn row(&mut self, fields: &[&dyn std::fmt::Display]) -> Result<(), IoError> {
         debug_assert_eq!(fields.len(), self.columns);
-        let out = &mut self.out;
-        (|| {
-            for (i, f) in fields.iter().enumerate() {
-                if i > 0 {
-                    out.write_all(b",")?;
-                }
-                write!(out, "{f}")?;
+        for (i, f) in fields.iter().enumerate() {
+            if i > 0 {
+                self.pending.push(b',');
             }
-            out.write_all(b"\n")
-        })()
-        .map_err(IoError::at("writing", &self.path))?;
-        if self.flushed.elapsed() >= CSV_FLUSH_EVERY {
+            // Writing into a vector cannot fail.
+            let _ = write!(self.pending, "{f}");
+        }
+        self.pending.push(b'\n');
+        if self.pending.len() >= CSV_BUFFER || self.flushed.elapsed() >= CSV_FLUSH_EVERY {
             self.flush()?;
         }
         Ok(())
     }
 
-    /// Flushes buffered rows to disk.
+    /// Writes buffered rows to the file; on a failure the file is cut back to its last
+    /// whole row.
     pub fn flush(&mut self) -> Result<(), IoError> {
         self.flushed = Instant::now();
-        self.out.flush().map_err(IoError::at("writing", &self.path))
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        match self.file.write_all(&self.pending) {
+            Ok(()) => {
+                self.committed += self.pending.len() as u64;
+                self.pending.clear();
+                Ok(())
+            }
+            Err(e) => {
+                let _ = self.file.set_len(self.committed);
+                let _ = self.file.seek(std::io::SeekFrom::Start(self.committed));
+                Err(IoError::new("writing", &self.path, e))
+            }
+        }
+    }
+}
+
+impl Drop for CsvWriter {
+    fn drop(&mut self) {
+        let _ = self.flush();
     }
 }
 
@@ -378,13 +502,16 @@ mod tests {
                 .lines()
                 .count()
         };
+        assert_eq!(lines(), 1, "the header is written at once");
         csv.row(&[&1, &2]).expect("row");
         // A few bytes, far from filling the buffer: held until the flush interval.
-        assert_eq!(lines(), 0);
+        assert_eq!(lines(), 1);
         std::thread::sleep(CSV_FLUSH_EVERY);
         csv.row(&[&3, &4]).expect("row");
         assert_eq!(lines(), 3, "header and both rows are on disk");
+        csv.row(&[&5, &6]).expect("row");
         drop(csv);
+        assert_eq!(lines(), 4, "dropping the writer writes what it held");
         let _ = fs::remove_dir_all(&p);
     }
 

@@ -22,6 +22,32 @@ def _hidden(text):
     return widths
 
 
+def _int_in(name, lo, hi):
+    """An argparse type: an integer in [lo, hi], refused with a usage error otherwise."""
+
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v} is not in [{lo}, {hi}]")
+        return v
+
+    parse.__name__ = name
+    return parse
+
+
+def _seconds(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number of seconds") from None
+    if not (v > 0 and v <= 86400):
+        raise argparse.ArgumentTypeError(f"{text} is not a number of seconds in (0, 86400]")
+    return v
+
+
 def parser():
     p = argparse.ArgumentParser(
         prog="dqn-shm-actor",
@@ -31,12 +57,12 @@ def parser():
     p.add_argument("--run", required=True, help="run id of the learner (printed by learner train)")
     p.add_argument("--index", required=True, type=int, help="this actor's slot, unique within the run")
     p.add_argument("--env", default="CartPole-v1", help="Gymnasium env id (default CartPole-v1)")
-    p.add_argument("--num-envs", type=int, default=1, help="copies stepped as one vector env, each its own episode lane")
+    p.add_argument("--num-envs", type=_int_in("count", 1, 1 << 16), default=1, help="copies stepped as one vector env, each its own episode lane")
     p.add_argument("--schedule", type=_schedule, default=Schedule("linear:4000,end=0.02"), help="epsilon schedule, as the Rust actor's --schedule")
-    p.add_argument("--seed", type=int, default=0, help="root seed (the actor's streams derive from it and the index)")
-    p.add_argument("--batch-size", type=int, default=64, help="transitions per batch: the learner's --actor-batch")
+    p.add_argument("--seed", type=_int_in("seed", 0, 2**64 - 1), default=0, help="root seed (the actor's streams derive from it and the index)")
+    p.add_argument("--batch-size", type=_int_in("size", 1, 1 << 20), default=64, help="transitions per batch: the learner's --actor-batch")
     p.add_argument("--hidden", type=_hidden, default=[128, 128], help="hidden widths: the learner's --hidden")
-    p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for the learner")
+    p.add_argument("--connect-timeout", type=_seconds, default=30.0, help="seconds to wait for the learner")
     return p
 
 

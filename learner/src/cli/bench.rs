@@ -157,13 +157,13 @@ fn print_summary(rows: &[Row]) {
     if groups.iter().all(|(_, _, v)| v.len() < 2) {
         return;
     }
-    println!("median [low-high] over the rows of each load and actor set:");
+    dqn_common::outln!("median [low-high] over the rows of each load and actor set:");
     for (train, actors, v) in &groups {
         let f = |get: fn(&Row) -> f64| {
             let (m, lo, hi) = spread(v.iter().map(get).collect());
             format!("{m:.0} [{lo:.0}-{hi:.0}]")
         };
-        println!(
+        dqn_common::outln!(
             "{:<7} {:>6} runs {:>2}  env steps/s {}  updates/s {}  transit99 us {}",
             load_name(*train),
             actors,
@@ -202,7 +202,7 @@ fn print_remote_ratios(rows: &[Row]) {
         let Some(base) = base else {
             continue;
         };
-        println!(
+        dqn_common::outln!(
             "{:<7} {:>6}  env steps/s per remote actor / {against}: {:.2} ({:.0} / {base:.0})",
             load_name(r.train),
             r.set.to_string(),
@@ -235,7 +235,7 @@ fn print_tls_ratios(rows: &[Row]) {
             median(&tls, |r| r.env_steps_per_s),
             median(&tcp, |r| r.env_steps_per_s),
         );
-        println!(
+        dqn_common::outln!(
             "{:<7} {:>6}  TLS / plain TCP: env steps/s per remote actor {:.2} ({per_tls:.0} / {per_tcp:.0}), all actors {:.2} ({all_tls:.0} / {all_tcp:.0})",
             load_name(*train),
             set.to_string(),
@@ -529,16 +529,18 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
         Load::Train => &[true],
         Load::Both => &[false, true],
     };
-    println!(
+    dqn_common::outln!(
         "pipeline: {} s per row, batches of {} transitions, {} env(s) per actor, default preset (2-core machine: actors and learner share the cores)",
-        p.seconds, p.actor_batch, p.envs_per_actor
+        p.seconds,
+        p.actor_batch,
+        p.envs_per_actor
     );
     if !p.remote_actors.is_empty() {
-        println!(
+        dqn_common::outln!(
             "actors: N local (iceoryx2), NR remote (Zenoh, loopback {address}, plain TCP; -tls: over QUIC, TLS 1.3 with certificates both ways), N+MR both; rtt = round trip on the learner's clock (credit: grant -> its batch; weights: publish -> first batch acted with them)"
         );
     }
-    println!(
+    dqn_common::outln!(
         "{:<7} {:>6} {:>13} {:>12} {:>12} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8}",
         "load",
         "actors",
@@ -611,7 +613,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
                 per_local: per_actor(Transport::Iceoryx2, set.local),
                 per_remote: per_actor(Transport::Zenoh, set.remote),
             };
-            println!(
+            dqn_common::outln!(
                 "{:<7} {:>6} {:>13.0} {:>12.0} {:>12.0} {:>10.0} {:>10} {:>10} {:>12} {:>12} {:>8.0} {:>8}",
                 load_name(train),
                 set.to_string(),
@@ -635,7 +637,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
     print_tls_ratios(&rows);
     if let Some(dir) = &p.plot {
         for path in plot(dir, &rows)? {
-            println!("wrote {}", path.display());
+            dqn_common::outln!("wrote {}", path.display());
         }
     }
     Ok(())

@@ -64,7 +64,7 @@ pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
         ));
     })?;
     bar.finish_and_clear();
-    println!(
+    dqn_common::outln!(
         "compare-replay {}: {total} runs, {resumed} already finished, {} run now",
         args.out.display(),
         total - resumed
@@ -76,15 +76,16 @@ pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
         .filter_map(|(c, e)| compare::compare(c, e, &runs))
         .collect();
     let png = compare::write(root.path(), &runs, &comparisons)?;
-    print!("{}", compare::markdown(&comparisons));
-    println!(
+    dqn_common::outln!("{}", compare::markdown(&comparisons).trim_end_matches('\n'));
+    dqn_common::outln!(
         "target: PER <= {TARGET_RATIO}x uniform per 1k updates; {} env steps per run, {} seeds",
-        spec.max_env_steps, spec.seeds
+        spec.max_env_steps,
+        spec.seeds
     );
-    println!(
+    dqn_common::outln!(
         "  table                  {}",
         root.path().join("compare.md").display()
     );
-    println!("  chart                  {}", png.display());
+    dqn_common::outln!("  chart                  {}", png.display());
     Ok(())
 }

@@ -76,9 +76,10 @@ impl Error {
 pub(super) fn describe_run(e: &RunError) -> String {
     match e {
         RunError::Config(c) => format!("invalid configuration: {}", c.describe(&flag_of)),
-        RunError::Wire(w @ WireError::Session { .. }) => {
-            format!("{w}; is another learner listening there? (choose another port with --listen)")
-        }
+        RunError::Wire(w @ WireError::Session { .. }) => match listen_hint(&w.to_string()) {
+            Some(hint) => format!("{w}; {hint}"),
+            None => w.to_string(),
+        },
         RunError::Wire(w) if w.is_usage() => {
             format!("{w}; is another learner using this run id? (choose another with --run-id)")
         }
@@ -89,6 +90,32 @@ pub(super) fn describe_run(e: &RunError) -> String {
             "{c}; --resume takes a run directory written with --checkpoint-every (or stopped by a signal)"
         ),
         other => other.to_string(),
+    }
+}
+
+/// Advice for a learner's Zenoh session that could not listen, by what Zenoh said; none
+/// where the cause is not one of these.
+fn listen_hint(message: &str) -> Option<&'static str> {
+    let m = message.to_ascii_lowercase();
+    let any = |needles: &[&str]| needles.iter().any(|n| m.contains(n));
+    if any(&["address already in use", "addrinuse", "os error 98"]) {
+        Some("is another learner listening there? (choose another port with --listen)")
+    } else if any(&["cannot assign requested address", "os error 99"]) {
+        Some("that address is not one of this host's (listen on one of its addresses, or 0.0.0.0)")
+    } else if any(&[
+        "failed to lookup",
+        "name or service not known",
+        "resolve",
+        "no such host",
+        "temporary failure in name resolution",
+    ]) {
+        Some("the host name did not resolve (give an address, or a name this host resolves)")
+    } else if any(&["certificate", "private key", "tls", "pem", "rustls"]) {
+        Some(
+            "check --tls-ca, --tls-cert and --tls-key: the key must be the certificate's, and both signed by the CA (`learner tls-certs` makes a matching set)",
+        )
+    } else {
+        None
     }
 }
 
@@ -127,6 +154,34 @@ fn study_flag(field: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_listening_failure_gets_the_hint_of_its_cause_or_none() {
+        let hint = |m: &str| listen_hint(m).unwrap_or("none");
+        assert!(hint("listening on tcp/127.0.0.1:7447: Can not create a new TCP listener bound to 127.0.0.1:7447: Address already in use (os error 98)").contains("another learner"));
+        assert!(hint("listening on tcp/nosuch.invalid:7447: failed to lookup address information: Name or service not known").contains("did not resolve"));
+        assert!(
+            hint("listening on quic/127.0.0.1:7447: invalid private key for certificate")
+                .contains("--tls-key")
+        );
+        assert!(
+            hint("listening on tcp/10.9.9.9:7447: Cannot assign requested address (os error 99)")
+                .contains("not one of this host's")
+        );
+        assert_eq!(
+            hint("listening on tcp/127.0.0.1:7447: something else"),
+            "none"
+        );
+        for m in [
+            "Address already in use",
+            "private key",
+            "os error 99",
+            "failed to lookup",
+        ] {
+            let h = hint(m);
+            assert_eq!(h.matches('(').count(), h.matches(')').count(), "{h}");
+        }
+    }
 
     #[test]
     fn study_fields_are_shown_as_their_flags() {

@@ -140,9 +140,9 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
     );
     let say = |line: &str| {
         if args.json {
-            eprintln!("{line}");
+            dqn_common::errln!("{line}");
         } else {
-            println!("{line}");
+            dqn_common::outln!("{line}");
         }
     };
     say(&header);
@@ -173,12 +173,12 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
             what: "writing the kernel report as JSON",
             source: std::io::Error::other(e),
         })?;
-        println!("{json}");
+        dqn_common::outln!("{json}");
         return Ok(());
     }
     let train = medians(&measured, "train_step");
     if let (Some(small), Some(big)) = (train.get("64x64"), train.get("256x256")) {
-        println!(
+        dqn_common::outln!(
             "train step 256x256 / 64x64 (wall medians): {:.2}x; 64x64 is {:.0} updates/s",
             big / small.max(1e-9),
             1e6 / small.max(1e-9)
@@ -186,7 +186,7 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
     }
     for (size, threaded) in medians(&measured, "train_step_threads") {
         if let Some(one) = train.get(size) {
-            println!(
+            dqn_common::outln!(
                 "train step {size} on {} threads / on one (wall medians): {:.2}x",
                 args.learner_threads,
                 threaded / one.max(1e-9)
@@ -194,7 +194,9 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
         }
     }
     for (size, ratio) in &per_over_uniform {
-        println!("PER sample+update / uniform sample at {size}: {ratio:.2}x (wall medians)");
+        dqn_common::outln!(
+            "PER sample+update / uniform sample at {size}: {ratio:.2}x (wall medians)"
+        );
     }
     Ok(())
 }

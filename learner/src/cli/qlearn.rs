@@ -105,26 +105,27 @@ pub(super) fn run(args: QLearnArgs) -> Result<bool, Error> {
     let (cfg, out, existing) = args.validate()?;
     let dir = RunDir::create_new(&out, existing)?;
     let summary = tabular::run_in_dir(&cfg, &dir, Progress::Shown)?;
-    println!(
+    dqn_common::outln!(
         "tabular Q-learning, schedule {}, seed {}",
-        cfg.schedule, cfg.seed
+        cfg.schedule,
+        cfg.seed
     );
-    println!("  episodes               {}", summary.episodes);
-    println!("  env steps              {}", summary.env_steps);
-    println!("  wall seconds           {:.2}", summary.wall_seconds);
-    println!(
+    dqn_common::outln!("  episodes               {}", summary.episodes);
+    dqn_common::outln!("  env steps              {}", summary.env_steps);
+    dqn_common::outln!("  wall seconds           {:.2}", summary.wall_seconds);
+    dqn_common::outln!(
         "  final mean return/100  {:.1}",
         summary.final_mean_return_100
     );
-    println!(
+    dqn_common::outln!(
         "  best mean return/100   {:.1}",
         summary.best_mean_return_100
     );
     match summary.episodes_to_solve {
-        Some(e) => println!("  solved (mean100 >= 475) after {e} episodes"),
-        None => println!("  not solved (mean100 never reached 475)"),
+        Some(e) => dqn_common::outln!("  solved (mean100 >= 475) after {e} episodes"),
+        None => dqn_common::outln!("  not solved (mean100 never reached 475)"),
     }
-    println!("  run directory          {}", dir.path().display());
+    dqn_common::outln!("  run directory          {}", dir.path().display());
     Ok(summary.stop_reason == crate::engine::outcome::StopReason::Interrupted)
 }
 

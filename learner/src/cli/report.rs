@@ -7,49 +7,61 @@ use crate::rundir::RunDir;
 
 /// Prints the human summary of a run.
 pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
-    println!("{label}");
-    println!("  stopped by             {:?}", m.stop_reason);
-    println!(
+    dqn_common::outln!("{label}");
+    dqn_common::outln!("  stopped by             {:?}", m.stop_reason);
+    dqn_common::outln!(
         "  solved                 {}",
         if m.solved { "yes" } else { "no" }
     );
     if let (Some(steps), Some(secs)) = (m.env_steps_to_solve, m.seconds_to_solve) {
-        println!("  to solve               {steps} env steps, {secs:.2} s");
+        dqn_common::outln!("  to solve               {steps} env steps, {secs:.2} s");
     }
-    println!(
+    dqn_common::outln!(
         "  env steps              {} ({:.0}/s)",
-        m.env_steps, m.env_steps_per_second
+        m.env_steps,
+        m.env_steps_per_second
     );
-    println!(
+    dqn_common::outln!(
         "  updates                {} ({:.0}/s)",
-        m.updates, m.updates_per_second
+        m.updates,
+        m.updates_per_second
     );
-    println!("  episodes               {}", m.episodes);
-    println!("  wall seconds           {:.2}", m.wall_seconds);
-    if m.final_eval_episodes == 0 {
-        println!("  final eval             none (the run diverged or was stopped first)");
-    } else {
+    dqn_common::outln!("  episodes               {}", m.episodes);
+    dqn_common::outln!("  wall seconds           {:.2}", m.wall_seconds);
+    if let Some(mean) = m.final_eval_mean_return {
         let over = match m.evaluation {
             Evaluation::Greedy => "greedy episodes",
             Evaluation::ActorEpisodes => "of the actors' latest training episodes (external env)",
         };
-        println!(
-            "  final eval             {:.1} mean return over {} {over}",
-            m.final_eval_mean_return, m.final_eval_episodes
+        dqn_common::outln!(
+            "  final eval             {mean:.1} mean return over {} {over}",
+            m.final_eval_episodes
         );
+    } else {
+        let why = match m.evaluation {
+            Evaluation::Greedy => "the run diverged or was stopped first",
+            Evaluation::ActorEpisodes => "no actor finished an episode",
+        };
+        dqn_common::outln!("  final eval             none ({why})");
     }
     if let (Some(ret), Some(step)) = (m.best_eval_mean_return, m.best_eval_env_step) {
-        println!("  best eval              {ret:.1} at env step {step} (best.safetensors)");
+        dqn_common::outln!(
+            "  best eval              {ret:.1} at env step {step} (best.safetensors)"
+        );
     }
     if let Some(f) = m.evals_at_threshold_after_first_solve {
-        println!(
+        dqn_common::outln!(
             "  stayed solved          {:.0}% of the evaluations after the first solve",
             100.0 * f
         );
     }
-    println!(
+    dqn_common::outln!(
         "  latency (us)           {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "p50", "p90", "p99", "p99.9", "max"
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "max"
     );
     for (name, p) in [
         ("train_step", &m.train_step),
@@ -57,29 +69,34 @@ pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
         ("replay_update", &m.replay_update),
     ] {
         if p.count > 0 {
-            println!(
+            dqn_common::outln!(
                 "    {name:<20} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
-                p.p50, p.p90, p.p99, p.p999, p.max
+                p.p50,
+                p.p90,
+                p.p99,
+                p.p999,
+                p.max
             );
         }
     }
-    println!("  run directory          {}", dir.path().display());
+    dqn_common::outln!("  run directory          {}", dir.path().display());
 }
 
 /// Prints the transport table of an ipc run.
 pub(super) fn print_pipeline(p: &PipelineMetrics) {
-    println!(
-        "  transitions            {} sent, {} received ({} stored, {} discarded after the budget), {} dropped, {} rejected as invalid",
+    dqn_common::outln!(
+        "  transitions            {} sent, {} received ({} stored, {} rejected as invalid, {} discarded after the budget), {} dropped; {} refused by the actors before sending",
         p.transitions_sent,
         p.transitions_received,
         p.transitions_stored,
+        p.transitions_rejected,
         p.transitions_discarded,
         p.transitions_dropped,
-        p.transitions_rejected
+        p.transitions_rejected_by_actors
     );
     let refused = p.batches_bad_layout + p.batches_bad_header + p.batches_unclaimed;
     if p.actor_restarts + p.actors_stalled + p.claims_refused + refused > 0 {
-        println!(
+        dqn_common::outln!(
             "  actors                 {} restarted, {} stalled, {} claims refused; messages refused: {} of another layout, {} with a bad header, {} from a non-owner",
             p.actor_restarts,
             p.actors_stalled,
@@ -97,7 +114,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
                 .first_tls_refusal
                 .as_ref()
                 .map_or_else(String::new, |why| format!(" (first: {why})"));
-            println!(
+            dqn_common::outln!(
                 "  remote peers refused   {tls} TLS connections{first}; messages: {} without the run secret's tag, {} oversized, {} past the slot's share of the queue, {} on a full queue, {} batches beyond credit, {} sent again",
                 r.unauthenticated,
                 r.oversized,
@@ -108,12 +125,18 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             );
         }
     }
-    println!(
+    dqn_common::outln!(
         "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14}",
-        "actor", "via", "sent", "received", "dropped", "env steps", "env steps/s"
+        "actor",
+        "via",
+        "sent",
+        "received",
+        "dropped",
+        "env steps",
+        "env steps/s"
     );
     for a in &p.actors {
-        println!(
+        dqn_common::outln!(
             "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14.0}",
             a.index,
             a.transport.name(),
@@ -124,18 +147,27 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             a.env_steps_per_second
         );
     }
-    println!(
+    dqn_common::outln!(
         "  {:<22} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "", "p50", "p90", "p99", "p99.9", "max"
+        "",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "max"
     );
     for (name, q) in [
         ("batch_transit_us", &p.batch_transit_us),
         ("weight_staleness_us", &p.weight_staleness_us),
         ("policy_lag (versions)", &p.policy_lag),
     ] {
-        println!(
+        dqn_common::outln!(
             "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
-            q.p50, q.p90, q.p99, q.p999, q.max
+            q.p50,
+            q.p90,
+            q.p99,
+            q.p999,
+            q.max
         );
     }
     for t in &p.transports {
@@ -144,9 +176,13 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             ("weights_rtt_us", &t.weights_round_trip_us),
         ] {
             let name = format!("{what} {}", t.transport.name());
-            println!(
+            dqn_common::outln!(
                 "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
-                q.p50, q.p90, q.p99, q.p999, q.max
+                q.p50,
+                q.p90,
+                q.p99,
+                q.p999,
+                q.max
             );
         }
     }

@@ -99,13 +99,13 @@ impl SweepArgs {
 fn report(root: &Path, spec: &SweepSpec) -> Result<(), Error> {
     let rows = table::rows(root, spec)?;
     let md = table::write(root, &rows)?;
-    print!("{md}");
-    println!(
+    dqn_common::outln!("{}", md.trim_end_matches('\n'));
+    dqn_common::outln!(
         "  summary                {}",
         root.join("summary.md").display()
     );
     for png in figures::write_all(root, spec)? {
-        println!("  figure                 {}", png.display());
+        dqn_common::outln!("  figure                 {}", png.display());
     }
     Ok(())
 }
@@ -113,7 +113,7 @@ fn report(root: &Path, spec: &SweepSpec) -> Result<(), Error> {
 pub(super) fn run_sweep(args: SweepArgs) -> Result<(), Error> {
     let (spec, root, jobs) = args.resolve()?;
     let r = sweep::run(&spec, &root, jobs, Progress::Shown)?;
-    println!(
+    dqn_common::outln!(
         "sweep {}: {} runs, {} already finished, {} run now on {jobs} threads",
         root.display(),
         r.total,
@@ -135,5 +135,11 @@ pub(super) fn run_plot(args: PlotArgs) -> Result<(), Error> {
         path: path.clone(),
         msg: e.to_string(),
     })?;
+    if table::rows(&args.dir, &spec)?.is_empty() {
+        return Err(Error::Usage(format!(
+            "{} holds a sweep.json but no finished run: nothing to plot (run `learner sweep` with the same flags to make them)",
+            args.dir.display()
+        )));
+    }
     report(&args.dir, &spec)
 }

@@ -121,6 +121,12 @@ impl TrainArgs {
         let mut c = ck.config.clone();
         self.flags.apply(&mut c);
         c.validate().map_err(usage)?;
+        if let Some(spent) = spent_budget(&c, &ck) {
+            return Err(Error::Usage(format!(
+                "{spent}: nothing is left to run, so nothing was started; give a larger budget to continue {}",
+                dir.display()
+            )));
+        }
         let out = if dir.is_dir() {
             dir
         } else {
@@ -136,6 +142,31 @@ impl TrainArgs {
     }
 }
 
+/// The budget of `c` that the checkpoint `ck` has already used up, in words.
+fn spent_budget(c: &TrainConfig, ck: &Checkpoint) -> Option<String> {
+    let b = &c.budget;
+    let steps = ck.agent.inserted;
+    if steps >= b.max_env_steps {
+        return Some(format!(
+            "--max-env-steps {}: the checkpoint has already taken {steps} env steps",
+            b.max_env_steps
+        ));
+    }
+    let episodes = ck.recorder.episodes;
+    if let Some(m) = b.max_episodes.filter(|&m| episodes >= m) {
+        return Some(format!(
+            "--max-episodes {m}: the checkpoint has already finished {episodes} episodes"
+        ));
+    }
+    let seconds = ck.recorder.elapsed_seconds;
+    b.max_seconds.filter(|&m| seconds >= m).map(|m| {
+        format!(
+            "--max-seconds {}: the checkpoint has already run {seconds:.1} s",
+            crate::rundir::Short(m)
+        )
+    })
+}
+
 /// Runs `learner train`; returns whether a termination signal cut the run short.
 pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
     let Resolved {
@@ -145,6 +176,11 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
         existing,
         tensorboard,
     } = args.resolve()?;
+    if cfg.hyper.engine == crate::config::Engine::Ipc {
+        // Before the run directory exists: a wrong --actor-bin leaves nothing behind.
+        engine::ipc::actor_binary(cfg.ipc.actor_bin.as_deref())
+            .map_err(|e| Error::Run(e.into()))?;
+    }
     let dir = match resume {
         Some(_) => RunDir::open_existing(&out)?,
         None => RunDir::create_new(&out, existing)?,

@@ -144,6 +144,15 @@ pub enum Rule {
     Other(String),
 }
 
+/// A value as a user can read it: a number whose decimal form runs past 20 characters
+/// (`1e300` is written with 301 digits) in scientific notation, anything else as given.
+fn readable(text: String) -> String {
+    match text.parse::<f64>() {
+        Ok(v) if text.len() > 20 && v.is_finite() => format!("{v:e}"),
+        _ => text,
+    }
+}
+
 /// A refused configuration value.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{}", self.describe(&|f: Field| f.name().to_string()))]
@@ -161,7 +170,7 @@ impl ConfigError {
     pub fn new(field: Field, value: impl std::fmt::Display, rule: Rule) -> Self {
         Self {
             field,
-            value: value.to_string(),
+            value: readable(value.to_string()),
             rule,
         }
     }
@@ -184,5 +193,28 @@ impl ConfigError {
             Rule::Memory { detail } => format!("{me} {v}: the run {detail}"),
             Rule::Other(text) => format!("{me} {v}: {text}"),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn huge_and_tiny_numbers_are_shown_in_scientific_notation() {
+        let e = ConfigError::new(Field::MaxSeconds, 1e300, Rule::Within("in (0, 1e7]"));
+        assert_eq!(e.value, "1e300");
+        assert_eq!(
+            ConfigError::new(Field::MaxSeconds, 1e-300, Rule::Within("x")).value,
+            "1e-300"
+        );
+        assert_eq!(
+            ConfigError::new(Field::MaxEnvSteps, u64::MAX, Rule::AtMost(1)).value,
+            u64::MAX.to_string()
+        );
+        assert_eq!(
+            ConfigError::new(Field::MaxSeconds, 2.5, Rule::Within("x")).value,
+            "2.5"
+        );
     }
 }

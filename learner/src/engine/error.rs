@@ -33,6 +33,9 @@ pub enum RunError {
     /// Writing the run directory failed.
     #[error(transparent)]
     Io(#[from] IoError),
+    /// A file of the run to continue is missing or damaged.
+    #[error("{0} (a resume needs the run's CSVs as its checkpoint left them)")]
+    Damaged(crate::rundir::DamagedFile),
     /// Replay refused an update (e.g. a non-finite TD error).
     #[error("replay: {0}")]
     Replay(#[from] ReplayError),
@@ -45,9 +48,40 @@ pub enum RunError {
     /// Actor processes could not be started or all went away.
     #[error(transparent)]
     Actors(#[from] ActorsError),
+    /// The shared memory free on this host cannot hold the run's services.
+    #[error(
+        "shared memory full: the run needs about {} under /dev/shm ({} for the learner's weights, credits and services, {} for each of {actors} actors' queues), and {} are free; free some (`df -h /dev/shm`), or lower --actors, --queue-depth, --actor-batch or --hidden",
+        mib(*need), mib(*learner), mib(*per_actor), mib(*free)
+    )]
+    SharedMemory {
+        /// Bytes needed.
+        need: u64,
+        /// Bytes free.
+        free: u64,
+        /// The learner's part.
+        learner: u64,
+        /// Each actor's part.
+        per_actor: u64,
+        /// Actors on this host.
+        actors: usize,
+    },
     /// The run secret could not be made or read.
     #[error(transparent)]
     Secret(#[from] dqn_common::wire::remote::SecretError),
+}
+
+/// Bytes as MiB with one decimal.
+fn mib(bytes: u64) -> String {
+    format!("{:.1} MiB", bytes as f64 / (1024.0 * 1024.0))
+}
+
+impl From<super::recorder::ResumeError> for RunError {
+    fn from(e: super::recorder::ResumeError) -> Self {
+        match e {
+            super::recorder::ResumeError::Io(e) => Self::Io(e),
+            super::recorder::ResumeError::Damaged(e) => Self::Damaged(e),
+        }
+    }
 }
 
 impl RunError {
@@ -64,7 +98,11 @@ impl RunError {
     /// binary.
     pub fn is_usage(&self) -> bool {
         match self {
-            Self::Config(_) | Self::Agent(_) | Self::WrongEngine { .. } => true,
+            Self::Config(_)
+            | Self::Agent(_)
+            | Self::WrongEngine { .. }
+            | Self::Damaged(_)
+            | Self::SharedMemory { .. } => true,
             Self::Checkpoint(e) => e.is_usage(),
             Self::Wire(e) => e.is_usage(),
             Self::Actors(e) => e.is_usage(),

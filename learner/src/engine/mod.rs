@@ -32,13 +32,24 @@ pub fn run(
     resume: Option<&Checkpoint>,
 ) -> Result<Outcome, RunError> {
     cfg.validate()?;
-    // What can fail before the run starts fails before anything is written.
-    let prepared = match cfg.hyper.engine {
-        Engine::Ipc => Some(ipc::Prepared::new(cfg, dir)?),
-        Engine::Sync => None,
+    // What can fail before the run starts fails before anything is kept: a refused
+    // start leaves the directory as it found it.
+    let started = (|| {
+        let prepared = match cfg.hyper.engine {
+            Engine::Ipc => Some(ipc::Prepared::new(cfg, dir)?),
+            Engine::Sync => None,
+        };
+        let opened = Session::open(cfg, dir, opts, resume)?;
+        dir.write_json("config.json", cfg)?;
+        Ok::<_, RunError>((prepared, opened))
+    })();
+    let (prepared, (session, resumed)) = match started {
+        Ok(started) => started,
+        Err(e) => {
+            dir.undo_start();
+            return Err(e);
+        }
     };
-    dir.write_json("config.json", cfg)?;
-    let (session, resumed) = Session::open(cfg, dir, opts, resume)?;
     let outcome = match prepared {
         None => Outcome {
             metrics: sync::run(session, resumed)?,

@@ -14,7 +14,7 @@ pub enum StopReason {
     Solved,
     /// The wall-clock budget was used up.
     TimeLimit,
-    /// A termination signal (Ctrl-C, SIGTERM) arrived.
+    /// A stop signal (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT) arrived.
     Interrupted,
     /// Training produced a non-finite loss, gradient or parameter.
     Diverged,
@@ -72,8 +72,9 @@ pub struct RunMetrics {
     #[serde(default)]
     pub evaluation: Evaluation,
     /// Mean return of the final greedy evaluation (with [`Evaluation::ActorEpisodes`]:
-    /// of the actors' latest training episodes, up to 100).
-    pub final_eval_mean_return: f64,
+    /// of the actors' latest training episodes, up to 100); None when there were no
+    /// episodes to average (a diverged run, or an external env no actor fed).
+    pub final_eval_mean_return: Option<f64>,
     /// Episodes in the final evaluation (fewer than configured when a signal cut it
     /// short; 0 when the run diverged).
     pub final_eval_episodes: usize,

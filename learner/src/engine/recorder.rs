@@ -2,7 +2,7 @@
 
 use super::eval::EvalResult;
 use crate::progress::Progress;
-use crate::rundir::{CsvWriter, IoError, RunDir, Seconds, Short};
+use crate::rundir::{CsvWriter, DamagedFile, IoError, RunDir, Seconds, Short};
 use crate::tensorboard::EventWriter;
 use indicatif::ProgressBar;
 use std::collections::VecDeque;
@@ -126,6 +126,17 @@ pub struct Solved {
     pub seconds: f64,
 }
 
+/// Why a run's records could not be continued.
+#[derive(Debug, thiserror::Error)]
+pub enum ResumeError {
+    /// A file could not be written.
+    #[error(transparent)]
+    Io(#[from] IoError),
+    /// A CSV is missing or not what the checkpoint counted.
+    #[error(transparent)]
+    Damaged(#[from] DamagedFile),
+}
+
 impl Recorder {
     /// Opens the CSVs in `dir` (and a TensorBoard event file if `tensorboard`) and, if
     /// shown, a bar over `max_env_steps`; an evaluation with a mean return of at least
@@ -167,7 +178,10 @@ impl Recorder {
         tensorboard: bool,
         s: &RecorderState,
         env_step: u64,
-    ) -> Result<Self, IoError> {
+    ) -> Result<Self, ResumeError> {
+        // Both files are checked before either is rewritten or an event file made.
+        let episodes = dir.csv_kept("episodes.csv", &EPISODES_HEADER, s.episodes)?;
+        let evals = dir.csv_kept("evals.csv", &EVALS_HEADER, s.evals)?;
         let mut tb = tensorboard
             .then(|| EventWriter::create(dir.path()))
             .transpose()?;
@@ -176,8 +190,8 @@ impl Recorder {
         }
         let elapsed = std::time::Duration::from_secs_f64(s.elapsed_seconds.max(0.0));
         Ok(Self {
-            episodes_csv: dir.csv_continue("episodes.csv", &EPISODES_HEADER, s.episodes)?,
-            evals_csv: dir.csv_continue("evals.csv", &EVALS_HEADER, s.evals)?,
+            episodes_csv: dir.csv_continue(episodes)?,
+            evals_csv: dir.csv_continue(evals)?,
             bar: progress.bar(max_env_steps, "env steps"),
             threshold,
             tb,
@@ -309,7 +323,7 @@ impl Recorder {
     /// Prints a line above the progress bar.
     pub fn println(&self, line: String) {
         if self.bar.is_hidden() {
-            eprintln!("{line}");
+            dqn_common::errln!("{line}");
         } else {
             self.bar.println(line);
         }

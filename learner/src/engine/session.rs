@@ -434,7 +434,7 @@ impl<'a> Session<'a> {
             episodes_to_solve: solved.map(|s| s.episodes),
             seconds_to_solve: solved.map(|s| s.seconds),
             evaluation,
-            final_eval_mean_return: final_mean,
+            final_eval_mean_return: (final_episodes > 0).then_some(final_mean),
             final_eval_episodes: final_episodes,
             best_eval_mean_return: standing.best.map(|b| b.mean_return),
             best_eval_env_step: standing.best.map(|b| b.env_step),

@@ -21,7 +21,7 @@ pub struct RunResult {
     /// Env steps at the solve (DQN only).
     pub env_steps_to_solve: Option<u64>,
     /// DQN: the final greedy evaluation's mean return; tabular: the last 100 episodes'.
-    pub final_return: f64,
+    pub final_return: Option<f64>,
     /// Wall-clock seconds.
     pub wall_seconds: f64,
 }
@@ -81,7 +81,7 @@ pub fn run(dir: &Path, tabular: bool) -> Result<RunResult, StudyError> {
             solved: m.solved,
             episodes_to_solve: m.episodes_to_solve,
             env_steps_to_solve: None,
-            final_return: m.final_mean_return_100,
+            final_return: Some(m.final_mean_return_100),
             wall_seconds: m.wall_seconds,
         }
     } else {

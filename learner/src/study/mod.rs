@@ -77,7 +77,9 @@ impl StudyError {
     /// True when the error is the user's input (exit code 2).
     pub fn is_usage(&self) -> bool {
         match self {
-            Self::Invalid { .. } | Self::Mismatch { .. } => true,
+            // A file given to read back (a spec, a run's metrics) is damaged: the user's
+            // to fix, as a damaged checkpoint is.
+            Self::Invalid { .. } | Self::Mismatch { .. } | Self::Load { .. } => true,
             Self::Run(e) => e.is_usage(),
             Self::Tabular(e) => e.is_usage(),
             Self::RunDir(_) => true,

@@ -46,7 +46,12 @@ fn row(schedule: String, replay: String, runs: &[RunResult]) -> Row {
             .iter()
             .filter_map(|r| r.env_steps_to_solve.map(|e| e as f64))
             .collect()),
-        final_return: mean_std(&runs.iter().map(|r| r.final_return).collect::<Vec<_>>()),
+        final_return: mean_std(
+            &runs
+                .iter()
+                .filter_map(|r| r.final_return)
+                .collect::<Vec<_>>(),
+        ),
         wall_seconds: mean_std(&runs.iter().map(|r| r.wall_seconds).collect::<Vec<_>>())
             .map(|m| m.0),
     }
@@ -128,7 +133,7 @@ mod tests {
             solved: solved.is_some(),
             episodes_to_solve: solved,
             env_steps_to_solve: solved.map(|e| e * 100),
-            final_return,
+            final_return: Some(final_return),
             wall_seconds: 2.0,
         }
     }

@@ -29,6 +29,18 @@ pub enum ActorsError {
     /// The actor's log file could not be created.
     #[error(transparent)]
     Log(#[from] IoError),
+    /// The actor binary is there but cannot be run.
+    #[error("actor binary {} is not executable (chmod +x it, or pass another --actor-bin)", .0.display())]
+    NotExecutable(PathBuf),
+    /// An actor died of a bus error: the shared memory it maps is not there, which a
+    /// respawn would only meet again.
+    #[error(
+        "actor {index} died of SIGBUS (a bus error): the shared memory it writes could not be backed, most likely because /dev/shm is full (see `df -h /dev/shm`); not respawned"
+    )]
+    BusError {
+        /// Its slot.
+        index: usize,
+    },
     /// Every spawned actor is gone and no data arrives.
     #[error(
         "all {actors} spawned actors exited and no data arrived for {secs} s after {env_steps} env steps; see actor-*.log in the run directory"
@@ -44,9 +56,9 @@ pub enum ActorsError {
 }
 
 impl ActorsError {
-    /// True when the user can fix it (a missing binary).
+    /// True when the user can fix it (a missing or unrunnable binary).
     pub fn is_usage(&self) -> bool {
-        matches!(self, Self::BinaryNotFound(_))
+        matches!(self, Self::BinaryNotFound(_) | Self::NotExecutable(_))
     }
 }
 
@@ -58,10 +70,20 @@ pub fn actor_binary(given: Option<&Path>) -> Result<PathBuf, ActorsError> {
             .map_err(ActorsError::NoSelf)?
             .with_file_name("actor"),
     };
-    if path.is_file() {
+    if !path.is_file() {
+        return Err(ActorsError::BinaryNotFound(path));
+    }
+    let runnable = std::ffi::CString::new(path.as_os_str().as_encoded_bytes())
+        // SAFETY: a valid NUL-terminated path.
+        .is_ok_and(|c| unsafe { libc::access(c.as_ptr(), libc::X_OK) } == 0);
+    let any_x = std::fs::metadata(&path).is_ok_and(|m| {
+        use std::os::unix::fs::PermissionsExt;
+        m.permissions().mode() & 0o111 != 0
+    });
+    if runnable && any_x {
         Ok(path)
     } else {
-        Err(ActorsError::BinaryNotFound(path))
+        Err(ActorsError::NotExecutable(path))
     }
 }
 
@@ -80,8 +102,10 @@ pub struct Exited {
     pub index: usize,
     /// Its incarnation.
     pub generation: u32,
-    /// How it ended, e.g. "killed by signal 9".
+    /// How it ended, e.g. "killed by signal 9 (SIGKILL)".
     pub how: String,
+    /// The signal that ended it, if one did.
+    pub signal: Option<i32>,
 }
 
 /// How a process ended, in words.
@@ -89,9 +113,31 @@ fn describe(status: std::process::ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
     match (status.code(), status.signal()) {
         (Some(code), _) => format!("exited with code {code}"),
-        (None, Some(sig)) => format!("killed by signal {sig}"),
+        (None, Some(sig)) => format!("killed by signal {sig} ({})", signal_name(sig)),
         (None, None) => format!("ended ({status})"),
     }
+}
+
+/// The name of signal `sig` ("SIGBUS").
+fn signal_name(sig: i32) -> String {
+    // SAFETY: strsignal returns a pointer to a static or thread-local string (or NULL),
+    // read at once.
+    let text = unsafe {
+        let p = libc::strsignal(sig);
+        (!p.is_null()).then(|| std::ffi::CStr::from_ptr(p).to_string_lossy().into_owned())
+    };
+    let abbrev = match sig {
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGINT => "SIGINT",
+        libc::SIGILL => "SIGILL",
+        libc::SIGFPE => "SIGFPE",
+        _ => return text.unwrap_or_else(|| format!("signal {sig}")),
+    };
+    abbrev.to_string()
 }
 
 /// The state letter of process `pid` in `/proc/<pid>/stat` (R, S, T, Z, ...).
@@ -99,6 +145,31 @@ fn process_state(pid: u32) -> Option<char> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     let after = &stat[stat.rfind(')')? + 1..];
     after.split_whitespace().next()?.chars().next()
+}
+
+/// Opens an actor's log for appending: a log already there (a second resume from the
+/// same checkpoint starts the same generation again) is kept, and the new process's lines
+/// follow a marker.
+fn open_log(log: &Path, generation: u32) -> Result<File, IoError> {
+    use std::io::Write;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .map_err(IoError::at("opening the actor log", log))?;
+    let earlier = file
+        .metadata()
+        .map_err(IoError::at("opening the actor log", log))?
+        .len();
+    if earlier > 0 {
+        writeln!(
+            file,
+            "==== a later learner (pid {}) started generation {generation} of this slot; its lines follow ====",
+            std::process::id()
+        )
+        .map_err(IoError::at("writing the actor log", log))?;
+    }
+    Ok(file)
 }
 
 /// Spawned actors, killed on drop if still running.
@@ -111,7 +182,7 @@ impl Actors {
     /// Spawns the actor `args` describes from `bin`, its stderr going to `log`. The
     /// kernel sends the actor SIGTERM if the learner dies first.
     pub fn spawn(&mut self, bin: &Path, args: &ActorArgs, log: &Path) -> Result<(), ActorsError> {
-        let stderr = File::create(log).map_err(IoError::at("creating the actor log", log))?;
+        let stderr = open_log(log, args.generation)?;
         let parent = std::process::id();
         let mut command = Command::new(bin);
         command
@@ -178,15 +249,19 @@ impl Actors {
     pub fn reap(&mut self) -> Vec<Exited> {
         let mut gone = Vec::new();
         self.children.retain_mut(|s| {
-            let how = match s.child.try_wait() {
+            let (how, signal) = match s.child.try_wait() {
                 Ok(None) => return true,
-                Ok(Some(status)) => describe(status),
-                Err(e) => format!("lost ({e})"),
+                Ok(Some(status)) => {
+                    use std::os::unix::process::ExitStatusExt;
+                    (describe(status), status.signal())
+                }
+                Err(e) => (format!("lost ({e})"), None),
             };
             gone.push(Exited {
                 index: s.index,
                 generation: s.generation,
                 how,
+                signal,
             });
             false
         });

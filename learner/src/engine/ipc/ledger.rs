@@ -107,9 +107,13 @@ pub struct PipelineMetrics {
     pub transitions_received: u64,
     /// Transitions in batches missing from the sequences.
     pub transitions_dropped: u64,
-    /// Transitions refused as invalid (non-finite values, bad action), by actors or the
-    /// learner: counted, never stored.
+    /// Received transitions the learner refused as invalid (non-finite values, bad
+    /// action): counted, never stored. With stored and discarded, they make up every
+    /// received transition.
     pub transitions_rejected: u64,
+    /// Transitions the actors refused as non-finite before sending (never received):
+    /// reported in their headers.
+    pub transitions_rejected_by_actors: u64,
     /// Transitions stored in replay.
     pub transitions_stored: u64,
     /// Transitions that arrived after the budget was spent: counted, not stored.
@@ -429,6 +433,20 @@ impl Ledger {
         a.crashed = Some(how);
     }
 
+    /// Marks every incarnation that neither sent its last message nor was found dead as
+    /// having ended without one, at the end of a run: metrics.json says how every
+    /// incarnation ended (a remote actor behind a cut link is one).
+    pub fn end_unfinished(&mut self) {
+        for a in &mut self.actors {
+            if !a.finished && a.crashed.is_none() {
+                a.crashed = Some(
+                    "sent no last message before the learner stopped (still running, hung, or its link cut)"
+                        .into(),
+                );
+            }
+        }
+    }
+
     /// Batches incarnation `generation` of actor `index` has used of its credit: received,
     /// or missing from its sequence.
     pub fn used(&mut self, index: u32, generation: u32) -> u64 {
@@ -554,7 +572,11 @@ impl Ledger {
                 .sum(),
             transitions_rejected: actors
                 .iter()
-                .map(|a| a.transitions_rejected_by_actor + a.transitions_rejected_by_learner)
+                .map(|a| a.transitions_rejected_by_learner)
+                .sum(),
+            transitions_rejected_by_actors: actors
+                .iter()
+                .map(|a| a.transitions_rejected_by_actor)
                 .sum(),
             transitions_stored: actors.iter().map(|a| a.transitions_stored).sum(),
             transitions_discarded: actors.iter().map(|a| a.transitions_discarded).sum(),
@@ -644,6 +666,44 @@ mod tests {
             m.transitions_received + m.transitions_dropped
         );
         assert_eq!(m.policy_lag.p50, 2.0);
+    }
+
+    #[test]
+    fn actor_refusals_are_counted_apart_so_received_is_stored_rejected_and_discarded() {
+        let mut ledger = Ledger::new(2, None);
+        let mut h = header(0, 0, 0);
+        h.rejected = 5;
+        ledger.record(&h, 5_000, 1, Transport::Iceoryx2);
+        let a = ledger.actor(0, 0);
+        a.transitions_stored = 6;
+        a.transitions_rejected_by_learner = 1;
+        a.transitions_discarded = 1;
+        let m = ledger.metrics();
+        assert_eq!(m.transitions_received, 8);
+        assert_eq!(m.transitions_rejected, 1);
+        assert_eq!(m.transitions_rejected_by_actors, 5);
+        assert_eq!(
+            m.transitions_received,
+            m.transitions_stored + m.transitions_rejected + m.transitions_discarded
+        );
+    }
+
+    #[test]
+    fn an_incarnation_without_a_last_message_says_how_it_ended() {
+        let mut ledger = Ledger::new(2, None);
+        ledger.record(&header(0, 0, 0), 5_000, 1, Transport::Zenoh);
+        ledger.record(&header(1, 0, 0), 5_000, 1, Transport::Iceoryx2);
+        ledger.record(&header(1, 1, 1), 5_000, 1, Transport::Iceoryx2);
+        ledger.end_unfinished();
+        let m = ledger.metrics();
+        assert!(
+            m.actors[0]
+                .crashed
+                .as_deref()
+                .is_some_and(|c| c.contains("no last message"))
+        );
+        assert!(m.actors[1].finished);
+        assert_eq!(m.actors[1].crashed, None);
     }
 
     #[test]

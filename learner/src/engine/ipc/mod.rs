@@ -127,6 +127,26 @@ pub fn run_secret(cfg: &crate::config::TrainConfig, dir: &RunDir) -> Result<RunS
     Ok(secret)
 }
 
+/// Refuses a run whose services would not fit in the shared memory free on this host.
+fn check_shared_memory(
+    cfg: &crate::config::TrainConfig,
+    settings: &Settings,
+) -> Result<(), RunError> {
+    let need = settings.shared_memory(cfg.ipc.actor_batch);
+    let total = need.total(cfg.ipc.actors);
+    match dqn_common::wire::shared_memory_free() {
+        Ok(free) if free < total => Err(RunError::SharedMemory {
+            need: total,
+            free,
+            learner: need.learner,
+            per_actor: need.per_actor,
+            actors: cfg.ipc.actors,
+        }),
+        // Where /dev/shm cannot be asked, iceoryx2's own errors speak.
+        _ => Ok(()),
+    }
+}
+
 impl Prepared {
     /// Finds the actor binary and creates the run's services for `cfg` (and, if it
     /// listens for remote actors, the run secret in `dir`).
@@ -142,6 +162,10 @@ impl Prepared {
             env: cfg.hyper.env,
         };
         let (link, stale) = LearnerLink::create(&run_id, &settings)?;
+        // After the stale segments of crashed runs are cleaned, before a sample is
+        // written: the segments are sparse, and a /dev/shm that cannot back them is a
+        // SIGBUS later, not an error now.
+        check_shared_memory(cfg, &settings)?;
         let listen = match cfg.ipc.listen {
             Some(_) => cfg.ipc.remote(run_secret(cfg, dir)?),
             None => None,
@@ -279,6 +303,7 @@ pub fn run(
             env: cfg.hyper.env,
         },
         stall_timeout: Duration::from_secs_f64(cfg.ipc.stall_timeout),
+        lease: Duration::from_secs_f64(cfg.ipc.lease),
         last_liveness: Instant::now(),
         last_peers: Instant::now(),
         last_refresh: Instant::now(),
@@ -332,10 +357,11 @@ pub fn run(
         ..
     } = runner;
     ledger.work.context_switches = context_switches().saturating_sub(switches_at_start);
+    ledger.end_unfinished();
     let metrics = session.finish(reason, engine)?;
     stop?;
     for p in &problems {
-        eprintln!("learner: {p}");
+        dqn_common::errln!("learner: {p}");
     }
     Ok((metrics, ledger.metrics()))
 }
@@ -380,7 +406,8 @@ struct Spawner {
 
 impl Spawner {
     /// The stderr log of an actor incarnation in the run directory: `actor-<i>.log` for
-    /// a slot's first process, `actor-<i>.gen<g>.log` for a respawn.
+    /// a slot's first process of this learner, `actor-<i>.gen<g>.log` for a respawn. A
+    /// resumed run appends to the logs of the run before (see `launcher::open_log`).
     fn log(&self, index: usize, generation: u32) -> PathBuf {
         let name = if self.restarts.get(index).copied().unwrap_or(0) == 0 {
             format!("actor-{index}.log")
@@ -419,6 +446,9 @@ struct Runner<'a> {
     spawner: Spawner,
     expected: Expected,
     stall_timeout: Duration,
+    /// The learner's own lease, which it holds every remote owner to: one it waits on
+    /// that sends nothing for this long is gone, whatever lease its session asked for.
+    lease: Duration,
     last_liveness: Instant,
     last_peers: Instant,
     /// When the remote actors last got the credits again.
@@ -984,13 +1014,26 @@ impl Runner<'_> {
             if let Some(owner) = self.slots.owner_mut(slot) {
                 owner.waiting_since = Some(since);
             }
-            if now.duration_since(since) < self.stall_timeout {
+            let remote = self.slots.is_remote(slot);
+            let limit = if remote {
+                self.stall_timeout.min(self.lease)
+            } else {
+                self.stall_timeout
+            };
+            if now.duration_since(since) < limit {
                 continue;
             }
-            let how = format!(
-                "stalled: held credit and delivered nothing for {:.1} s",
-                self.stall_timeout.as_secs_f64()
-            );
+            let how = if remote && limit == self.lease {
+                format!(
+                    "past the learner's {:.1} s lease: held credit and sent nothing for that long",
+                    limit.as_secs_f64()
+                )
+            } else {
+                format!(
+                    "stalled: held credit and delivered nothing for {:.1} s",
+                    limit.as_secs_f64()
+                )
+            };
             self.ledger.stalled(slot as u32, o.generation, how.clone());
             self.flow.release(slot, used);
             self.slots.free(slot);
@@ -1079,6 +1122,9 @@ impl Runner<'_> {
         for g in gone {
             self.lose(g.index, g.generation, &g.how);
             self.slots.unreserve(g.index, g.generation);
+            if g.signal == Some(libc::SIGBUS) {
+                return Err(ActorsError::BusError { index: g.index }.into());
+            }
             let used = &mut self.spawner.restarts[g.index];
             if *used >= ipc.actor_restarts {
                 self.session.println(format!(

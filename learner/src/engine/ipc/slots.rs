@@ -2,6 +2,7 @@
 //! the owner, the env steps the slot has taken (where a new owner's schedule continues),
 //! and the last claim it refused. Only an owner's messages are used.
 
+use dqn_common::EnvId;
 use dqn_common::wire::{BatchHeader, Credits, MAX_ACTORS, Refusal, node_words};
 use std::time::Instant;
 
@@ -164,11 +165,9 @@ impl Slots {
         if h.batch_size as usize != expected.batch_size {
             return refuse(&mut self.slots[slot], Refusal::BatchSize);
         }
-        let spec = expected.env.spec();
-        if h.env != expected.env.code()
-            || h.obs_dim as usize != spec.obs_dim
-            || h.num_actions as usize != spec.num_actions
-        {
+        let admitted = EnvId::of_wire(h.env, h.obs_dim, h.num_actions)
+            .is_some_and(|actor| expected.env.admits(actor));
+        if !admitted {
             return refuse(&mut self.slots[slot], Refusal::Env);
         }
         if h.num_params != expected.num_params as u64 {
