@@ -484,6 +484,27 @@ fn the_console_entry_refuses_bad_values_with_usage_errors() {
             vec!["--run", "r", "--index", "0", "--env", "NoSuchEnv-v9"],
             "--env NoSuchEnv-v9",
         ),
+        // Refused by the parser, before any slot is claimed (numpy took -1 as a seed
+        // only after the claim).
+        (
+            vec!["--run", "r", "--index", "0", "--seed", "-1"],
+            "--seed: -1 is not in [0, 18446744073709551615]",
+        ),
+        (
+            vec![
+                "--run",
+                "r",
+                "--index",
+                "0",
+                "--seed",
+                "18446744073709551616",
+            ],
+            "--seed",
+        ),
+        (
+            vec!["--run", "r", "--index", "0", "--connect-timeout", "nan"],
+            "--connect-timeout",
+        ),
     ] {
         let out = py()
             .args(["-m", "dqn_shm.cli"])

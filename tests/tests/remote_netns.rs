@@ -324,7 +324,13 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
     std::thread::sleep(Duration::from_millis(500));
     hosts.link(false);
     let cut = Instant::now();
-    let gone = wait_for_line(&mut l, "actor 1 (joined by hand over zenoh) is gone", LONG);
+    // Whichever comes first: its token gone by the Zenoh lease, or the learner's own
+    // lease on an owner that holds credit and sends nothing.
+    let gone = wait_for_line(&mut l, "learner: actor 1 ", LONG);
+    assert!(
+        gone.contains("is gone") || gone.contains("past the learner's 1.0 s lease"),
+        "{gone}"
+    );
     let learner_noticed = cut.elapsed();
     let status = wait_exit(&mut first, LONG);
     let actor_noticed = cut.elapsed();
@@ -349,7 +355,10 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
     let how = incarnations[0]["crashed"]
         .as_str()
         .expect("the cut-off one is lost");
-    assert!(how.contains("liveliness token disappeared"), "{how}");
+    assert!(
+        how.contains("liveliness token disappeared") || how.contains("lease"),
+        "{how}"
+    );
     assert_eq!(incarnations[0]["batches_dropped"], 0);
     assert_eq!(incarnations[1]["finished"], true, "{}", incarnations[1]);
     assert_eq!(
