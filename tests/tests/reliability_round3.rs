@@ -36,6 +36,24 @@ fn listing(dir: &str) -> Vec<(String, u64)> {
     v
 }
 
+/// `learner train` with one remote actor slot and none local, listening at `endpoint`,
+/// into `dir`, with `extra`.
+fn remote_only<'a>(endpoint: &'a str, dir: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut all = vec![
+        "train",
+        "--actors",
+        "0",
+        "--remote-actors",
+        "1",
+        "--listen",
+        endpoint,
+        "--out",
+        dir,
+    ];
+    all.extend(extra);
+    all
+}
+
 fn mkfifo(path: &str) {
     let c = std::ffi::CString::new(path).expect("path");
     // SAFETY: a valid NUL-terminated path and a mode.
@@ -69,25 +87,21 @@ fn a_fifo_as_run_secret_or_tls_key_is_refused_at_once_and_leaves_nothing() {
     mkfifo(&fifo);
     let dir = tmp.join("run");
     let endpoint = free_endpoint("tcp");
+    let run = unique_run_id("fifo");
     let mut l = spawn(
         "learner",
-        &[
-            "train",
-            "--actors",
-            "0",
-            "--remote-actors",
-            "1",
-            "--listen",
+        &remote_only(
             &endpoint,
-            "--run-secret-file",
-            &fifo,
-            "--max-env-steps",
-            "1000",
-            "--run-id",
-            &unique_run_id("fifo"),
-            "--out",
             &dir,
-        ],
+            &[
+                "--run-secret-file",
+                &fifo,
+                "--max-env-steps",
+                "1000",
+                "--run-id",
+                &run,
+            ],
+        ),
     );
     let status = wait_exit(&mut l, LONG);
     let err = stderr_of(&mut l);
@@ -126,25 +140,25 @@ fn a_fifo_as_run_secret_or_tls_key_is_refused_at_once_and_leaves_nothing() {
             use std::os::unix::fs::PermissionsExt;
             std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).expect("chmod");
         }
-        let out = learner(&[
-            "train",
-            "--actors",
-            "0",
-            "--remote-actors",
-            "1",
-            "--listen",
+        let (ca, cert, secret) = (
+            creds.file("ca.pem"),
+            creds.file("learner.pem"),
+            creds.file("run-secret"),
+        );
+        let out = learner(&remote_only(
             &quic,
-            "--tls-ca",
-            &creds.file("ca.pem"),
-            "--tls-cert",
-            &creds.file("learner.pem"),
-            "--tls-key",
-            &key,
-            "--run-secret-file",
-            &creds.file("run-secret"),
-            "--out",
             &dir,
-        ]);
+            &[
+                "--tls-ca",
+                &ca,
+                "--tls-cert",
+                &cert,
+                "--tls-key",
+                &key,
+                "--run-secret-file",
+                &secret,
+            ],
+        ));
         assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
         assert!(stderr(&out).contains(needle), "{}", stderr(&out));
         assert!(!Path::new(&dir).exists());
@@ -261,13 +275,8 @@ fn the_learner_holds_a_remote_actor_to_its_own_lease_and_says_how_it_ended() {
     let dir = tmp.join("run");
     let run = unique_run_id("lease");
     let endpoint = free_endpoint("tcp");
-    let mut secret = creds.secret_args();
-    let mut args: Vec<String> = [
-        "train",
-        "--actors",
-        "0",
-        "--remote-actors",
-        "1",
+    let secret = creds.secret_args();
+    let mut extra = vec![
         "--lease",
         "1",
         "--actor-stall-timeout",
@@ -277,19 +286,11 @@ fn the_learner_holds_a_remote_actor_to_its_own_lease_and_says_how_it_ended() {
         "--max-seconds",
         "60",
         "--no-tensorboard",
-        "--listen",
-        &endpoint,
         "--run-id",
         &run,
-        "--out",
-        &dir,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.append(&mut secret);
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut l = spawn("learner", &args);
+    ];
+    extra.extend(secret.iter().map(String::as_str));
+    let mut l = spawn("learner", &remote_only(&endpoint, &dir, &extra));
     let mut all = vec![
         "--connect",
         &endpoint,
@@ -302,7 +303,6 @@ fn the_learner_holds_a_remote_actor_to_its_own_lease_and_says_how_it_ended() {
         "--connect-timeout",
         "60",
     ];
-    let secret = creds.secret_args();
     all.extend(secret.iter().map(String::as_str));
     let mut actor = spawn("actor", &all);
     wait_for_line(&mut actor, "claimed slot 0", LONG);
@@ -332,19 +332,11 @@ fn the_learner_holds_a_remote_actor_to_its_own_lease_and_says_how_it_ended() {
 fn port_0_is_refused_as_a_place_to_listen() {
     let tmp = Scratch::new("port0");
     let dir = tmp.join("run");
-    let out = learner(&[
-        "train",
-        "--actors",
-        "0",
-        "--remote-actors",
-        "1",
-        "--listen",
+    let out = learner(&remote_only(
         "tcp/127.0.0.1:0",
-        "--max-seconds",
-        "5",
-        "--out",
         &dir,
-    ]);
+        &["--max-seconds", "5"],
+    ));
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("port 0"), "{}", stderr(&out));
     assert!(!Path::new(&dir).exists());
@@ -451,19 +443,8 @@ fn a_refused_start_leaves_no_lock_secret_or_directory_behind() {
     let port = taken.local_addr().expect("addr").port();
     let empty = tmp.join("empty");
     std::fs::create_dir(&empty).expect("mkdir");
-    let out = learner(&[
-        "train",
-        "--actors",
-        "0",
-        "--remote-actors",
-        "1",
-        "--listen",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--run-id",
-        &unique_run_id("port"),
-        "--out",
-        &empty,
-    ]);
+    let (endpoint, run) = (format!("tcp/127.0.0.1:{port}"), unique_run_id("port"));
+    let out = learner(&remote_only(&endpoint, &empty, &["--run-id", &run]));
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("another learner listening"), "{err}");
@@ -475,17 +456,8 @@ fn a_refused_start_leaves_no_lock_secret_or_directory_behind() {
 #[test]
 fn listening_failures_get_the_hint_of_their_cause() {
     let tmp = Scratch::new("hints");
-    let out = learner(&[
-        "train",
-        "--actors",
-        "0",
-        "--remote-actors",
-        "1",
-        "--listen",
-        "tcp/no-such-host.invalid:7447",
-        "--out",
-        &tmp.join("run"),
-    ]);
+    let dir = tmp.join("run");
+    let out = learner(&remote_only("tcp/no-such-host.invalid:7447", &dir, &[]));
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(!err.contains("another learner"), "{err}");
