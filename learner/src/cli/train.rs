@@ -32,8 +32,11 @@ pub struct TrainArgs {
     #[command(flatten)]
     flags: Overrides,
     /// Continue the run in DIR from its checkpoint. Only budgets (--max-env-steps,
-    /// --max-episodes, --max-seconds, --until-solved), --checkpoint-every and the ipc
-    /// process flags (--actor-bin, --run-id) may be given with it.
+    /// --max-episodes, --max-seconds, --until-solved), --checkpoint-every,
+    /// --learner-threads and the ipc process and link flags (--actor-bin, --run-id,
+    /// --actor-stall-timeout, --listen, --lease, --tls-ca, --tls-cert, --tls-key,
+    /// --run-secret-file) may be given with it; a budget the checkpoint has already
+    /// spent is refused.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "preset"])]
     resume: Option<PathBuf>,
     /// Run directory (default: runs/train-seed<S>-<time>); one that holds a run is
