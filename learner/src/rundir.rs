@@ -103,6 +103,8 @@ enum Before {
     Absent,
     /// It held these entries.
     Entries(std::collections::BTreeSet<std::ffi::OsString>),
+    /// It could not be listed: nothing is ever removed from it.
+    Unknown,
 }
 
 impl RunDir {
@@ -116,7 +118,8 @@ impl RunDir {
                     .map(|e| e.file_name())
                     .collect(),
             ),
-            Err(_) => Before::Absent,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Before::Absent,
+            Err(_) => Before::Unknown,
         };
         fs::create_dir_all(path).map_err(IoError::at("creating the run directory", path))?;
         let lock = match lock(path) {
@@ -141,6 +144,7 @@ impl RunDir {
     /// that were there before are kept.
     pub fn undo_start(&self) {
         match &*self.before {
+            Before::Unknown => {}
             Before::Absent => {
                 let _ = fs::remove_dir_all(&self.path);
             }
@@ -512,6 +516,27 @@ mod tests {
         csv.row(&[&5, &6]).expect("row");
         drop(csv);
         assert_eq!(lines(), 4, "dropping the writer writes what it held");
+        let _ = fs::remove_dir_all(&p);
+    }
+
+    #[test]
+    fn undoing_a_start_removes_only_what_it_added() {
+        let p = scratch("undo");
+        let d = RunDir::create(&p).expect("new dir");
+        fs::write(p.join("run-secret"), "x").expect("write");
+        d.undo_start();
+        assert!(!p.exists(), "a directory the start made goes whole");
+        fs::create_dir_all(&p).expect("mkdir");
+        fs::write(p.join("notes.txt"), "mine").expect("write");
+        let d = RunDir::create(&p).expect("existing dir");
+        fs::write(p.join("run-secret"), "x").expect("write");
+        fs::create_dir(p.join("tb")).expect("mkdir");
+        d.undo_start();
+        let left: Vec<_> = fs::read_dir(&p)
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("notes.txt")]);
         let _ = fs::remove_dir_all(&p);
     }
 
