@@ -54,6 +54,14 @@ fn remote_only<'a>(endpoint: &'a str, dir: &'a str, extra: &[&'a str]) -> Vec<&'
     all
 }
 
+/// Waits for `child` to exit with the usage-error code 2; returns its stderr.
+fn refused(child: &mut integration_tests::KillOnDrop) -> String {
+    let status = wait_exit(child, LONG);
+    let err = stderr_of(child);
+    assert_eq!(status.code(), Some(2), "{err}");
+    err
+}
+
 fn mkfifo(path: &str) {
     let c = std::ffi::CString::new(path).expect("path");
     // SAFETY: a valid NUL-terminated path and a mode.
@@ -103,9 +111,7 @@ fn a_fifo_as_run_secret_or_tls_key_is_refused_at_once_and_leaves_nothing() {
             ],
         ),
     );
-    let status = wait_exit(&mut l, LONG);
-    let err = stderr_of(&mut l);
-    assert_eq!(status.code(), Some(2), "{err}");
+    let err = refused(&mut l);
     assert!(err.contains("not a regular file (a FIFO)"), "{err}");
     assert!(
         !Path::new(&dir).exists(),
@@ -124,9 +130,7 @@ fn a_fifo_as_run_secret_or_tls_key_is_refused_at_once_and_leaves_nothing() {
             &fifo,
         ],
     );
-    let status = wait_exit(&mut a, LONG);
-    let err = stderr_of(&mut a);
-    assert_eq!(status.code(), Some(2), "{err}");
+    let err = refused(&mut a);
     assert!(err.contains("FIFO"), "{err}");
     // A FIFO as TLS key is refused as well, and a key others may read.
     let creds = Credentials::make(&tmp.join("creds"));
