@@ -1,8 +1,8 @@
-"""One pass over README.md's Results: runs every measurement and rewrites its tables.
+"""One pass over docs/results.md: runs every measurement and rewrites its tables.
 
 Run it through `docs/measure.sh` (which builds first) on a quiet machine. Each section runs
 its commands, keeps their raw output in `docs/results/<section>.txt`, and replaces the
-text between `<!-- measure:<section> -->` and `<!-- /measure:<section> -->` in README.md
+text between `<!-- measure:<section> -->` and `<!-- /measure:<section> -->` in docs/results.md
 with a line naming the command, the date and the machine, and the table. Timed figures are
 repeated (`--repeat`, default 3) and given as median [min-max] over the repeats; counts that
 do not depend on time (env steps of the deterministic sync engine) are given once.
@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 BIN = ROOT / "target" / "release"
 RESULTS = ROOT / "docs" / "results"
 FIGURES = ROOT / "docs" / "figures"
-README = ROOT / "README.md"
+RESULTS_MD = ROOT / "docs" / "results.md"
 
 
 def times(n):
@@ -91,13 +91,13 @@ class Section:
 
 
 def splice(name, markdown):
-    text = README.read_text()
+    text = RESULTS_MD.read_text()
     begin, end = f"<!-- measure:{name} -->", f"<!-- /measure:{name} -->"
     pat = re.compile(re.escape(begin) + r"\n.*?" + re.escape(end), re.S)
     if not pat.search(text):
-        sys.exit(f"README.md has no {begin} ... {end} block")
-    README.write_text(pat.sub(lambda _: f"{begin}\n{markdown.strip()}\n{end}", text))
-    print(f"[{name}] README.md updated", flush=True)
+        sys.exit(f"docs/results.md has no {begin} ... {end} block")
+    RESULTS_MD.write_text(pat.sub(lambda _: f"{begin}\n{markdown.strip()}\n{end}", text))
+    print(f"[{name}] docs/results.md updated", flush=True)
 
 
 def spread(values, fmt):
@@ -405,7 +405,7 @@ def envs(args):
     ]
     for env, replay, solved, steps, secs, cost, ratio in rows:
         md.append(f"| {env} | {replay} | {solved} | {steps} | {secs} | {float(cost):.0f} | {ratio} |")
-    md += ["", "![env steps to solve per env](docs/figures/env_study.png)"]
+    md += ["", "![env steps to solve per env](figures/env_study.png)"]
     s.finish("\n".join(md))
 
 

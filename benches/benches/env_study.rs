@@ -68,7 +68,8 @@ fn main() {
         .unwrap_or(10);
     let plot = flag(&args, "--plot").map(PathBuf::from);
     println!(
-        "sync engine, default preset per env, seeds 0..{seeds}, until solved (mean greedy eval return >= the env's threshold), one run at a time"
+        "sync engine, default preset per env, seeds 0..={}, until solved (mean greedy eval return >= the env's threshold), one run at a time",
+        seeds.saturating_sub(1)
     );
     println!(
         "{:<12} {:<8} {:>7} {:>24} {:>20} {:>10} {:>9}",
@@ -128,7 +129,10 @@ fn main() {
         let path = dir.join("env_study.png");
         bar_chart(
             &path,
-            &format!("Env steps to solve, default preset, seeds 0..{seeds} (median, min-max)"),
+            &format!(
+                "Env steps to solve, default preset, seeds 0..={} (median, min-max)",
+                seeds.saturating_sub(1)
+            ),
             "env steps to solve",
             &["uniform", "PER"],
             &groups,

@@ -1,4 +1,4 @@
-//! Learning quality and speed of the sync engine: the default preset over seeds 0..9
+//! Learning quality and speed of the sync engine: the default preset over seeds 0..=9
 //! with no replay, uniform and prioritized replay (until solved, 50k env-step budget),
 //! then the zoo preset's full 50k steps. Runs one at a time so wall times are honest.
 //!
@@ -36,7 +36,8 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(10);
     println!(
-        "sync engine, default preset, seeds 0..{seeds}, until solved (mean of 20 greedy episodes >= 475), budget 50k env steps"
+        "sync engine, default preset, seeds 0..={}, until solved (mean of 20 greedy episodes >= 475), budget 50k env steps",
+        seeds.saturating_sub(1)
     );
     println!(
         "{:<8} {:>8} {:>18} {:>18} {:>12}",

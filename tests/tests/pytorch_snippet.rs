@@ -1,7 +1,7 @@
-//! README.md's PyTorch snippet for loading a checkpoint, checked against a real one.
+//! docs/usage/train.md's PyTorch snippet for loading a checkpoint, checked against a real one.
 //!
-//! A CPU torch wheel is too heavy for CI, so `tests/python/readme_pytorch_snippet.py`
-//! reads the snippet out of README.md and checks with `safetensors` + numpy what torch
+//! A CPU torch wheel is too heavy for CI, so `tests/python/pytorch_snippet.py`
+//! reads the snippet out of docs/usage/train.md and checks with `safetensors` + numpy what torch
 //! would: the imports, the exact keys and shapes its own state-dict expression yields for
 //! its `nn.Sequential` (strict loading), and the Q-values of that network, which must equal
 //! the learner's. The Python (with numpy and safetensors) comes from `DQN_PYTHON`, else
@@ -13,7 +13,7 @@ use std::path::Path;
 use std::process::Command;
 
 #[test]
-fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
+fn the_documented_pytorch_snippet_loads_the_checkpoints_online_network() {
     let tmp = Scratch::new("pytorch-snippet");
     let dir = tmp.join("run");
     let out = learner(&[
@@ -51,11 +51,11 @@ fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
     let obs_json = serde_json::to_string(&obs).expect("json");
 
     let root = repo();
-    let script = root.join("tests/python/readme_pytorch_snippet.py");
+    let script = root.join("tests/python/pytorch_snippet.py");
     let py = python("DQN_PYTHON");
     let run = Command::new(&py)
         .arg(&script)
-        .arg(root.join("README.md"))
+        .arg(root.join("docs/usage/train.md"))
         .arg(format!("{dir}/checkpoint.safetensors"))
         .arg(&obs_json)
         .output()
@@ -63,7 +63,7 @@ fn the_readme_pytorch_snippet_loads_the_checkpoints_online_network() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(
         run.status.success(),
-        "the README snippet check failed with {}: {stderr}",
+        "the PyTorch snippet check (docs/usage/train.md) failed with {}: {stderr}",
         py.display()
     );
     let q: Vec<Vec<f32>> = serde_json::from_slice(&run.stdout).expect("Q-values as JSON");

@@ -50,6 +50,35 @@ pub struct BarGroup {
     pub bars: Vec<(f64, f64, f64)>,
 }
 
+/// An axis tick as a reader writes it: whole numbers with thousands separators where the
+/// axis spans 10 or more, otherwise at most two decimals without trailing zeros.
+pub fn tick(value: f64, span: f64) -> String {
+    if span >= 10.0 {
+        let whole = value.round();
+        let digits = format!("{:.0}", whole.abs());
+        let mut grouped = String::new();
+        for (i, c) in digits.chars().enumerate() {
+            if i > 0 && (digits.len() - i) % 3 == 0 {
+                grouped.push(',');
+            }
+            grouped.push(c);
+        }
+        if whole < 0.0 {
+            format!("-{grouped}")
+        } else {
+            grouped
+        }
+    } else {
+        let text = format!("{value:.2}");
+        let text = text.trim_end_matches('0').trim_end_matches('.');
+        if text == "-0" {
+            "0".into()
+        } else {
+            text.into()
+        }
+    }
+}
+
 /// The legend box, top left, as every figure here draws it.
 fn draw_legend<'a, DB: DrawingBackend + 'a>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
@@ -84,6 +113,7 @@ fn draw_panel(area: &Canvas<'_>, panel: &Panel, path: &Path) -> Result<(), Study
         (lo, hi) = (0.0, 1.0);
     }
     let pad = ((hi - lo) * 0.05).max(1e-9);
+    let (x_span, y_span) = (len as f64 - 1.0, hi - lo + 2.0 * pad);
     let mut chart = ChartBuilder::on(area)
         .caption(&panel.title, (FAMILY, 22))
         .margin(12)
@@ -95,6 +125,8 @@ fn draw_panel(area: &Canvas<'_>, panel: &Panel, path: &Path) -> Result<(), Study
         .configure_mesh()
         .x_desc(&panel.x_label)
         .y_desc(&panel.y_label)
+        .x_label_formatter(&|x| tick(*x, x_span))
+        .y_label_formatter(&|y| tick(*y, y_span))
         .light_line_style(WHITE)
         .draw()
         .map_err(&err)?;
@@ -152,8 +184,14 @@ pub fn line_panels(
     })
 }
 
+/// How far above the tallest bar (or the reference line) the value axis reaches: a
+/// whisker beyond it is cut there and its top written beside it, so that one outlier
+/// seed cannot squash the bars that matter.
+const HEADROOM: f64 = 1.45;
+
 /// Draws a grouped bar chart: one group per entry of `groups`, one bar per `series`
-/// name, whiskers from low to high, and a dashed reference line at `reference`.
+/// name, whiskers from low to high (cut at [`HEADROOM`] with their top written), and a
+/// dashed reference line at `reference`.
 pub fn bar_chart(
     path: &Path,
     title: &str,
@@ -163,13 +201,18 @@ pub fn bar_chart(
     reference: Option<f64>,
 ) -> Result<(), StudyError> {
     let err = draw_err(path);
-    let top = groups
+    let tallest = groups
         .iter()
-        .flat_map(|g| g.bars.iter().map(|b| b.2.max(b.0)))
+        .flat_map(|g| g.bars.iter().map(|b| b.0))
         .chain(reference)
         .fold(0.0_f64, f64::max)
-        .max(1e-9)
-        * 1.15;
+        .max(1e-9);
+    let whiskers = groups
+        .iter()
+        .flat_map(|g| g.bars.iter().map(|b| b.2))
+        .fold(0.0_f64, f64::max);
+    let top = whiskers.max(tallest * 1.05).min(tallest * HEADROOM) * 1.08;
+    let cut = top / 1.08;
     let size = (220 * groups.len().max(2) as u32 + 160, 560);
     render(path, size, |root| {
         let n = groups.len().max(1);
@@ -194,6 +237,7 @@ pub fn bar_chart(
                 }
             })
             .y_desc(y_label)
+            .y_label_formatter(&|y| tick(*y, top))
             .draw()
             .map_err(&err)?;
         let width = 0.8 / series.len().max(1) as f64;
@@ -215,8 +259,18 @@ pub fn bar_chart(
                     let b = grp.bars.get(s)?;
                     let xm = x0(g) + width * 0.45;
                     Some(PathElement::new(
-                        vec![(xm, b.1), (xm, b.2)],
+                        vec![(xm, b.1.min(cut)), (xm, b.2.min(cut))],
                         BLACK.stroke_width(2),
+                    ))
+                }))
+                .map_err(&err)?;
+            chart
+                .draw_series(groups.iter().enumerate().filter_map(|(g, grp)| {
+                    let b = grp.bars.get(s).filter(|b| b.2 > cut)?;
+                    Some(Text::new(
+                        format!("max {}", tick(b.2, top)),
+                        (x0(g), cut),
+                        (FAMILY, 14).into_font().color(&BLACK),
                     ))
                 }))
                 .map_err(&err)?;
@@ -231,8 +285,34 @@ pub fn bar_chart(
                 ))
                 .map_err(&err)?
                 .label(format!("target {r}"))
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+                .legend(|(x, y)| {
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(0, 0), (8, 0)], BLACK)
+                        + PathElement::new(vec![(13, 0), (20, 0)], BLACK)
+                });
         }
         draw_legend(&mut chart, path)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick;
+
+    #[test]
+    fn ticks_of_wide_axes_are_whole_numbers_with_separators() {
+        assert_eq!(tick(200000.0, 2.2e5), "200,000");
+        assert_eq!(tick(50.0, 500.0), "50");
+        assert_eq!(tick(-50.0, 500.0), "-50");
+        assert_eq!(tick(1234.4, 10.0), "1,234");
+        assert_eq!(tick(0.0, 450.0), "0");
+    }
+
+    #[test]
+    fn ticks_of_narrow_axes_keep_two_decimals_at_most() {
+        assert_eq!(tick(1.5, 7.0), "1.5");
+        assert_eq!(tick(2.0, 7.0), "2");
+        assert_eq!(tick(0.125, 1.0), "0.13");
+        assert_eq!(tick(-0.001, 1.0), "0");
+    }
 }

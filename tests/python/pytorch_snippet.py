@@ -1,13 +1,13 @@
-"""Checks README.md's PyTorch loading snippet against a real checkpoint, without torch.
+"""Checks docs/usage/train.md's PyTorch loading snippet against a real checkpoint, without torch.
 
-A CPU torch wheel is too heavy for CI, so this reads the snippet from README.md and checks
+A CPU torch wheel is too heavy for CI, so this reads the snippet from docs/usage/train.md and checks
 what torch would check: the snippet imports torch, the state dict it builds with its own
 expression (evaluated as written, on the file loaded by safetensors' numpy reader) has
 exactly the keys and shapes of its `nn.Sequential` (strict `load_state_dict`), and the
 forward pass of those tensors (x @ W.T + b, ReLU as written) is printed as JSON for the
 caller to compare with the learner's own Q-values.
 
-usage: python3 readme_pytorch_snippet.py README.md FILE.safetensors OBS_JSON
+usage: python3 pytorch_snippet.py docs/usage/train.md FILE.safetensors OBS_JSON
 """
 
 import json
