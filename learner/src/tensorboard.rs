@@ -56,13 +56,16 @@ struct Summary {
     value: Vec<Value>,
 }
 
-/// `tensorflow.Summary.Value` with a `simple_value`.
+/// `tensorflow.Summary.Value` with a `simple_value`. The value is one of a `oneof` in
+/// TensorFlow's schema, so it is written even when it is 0 (as an optional field, which
+/// prost always encodes when set): a plain proto3 float of 0 is left out of the
+/// encoding, and TensorBoard then drops the whole point (a policy lag of 0 went missing).
 #[derive(Clone, PartialEq, prost::Message)]
 struct Value {
     #[prost(string, tag = "1")]
     tag: String,
-    #[prost(float, tag = "2")]
-    simple_value: f32,
+    #[prost(float, optional, tag = "2")]
+    simple_value: Option<f32>,
 }
 
 /// TensorFlow's masked CRC-32C, so that a CRC of data holding CRCs stays well-behaved.
@@ -119,13 +122,15 @@ impl EventWriter {
         Ok(writer)
     }
 
-    /// Marks a resumed run's restart at `step`: TensorBoard then drops what earlier files
-    /// logged from `step` on (written after the checkpoint the run resumes from, and
-    /// logged again now).
+    /// Marks the restart of a run resumed from a checkpoint taken at env step `step`:
+    /// TensorBoard then drops what earlier files logged past it (written after the
+    /// checkpoint, and logged again now). The mark sits at `step + 1`, since TensorBoard
+    /// drops every event at or past the mark's step, and what was logged at `step` itself
+    /// (an evaluation due there, say) came before the checkpoint and is not logged again.
     pub fn restart(&mut self, step: u64) -> Result<(), IoError> {
         self.write(&Event {
             wall_time: now(),
-            step: i64::try_from(step).unwrap_or(i64::MAX),
+            step: i64::try_from(step.saturating_add(1)).unwrap_or(i64::MAX),
             what: Some(What::SessionLog(SessionLog { status: 1 })),
         })
     }
@@ -145,7 +150,7 @@ impl EventWriter {
             .iter()
             .map(|&(tag, v)| Value {
                 tag: tag.to_string(),
-                simple_value: v as f32,
+                simple_value: Some(v as f32),
             })
             .collect();
         self.write(&Event {
@@ -225,7 +230,11 @@ mod tests {
         let mut w = EventWriter::create(&dir).expect("create");
         w.scalars(
             10,
-            &[("charts/episodic_return", 12.0), ("charts/epsilon", 0.5)],
+            &[
+                ("charts/episodic_return", 12.0),
+                ("charts/epsilon", 0.5),
+                ("ipc/policy_lag_p50", 0.0),
+            ],
         )
         .expect("write");
         w.scalars(20, &[]).expect("nothing to write");
@@ -243,8 +252,10 @@ mod tests {
         assert_eq!(s.value[0].tag, "charts/episodic_return");
         assert_eq!(
             (s.value[0].simple_value, s.value[1].simple_value),
-            (12.0, 0.5)
+            (Some(12.0), Some(0.5))
         );
+        // A value of 0 is written too (left out, TensorBoard drops the point).
+        assert_eq!(s.value[2].simple_value, Some(0.0));
         // A second writer in the same directory gets its own file.
         let again = EventWriter::create(&dir).expect("a second file");
         assert_ne!(again.path(), w.path());

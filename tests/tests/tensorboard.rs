@@ -109,7 +109,11 @@ fn a_runs_tensorboard_log_matches_its_csvs() {
         "losses/grad_norm",
         "perf/train_step_us_p50",
         "perf/replay_sample_us_p99",
+        "ipc/batch_transit_us_p50",
         "ipc/batch_transit_us_p99",
+        "ipc/weight_staleness_us_p50",
+        "ipc/policy_lag_p50",
+        "ipc/policy_lag_p99",
         "actors/0/env_steps_per_s",
     ] {
         assert!(!series(&s, tag).is_empty(), "{tag}");
@@ -195,4 +199,16 @@ fn a_run_resumed_after_a_crash_logs_each_episode_once() {
         steps, expected,
         "each episode once, in order, as in episodes.csv"
     );
+    // The evaluation at the checkpoint's step came before the checkpoint: kept once.
+    let evals = csv(&format!("{dir}/evals.csv"), &["env_step"]);
+    let logged: Vec<f64> = series(&s, "eval/episodic_return")
+        .iter()
+        .map(|(step, _)| *step as f64)
+        .collect();
+    let expected: Vec<f64> = evals.iter().map(|r| r[0]).collect();
+    assert!(
+        expected.contains(&5000.0),
+        "an evaluation at the checkpoint"
+    );
+    assert_eq!(logged, expected, "each evaluation once, as in evals.csv");
 }
