@@ -1,6 +1,9 @@
-//! Progress bars on stderr (hidden automatically when stderr is not a terminal).
+//! How a run shows its progress on stderr: a bar on a terminal, a plain line every few
+//! seconds in a file or a pipe (a log, CI, `nohup`), or nothing.
 
 use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+use std::time::Duration;
 
 /// A bar over `len` units with a message slot for live figures.
 pub fn bar(len: u64, unit: &str) -> ProgressBar {
@@ -12,21 +15,47 @@ pub fn bar(len: u64, unit: &str) -> ProgressBar {
     pb
 }
 
-/// Whether a run draws its own progress bar (a sweep draws one over all its runs instead).
+/// Seconds between two progress lines when stderr is not a terminal, unless told.
+pub const LINE_EVERY_SECONDS: f64 = 5.0;
+
+/// Whether and how a run shows its progress (a sweep draws one bar over all its runs
+/// instead, so its runs show nothing).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Progress {
-    /// Draw the run's bar on stderr.
+    /// A bar on stderr, drawn only while stderr is a terminal.
     Shown,
-    /// Draw nothing.
+    /// A plain line on stderr at most this often.
+    Lines(Duration),
+    /// Nothing.
     Hidden,
 }
 
 impl Progress {
-    /// A bar over `len` units, or a hidden one.
+    /// What a command run by a person shows: nothing when `quiet`, a bar on a terminal,
+    /// else a line every `line_every`.
+    pub fn on_stderr(quiet: bool, line_every: Duration) -> Self {
+        if quiet {
+            Self::Hidden
+        } else if std::io::stderr().is_terminal() {
+            Self::Shown
+        } else {
+            Self::Lines(line_every)
+        }
+    }
+
+    /// A bar over `len` units, or a hidden one when progress is not drawn as a bar.
     pub fn bar(self, len: u64, unit: &str) -> ProgressBar {
         match self {
             Self::Shown => bar(len, unit),
-            Self::Hidden => ProgressBar::hidden(),
+            Self::Lines(_) | Self::Hidden => ProgressBar::hidden(),
+        }
+    }
+
+    /// How often a plain progress line is printed, if it is.
+    pub fn line_every(self) -> Option<Duration> {
+        match self {
+            Self::Lines(every) => Some(every),
+            Self::Shown | Self::Hidden => None,
         }
     }
 }

@@ -196,13 +196,24 @@ impl RunDir {
         Self::create(path)
     }
 
-    /// A default location under `runs/` named after the command, the seed and the time.
-    pub fn default_path(command: &str, seed: u64) -> PathBuf {
-        let stamp = std::time::SystemTime::now()
+    /// A default location under `runs/` that a person can read: `<what>-seed<S>-<UTC
+    /// date>-<time>` (e.g. `runs/cartpole-ipc-per-seed0-20261218-204107`), with `-2`,
+    /// `-3`... appended while the name is taken, so a run started in the same second
+    /// gets its own directory.
+    pub fn default_path(what: &str, seed: u64) -> PathBuf {
+        let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_millis())
-            .unwrap_or(0);
-        PathBuf::from("runs").join(format!("{command}-seed{seed}-{stamp}"))
+            .map_or(0, |d| d.as_secs());
+        let base = format!("{what}-seed{seed}-{}", utc_stamp(secs));
+        let runs = PathBuf::from("runs");
+        let free = (1u32..=10_000)
+            .map(|n| match n {
+                1 => runs.join(&base),
+                n => runs.join(format!("{base}-{n}")),
+            })
+            .find(|p| fs::symlink_metadata(p).is_err());
+        // Ten thousand runs in one second: the first name, which the run then refuses.
+        free.unwrap_or_else(|| runs.join(&base))
     }
 
     /// The directory.
@@ -475,9 +486,38 @@ impl Drop for CsvWriter {
     }
 }
 
+/// `YYYYMMDD-HHMMSS` in UTC of `secs` since the Unix epoch (the civil calendar from a
+/// day count, as in Howard Hinnant's `civil_from_days`).
+fn utc_stamp(secs: u64) -> String {
+    let (days, rest) = (secs / 86_400, secs % 86_400);
+    let z = days + 719_468;
+    let era = z / 146_097;
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + u64::from(month <= 2);
+    format!(
+        "{year:04}{month:02}{day:02}-{:02}{:02}{:02}",
+        rest / 3600,
+        rest % 3600 / 60,
+        rest % 60
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn utc_stamps_are_calendar_dates() {
+        assert_eq!(super::utc_stamp(0), "19700101-000000");
+        assert_eq!(super::utc_stamp(951_782_400), "20000229-000000");
+        assert_eq!(super::utc_stamp(1_797_624_344), "20261218-200544");
+        assert_eq!(super::utc_stamp(4_102_444_799), "20991231-235959");
+    }
 
     fn scratch(tag: &str) -> PathBuf {
         let p = std::env::temp_dir().join(format!("dqn-rundir-{tag}-{}", std::process::id()));

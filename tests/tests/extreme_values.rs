@@ -89,6 +89,9 @@ fn learner_train_refuses_every_extreme_value() {
         "--credit-lead",
         "--actor-restarts",
         "--actor-stall-timeout",
+        "--wait-for-actors",
+        "--wait-timeout",
+        "--progress-every",
     ];
     for flag in flags {
         for v in EXTREMES {
@@ -116,6 +119,8 @@ fn learner_train_refuses_every_extreme_value() {
         "--credit-window",
         "--tau",
         "--actor-stall-timeout",
+        "--wait-timeout",
+        "--progress-every",
         "--hidden",
     ] {
         refused("learner", &base, flag, "0", Some(&out));
@@ -200,6 +205,18 @@ fn the_study_commands_refuse_every_extreme_value() {
         "18446744073709551615,18446744073709551615,18446744073709551615,18446744073709551615",
         Some(&out),
     );
+    let csv = tmp.join("returns.csv");
+    let evaluate = ["evaluate", out.as_str(), "--csv", csv.as_str()];
+    for flag in ["--episodes", "--seed"] {
+        for v in EXTREMES {
+            if flag == "--seed" && v.parse::<u64>().is_ok() {
+                continue;
+            }
+            refused("learner", &evaluate, flag, v, Some(&csv));
+        }
+    }
+    refused("learner", &evaluate, "--episodes", "0", Some(&csv));
+    refused("learner", &evaluate, "--episodes", "100001", Some(&csv));
     let bench = ["bench", "pipeline"];
     for flag in ["--actors", "--seconds", "--actor-batch", "--envs-per-actor"] {
         for v in EXTREMES.iter().chain(&["0"]) {

@@ -564,6 +564,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
             let dir = RunDir::create(&scratch.0.join(&name))?;
             let opts = RunOptions {
                 progress: Progress::Hidden,
+                announce: false,
                 learn: train,
                 tensorboard: false,
             };

@@ -31,6 +31,7 @@ macro_rules! overrides {
         /// The flags of `learner train` that override one config value each; an unset flag
         /// keeps the preset's (or the checkpoint's) value.
         #[derive(Debug, Default, clap::Args)]
+        #[command(next_help_heading = "Overrides (unset: the preset's value for the env, or with --resume the checkpoint's; --print-config shows them)")]
         pub struct Overrides {
             $( $(#[$attr])* $flag: Option<$ty>, )*
         }
@@ -204,6 +205,13 @@ overrides! {
     /// declared stalled (its credit revoked, the process killed and respawned).
     #[arg(long)]
     actor_stall_timeout: f64 => Field::ActorStallTimeout, Free, |c, v| c.ipc.stall_timeout = v;
+    /// ipc: start the run's clock (its time budget, seconds to solve) only once this many
+    /// actors have claimed a slot, spawned, joined by hand or remote (default 0: at once).
+    #[arg(long)]
+    wait_for_actors: usize => Field::WaitForActors, Free, |c, v| c.ipc.wait_for_actors = v;
+    /// ipc: seconds to wait for --wait-for-actors before the run fails (default 600).
+    #[arg(long)]
+    wait_timeout: f64 => Field::WaitTimeout, Free, |c, v| c.ipc.wait_timeout = v;
     /// ipc: run id used in every service name (default: derived from pid and time).
     #[arg(long)]
     run_id: String => Field::RunId, Free, |c, v| c.ipc.run_id = Some(v);

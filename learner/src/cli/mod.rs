@@ -4,6 +4,7 @@ mod bench;
 mod certs;
 mod compare;
 mod error;
+mod evaluate;
 mod flags;
 mod kernels;
 mod qlearn;
@@ -44,9 +45,15 @@ enum Command {
     /// Tabular Q-learning on a discretised state (the study's baseline).
     #[command(allow_negative_numbers = true)]
     Qlearn(qlearn::QLearnArgs),
-    /// Train DQN on an environment (CartPole-v1 by default).
+    /// Train DQN on an environment (CartPole-v1 by default). Every value starts from the
+    /// preset for the env; each flag given overrides one (`--print-config` shows the
+    /// result).
     #[command(allow_negative_numbers = true)]
     Train(Box<train::TrainArgs>),
+    /// Play greedy episodes of a saved policy (a run's best or last network) and print
+    /// its mean return +- sd, min and max.
+    #[command(allow_negative_numbers = true)]
+    Evaluate(evaluate::EvaluateArgs),
     /// The study's grid (schedules x replays x seeds, plus tabular) with the sync engine,
     /// on every core, resumable; then its figures and summary table.
     #[command(allow_negative_numbers = true)]
@@ -93,6 +100,7 @@ pub fn run(cli: Cli) -> Result<Outcome, Error> {
         Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
         Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),
         Command::Train(args) => train::run(*args).map(Outcome::from_interrupted),
+        Command::Evaluate(args) => evaluate::run(args).map(Outcome::from_interrupted),
     }
 }
 

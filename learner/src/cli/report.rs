@@ -1,20 +1,50 @@
 //! The human summaries printed at the end of a run.
 
+use crate::config::Hyperparameters;
 use crate::engine::RunMetrics;
 use crate::engine::ipc::PipelineMetrics;
 use crate::engine::outcome::Evaluation;
 use crate::rundir::RunDir;
 
-/// Prints the human summary of a run.
-pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
+/// Prints the human summary of a run of `h`.
+pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, dir: &RunDir) {
     dqn_common::outln!("{label}");
-    dqn_common::outln!("  stopped by             {:?}", m.stop_reason);
-    dqn_common::outln!(
-        "  solved                 {}",
-        if m.solved { "yes" } else { "no" }
-    );
+    dqn_common::outln!("  stopped because        {}", m.stop_reason.describe());
+    let threshold = h.env.spec().reward_threshold;
+    match m.evaluation {
+        Evaluation::Greedy => dqn_common::outln!(
+            "  solved                 {} (some periodic evaluation, {} greedy episodes every {} env steps, reached a mean of {threshold})",
+            if m.solved { "yes" } else { "no" },
+            h.eval_episodes,
+            h.eval_every
+        ),
+        Evaluation::ActorEpisodes => dqn_common::outln!(
+            "  solved                 not judged (an external env: the learner plays no episodes)"
+        ),
+    }
     if let (Some(steps), Some(secs)) = (m.env_steps_to_solve, m.seconds_to_solve) {
         dqn_common::outln!("  to solve               {steps} env steps, {secs:.2} s");
+    }
+    if let Some(mean) = m.final_eval_mean_return {
+        let over = match m.evaluation {
+            Evaluation::Greedy => "greedy episodes",
+            Evaluation::ActorEpisodes => "of the actors' latest training episodes (external env)",
+        };
+        let verdict = match m.evaluation {
+            Evaluation::Greedy if mean >= threshold => format!(" (at least {threshold})"),
+            Evaluation::Greedy => format!(" (below {threshold})"),
+            Evaluation::ActorEpisodes => String::new(),
+        };
+        dqn_common::outln!(
+            "  final eval             {mean:.1} mean return over {} {over}{verdict}",
+            m.final_eval_episodes
+        );
+    } else {
+        let why = match m.evaluation {
+            Evaluation::Greedy => "the run diverged or was stopped first",
+            Evaluation::ActorEpisodes => "no actor finished an episode",
+        };
+        dqn_common::outln!("  final eval             none ({why})");
     }
     dqn_common::outln!(
         "  env steps              {} ({:.0}/s)",
@@ -28,22 +58,6 @@ pub(super) fn print_summary(label: &str, m: &RunMetrics, dir: &RunDir) {
     );
     dqn_common::outln!("  episodes               {}", m.episodes);
     dqn_common::outln!("  wall seconds           {:.2}", m.wall_seconds);
-    if let Some(mean) = m.final_eval_mean_return {
-        let over = match m.evaluation {
-            Evaluation::Greedy => "greedy episodes",
-            Evaluation::ActorEpisodes => "of the actors' latest training episodes (external env)",
-        };
-        dqn_common::outln!(
-            "  final eval             {mean:.1} mean return over {} {over}",
-            m.final_eval_episodes
-        );
-    } else {
-        let why = match m.evaluation {
-            Evaluation::Greedy => "the run diverged or was stopped first",
-            Evaluation::ActorEpisodes => "no actor finished an episode",
-        };
-        dqn_common::outln!("  final eval             none ({why})");
-    }
     if let (Some(ret), Some(step)) = (m.best_eval_mean_return, m.best_eval_env_step) {
         dqn_common::outln!(
             "  best eval              {ret:.1} at env step {step} (best.safetensors)"

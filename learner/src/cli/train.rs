@@ -34,13 +34,14 @@ pub struct TrainArgs {
     /// Continue the run in DIR from its checkpoint. Only budgets (--max-env-steps,
     /// --max-episodes, --max-seconds, --until-solved), --checkpoint-every,
     /// --learner-threads and the ipc process and link flags (--actor-bin, --run-id,
-    /// --actor-stall-timeout, --listen, --lease, --tls-ca, --tls-cert, --tls-key,
-    /// --run-secret-file) may be given with it; a budget the checkpoint has already
-    /// spent is refused.
+    /// --actor-stall-timeout, --wait-for-actors, --wait-timeout, --listen, --lease,
+    /// --tls-ca, --tls-cert, --tls-key, --run-secret-file) may be given with it; a budget
+    /// the checkpoint has already spent is refused.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "preset"])]
     resume: Option<PathBuf>,
-    /// Run directory (default: runs/train-seed<S>-<time>); one that holds a run is
-    /// refused unless --overwrite is given.
+    /// Run directory (default: runs/<env>-<engine>-<replay>-seed<S>-<UTC date>-<time>,
+    /// e.g. runs/cartpole-ipc-per-seed0-20261218-204107, with -2, -3... if taken); one
+    /// that holds a run is refused unless --overwrite is given.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Replace the run in --out if it holds one.
@@ -50,6 +51,30 @@ pub struct TrainArgs {
     /// directory, for `tensorboard --logdir`).
     #[arg(long)]
     no_tensorboard: bool,
+    /// Print the resolved configuration (preset for the env, then every flag given; a
+    /// resumed run's checkpoint, then its flags) as config.json would hold it, and exit
+    /// without running or writing anything.
+    #[arg(long)]
+    print_config: bool,
+    /// Show no progress on stderr (neither the bar on a terminal nor the lines elsewhere).
+    #[arg(long, short = 'q', conflicts_with = "progress_every")]
+    quiet: bool,
+    /// Seconds between two progress lines when stderr is not a terminal (0.1 to 86400).
+    #[arg(long, value_name = "S", default_value_t = crate::progress::LINE_EVERY_SECONDS, value_parser = progress_seconds)]
+    progress_every: f64,
+}
+
+/// `--progress-every`: a number of seconds in 0.1..=86400.
+fn progress_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number of seconds"))?;
+    if (0.1..=86_400.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{s} is outside 0.1 to 86400 seconds"))
+    }
 }
 
 /// A resolved `learner train`: what to run, where, and from which checkpoint.
@@ -65,6 +90,10 @@ pub struct Resolved {
     pub existing: Existing,
     /// Write TensorBoard event files.
     pub tensorboard: bool,
+    /// How the run shows its progress.
+    pub progress: Progress,
+    /// Only print the config.
+    pub print_config: bool,
 }
 
 /// A config error phrased with flag names.
@@ -93,14 +122,20 @@ impl TrainArgs {
     /// Applies the flags over the preset (or over the checkpoint in `--resume DIR`, where
     /// only the flags a resumed run may change are accepted) and validates the result.
     pub fn resolve(self) -> Result<Resolved, Error> {
+        let progress = Progress::on_stderr(
+            self.quiet,
+            std::time::Duration::from_secs_f64(self.progress_every),
+        );
         let Some(dir) = self.resume else {
             let env = env_of(self.env, self.obs_dim, self.actions)?;
             let mut c = self.preset.unwrap_or(Preset::Default).config(env);
             self.flags.apply(&mut c);
             c.validate().map_err(usage)?;
-            let out = self
-                .out
-                .unwrap_or_else(|| RunDir::default_path("train", c.hyper.seed));
+            let out = self.out.unwrap_or_else(|| {
+                let h = &c.hyper;
+                let name = format!("{}-{}-{}", h.env, h.engine.name(), h.replay.name());
+                RunDir::default_path(&name, h.seed)
+            });
             return Ok(Resolved {
                 config: c,
                 out,
@@ -111,6 +146,8 @@ impl TrainArgs {
                     Existing::Refuse
                 },
                 tensorboard: !self.no_tensorboard,
+                progress,
+                print_config: self.print_config,
             });
         };
         let fixed = self.flags.fixed_given();
@@ -141,6 +178,8 @@ impl TrainArgs {
             resume: Some(ck),
             existing: Existing::Refuse,
             tensorboard: !self.no_tensorboard,
+            progress,
+            print_config: self.print_config,
         })
     }
 }
@@ -178,7 +217,15 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
         resume,
         existing,
         tensorboard,
+        progress,
+        print_config,
     } = args.resolve()?;
+    if print_config {
+        let text = serde_json::to_string_pretty(&cfg)
+            .map_err(|e| Error::Usage(format!("the configuration cannot be printed: {e}")))?;
+        dqn_common::outln!("{text}");
+        return Ok(false);
+    }
     if cfg.hyper.engine == crate::config::Engine::Ipc {
         // Before the run directory exists: a wrong --actor-bin leaves nothing behind.
         engine::ipc::actor_binary(cfg.ipc.actor_bin.as_deref())
@@ -190,20 +237,21 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
     };
     let opts = RunOptions {
         tensorboard,
-        ..RunOptions::new(Progress::Shown)
+        announce: true,
+        ..RunOptions::new(progress)
     };
     let outcome = engine::run(&cfg, &dir, opts, resume.as_ref())?;
     let h = &cfg.hyper;
     let label = format!(
-        "DQN on {}: engine {}, replay {:?}, schedule {}, preset {:?}, seed {}",
+        "DQN on {}: {} engine, {} replay, schedule {}, {} preset, seed {}",
         h.env.spec().gym_id,
         h.engine.name(),
-        h.replay,
+        h.replay.name(),
         h.schedule,
-        h.preset,
+        h.preset.name(),
         h.seed
     );
-    print_summary(&label, &outcome.metrics, &dir);
+    print_summary(&label, h, &outcome.metrics, &dir);
     if let Some(p) = &outcome.pipeline {
         print_pipeline(p);
     }

@@ -49,6 +49,17 @@ pub enum Preset {
     Zoo,
 }
 
+impl Preset {
+    /// The lower-case name used on the command line and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Default => "default",
+            Self::Paper => "paper",
+            Self::Zoo => "zoo",
+        }
+    }
+}
+
 /// What a run learns with: fixed for its whole life, checkpoints included.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Hyperparameters {
@@ -176,6 +187,15 @@ pub struct IpcConfig {
     /// receiving) before it is declared stalled, its credit revoked and its slot freed.
     #[serde(default = "default_stall_timeout")]
     pub stall_timeout: f64,
+    /// Actors that must have claimed a slot (spawned, joined by hand or remote) before
+    /// the run's clock starts: its time budget, `seconds_to_solve` and the wall seconds
+    /// of its CSVs leave out the wait (0: no wait); may change on resume.
+    #[serde(default)]
+    pub wait_for_actors: usize,
+    /// Seconds the run waits for `wait_for_actors` actors before it fails; may change on
+    /// resume.
+    #[serde(default = "default_wait_timeout")]
+    pub wait_timeout: f64,
     /// Run id in every service name (None: derived from the process id and time); may
     /// change on resume.
     pub run_id: Option<String>,
@@ -226,6 +246,8 @@ impl Default for IpcConfig {
             credit_lead: 2,
             actor_restarts: 3,
             stall_timeout: default_stall_timeout(),
+            wait_for_actors: 0,
+            wait_timeout: default_wait_timeout(),
             listen: None,
             remote_actors: 0,
             lease: default_lease(),
@@ -243,6 +265,10 @@ fn default_envs_per_actor() -> usize {
 
 fn default_stall_timeout() -> f64 {
     5.0
+}
+
+fn default_wait_timeout() -> f64 {
+    600.0
 }
 
 fn default_lease() -> f64 {
@@ -719,6 +745,14 @@ impl TrainConfig {
             ipc.stall_timeout,
             MAX_STALL_SECONDS,
         )?;
+        seconds(Field::WaitTimeout, ipc.wait_timeout, MAX_STALL_SECONDS)?;
+        if ipc.wait_for_actors > self.actor_slots() {
+            return Err(ConfigError::new(
+                Field::WaitForActors,
+                ipc.wait_for_actors,
+                Rule::AtMost(self.actor_slots() as u64),
+            ));
+        }
         if !ipc.actor_schedules.is_empty() && ipc.actor_schedules.len() != ipc.actors {
             return Err(ConfigError::new(
                 Field::ActorSchedule,

@@ -78,6 +78,22 @@ pub enum CheckpointError {
 }
 
 impl CheckpointError {
+    /// A maker of [`Self::Format`] errors of the file `path`.
+    fn format_at(path: &Path) -> impl Fn(String) -> Self + Copy + '_ {
+        move |msg| Self::Format {
+            path: path.to_path_buf(),
+            msg,
+        }
+    }
+
+    /// A maker of [`Self::Read`] errors of the file `path`.
+    fn read_at(path: &Path) -> impl Fn(std::io::Error) -> Self + Copy + '_ {
+        move |source| Self::Read {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
     /// True when the checkpoint given is the problem (missing, damaged, does not fit),
     /// not the writing of one.
     pub fn is_usage(&self) -> bool {
@@ -352,6 +368,142 @@ fn le_values<T, const N: usize>(bytes: &[u8], from: fn([u8; N]) -> T) -> Vec<T> 
         .collect()
 }
 
+/// Checks every tensor of `st` against the checksums in the metadata `meta`.
+fn check_tensor_sums(st: &SafeTensors<'_>, meta: &HashMap<String, String>) -> Result<(), String> {
+    let sums: BTreeMap<String, String> = serde_json::from_str(
+        meta.get("tensor_crc32c")
+            .ok_or_else(|| "no tensor checksums in the metadata".to_string())?,
+    )
+    .map_err(|e| format!("tensor checksums: {e}"))?;
+    for (name, view) in st.tensors() {
+        if sums.get(&name) != Some(&checksum(view.data())) {
+            return Err(format!(
+                "tensor {name} fails its checksum: the file is damaged"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A policy file's network and where it came from.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    /// The network.
+    pub net: QNetwork,
+    /// Env steps of the run when the network was saved (the best evaluation's).
+    pub env_step: Option<u64>,
+    /// The mean return of the evaluation that made it the best.
+    pub eval_mean_return: Option<f64>,
+}
+
+/// Largest safetensors header read to tell a file's format.
+const MAX_HEADER_BYTES: u64 = 100 << 20;
+
+/// The metadata `format` of the safetensors file `path` (e.g. [`FORMAT`] or
+/// [`POLICY_FORMAT`]), read from its header alone.
+pub fn file_format(path: &Path) -> Result<String, CheckpointError> {
+    use std::io::Read;
+    let (format, read) = (
+        CheckpointError::format_at(path),
+        CheckpointError::read_at(path),
+    );
+    let mut file = std::fs::File::open(path).map_err(read)?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).map_err(read)?;
+    let len = u64::from_le_bytes(len);
+    if len > MAX_HEADER_BYTES {
+        return Err(format(format!(
+            "a header of {len} bytes: not a safetensors file of this program"
+        )));
+    }
+    let mut header = Vec::new();
+    file.take(len).read_to_end(&mut header).map_err(read)?;
+    let header: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| format(format!("its header: {e}")))?;
+    header
+        .get("__metadata__")
+        .and_then(|m| m.get("format"))
+        .and_then(serde_json::Value::as_str)
+        .map(str::to_string)
+        .ok_or_else(|| format("no format in its metadata: not a file of this program".into()))
+}
+
+/// Largest policy file read: a network of a billion parameters is not one of ours.
+const MAX_POLICY_BYTES: u64 = 1 << 32;
+
+/// Reads a policy file (`best.safetensors`: the tensors `0.weight`, `0.bias`, `2.weight`,
+/// ... of PyTorch's `nn.Sequential`), its shape taken from the tensors themselves.
+pub fn load_policy(path: &Path) -> Result<Policy, CheckpointError> {
+    let (format, read) = (
+        CheckpointError::format_at(path),
+        CheckpointError::read_at(path),
+    );
+    let size = std::fs::metadata(path).map_err(read)?.len();
+    if size > MAX_POLICY_BYTES {
+        return Err(format(format!(
+            "{size} bytes is more than a policy file of this program holds"
+        )));
+    }
+    let bytes = std::fs::read(path).map_err(read)?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
+    let meta = header
+        .metadata()
+        .clone()
+        .ok_or_else(|| format("no metadata".into()))?;
+    if meta.get("format").map(String::as_str) != Some(POLICY_FORMAT) {
+        return Err(format(format!("metadata format is not {POLICY_FORMAT}")));
+    }
+    check_tensor_sums(&st, &meta).map_err(format)?;
+    let mut sizes = Vec::new();
+    let mut values = Vec::new();
+    for k in (0..).step_by(2) {
+        let Ok(w) = st.tensor(&format!("{k}.weight")) else {
+            break;
+        };
+        let b = st
+            .tensor(&format!("{k}.bias"))
+            .map_err(|_| format(format!("tensor {k}.bias is missing")))?;
+        let (&[out, inp], &[bias]) = (w.shape(), b.shape()) else {
+            return Err(format(format!(
+                "layer {k} is not a [out, in] weight and [out] bias"
+            )));
+        };
+        if w.dtype() != Dtype::F32 || b.dtype() != Dtype::F32 || bias != out {
+            return Err(format(format!("layer {k} is not f32 [out, in] and [out]")));
+        }
+        if sizes.last().is_some_and(|&prev| prev != inp) {
+            return Err(format(format!(
+                "layer {k} takes {inp} inputs, the layer before gives another number"
+            )));
+        }
+        if sizes.is_empty() {
+            sizes.push(inp);
+        }
+        sizes.push(out);
+        values.push((
+            le_values(w.data(), f32::from_le_bytes),
+            le_values(b.data(), f32::from_le_bytes),
+        ));
+    }
+    let (Some(&input), Some(&output)) = (sizes.first(), sizes.last()) else {
+        return Err(format("no tensor 0.weight: not a policy".into()));
+    };
+    let shape = NetShape::new(input, &sizes[1..sizes.len() - 1], output)
+        .map_err(|e| format(e.to_string()))?;
+    let mut params = vec![0.0f32; shape.num_params()];
+    for (layer, (w, b)) in shape.layers().iter().zip(&values) {
+        params[layer.weights()].copy_from_slice(w);
+        params[layer.bias()].copy_from_slice(b);
+    }
+    let net = QNetwork::from_params(shape, params).map_err(|e| format(e.to_string()))?;
+    Ok(Policy {
+        net,
+        env_step: meta.get("env_step").and_then(|v| v.parse().ok()),
+        eval_mean_return: meta.get("eval_mean_return").and_then(|v| v.parse().ok()),
+    })
+}
+
 /// Reads the checkpoint in run directory `dir` (or the file `dir` itself).
 pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
     let path = if dir.is_dir() {
@@ -394,18 +546,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
             "its state fails its checksum: the file is damaged".into(),
         ));
     }
-    let sums: BTreeMap<String, String> = serde_json::from_str(
-        meta.get("tensor_crc32c")
-            .ok_or_else(|| format("no tensor checksums in the metadata".into()))?,
-    )
-    .map_err(|e| format(format!("tensor checksums: {e}")))?;
-    for (name, view) in st.tensors() {
-        if sums.get(&name) != Some(&checksum(view.data())) {
-            return Err(format(format!(
-                "tensor {name} fails its checksum: the file is damaged"
-            )));
-        }
-    }
+    check_tensor_sums(&st, &meta).map_err(format)?;
     let state: CheckpointState =
         serde_json::from_str(state_text).map_err(|e| format(format!("state: {e}")))?;
     let cfg = &state.config;

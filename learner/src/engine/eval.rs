@@ -25,6 +25,45 @@ pub struct EvalResult {
     pub q_max: f64,
 }
 
+/// Index offset of the final evaluation's episodes in the `Eval` stream, apart from the
+/// periodic evaluations' (so `learner evaluate` with a run's seed and last network plays
+/// that run's final evaluation again).
+pub const FINAL_EVAL_INDEX: u64 = 1 << 32;
+
+/// The greedy episodes one evaluation played to their end, in the order they started.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Played {
+    /// Return of each finished episode.
+    pub returns: Vec<f64>,
+    /// Length (env steps) of each finished episode.
+    pub lengths: Vec<u32>,
+    /// `stop` cut the evaluation short.
+    pub interrupted: bool,
+    /// Sum, count and largest of the greedy action's Q-values over the states visited.
+    q: (f64, u64, f64),
+}
+
+impl Played {
+    /// Mean, lowest and highest return and the Q-value figures of these episodes.
+    pub fn summary(&self) -> EvalResult {
+        let n = self.returns.len();
+        let (q_sum, q_seen, q_max) = self.q;
+        EvalResult {
+            mean: self.returns.iter().fold(0.0, |a, r| a + r) / n.max(1) as f64,
+            min: self.returns.iter().copied().fold(f64::INFINITY, f64::min),
+            max: self
+                .returns
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max),
+            episodes: n,
+            interrupted: self.interrupted,
+            q_mean: q_sum / q_seen.max(1) as f64,
+            q_max,
+        }
+    }
+}
+
 /// Plays `episodes` greedy episodes of `env`; episode `k` resets from stream `Eval` index
 /// `first_index + k` under `root`, so repeated evaluations face the same start states.
 /// `stop` is asked before every step of the episodes; when it says stop, the episodes
@@ -37,12 +76,24 @@ pub fn evaluate(
     first_index: u64,
     stop: &dyn Fn() -> bool,
 ) -> Result<EvalResult, EnvError> {
+    Ok(play(env, net, episodes, root, first_index, stop)?.summary())
+}
+
+/// Plays the episodes of [`evaluate`] and keeps each one's return and length.
+pub fn play(
+    env: EnvId,
+    net: &QNetwork,
+    episodes: usize,
+    root: u64,
+    first_index: u64,
+    stop: &dyn Fn() -> bool,
+) -> Result<Played, EnvError> {
     let dim = env.spec().obs_dim;
-    let mut envs: Vec<(AnyEnv, Observation, f64)> = (0..episodes)
+    let mut envs: Vec<(AnyEnv, Observation, f64, u32)> = (0..episodes)
         .map(|k| {
             let mut env = AnyEnv::new(env)?;
             let obs = env.reset(&mut seed::rng(root, Stream::Eval, first_index + k as u64));
-            Ok((env, obs, 0.0))
+            Ok((env, obs, 0.0, 0))
         })
         .collect::<Result<_, EnvError>>()?;
     let mut acts = Activations::new(net.shape(), episodes);
@@ -71,11 +122,12 @@ pub fn evaluate(
             q_max = q_max.max(best);
             q_seen += 1;
             c += 1;
-            let (env, obs, ret) = &mut envs[e];
+            let (env, obs, ret, len) = &mut envs[e];
             match env.step(action) {
                 Ok(out) => {
                     *obs = out.obs;
                     *ret += f64::from(out.reward);
+                    *len += 1;
                     !(out.terminated || out.truncated)
                 }
                 Err(_) => false,
@@ -86,21 +138,12 @@ pub fn evaluate(
     for &e in &live {
         finished[e] = false;
     }
-    let returns: Vec<f64> = envs
-        .iter()
-        .zip(&finished)
-        .filter(|(_, done)| **done)
-        .map(|(e, _)| e.2)
-        .collect();
-    let n = returns.len();
-    Ok(EvalResult {
-        mean: returns.iter().fold(0.0, |a, r| a + r) / n.max(1) as f64,
-        min: returns.iter().copied().fold(f64::INFINITY, f64::min),
-        max: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        episodes: n,
+    let done = || envs.iter().zip(&finished).filter(|(_, done)| **done);
+    Ok(Played {
+        returns: done().map(|(e, _)| e.2).collect(),
+        lengths: done().map(|(e, _)| e.3).collect(),
         interrupted,
-        q_mean: q_sum / q_seen.max(1) as f64,
-        q_max,
+        q: (q_sum, q_seen, q_max),
     })
 }
 
@@ -124,6 +167,7 @@ mod tests {
             // Matches playing each episode alone with single-observation forwards.
             let mut acts = Activations::new(net.shape(), 1);
             let mut total = 0.0;
+            let mut steps = 0_u64;
             for k in 0..7 {
                 let mut env = AnyEnv::new(id).expect("built in");
                 let mut obs = env.reset(&mut seed::rng(3, Stream::Eval, k));
@@ -131,6 +175,7 @@ mod tests {
                     let action = net.greedy_action(&obs[..id.spec().obs_dim], &mut acts);
                     let out = env.step(action).expect("running");
                     total += f64::from(out.reward);
+                    steps += 1;
                     obs = out.obs;
                     if out.terminated || out.truncated {
                         break;
@@ -138,6 +183,14 @@ mod tests {
                 }
             }
             assert!((total / 7.0 - a.mean).abs() < 1e-9, "{id}");
+            let played = play(id, &net, 7, 3, 0, &never).expect("built in");
+            assert_eq!(played.summary(), a);
+            assert_eq!(played.lengths.len(), 7);
+            assert_eq!(
+                played.lengths.iter().map(|&l| u64::from(l)).sum::<u64>(),
+                steps,
+                "{id}"
+            );
         }
     }
 

@@ -20,6 +20,19 @@ pub enum StopReason {
     Diverged,
 }
 
+impl StopReason {
+    /// What stopped the run, in words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Budget => "its env-step or episode budget was spent",
+            Self::Solved => "it solved the env (--until-solved)",
+            Self::TimeLimit => "its time budget was spent (--max-seconds)",
+            Self::Interrupted => "a stop signal",
+            Self::Diverged => "training diverged (a non-finite loss, gradient or parameter)",
+        }
+    }
+}
+
 /// Where a run's returns come from.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -1,4 +1,5 @@
-//! What a DQN run writes as it goes: episodes.csv, evals.csv and the progress bar.
+//! What a DQN run writes as it goes: episodes.csv, evals.csv, TensorBoard's events and
+//! its progress (a bar, or plain lines where stderr is not a terminal).
 
 use super::eval::EvalResult;
 use crate::progress::Progress;
@@ -18,6 +19,10 @@ pub struct Recorder {
     episodes_csv: CsvWriter,
     evals_csv: CsvWriter,
     bar: ProgressBar,
+    /// Plain progress lines: how often, and when the last was printed.
+    lines: Option<(std::time::Duration, Instant)>,
+    /// The env-step budget the progress is shown against.
+    max_env_steps: u64,
     /// Mean evaluation return that counts as solved (the env's reward threshold).
     threshold: f64,
     /// TensorBoard's event file (None: turned off).
@@ -26,6 +31,8 @@ pub struct Recorder {
     /// (None: not yet in this process).
     rates_at: Option<(Instant, u64, u64)>,
     start: Instant,
+    /// Since when the run's clock stands still (a run waiting for its actors).
+    held: Option<Instant>,
     recent: VecDeque<f64>,
     episodes: u64,
     evals: u64,
@@ -152,12 +159,15 @@ impl Recorder {
             episodes_csv: dir.csv("episodes.csv", &EPISODES_HEADER)?,
             evals_csv: dir.csv("evals.csv", &EVALS_HEADER)?,
             bar: progress.bar(max_env_steps, "env steps"),
+            lines: progress.line_every().map(|every| (every, Instant::now())),
+            max_env_steps,
             threshold,
             tb: tensorboard
                 .then(|| EventWriter::create(dir.path()))
                 .transpose()?,
             rates_at: None,
             start: Instant::now(),
+            held: None,
             recent: VecDeque::with_capacity(RECENT_EPISODES),
             episodes: 0,
             evals: 0,
@@ -193,12 +203,15 @@ impl Recorder {
             episodes_csv: dir.csv_continue(episodes)?,
             evals_csv: dir.csv_continue(evals)?,
             bar: progress.bar(max_env_steps, "env steps"),
+            lines: progress.line_every().map(|every| (every, Instant::now())),
+            max_env_steps,
             threshold,
             tb,
             rates_at: None,
             start: Instant::now()
                 .checked_sub(elapsed)
                 .unwrap_or_else(Instant::now),
+            held: None,
             recent: s.recent.iter().copied().collect(),
             episodes: s.episodes,
             evals: s.evals,
@@ -224,9 +237,24 @@ impl Recorder {
         })
     }
 
-    /// Seconds since the run started.
+    /// Seconds the run's clock has run since it started.
     pub fn elapsed(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
+        self.held
+            .unwrap_or_else(Instant::now)
+            .saturating_duration_since(self.start)
+            .as_secs_f64()
+    }
+
+    /// Stops the run's clock until [`Self::release_clock`].
+    pub fn hold_clock(&mut self) {
+        self.held.get_or_insert_with(Instant::now);
+    }
+
+    /// Starts the run's clock again where it stood.
+    pub fn release_clock(&mut self) {
+        if let Some(held) = self.held.take() {
+            self.start += held.elapsed();
+        }
     }
 
     /// Episodes recorded.
@@ -317,6 +345,23 @@ impl Recorder {
             "ep {} ret10 {recent:.0} eps {epsilon:.3} upd/s {ups:.0}",
             self.episodes
         ));
+        if let Some((every, last)) = &mut self.lines
+            && last.elapsed() >= *every
+        {
+            *last = Instant::now();
+            let share = 100.0 * env_step as f64 / self.max_env_steps.max(1) as f64;
+            let recent = if self.recent.is_empty() {
+                "none yet".to_string()
+            } else {
+                format!("{recent:.1}")
+            };
+            dqn_common::errln!(
+                "learner: {:.0} s, env steps {env_step}/{} ({share:.0}%), episodes {}, mean return of the latest 10 {recent}, epsilon {epsilon:.3}, updates {updates} ({ups:.0}/s)",
+                self.elapsed(),
+                self.max_env_steps,
+                self.episodes,
+            );
+        }
         Ok(())
     }
 

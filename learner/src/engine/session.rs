@@ -22,18 +22,17 @@ use crate::rundir::RunDir;
 use dqn_common::{Episode, Transition};
 use std::time::{Duration, Instant};
 
-/// Index offset of the final evaluation's episodes in the `Eval` stream, apart from the
-/// periodic evaluations'.
-const FINAL_EVAL_INDEX: u64 = 1 << 32;
-
-/// How often the progress bar is redrawn.
+/// How often the progress bar is redrawn (and a progress line considered).
 const TICK: Duration = Duration::from_millis(100);
 
 /// How a session is run, apart from its config.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RunOptions {
-    /// Draw the run's progress bar.
+    /// How the run shows its progress.
     pub progress: Progress,
+    /// Print the run's own lines (its run id, where it listens): a run of a sweep, which
+    /// shows nothing of its own, does not.
+    pub announce: bool,
     /// Train at all (false: an ingest-only learner, to measure the transport alone).
     pub learn: bool,
     /// Write TensorBoard event files into the run directory.
@@ -41,10 +40,12 @@ pub struct RunOptions {
 }
 
 impl RunOptions {
-    /// A learning run with the given progress display, logging to TensorBoard.
+    /// A learning run with the given progress display, logging to TensorBoard; it
+    /// announces itself unless its progress is hidden.
     pub fn new(progress: Progress) -> Self {
         Self {
             progress,
+            announce: progress != Progress::Hidden,
             learn: true,
             tensorboard: true,
         }
@@ -72,7 +73,7 @@ pub struct Session<'a> {
     cfg: &'a TrainConfig,
     dir: &'a RunDir,
     learn: bool,
-    shown: bool,
+    announce: bool,
     agent: Agent,
     rec: Recorder,
     /// Updates due and not yet done.
@@ -129,7 +130,7 @@ impl<'a> Session<'a> {
             cfg,
             dir,
             learn: opts.learn,
-            shown: opts.progress == Progress::Shown,
+            announce: opts.announce,
             owed,
             next_target: next_multiple(at, h.learning_starts, h.target_update),
             // The learner cannot step an external env: its actors' episodes stand in.
@@ -294,15 +295,26 @@ impl<'a> Session<'a> {
         Ok(self.rec.scalars(self.agent.inserted(), &refs)?)
     }
 
+    /// Stops the run's clock (its time budget, seconds to solve, the CSVs' wall seconds)
+    /// until [`Self::release_clock`]: a run waiting for its actors.
+    pub fn hold_clock(&mut self) {
+        self.rec.hold_clock();
+    }
+
+    /// Starts the run's clock again where it stood.
+    pub fn release_clock(&mut self) {
+        self.rec.release_clock();
+    }
+
     /// Prints a line above the progress bar.
     pub fn println(&self, line: String) {
         self.rec.println(line);
     }
 
-    /// Prints a line above the progress bar when the run shows its progress (a run of a
-    /// sweep does not announce itself).
+    /// Prints one of the run's own lines (its run id, where it listens) above the
+    /// progress bar, unless the run does not announce itself (a run of a sweep).
     pub fn announce(&self, line: String) {
-        if self.shown {
+        if self.announce {
             self.rec.println(line);
         }
     }
@@ -410,7 +422,7 @@ impl<'a> Session<'a> {
                 self.agent.online(),
                 episodes,
                 h.seed,
-                FINAL_EVAL_INDEX,
+                eval::FINAL_EVAL_INDEX,
                 &stop,
             )?;
             (Evaluation::Greedy, r.mean, r.episodes, r.interrupted)

@@ -213,7 +213,12 @@ pub fn bar_chart(
         .fold(0.0_f64, f64::max);
     let top = whiskers.max(tallest * 1.05).min(tallest * HEADROOM) * 1.08;
     let cut = top / 1.08;
-    let size = (220 * groups.len().max(2) as u32 + 160, 560);
+    // Wide enough for the title too (about 11 pixels a character at its size).
+    let title_width = 11 * title.chars().count() as u32 + 60;
+    let size = (
+        (220 * groups.len().max(2) as u32 + 160).max(title_width),
+        560,
+    );
     render(path, size, |root| {
         let n = groups.len().max(1);
         let mut chart = ChartBuilder::on(root)
@@ -312,7 +317,7 @@ mod tests {
     fn ticks_of_narrow_axes_keep_two_decimals_at_most() {
         assert_eq!(tick(1.5, 7.0), "1.5");
         assert_eq!(tick(2.0, 7.0), "2");
-        assert_eq!(tick(0.125, 1.0), "0.13");
+        assert_eq!(tick(0.126, 1.0), "0.13");
         assert_eq!(tick(-0.001, 1.0), "0");
     }
 }

@@ -53,6 +53,18 @@ pub enum ActorsError {
         /// Env steps stored.
         env_steps: u64,
     },
+    /// Fewer actors than `--wait-for-actors` asked for claimed a slot in time.
+    #[error(
+        "only {joined} of the {wanted} actors --wait-for-actors asks for claimed a slot within {secs} s (--wait-timeout); see the learner's run id line for how they join"
+    )]
+    NotJoined {
+        /// Actors that held a slot when the wait ended.
+        joined: usize,
+        /// Actors waited for.
+        wanted: usize,
+        /// Seconds waited.
+        secs: f64,
+    },
 }
 
 impl ActorsError {

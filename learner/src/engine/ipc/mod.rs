@@ -26,6 +26,7 @@
 pub mod credits;
 pub mod launcher;
 pub mod ledger;
+mod reach;
 pub mod roundtrip;
 pub mod slots;
 
@@ -267,12 +268,25 @@ pub fn run(
         } else {
             ""
         };
+        let (connect, others) = reach::connect_endpoint(r.endpoint());
+        let which = if connect == r.endpoint() && others.is_empty() {
+            String::new()
+        } else if others.is_empty() {
+            " (this host's address; give another name of it if the actors' hosts reach it by one)".to_string()
+        } else {
+            let others: Vec<String> = others.iter().map(ToString::to_string).collect();
+            format!(
+                " (one of this host's addresses; its others: {}: give the one the actors' hosts reach)",
+                others.join(", ")
+            )
+        };
+        let secret = secret_path(cfg, dir);
+        let secret = std::fs::canonicalize(&secret).unwrap_or(secret);
         format!(
-            "; listening on {} for {} remote actors (--connect {}{tls} --run-secret-file {} --run {run_id} --index {} to {})",
+            "; listening on {} for {} remote actors: actor --connect {connect}{tls} --run-secret-file {} --run {run_id} --index {} to {}{which}",
             r.endpoint(),
             remote_slots.len(),
-            r.endpoint(),
-            secret_path(cfg, dir).display(),
+            secret.display(),
             remote_slots.start,
             remote_slots.end - 1
         )
@@ -314,11 +328,16 @@ pub fn run(
         },
         last_logged: Instant::now(),
         starved_since: None,
+        waiting: None,
         producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
         link,
         remote,
         session,
     };
+    if cfg.ipc.wait_for_actors > 0 {
+        runner.session.hold_clock();
+        runner.waiting = Some(Instant::now());
+    }
     runner.broadcast(false)?;
     runner.publish_credits()?;
     // A signal that came before the actors would start leaves them unstarted.
@@ -459,6 +478,9 @@ struct Runner<'a> {
     last_logged: Instant,
     /// Since when a training-bound learner has had nothing to train (None: it has).
     starved_since: Option<Instant>,
+    /// Since when the run waits for `--wait-for-actors` actors, its clock held (None:
+    /// it does not wait).
+    waiting: Option<Instant>,
     /// Owners that may produce at once while not training-bound: twice the machine's cores
     /// (one producer per core left the learner waiting; more only queue their batches).
     producers: usize,
@@ -566,6 +588,7 @@ impl Runner<'_> {
             if let Some(reason) = self.session.exhausted() {
                 return Ok(reason);
             }
+            self.check_wait()?;
             let mut progressed = false;
             // Receive, unless the learner is too far behind its updates (then actors'
             // stall clocks stop: it is the learner that does not take their batches).
@@ -624,6 +647,33 @@ impl Runner<'_> {
                 .into());
             }
         }
+    }
+
+    /// Starts the run's clock once `--wait-for-actors` actors hold a slot; fails when
+    /// they do not within `--wait-timeout`.
+    fn check_wait(&mut self) -> Result<(), RunError> {
+        let Some(since) = self.waiting else {
+            return Ok(());
+        };
+        let ipc = &self.session.config().ipc;
+        let (wanted, timeout) = (ipc.wait_for_actors, ipc.wait_timeout);
+        let joined = self.slots.owned().count();
+        let waited = since.elapsed().as_secs_f64();
+        if joined >= wanted {
+            self.waiting = None;
+            self.session.release_clock();
+            self.session.announce(format!(
+                "learner: {joined} actors hold a slot after {waited:.1} s of waiting; the run's clock starts"
+            ));
+        } else if waited > timeout {
+            return Err(ActorsError::NotJoined {
+                joined,
+                wanted,
+                secs: timeout,
+            }
+            .into());
+        }
+        Ok(())
     }
 
     /// Grants credits just in time: while training-bound, one batch at a time and only
