@@ -8,7 +8,7 @@ repeated (`--repeat`, default 3) and given as median [min-max] over the repeats;
 do not depend on time (env steps of the deterministic sync engine) are given once.
 
 usage: python3 docs/measure.py [--repeat N] [--only a,b] [--soak-seconds S]
-sections: criterion kernels sweep compare learning-sync learning-ipc stay envs pipeline latency soak
+sections: criterion kernels sweep compare learning-sync drift learning-ipc stay stay-variants envs pipeline envs-per-actor latency soak
 """
 
 import argparse
@@ -355,10 +355,41 @@ def learning_sync(args):
     s.finish("\n".join(md))
 
 
+# The sync rows tests/tests/results_drift.rs runs again and compares exactly.
+DRIFT_RUNS = [(replay, seed) for replay in ("uniform", "per") for seed in (0, 1, 2)]
+
+
+def drift(args):
+    """A few runs of the deterministic sync engine, per seed, as `learner train` gives
+    them: the rows the drift test checks against this build."""
+    s = Section("drift")
+    md = [
+        s.stamp("learner train --engine sync --replay R --seed S --until-solved")
+        + " Default preset, CartPole-v1: seeds 0..=2 of the learning-quality table above. "
+        "These counts do not depend on timing; `tests/tests/results_drift.rs` runs the same "
+        "commands and fails when they no longer give these numbers.",
+        "",
+        "| replay | seed | env steps to solve | episodes to solve | updates | final 100-episode eval |",
+        "|---|---|---|---|---|---|",
+    ]
+    for replay, seed in DRIFT_RUNS:
+        d = Path(tempfile.mkdtemp(prefix="dqn-measure-drift-"))
+        s.run([BIN / "learner", "train", "--engine", "sync", "--replay", replay, "--seed", seed,
+               "--until-solved", "--quiet", "--out", d / "r"])
+        m = json.loads((d / "r" / "metrics.json").read_text())
+        shutil.rmtree(d)
+        solve = lambda k: "-" if m[k] is None else str(m[k])
+        md.append(
+            f"| {replay} | {seed} | {solve('env_steps_to_solve')} | {solve('episodes_to_solve')} "
+            f"| {m['updates']} | {m['final_eval_mean_return']!r} |"
+        )
+    s.finish("\n".join(md))
+
+
 def learning_ipc(args):
     s = Section("learning-ipc")
     md = [
-        s.stamp("learner train --engine ipc --replay R --seed S --until-solved, S in 0..9")
+        s.stamp("learner train --engine ipc --replay R --seed S --until-solved, S in 0..=9")
         + " 2 actors, default preset, one run at a time.",
         "",
         "| replay | solved | median env steps to solve | median wall seconds to solve | median batch transit p99 | median weight staleness p99 | dropped |",
@@ -457,6 +488,65 @@ def stay(args):
     s.finish("\n".join(md))
 
 
+# The default preset with one of its parts taken out (issue 16), uniform replay.
+STAY_VARIANTS = [
+    ("new default preset", []),
+    ("without the terminal reserve (`--terminal-reserve 0`)", ["--terminal-reserve", "0"]),
+    ("one learning rate throughout (`--solved-lr-scale 1`)", ["--solved-lr-scale", "1"]),
+    ("a 50,000-transition buffer (`--buffer-size 50000`)", ["--buffer-size", "50000"]),
+    (
+        "only the wider network (`--terminal-reserve 0 --solved-lr-scale 1 --buffer-size 50000`)",
+        ["--terminal-reserve", "0", "--solved-lr-scale", "1", "--buffer-size", "50000"],
+    ),
+    ("the 64x64 network (`--hidden 64,64 --train-frequency 4`)", ["--hidden", "64,64", "--train-frequency", "4"]),
+]
+
+
+def stay_variants(args):
+    """What each part of the default preset is worth for staying solved: the sync engine,
+    uniform replay, seeds 100..=109 (and the new preset on held-out seeds 200..=209), two
+    runs at a time. Env-step figures: they do not depend on timing."""
+    s = Section("stay-variants")
+    cmd = "learner train --engine sync --seed S --max-env-steps 300000 --quiet [flags]"
+    md = [
+        s.stamp(cmd) + " Uniform replay, S in 100..=109, two runs at a time.",
+        "",
+        "| variant | evaluations >= 475 after the first solve (median) | final eval >= 475 | median env steps to solve |",
+        "|---|---|---|---|",
+    ]
+    rows = STAY_VARIANTS + [("held-out seeds 200..=209", None)]
+    for name, flags in rows:
+        seeds = range(200, 210) if flags is None else range(100, 110)
+        root = Path(tempfile.mkdtemp(prefix="dqn-measure-variants-"))
+        procs = []
+        results = []
+        for seed in seeds:
+            d = root / str(seed)
+            argv = [str(BIN / "learner"), "train", "--engine", "sync", "--seed", str(seed),
+                    "--max-env-steps", "300000", "--quiet", "--no-tensorboard", "--out", str(d)]
+            argv += flags or []
+            pr = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            procs.append((d, argv, pr))
+            if len(procs) == 2 or seed == seeds[-1]:
+                for d, argv, pr in procs:
+                    _, err = pr.communicate()
+                    s.log.append(f"$ {' '.join(argv)}\n{err}")
+                    if pr.returncode != 0:
+                        sys.exit(f"[stay-variants] failed ({pr.returncode}): {err}")
+                    results.append(json.loads((d / "metrics.json").read_text()))
+                procs = []
+        shutil.rmtree(root)
+        stayed = [m["evals_at_threshold_after_first_solve"] or 0.0 for m in results]
+        final = sum((m["final_eval_mean_return"] or 0) >= 475 for m in results)
+        solve = [m["env_steps_to_solve"] for m in results if m["env_steps_to_solve"] is not None]
+        print(f"[stay-variants] {name}", flush=True)
+        md.append(
+            f"| {name} | {statistics.median(stayed):.2f} | {final}/{len(results)} "
+            f"| {f'{statistics.median(solve):,.0f}' if solve else '-'} |"
+        )
+    s.finish("\n".join(md))
+
+
 def pipeline(args):
     s = Section("pipeline")
     counts = ",".join(["1,2,4,8,16,32"] * args.repeat)
@@ -472,8 +562,10 @@ def pipeline(args):
     ]
     rows = {}
     dropped = 0
-    for load, actors, env, _, ups, _, t99, *_, drop in re.findall(
-        r"^(ingest|train)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)us\s+(\d+)us\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)$", out, re.M
+    # load, actors, env steps/s, per local, per remote, updates/s, transit p50, p99,
+    # credit rtt p99, weights rtt p99, lag p50, dropped
+    for load, actors, env, _, _, ups, _, t99, *_, drop in re.findall(
+        r"^(ingest|train)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)us\s+(\d+)us\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)$", out, re.M
     ):
         rows.setdefault((load, int(actors)), []).append((float(env), float(ups), float(t99)))
         dropped += int(drop)
@@ -482,7 +574,32 @@ def pipeline(args):
         md.append(
             f"| {load} | {actors} | {col(0, si)} | {col(1, lambda x: f'{x:,.0f}')} | {col(2, lambda x: f'{x:,.0f}')} us |"
         )
+    if not rows:
+        sys.exit("[pipeline] no row of the bench's output was understood: its columns changed")
     md += ["", f"Transitions dropped over all {sum(len(v) for v in rows.values())} rows: {dropped}."]
+    s.finish("\n".join(md))
+
+
+def envs_per_actor(args):
+    """Ingest with K envs per actor (one batched forward pass for the K observations),
+    1 and 2 actors, at batch sizes that give the batched pass room."""
+    s = Section("envs-per-actor")
+    cmd = "learner bench pipeline --actors 1,2 --load ingest --seconds 6 --envs-per-actor K --actor-batch B"
+    md = [
+        s.stamp(cmd, times(args.repeat)) + " Ingest only; median [min-max] over the runs.",
+        "",
+        "| K | B | 1 actor, env steps/s | 2 actors, env steps/s |",
+        "|---|---|---|---|",
+    ]
+    pattern = re.compile(r"^ingest\s+(\d+)\s+(\d+)\s", re.M)
+    for k, b in ((1, 64), (16, 64), (16, 256), (32, 512), (64, 1024)):
+        rates = {1: [], 2: []}
+        for _ in range(args.repeat):
+            out = s.run([BIN / "learner", "bench", "pipeline", "--actors", "1,2", "--load", "ingest",
+                         "--seconds", "6", "--envs-per-actor", k, "--actor-batch", b])
+            for actors, rate in pattern.findall(out):
+                rates[int(actors)].append(float(rate))
+        md.append(f"| {k} | {b} | {spread(rates[1], si)} | {spread(rates[2], si)} |")
     s.finish("\n".join(md))
 
 
@@ -493,7 +610,7 @@ def latency(args):
     cases += [(w, 0, True) for w in ("event", "pipe")]
     md = [
         s.stamp("ipc_latency --wait W --neighbours N --iterations 20000") + " The pinned rows ran under `taskset -c 0`."
-        + f" One way (half the round trip) of a 64-transition batch (3 KiB); median [min-max] over {args.repeat} runs.",
+        + f" One way (half the round trip) of a 64-transition batch (4,096 bytes); median [min-max] over {args.repeat} runs.",
         "",
         "| waiting | busy neighbour processes | CPUs | p50 | p99 | p99.9 | max |",
         "|---|---|---|---|---|---|---|",
@@ -530,10 +647,13 @@ SECTIONS = {
     "sweep": sweep,
     "compare": compare,
     "learning-sync": learning_sync,
+    "drift": drift,
     "learning-ipc": learning_ipc,
     "stay": stay,
+    "stay-variants": stay_variants,
     "envs": envs,
     "pipeline": pipeline,
+    "envs-per-actor": envs_per_actor,
     "latency": latency,
     "soak": soak,
 }
