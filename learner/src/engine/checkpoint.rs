@@ -368,6 +368,21 @@ fn le_values<T, const N: usize>(bytes: &[u8], from: fn([u8; N]) -> T) -> Vec<T> 
         .collect()
 }
 
+/// The tensors and metadata of the safetensors file `bytes`, whose metadata must say it
+/// is of `expected` format; a refusal in words.
+fn open_file<'b>(
+    bytes: &'b [u8],
+    expected: &str,
+) -> Result<(SafeTensors<'b>, HashMap<String, String>), String> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+    let meta = header.metadata().clone().ok_or("no metadata")?;
+    if meta.get("format").map(String::as_str) != Some(expected) {
+        return Err(format!("metadata format is not {expected}"));
+    }
+    Ok((st, meta))
+}
+
 /// Checks every tensor of `st` against the checksums in the metadata `meta`.
 fn check_tensor_sums(st: &SafeTensors<'_>, meta: &HashMap<String, String>) -> Result<(), String> {
     let sums: BTreeMap<String, String> = serde_json::from_str(
@@ -445,15 +460,7 @@ pub fn load_policy(path: &Path) -> Result<Policy, CheckpointError> {
         )));
     }
     let bytes = std::fs::read(path).map_err(read)?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
-    let meta = header
-        .metadata()
-        .clone()
-        .ok_or_else(|| format("no metadata".into()))?;
-    if meta.get("format").map(String::as_str) != Some(POLICY_FORMAT) {
-        return Err(format(format!("metadata format is not {POLICY_FORMAT}")));
-    }
+    let (st, meta) = open_file(&bytes, POLICY_FORMAT).map_err(format)?;
     check_tensor_sums(&st, &meta).map_err(format)?;
     let mut sizes = Vec::new();
     let mut values = Vec::new();
@@ -523,15 +530,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         path: path.clone(),
         msg,
     };
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| format(e.to_string()))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| format(e.to_string()))?;
-    let meta = header
-        .metadata()
-        .clone()
-        .ok_or_else(|| format("no metadata".into()))?;
-    if meta.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(format(format!("metadata format is not {FORMAT}")));
-    }
+    let (st, meta) = open_file(&bytes, FORMAT).map_err(format)?;
     let version = meta.get("format_version").cloned().unwrap_or_default();
     if version != FORMAT_VERSION.to_string() {
         return Err(incompatible(format!(
