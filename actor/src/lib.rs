@@ -4,18 +4,22 @@
 //! sends them over Zenoh (`--connect`). Either way it applies newer weights as soon as
 //! they are published.
 
-use dqn_common::clock::monotonic_ns;
-use dqn_common::launch::ActorArgs;
-use dqn_common::seed::{self, Stream};
-use dqn_common::stepper::actor_stream;
-use dqn_common::wire::remote::{RemoteActorConfig, check_endpoint, check_lease, check_security};
-use dqn_common::wire::{
+use dqn_env::EnvError;
+use dqn_nn::{Activations, NetError, NetShape, QNetwork};
+use dqn_os::clock::monotonic_ns;
+use dqn_rollout::launch::ActorArgs;
+use dqn_rollout::seed::{self, Stream};
+use dqn_rollout::stepper::actor_stream;
+use dqn_rollout::{MAX_ENVS_PER_ACTOR, VecStepper};
+use dqn_wire::Transition;
+#[cfg(feature = "remote")]
+use dqn_wire::remote::{RemoteActorConfig, check_endpoint, check_lease, check_security};
+use dqn_wire::{
     ActorLink, ActorTransport, BatchHeader, BatchSource, Claimed, Credit, Kind, LAYOUT_VERSION,
-    LinkConfig, LinkError, MAX_ACTORS, RemoteActorLink, RemoteConfig, RunIdError, WeightsPoll,
+    LinkConfig, LinkError, MAX_ACTORS, RunIdError, WeightsPoll,
 };
-use dqn_common::{
-    Activations, EnvError, MAX_ENVS_PER_ACTOR, NetError, NetShape, QNetwork, Transition, VecStepper,
-};
+#[cfg(feature = "remote")]
+use dqn_wire::{RemoteActorLink, RemoteConfig};
 use std::time::Duration;
 
 /// Most transitions in one batch (the learner's cap too).
@@ -28,7 +32,7 @@ pub const MAX_WAIT_SECS: f64 = 86_400.0;
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActorConfig {
     /// Who it is and how it acts: run, slot, schedule, seed, batch, network; its
-    /// `generation` is the one the learner reserved for it, or [`dqn_common::wire::ASSIGN_GENERATION`] for
+    /// `generation` is the one the learner reserved for it, or [`dqn_wire::ASSIGN_GENERATION`] for
     /// an actor joined by hand.
     pub args: ActorArgs,
     /// How long to wait for the learner's services and first weights.
@@ -38,6 +42,7 @@ pub struct ActorConfig {
     pub send_timeout: Duration,
     /// The learner's Zenoh endpoint and lease, for an actor on another host (None: the
     /// learner is on this host, reached over iceoryx2).
+    #[cfg(feature = "remote")]
     pub remote: Option<RemoteConfig>,
 }
 
@@ -114,7 +119,7 @@ impl ActorConfig {
     /// Checks every value before anything connects.
     pub fn validate(&self) -> Result<NetShape, ConfigError> {
         let a = &self.args;
-        dqn_common::wire::validate_run_id(&a.run)?;
+        dqn_wire::validate_run_id(&a.run)?;
         if a.index as usize >= MAX_ACTORS {
             return Err(ConfigError::Index(a.index));
         }
@@ -127,6 +132,7 @@ impl ActorConfig {
         if a.env.is_external() {
             return Err(ConfigError::External);
         }
+        #[cfg(feature = "remote")]
         if let Some(r) = &self.remote {
             check_endpoint(&r.endpoint, false).map_err(ConfigError::Endpoint)?;
             check_lease(r.lease).map_err(ConfigError::Lease)?;
@@ -182,16 +188,15 @@ pub fn run(
         connect_timeout: cfg.connect_timeout,
         send_timeout: cfg.send_timeout,
     };
-    match &cfg.remote {
-        None => drive(&ActorLink::connect(&link)?, a, shape, on_claimed),
-        Some(remote) => {
-            let link = RemoteActorLink::connect(&RemoteActorConfig {
-                link,
-                remote: remote.clone(),
-            })?;
-            drive(&link, a, shape, on_claimed)
-        }
+    #[cfg(feature = "remote")]
+    if let Some(remote) = &cfg.remote {
+        let link = RemoteActorLink::connect(&RemoteActorConfig {
+            link,
+            remote: remote.clone(),
+        })?;
+        return drive(&link, a, shape, on_claimed);
     }
+    drive(&ActorLink::connect(&link)?, a, shape, on_claimed)
 }
 
 /// The actor's loop over either transport: first weights, claim, then batches while it

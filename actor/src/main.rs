@@ -2,10 +2,13 @@
 
 use actor::{ActorConfig, ActorError, ConfigError};
 use clap::Parser;
-use dqn_common::launch::ActorArgs;
-use dqn_common::wire::LinkError;
-use dqn_common::wire::remote::{RunSecret, TlsFiles};
-use dqn_common::{EnvId, Schedule};
+use dqn_env::EnvId;
+use dqn_rollout::Schedule;
+use dqn_rollout::launch::ActorArgs;
+use dqn_wire::LinkError;
+#[cfg(feature = "remote")]
+use dqn_wire::remote::{RunSecret, TlsFiles};
+#[cfg(feature = "remote")]
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -50,6 +53,16 @@ struct Args {
     /// learner still runs (it waits on while it does).
     #[arg(long, default_value_t = 5.0)]
     send_timeout: f64,
+    /// How to reach a learner on another host.
+    #[cfg(feature = "remote")]
+    #[command(flatten)]
+    remote: RemoteArgs,
+}
+
+/// The flags of an actor on another host than its learner's (Zenoh).
+#[cfg(feature = "remote")]
+#[derive(Debug, clap::Args)]
+struct RemoteArgs {
     /// Join a learner on another host over Zenoh: its `--listen` endpoint, reached at
     /// quic/HOST:PORT or tcp/HOST:PORT (without it: the learner on this host, over shared
     /// memory).
@@ -87,41 +100,15 @@ impl Args {
             }
             Ok(Duration::from_secs_f64(v))
         };
-        let remote = match self.connect {
-            Some(endpoint) => {
-                let path = self.run_secret_file.ok_or_else(|| {
-                    "--connect needs --run-secret-file: the run-secret file of the learner's run directory".to_string()
-                })?;
-                let secret =
-                    RunSecret::read(&path).map_err(|e| format!("--run-secret-file: {e}"))?;
-                let tls = match (self.tls_ca, self.tls_cert, self.tls_key) {
-                    (Some(ca), Some(cert), Some(key)) => Some(TlsFiles { ca, cert, key }),
-                    (None, None, None) => None,
-                    _ => {
-                        return Err(
-                            "TLS needs all three of --tls-ca, --tls-cert and --tls-key".into()
-                        );
-                    }
-                };
-                Some(dqn_common::wire::RemoteConfig {
-                    endpoint,
-                    lease: seconds("--lease", self.lease)?,
-                    tls,
-                    secret,
-                })
-            }
-            None => None,
-        };
         let cfg = ActorConfig {
             connect_timeout: seconds("--connect-timeout", self.connect_timeout)?,
             send_timeout: seconds("--send-timeout", self.send_timeout)?,
-            remote,
+            #[cfg(feature = "remote")]
+            remote: self.remote.resolve(seconds)?,
             args: ActorArgs {
                 run: self.run,
                 index: self.index,
-                generation: self
-                    .generation
-                    .unwrap_or(dqn_common::wire::ASSIGN_GENERATION),
+                generation: self.generation.unwrap_or(dqn_wire::ASSIGN_GENERATION),
                 env: self.env,
                 schedule: self.schedule,
                 seed: self.seed,
@@ -145,21 +132,56 @@ impl Args {
     }
 }
 
+#[cfg(feature = "remote")]
+impl RemoteArgs {
+    /// The remote link's config, or None for a learner on this host.
+    fn resolve(
+        self,
+        seconds: impl Fn(&str, f64) -> Result<Duration, String>,
+    ) -> Result<Option<dqn_wire::RemoteConfig>, String> {
+        Ok(match self.connect {
+            Some(endpoint) => {
+                let path = self.run_secret_file.ok_or_else(|| {
+                    "--connect needs --run-secret-file: the run-secret file of the learner's run directory".to_string()
+                })?;
+                let secret =
+                    RunSecret::read(&path).map_err(|e| format!("--run-secret-file: {e}"))?;
+                let tls = match (self.tls_ca, self.tls_cert, self.tls_key) {
+                    (Some(ca), Some(cert), Some(key)) => Some(TlsFiles { ca, cert, key }),
+                    (None, None, None) => None,
+                    _ => {
+                        return Err(
+                            "TLS needs all three of --tls-ca, --tls-cert and --tls-key".into()
+                        );
+                    }
+                };
+                Some(dqn_wire::RemoteConfig {
+                    endpoint,
+                    lease: seconds("--lease", self.lease)?,
+                    tls,
+                    secret,
+                })
+            }
+            None => None,
+        })
+    }
+}
+
 fn main() -> ExitCode {
     // First, so that a signal at any later moment (the learner's death sends SIGTERM to
     // the actors it spawned) makes the actor stop cleanly.
-    dqn_common::signal::install();
+    dqn_os::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cfg = match Args::parse().resolve() {
         Ok(cfg) => cfg,
         Err(msg) => {
-            dqn_common::errln!("error: {msg}");
+            dqn_os::errln!("error: {msg}");
             return ExitCode::from(2);
         }
     };
     let (index, envs) = (cfg.args.index, cfg.args.envs);
-    let announce = |c: &dqn_common::wire::Claimed| {
-        dqn_common::errln!(
+    let announce = |c: &dqn_wire::Claimed| {
+        dqn_os::errln!(
             "actor {index}: claimed slot {index} as generation {}, stepping {envs} env(s); its schedule continues at env step {}",
             c.generation,
             c.steps
@@ -167,7 +189,7 @@ fn main() -> ExitCode {
     };
     match actor::run(&cfg, announce) {
         Ok(r) => {
-            dqn_common::errln!(
+            dqn_os::errln!(
                 "actor {index}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
                 r.batches_sent,
                 r.batches_undelivered,
@@ -183,7 +205,7 @@ fn main() -> ExitCode {
             }
         }
         Err(e) => {
-            dqn_common::errln!("actor {index}: error: {e}");
+            dqn_os::errln!("actor {index}: error: {e}");
             ExitCode::from(match e {
                 ActorError::Config(_) => 2,
                 ActorError::Link(LinkError::Interrupted) => 130,

@@ -4,8 +4,9 @@
 //! `cargo bench -p dqn-benches --bench env_and_net`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use dqn_common::seed::{self, Stream};
-use dqn_common::{Activations, AnyEnv, CartPole, Env, EnvId, NetShape, QNetwork};
+use dqn_env::{AnyEnv, CartPole, Env, EnvId};
+use dqn_nn::{Activations, NetShape, QNetwork};
+use dqn_rollout::seed::{self, Stream};
 use rand::RngExt;
 use std::hint::black_box;
 

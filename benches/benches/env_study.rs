@@ -8,7 +8,7 @@
 //!
 //! `cargo bench -p dqn-benches --bench env_study [-- --seeds N --plot DIR]`
 
-use dqn_common::EnvId;
+use dqn_env::EnvId;
 use learner::config::{Engine, Preset};
 use learner::engine::{self, RunMetrics, RunOptions};
 use learner::progress::Progress;

@@ -4,8 +4,8 @@
 //! `cargo bench -p dqn-benches --bench learner`
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use dqn_common::seed::{self, Stream};
-use dqn_common::{NetShape, QNetwork};
+use dqn_nn::{NetShape, QNetwork};
+use dqn_rollout::seed::{self, Stream};
 use learner::bench::fixtures::{
     BATCH, filled_buffer, random_batch, random_transition, sample_and_update, trainer_config,
 };

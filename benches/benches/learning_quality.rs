@@ -48,7 +48,7 @@ fn main() {
         let mut secs = Vec::new();
         let mut ups = Vec::new();
         for seed in 0..seeds {
-            let mut cfg = Preset::Default.config(dqn_common::EnvId::CartPole);
+            let mut cfg = Preset::Default.config(dqn_env::EnvId::CartPole);
             cfg.hyper.engine = Engine::Sync;
             cfg.hyper.replay = replay;
             cfg.hyper.seed = seed;
@@ -70,7 +70,7 @@ fn main() {
             median(&ups).unwrap_or(0.0)
         );
     }
-    let mut zoo = Preset::Zoo.config(dqn_common::EnvId::CartPole);
+    let mut zoo = Preset::Zoo.config(dqn_env::EnvId::CartPole);
     zoo.hyper.engine = Engine::Sync;
     println!();
     for threads in [1, 2] {

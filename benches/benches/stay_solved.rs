@@ -126,7 +126,7 @@ fn main() {
         for (label, old) in [("before", true), ("after", false)] {
             let cfgs: Vec<(String, TrainConfig)> = (FIRST_SEED..FIRST_SEED + seeds)
                 .map(|seed| {
-                    let mut cfg = Preset::Default.config(dqn_common::EnvId::CartPole);
+                    let mut cfg = Preset::Default.config(dqn_env::EnvId::CartPole);
                     if old {
                         before(&mut cfg);
                     }

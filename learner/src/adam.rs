@@ -141,7 +141,7 @@ struct Coefficients {
     eps: f32,
 }
 
-dqn_common::multiversioned! {
+dqn_nn::multiversioned! {
     /// The update over every parameter, true when all came out finite.
     fn update(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: Coefficients) -> bool
         => update_portable

@@ -4,7 +4,7 @@
 //! either starts. Enough to try TLS on a private network; an organisation with its own CA gives
 //! its files to `--tls-ca`, `--tls-cert` and `--tls-key` instead.
 
-use dqn_common::wire::remote::RunSecret;
+use dqn_wire::remote::RunSecret;
 use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose,
@@ -55,7 +55,7 @@ pub enum CertError {
     Io(#[from] crate::rundir::IoError),
     /// The run secret could not be made or written.
     #[error(transparent)]
-    Secret(dqn_common::wire::remote::SecretError),
+    Secret(dqn_wire::remote::SecretError),
 }
 
 impl CertError {
@@ -268,7 +268,7 @@ mod tests {
         assert_eq!(mode(&dir.join("ca.pem")), 0o644);
         assert_eq!(mode(&dir.join("run-secret")), 0o600);
         assert!(RunSecret::read(&dir.join("run-secret")).is_ok());
-        let files = dqn_common::wire::remote::TlsFiles {
+        let files = dqn_wire::remote::TlsFiles {
             ca: dir.join("ca.pem"),
             cert: dir.join("learner.pem"),
             key: dir.join("learner-key.pem"),

@@ -6,22 +6,22 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     // First, so that a signal arriving at any later moment is seen by every wait.
-    dqn_common::signal::install();
+    dqn_os::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = learner::cli::Cli::parse();
     let code = match learner::cli::run(cli) {
         Ok(learner::cli::Outcome::Done) => ExitCode::SUCCESS,
         Ok(learner::cli::Outcome::Interrupted) => {
-            if let Some(signal) = dqn_common::signal::requested_signal() {
-                dqn_common::errln!("learner: stopped by {signal}; the results so far are written");
+            if let Some(signal) = dqn_os::signal::requested_signal() {
+                dqn_os::errln!("learner: stopped by {signal}; the results so far are written");
             }
             ExitCode::from(130)
         }
         Err(e) => {
-            dqn_common::errln!("error: {e}");
+            dqn_os::errln!("error: {e}");
             ExitCode::from(e.exit_code())
         }
     };
-    dqn_common::console::report_lost_stdout("learner");
+    dqn_os::console::report_lost_stdout("learner");
     code
 }

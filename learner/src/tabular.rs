@@ -3,9 +3,10 @@
 use crate::engine::outcome::StopReason;
 use crate::progress::Progress;
 use crate::rundir::{IoError, RunDir, Short};
-use dqn_common::env::cartpole::{NUM_ACTIONS, OBS_DIM, SPEC};
-use dqn_common::seed::{self, Stream};
-use dqn_common::{CartPole, Env, EnvError, Observation, Schedule};
+use dqn_env::cartpole::{NUM_ACTIONS, OBS_DIM, SPEC};
+use dqn_env::{CartPole, Env, EnvError, Observation};
+use dqn_rollout::Schedule;
+use dqn_rollout::seed::{self, Stream};
 use rand::RngExt;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -138,8 +139,8 @@ impl Default for QLearnConfig {
         Self {
             episodes: 10_000,
             schedule: Schedule {
-                decay: dqn_common::schedule::Decay::Exp {
-                    base: dqn_common::schedule::DEFAULT_EXP_BASE,
+                decay: dqn_rollout::schedule::Decay::Exp {
+                    base: dqn_rollout::schedule::DEFAULT_EXP_BASE,
                 },
                 min: 0.0,
             },
@@ -263,7 +264,7 @@ pub fn run(
             length: env.episode_steps(),
             epsilon,
         })?;
-        if dqn_common::signal::termination_requested() {
+        if dqn_os::signal::termination_requested() {
             break;
         }
     }

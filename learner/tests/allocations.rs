@@ -6,8 +6,9 @@
 //! Only the measuring thread's allocations are counted: the test harness's other threads
 //! allocate when they please.
 
-use dqn_common::seed::{self, Stream};
-use dqn_common::{Activations, NetShape, QNetwork, Transition};
+use dqn_nn::{Activations, NetShape, QNetwork};
+use dqn_rollout::seed::{self, Stream};
+use dqn_wire::Transition;
 use learner::replay::{Batch, PerParams, ReplayBuffer, ReplayKind};
 use learner::trainer::Trainer;
 use std::alloc::{GlobalAlloc, Layout, System};

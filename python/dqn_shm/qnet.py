@@ -1,6 +1,6 @@
 """The Q-network's forward pass in numpy, over the learner's flat weights.
 
-The flat layout is PyTorch's `nn.Sequential` of `nn.Linear` layers (common/src/qnet.rs):
+The flat layout is PyTorch's `nn.Sequential` of `nn.Linear` layers (common/nn/src/qnet.rs):
 for each layer, the weight matrix `[out, in]` row-major, then the bias `[out]`; ReLU
 between layers, none after the last.
 """

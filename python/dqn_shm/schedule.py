@@ -1,4 +1,4 @@
-"""Epsilon schedules with the Rust actor's spec grammar (common/src/schedule.rs):
+"""Epsilon schedules with the Rust actor's spec grammar (common/rollout/src/schedule.rs):
 `NAME[:P1[:P2]][,min=F][,end=F]`, e.g. `exp:0.9999`, `linear:25000`, `log:10`,
 `inverse:0.003`, `sin:0.9999:0.5`, `const:0.1`, `linear:8000,end=0.04`."""
 

@@ -2,7 +2,7 @@
 
 iceoryx2 matches a service's types by name, size and alignment: each structure's
 `type_name()` is the name the Rust side gives the same type (`#[type_name(...)]` in
-common/src/wire/messages.rs and common/src/transition.rs). `LAYOUT_VERSION` guards
+common/wire/src/messages.rs and common/wire/src/transition.rs). `LAYOUT_VERSION` guards
 what iceoryx2 does not compare (the meaning of the fields).
 """
 

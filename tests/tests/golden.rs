@@ -7,7 +7,7 @@
 //! or empty file fails the test; it never skips. `tests/data/record_golden.py` records the
 //! files from Gymnasium, and one test here runs it to check they are what Gymnasium gives.
 
-use dqn_common::{AnyEnv, Env, EnvId};
+use dqn_env::{AnyEnv, Env, EnvId};
 use integration_tests::{ok, python, repo};
 use std::collections::HashMap;
 use std::path::PathBuf;

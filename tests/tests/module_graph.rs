@@ -285,8 +285,14 @@ fn graph_of(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
 
 #[test]
 fn no_crate_has_a_module_import_circle() {
-    // The actor crate is one module (its library) beside its binary.
-    for (krate, at_least) in [("common", 10), ("learner", 50)] {
+    // The actor crate is one module (its library) beside its binary; dqn-os and dqn-env
+    // are flat lists of modules that use none of their siblings' paths through `crate::`.
+    for (krate, at_least) in [
+        ("common/nn", 3),
+        ("common/wire", 15),
+        ("common/rollout", 4),
+        ("learner", 50),
+    ] {
         let graph = graph_of(&workspace().join(krate).join("src"));
         let edges: usize = graph.values().map(BTreeSet::len).sum();
         assert!(
@@ -298,6 +304,100 @@ fn no_crate_has_a_module_import_circle() {
             panic!("{krate}: import circle {}", cycle.join(" -> "));
         }
     }
+}
+
+/// Which workspace crates each crate may depend on: a crate sees only the layers below
+/// it, so the environments and the network never learn of the transport, the transport
+/// never of how transitions are made, and nothing below the two processes of them.
+const LAYERS: [(&str, &[&str]); 7] = [
+    ("dqn-os", &[]),
+    ("dqn-env", &[]),
+    ("dqn-nn", &["dqn-os", "dqn-env"]),
+    ("dqn-wire", &["dqn-os", "dqn-env", "dqn-nn"]),
+    ("dqn-rollout", &["dqn-os", "dqn-env", "dqn-nn", "dqn-wire"]),
+    (
+        "actor",
+        &["dqn-os", "dqn-env", "dqn-nn", "dqn-wire", "dqn-rollout"],
+    ),
+    (
+        "learner",
+        &["dqn-os", "dqn-env", "dqn-nn", "dqn-wire", "dqn-rollout"],
+    ),
+];
+
+/// A manifest's package name and the workspace crates its `[dependencies]` name.
+fn manifest_deps(text: &str, workspace_crates: &BTreeSet<String>) -> (String, BTreeSet<String>) {
+    let (mut name, mut deps, mut section) = (String::new(), BTreeSet::new(), String::new());
+    for line in text.lines().map(str::trim) {
+        if line.starts_with('[') {
+            section = line.trim_matches(['[', ']']).to_string();
+            continue;
+        }
+        let key = line.split(['=', '.', ' ']).next().unwrap_or("");
+        if section == "package" && key == "name" {
+            name = line.split('"').nth(1).unwrap_or("").to_string();
+        }
+        if section == "dependencies" && workspace_crates.contains(key) {
+            deps.insert(key.to_string());
+        }
+    }
+    (name, deps)
+}
+
+/// The layering rule's breaches in `manifests` (package -> its manifest text).
+fn layering_breaches(manifests: &[String]) -> Vec<String> {
+    let known: BTreeSet<String> = LAYERS.iter().map(|(c, _)| c.to_string()).collect();
+    let mut breaches = Vec::new();
+    for text in manifests {
+        let (name, deps) = manifest_deps(text, &known);
+        let Some((_, allowed)) = LAYERS.iter().find(|(c, _)| *c == name) else {
+            breaches.push(format!("{name} has no place in LAYERS"));
+            continue;
+        };
+        for dep in deps.iter().filter(|d| !allowed.contains(&d.as_str())) {
+            breaches.push(format!("{name} depends on {dep}"));
+        }
+    }
+    breaches
+}
+
+#[test]
+fn every_crate_depends_only_on_the_layers_below_it() {
+    let root = workspace();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root.join("common"))
+        .expect("common/")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("Cargo.toml").is_file())
+        .collect();
+    assert!(dirs.len() >= 5, "common/ holds the five library crates");
+    dirs.extend([root.join("actor"), root.join("learner")]);
+    let manifests: Vec<String> = dirs
+        .iter()
+        .map(|d| std::fs::read_to_string(d.join("Cargo.toml")).expect("manifest"))
+        .collect();
+    for text in &manifests {
+        let (name, _) = manifest_deps(text, &BTreeSet::new());
+        assert!(
+            !["common", "utils", "util", "misc", "dqn-common", "dqn-utils"]
+                .contains(&name.as_str()),
+            "{name}: a crate is named for what it holds"
+        );
+    }
+    assert_eq!(layering_breaches(&manifests), Vec::<String>::new());
+}
+
+#[test]
+fn the_layering_check_sees_a_crate_reaching_up() {
+    let upward = "[package]\nname = \"dqn-env\"\n\n[dependencies]\nrand.workspace = true\ndqn-wire = { workspace = true }\n\n[dev-dependencies]\ndqn-nn.workspace = true\n".to_string();
+    let unplaced = "[package]\nname = \"dqn-extra\"\n".to_string();
+    assert_eq!(
+        layering_breaches(&[upward, unplaced]),
+        vec![
+            "dqn-env depends on dqn-wire",
+            "dqn-extra has no place in LAYERS"
+        ]
+    );
 }
 
 #[test]
@@ -335,5 +435,35 @@ fn the_checker_sees_a_circle_through_use_trees_and_inline_paths() {
                 .map(String::from)
                 .collect()
         )
+    );
+}
+
+#[test]
+fn a_local_only_build_has_no_zenoh_quic_or_tls() {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
+    let tree = |features: &[&str]| {
+        let out = std::process::Command::new(&cargo)
+            .current_dir(workspace())
+            .args(["tree", "--offline", "-e", "normal", "--prefix", "none"])
+            .args(["-p", "actor", "-p", "dqn-rollout"])
+            .args(features)
+            .output()
+            .expect("cargo tree runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let remote_crates = ["zenoh ", "quinn ", "rustls ", "tokio "];
+    let local = tree(&["--no-default-features"]);
+    for name in remote_crates {
+        assert!(!local.contains(name), "a local-only build pulls {name}");
+    }
+    let full = tree(&[]);
+    assert!(
+        full.contains("zenoh "),
+        "the default build has the remote transport"
     );
 }

@@ -5,8 +5,9 @@
 //! gymnasium and numpy); without either these tests fail, saying how to make one. The
 //! package is imported from `python/` itself, so the code under test is this checkout's.
 
-use dqn_common::wire::{BatchHeader, Credits, WeightsHeader};
-use dqn_common::{EnvId, Transition};
+use dqn_env::EnvId;
+use dqn_wire::Transition;
+use dqn_wire::{BatchHeader, Credits, WeightsHeader};
 use iceoryx2::prelude::ZeroCopySend;
 use integration_tests::{
     KillOnDrop, Scratch, actor_stats, metrics, python, repo, serial, signal, spawn, stderr_of, u,
@@ -181,9 +182,9 @@ fn the_python_wire_types_are_the_rust_ones() {
             );
         }
     }
-    assert_eq!(u(&v["layout"]), u64::from(dqn_common::wire::LAYOUT_VERSION));
-    assert_eq!(u(&v["max_actors"]) as usize, dqn_common::wire::MAX_ACTORS);
-    assert_eq!(u(&v["max_lanes"]), u64::from(dqn_common::wire::MAX_LANES));
+    assert_eq!(u(&v["layout"]), u64::from(dqn_wire::LAYOUT_VERSION));
+    assert_eq!(u(&v["max_actors"]) as usize, dqn_wire::MAX_ACTORS);
+    assert_eq!(u(&v["max_lanes"]), u64::from(dqn_wire::MAX_LANES));
     for env in EnvId::ALL {
         assert_eq!(
             v["codes"][env.spec().gym_id].as_u64(),
@@ -193,7 +194,7 @@ fn the_python_wire_types_are_the_rust_ones() {
     }
     let external = EnvId::external(6, 3).expect("fits");
     assert_eq!(u(&v["external"]), u64::from(external.code()));
-    use dqn_common::wire::Kind;
+    use dqn_wire::Kind;
     let kinds: Vec<u64> = [Kind::Data, Kind::Claim, Kind::Last]
         .iter()
         .map(|k| *k as u64)

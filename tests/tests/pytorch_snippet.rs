@@ -7,7 +7,7 @@
 //! the learner's. The Python (with numpy and safetensors) comes from `DQN_PYTHON`, else
 //! the test venv that `scripts/test` makes.
 
-use dqn_common::{Activations, NetShape, QNetwork};
+use dqn_nn::{Activations, NetShape, QNetwork};
 use integration_tests::{Scratch, learner, python, repo};
 use std::path::Path;
 use std::process::Command;

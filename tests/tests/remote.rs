@@ -3,7 +3,7 @@
 //! learner, and every way to get the connection wrong. Each run listens on a free port
 //! of 127.0.0.1 with scouting off.
 
-use dqn_common::wire::remote::RunSecret;
+use dqn_wire::remote::RunSecret;
 use integration_tests::{
     Credentials, KillOnDrop, Scratch, actor_stats, free_endpoint, learner, metrics, serial, signal,
     spawn, stderr_of, u, unique_run_id, wait_exit, wait_for_line,

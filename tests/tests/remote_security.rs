@@ -7,9 +7,11 @@
 //! secret, a claim of someone else's slot, a peer flooding batches past its credit, an
 //! oversized message.
 
-use dqn_common::wire::remote::{RunSecret, codec};
-use dqn_common::wire::{ASSIGN_GENERATION, BatchHeader, Kind, LAYOUT_VERSION, node_words};
-use dqn_common::{EnvId, NetShape, Transition};
+use dqn_env::EnvId;
+use dqn_nn::NetShape;
+use dqn_wire::Transition;
+use dqn_wire::remote::{RunSecret, codec};
+use dqn_wire::{ASSIGN_GENERATION, BatchHeader, Kind, LAYOUT_VERSION, node_words};
 use integration_tests::{
     Credentials, KillOnDrop, Scratch, actor_stats, free_endpoint, metrics, serial, signal, spawn,
     stderr_of, u, unique_run_id, wait_exit,

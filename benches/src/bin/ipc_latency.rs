@@ -7,7 +7,7 @@
 //! `cargo run --release -p dqn-benches --bin ipc_latency -- --wait event --neighbours 2`
 
 use clap::{Parser, ValueEnum};
-use dqn_common::Transition;
+use dqn_wire::Transition;
 use hdrhistogram::Histogram;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;

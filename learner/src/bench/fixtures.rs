@@ -5,8 +5,8 @@
 use crate::adam::AdamParams;
 use crate::replay::{Batch, PerParams, ReplayBuffer, ReplayError, ReplayKind};
 use crate::trainer::{Loss, TrainerConfig};
-use dqn_common::Transition;
-use dqn_common::seed::Rng;
+use dqn_rollout::seed::Rng;
+use dqn_wire::Transition;
 use rand::RngExt;
 
 /// Batch size every replay and train-step benchmark uses (the default preset's).

@@ -7,10 +7,10 @@ use super::fixtures::{BATCH, filled_buffer, random_batch, sample_and_update, tra
 use crate::replay::{Batch, ReplayError, ReplayKind};
 use crate::trainer::Trainer;
 use crate::trainer::{Workers, WorkersError};
-use dqn_common::clock::{process_cpu_ns, thread_cpu_ns};
-use dqn_common::seed::{self, Stream};
-use dqn_common::signal::termination_requested;
-use dqn_common::{NetError, NetShape, QNetwork};
+use dqn_nn::{NetError, NetShape, QNetwork};
+use dqn_os::clock::{process_cpu_ns, thread_cpu_ns};
+use dqn_os::signal::termination_requested;
+use dqn_rollout::seed::{self, Stream};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 

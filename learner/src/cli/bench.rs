@@ -10,7 +10,7 @@ use crate::engine::ipc::ledger::Transport;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
-use dqn_common::EnvId;
+use dqn_env::EnvId;
 use std::path::Path;
 
 /// Flags of `learner bench`.
@@ -157,13 +157,13 @@ fn print_summary(rows: &[Row]) {
     if groups.iter().all(|(_, _, v)| v.len() < 2) {
         return;
     }
-    dqn_common::outln!("median [low-high] over the rows of each load and actor set:");
+    dqn_os::outln!("median [low-high] over the rows of each load and actor set:");
     for (train, actors, v) in &groups {
         let f = |get: fn(&Row) -> f64| {
             let (m, lo, hi) = spread(v.iter().map(get).collect());
             format!("{m:.0} [{lo:.0}-{hi:.0}]")
         };
-        dqn_common::outln!(
+        dqn_os::outln!(
             "{:<7} {:>6} runs {:>2}  env steps/s {}  updates/s {}  transit99 us {}",
             load_name(*train),
             actors,
@@ -202,7 +202,7 @@ fn print_remote_ratios(rows: &[Row]) {
         let Some(base) = base else {
             continue;
         };
-        dqn_common::outln!(
+        dqn_os::outln!(
             "{:<7} {:>6}  env steps/s per remote actor / {against}: {:.2} ({:.0} / {base:.0})",
             load_name(r.train),
             r.set.to_string(),
@@ -235,7 +235,7 @@ fn print_tls_ratios(rows: &[Row]) {
             median(&tls, |r| r.env_steps_per_s),
             median(&tcp, |r| r.env_steps_per_s),
         );
-        dqn_common::outln!(
+        dqn_os::outln!(
             "{:<7} {:>6}  TLS / plain TCP: env steps/s per remote actor {:.2} ({per_tls:.0} / {per_tcp:.0}), all actors {:.2} ({all_tls:.0} / {all_tcp:.0})",
             load_name(*train),
             set.to_string(),
@@ -411,10 +411,10 @@ impl RemoteActors {
         let run = cfg.ipc.run_id.clone().unwrap_or_default();
         let mut children = Vec::new();
         for index in cfg.ipc.remote_slots() {
-            let args = dqn_common::launch::ActorArgs {
+            let args = dqn_rollout::launch::ActorArgs {
                 run: run.clone(),
                 index: index as u32,
-                generation: dqn_common::wire::ASSIGN_GENERATION,
+                generation: dqn_wire::ASSIGN_GENERATION,
                 env: cfg.hyper.env,
                 schedule: cfg.hyper.schedule,
                 seed: cfg.hyper.seed,
@@ -485,7 +485,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
     }
     let address = match &p.listen {
         Some(e) => {
-            dqn_common::wire::remote::check_endpoint(e, true)
+            dqn_wire::remote::check_endpoint(e, true)
                 .map_err(|e| Error::Usage(format!("--listen: {e}")))?;
             e.split_once('/').map_or(e.as_str(), |(_, a)| a).to_string()
         }
@@ -529,18 +529,18 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
         Load::Train => &[true],
         Load::Both => &[false, true],
     };
-    dqn_common::outln!(
+    dqn_os::outln!(
         "pipeline: {} s per row, batches of {} transitions, {} env(s) per actor, default preset (2-core machine: actors and learner share the cores)",
         p.seconds,
         p.actor_batch,
         p.envs_per_actor
     );
     if !p.remote_actors.is_empty() {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "actors: N local (iceoryx2), NR remote (Zenoh, loopback {address}, plain TCP; -tls: over QUIC, TLS 1.3 with certificates both ways), N+MR both; rtt = round trip on the learner's clock (credit: grant -> its batch; weights: publish -> first batch acted with them)"
         );
     }
-    dqn_common::outln!(
+    dqn_os::outln!(
         "{:<7} {:>6} {:>13} {:>12} {:>12} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8}",
         "load",
         "actors",
@@ -614,7 +614,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
                 per_local: per_actor(Transport::Iceoryx2, set.local),
                 per_remote: per_actor(Transport::Zenoh, set.remote),
             };
-            dqn_common::outln!(
+            dqn_os::outln!(
                 "{:<7} {:>6} {:>13.0} {:>12.0} {:>12.0} {:>10.0} {:>10} {:>10} {:>12} {:>12} {:>8.0} {:>8}",
                 load_name(train),
                 set.to_string(),
@@ -638,7 +638,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
     print_tls_ratios(&rows);
     if let Some(dir) = &p.plot {
         for path in plot(dir, &rows)? {
-            dqn_common::outln!("wrote {}", path.display());
+            dqn_os::outln!("wrote {}", path.display());
         }
     }
     Ok(())

@@ -23,7 +23,7 @@ pub(super) fn run(args: TlsCertsArgs) -> Result<(), Error> {
     certs::create(&args.out, &args.hosts)?;
     let f = |name: &str| args.out.join(name).display().to_string();
     let secret = f("run-secret");
-    dqn_common::outln!(
+    dqn_os::outln!(
         "wrote a CA, certificates for {} and a run secret into {}\n  learner: --tls-ca {} --tls-cert {} --tls-key {} --run-secret-file {secret}\n  actors:  --tls-ca {} --tls-cert {} --tls-key {} --run-secret-file {secret}\nkeep {} (it signs certificates), the *-key.pem files and run-secret private (mode 0600); copy ca.pem, the actor's pair and run-secret to the actors' hosts",
         args.hosts.join(", "),
         args.out.display(),

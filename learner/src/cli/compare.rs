@@ -3,7 +3,7 @@
 use super::Error;
 use crate::config::{Engine, Preset};
 use crate::study::compare::{self, CompareSpec, TARGET_RATIO};
-use dqn_common::EnvId;
+use dqn_env::EnvId;
 use std::path::PathBuf;
 
 /// Flags of `learner compare-replay`.
@@ -64,7 +64,7 @@ pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
         ));
     })?;
     bar.finish_and_clear();
-    dqn_common::outln!(
+    dqn_os::outln!(
         "compare-replay {}: {total} runs, {resumed} already finished, {} run now",
         args.out.display(),
         total - resumed
@@ -76,16 +76,16 @@ pub(super) fn run(args: CompareArgs) -> Result<(), Error> {
         .filter_map(|(c, e)| compare::compare(c, e, &runs))
         .collect();
     let png = compare::write(root.path(), &runs, &comparisons)?;
-    dqn_common::outln!("{}", compare::markdown(&comparisons).trim_end_matches('\n'));
-    dqn_common::outln!(
+    dqn_os::outln!("{}", compare::markdown(&comparisons).trim_end_matches('\n'));
+    dqn_os::outln!(
         "target: PER <= {TARGET_RATIO}x uniform per 1k updates; {} env steps per run, {} seeds",
         spec.max_env_steps,
         spec.seeds
     );
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  table                  {}",
         root.path().join("compare.md").display()
     );
-    dqn_common::outln!("  chart                  {}", png.display());
+    dqn_os::outln!("  chart                  {}", png.display());
     Ok(())
 }

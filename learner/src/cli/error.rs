@@ -7,7 +7,7 @@ use crate::engine::ipc::launcher::ActorsError;
 use crate::rundir::RunDirError;
 use crate::study::StudyError;
 use crate::tabular::TabularError;
-use dqn_common::wire::WireError;
+use dqn_wire::WireError;
 
 /// A failed command.
 #[derive(Debug, thiserror::Error)]

@@ -5,7 +5,8 @@ use super::Error;
 use crate::config::TrainConfig;
 use crate::engine::checkpoint::{self, CheckpointError};
 use crate::engine::eval::{self, FINAL_EVAL_INDEX, Played};
-use dqn_common::{EnvId, QNetwork};
+use dqn_env::EnvId;
+use dqn_nn::QNetwork;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -75,9 +76,8 @@ fn load_file(file: &Path) -> Result<Loaded, Error> {
     let format = checkpoint::file_format(file).map_err(usage)?;
     if format == checkpoint::FORMAT {
         let ck = checkpoint::load(file).map_err(usage)?;
-        let shape =
-            dqn_common::NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden)
-                .map_err(|e| Error::Usage(format!("{}: {e}", file.display())))?;
+        let shape = dqn_nn::NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden)
+            .map_err(|e| Error::Usage(format!("{}: {e}", file.display())))?;
         let net = QNetwork::from_params(shape, ck.agent.online.clone())
             .map_err(|e| Error::Usage(format!("{}: {e}", file.display())))?;
         return Ok(Loaded {
@@ -218,7 +218,7 @@ pub(super) fn run(args: EvaluateArgs) -> Result<bool, Error> {
         episodes,
         seed,
         FINAL_EVAL_INDEX,
-        &dqn_common::signal::termination_requested,
+        &dqn_os::signal::termination_requested,
     )
     .map_err(|e| Error::Run(e.into()))?;
     if let Some(path) = &args.csv {
@@ -234,13 +234,13 @@ pub(super) fn run(args: EvaluateArgs) -> Result<bool, Error> {
         / n)
         .sqrt();
     let mean_length = played.lengths.iter().map(|&l| f64::from(l)).sum::<f64>() / n;
-    dqn_common::outln!(
+    dqn_os::outln!(
         "{} ({}) on {}, seed {seed}",
         loaded.file.display(),
         loaded.origin,
         env.spec().gym_id
     );
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  episodes               {} greedy{}",
         r.episodes,
         if r.interrupted {
@@ -250,14 +250,14 @@ pub(super) fn run(args: EvaluateArgs) -> Result<bool, Error> {
         }
     );
     if r.episodes > 0 {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  mean return            {:.2} +- {sd:.2} (population sd)",
             r.mean
         );
-        dqn_common::outln!("  min / max return       {:.1} / {:.1}", r.min, r.max);
-        dqn_common::outln!("  mean length            {mean_length:.1} env steps");
+        dqn_os::outln!("  min / max return       {:.1} / {:.1}", r.min, r.max);
+        dqn_os::outln!("  mean length            {mean_length:.1} env steps");
         let threshold = env.spec().reward_threshold;
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  solved                 {} (mean return {} the env's threshold {threshold})",
             if r.mean >= threshold { "yes" } else { "no" },
             if r.mean >= threshold {
@@ -268,7 +268,7 @@ pub(super) fn run(args: EvaluateArgs) -> Result<bool, Error> {
         );
     }
     if let Some(path) = &args.csv {
-        dqn_common::outln!("  csv                    {}", path.display());
+        dqn_os::outln!("  csv                    {}", path.display());
     }
     Ok(r.interrupted)
 }

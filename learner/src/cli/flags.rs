@@ -6,7 +6,7 @@
 use crate::config::{Engine, Field, TrainConfig};
 use crate::replay::ReplayKind;
 use crate::trainer::Loss;
-use dqn_common::Schedule;
+use dqn_rollout::Schedule;
 use std::path::PathBuf;
 
 /// Whether `--resume` accepts a flag.
@@ -267,7 +267,7 @@ mod tests {
 
     #[test]
     fn flags_override_their_field_and_nothing_else() {
-        let mut c = crate::config::Preset::Default.config(dqn_common::EnvId::CartPole);
+        let mut c = crate::config::Preset::Default.config(dqn_env::EnvId::CartPole);
         let before = c.clone();
         parse(&[
             "--batch-size",

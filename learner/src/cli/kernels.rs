@@ -51,7 +51,7 @@ impl Machine {
             .and_then(|s| s.split_whitespace().next()?.parse().ok());
         Self {
             cpu,
-            simd: dqn_common::simd::level().name(),
+            simd: dqn_nn::simd::level().name(),
             cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
             load_average_1min,
         }
@@ -140,9 +140,9 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
     );
     let say = |line: &str| {
         if args.json {
-            dqn_common::errln!("{line}");
+            dqn_os::errln!("{line}");
         } else {
-            dqn_common::outln!("{line}");
+            dqn_os::outln!("{line}");
         }
     };
     say(&header);
@@ -173,12 +173,12 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
             what: "writing the kernel report as JSON",
             source: std::io::Error::other(e),
         })?;
-        dqn_common::outln!("{json}");
+        dqn_os::outln!("{json}");
         return Ok(());
     }
     let train = medians(&measured, "train_step");
     if let (Some(small), Some(big)) = (train.get("64x64"), train.get("256x256")) {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "train step 256x256 / 64x64 (wall medians): {:.2}x; 64x64 is {:.0} updates/s",
             big / small.max(1e-9),
             1e6 / small.max(1e-9)
@@ -186,7 +186,7 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
     }
     for (size, threaded) in medians(&measured, "train_step_threads") {
         if let Some(one) = train.get(size) {
-            dqn_common::outln!(
+            dqn_os::outln!(
                 "train step {size} on {} threads / on one (wall medians): {:.2}x",
                 args.learner_threads,
                 threaded / one.max(1e-9)
@@ -194,9 +194,7 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
         }
     }
     for (size, ratio) in &per_over_uniform {
-        dqn_common::outln!(
-            "PER sample+update / uniform sample at {size}: {ratio:.2}x (wall medians)"
-        );
+        dqn_os::outln!("PER sample+update / uniform sample at {size}: {ratio:.2}x (wall medians)");
     }
     Ok(())
 }

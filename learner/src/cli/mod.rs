@@ -16,9 +16,9 @@ pub use error::Error;
 
 /// An env this program steps itself (`--env` of the study and bench commands): external
 /// envs are for `learner train`, fed by actors that bring them.
-fn builtin_env(name: &str) -> Result<dqn_common::EnvId, String> {
-    match name.parse::<dqn_common::EnvId>() {
-        Ok(dqn_common::EnvId::External { .. }) => Err(
+fn builtin_env(name: &str) -> Result<dqn_env::EnvId, String> {
+    match name.parse::<dqn_env::EnvId>() {
+        Ok(dqn_env::EnvId::External { .. }) => Err(
             "external envs are for `learner train --env external`, fed by Python actors; this command steps its envs itself: cartpole, acrobot or mountaincar".into(),
         ),
         Ok(env) => Ok(env),

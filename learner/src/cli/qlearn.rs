@@ -4,7 +4,7 @@ use super::Error;
 use crate::progress::Progress;
 use crate::rundir::{Existing, RunDir};
 use crate::tabular::{self, QLearnConfig};
-use dqn_common::Schedule;
+use dqn_rollout::Schedule;
 use std::path::PathBuf;
 
 /// Most episodes one tabular run may ask for.
@@ -105,27 +105,27 @@ pub(super) fn run(args: QLearnArgs) -> Result<bool, Error> {
     let (cfg, out, existing) = args.validate()?;
     let dir = RunDir::create_new(&out, existing)?;
     let summary = tabular::run_in_dir(&cfg, &dir, Progress::Shown)?;
-    dqn_common::outln!(
+    dqn_os::outln!(
         "tabular Q-learning, schedule {}, seed {}",
         cfg.schedule,
         cfg.seed
     );
-    dqn_common::outln!("  episodes               {}", summary.episodes);
-    dqn_common::outln!("  env steps              {}", summary.env_steps);
-    dqn_common::outln!("  wall seconds           {:.2}", summary.wall_seconds);
-    dqn_common::outln!(
+    dqn_os::outln!("  episodes               {}", summary.episodes);
+    dqn_os::outln!("  env steps              {}", summary.env_steps);
+    dqn_os::outln!("  wall seconds           {:.2}", summary.wall_seconds);
+    dqn_os::outln!(
         "  final mean return/100  {:.1}",
         summary.final_mean_return_100
     );
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  best mean return/100   {:.1}",
         summary.best_mean_return_100
     );
     match summary.episodes_to_solve {
-        Some(e) => dqn_common::outln!("  solved (mean100 >= 475) after {e} episodes"),
-        None => dqn_common::outln!("  not solved (mean100 never reached 475)"),
+        Some(e) => dqn_os::outln!("  solved (mean100 >= 475) after {e} episodes"),
+        None => dqn_os::outln!("  not solved (mean100 never reached 475)"),
     }
-    dqn_common::outln!("  run directory          {}", dir.path().display());
+    dqn_os::outln!("  run directory          {}", dir.path().display());
     Ok(summary.stop_reason == crate::engine::outcome::StopReason::Interrupted)
 }
 

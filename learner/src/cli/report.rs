@@ -8,22 +8,22 @@ use crate::rundir::RunDir;
 
 /// Prints the human summary of a run of `h`.
 pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, dir: &RunDir) {
-    dqn_common::outln!("{label}");
-    dqn_common::outln!("  stopped because        {}", m.stop_reason.describe());
+    dqn_os::outln!("{label}");
+    dqn_os::outln!("  stopped because        {}", m.stop_reason.describe());
     let threshold = h.env.spec().reward_threshold;
     match m.evaluation {
-        Evaluation::Greedy => dqn_common::outln!(
+        Evaluation::Greedy => dqn_os::outln!(
             "  solved                 {} (some periodic evaluation, {} greedy episodes every {} env steps, reached a mean of {threshold})",
             if m.solved { "yes" } else { "no" },
             h.eval_episodes,
             h.eval_every
         ),
-        Evaluation::ActorEpisodes => dqn_common::outln!(
+        Evaluation::ActorEpisodes => dqn_os::outln!(
             "  solved                 not judged (an external env: the learner plays no episodes)"
         ),
     }
     if let (Some(steps), Some(secs)) = (m.env_steps_to_solve, m.seconds_to_solve) {
-        dqn_common::outln!("  to solve               {steps} env steps, {secs:.2} s");
+        dqn_os::outln!("  to solve               {steps} env steps, {secs:.2} s");
     }
     if let Some(mean) = m.final_eval_mean_return {
         let over = match m.evaluation {
@@ -35,7 +35,7 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
             Evaluation::Greedy => format!(" (below {threshold})"),
             Evaluation::ActorEpisodes => String::new(),
         };
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  final eval             {mean:.1} mean return over {} {over}{verdict}",
             m.final_eval_episodes
         );
@@ -44,32 +44,30 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
             Evaluation::Greedy => "the run diverged or was stopped first",
             Evaluation::ActorEpisodes => "no actor finished an episode",
         };
-        dqn_common::outln!("  final eval             none ({why})");
+        dqn_os::outln!("  final eval             none ({why})");
     }
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  env steps              {} ({:.0}/s)",
         m.env_steps,
         m.env_steps_per_second
     );
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  updates                {} ({:.0}/s)",
         m.updates,
         m.updates_per_second
     );
-    dqn_common::outln!("  episodes               {}", m.episodes);
-    dqn_common::outln!("  wall seconds           {:.2}", m.wall_seconds);
+    dqn_os::outln!("  episodes               {}", m.episodes);
+    dqn_os::outln!("  wall seconds           {:.2}", m.wall_seconds);
     if let (Some(ret), Some(step)) = (m.best_eval_mean_return, m.best_eval_env_step) {
-        dqn_common::outln!(
-            "  best eval              {ret:.1} at env step {step} (best.safetensors)"
-        );
+        dqn_os::outln!("  best eval              {ret:.1} at env step {step} (best.safetensors)");
     }
     if let Some(f) = m.evals_at_threshold_after_first_solve {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  stayed solved          {:.0}% of the evaluations after the first solve",
             100.0 * f
         );
     }
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  latency (us)           {:>8} {:>8} {:>8} {:>8} {:>8}",
         "p50",
         "p90",
@@ -83,7 +81,7 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
         ("replay_update", &m.replay_update),
     ] {
         if p.count > 0 {
-            dqn_common::outln!(
+            dqn_os::outln!(
                 "    {name:<20} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
                 p.p50,
                 p.p90,
@@ -93,12 +91,12 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
             );
         }
     }
-    dqn_common::outln!("  run directory          {}", dir.path().display());
+    dqn_os::outln!("  run directory          {}", dir.path().display());
 }
 
 /// Prints the transport table of an ipc run.
 pub(super) fn print_pipeline(p: &PipelineMetrics) {
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  transitions            {} sent, {} received ({} stored, {} rejected as invalid, {} discarded after the budget), {} dropped; {} refused by the actors before sending",
         p.transitions_sent,
         p.transitions_received,
@@ -110,7 +108,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
     );
     let refused = p.batches_bad_layout + p.batches_bad_header + p.batches_unclaimed;
     if p.actor_restarts + p.actors_stalled + p.claims_refused + refused > 0 {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  actors                 {} restarted, {} stalled, {} claims refused; messages refused: {} of another layout, {} with a bad header, {} from a non-owner",
             p.actor_restarts,
             p.actors_stalled,
@@ -128,7 +126,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
                 .first_tls_refusal
                 .as_ref()
                 .map_or_else(String::new, |why| format!(" (first: {why})"));
-            dqn_common::outln!(
+            dqn_os::outln!(
                 "  remote peers refused   {tls} TLS connections{first}; messages: {} without the run secret's tag, {} oversized, {} past the slot's share of the queue, {} on a full queue, {} batches beyond credit, {} sent again",
                 r.unauthenticated,
                 r.oversized,
@@ -139,7 +137,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             );
         }
     }
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14}",
         "actor",
         "via",
@@ -150,7 +148,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
         "env steps/s"
     );
     for a in &p.actors {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  {:<8} {:<9} {:>10} {:>10} {:>9} {:>12} {:>14.0}",
             a.index,
             a.transport.name(),
@@ -161,7 +159,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             a.env_steps_per_second
         );
     }
-    dqn_common::outln!(
+    dqn_os::outln!(
         "  {:<22} {:>8} {:>8} {:>8} {:>8} {:>8}",
         "",
         "p50",
@@ -175,7 +173,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
         ("weight_staleness_us", &p.weight_staleness_us),
         ("policy_lag (versions)", &p.policy_lag),
     ] {
-        dqn_common::outln!(
+        dqn_os::outln!(
             "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
             q.p50,
             q.p90,
@@ -190,7 +188,7 @@ pub(super) fn print_pipeline(p: &PipelineMetrics) {
             ("weights_rtt_us", &t.weights_round_trip_us),
         ] {
             let name = format!("{what} {}", t.transport.name());
-            dqn_common::outln!(
+            dqn_os::outln!(
                 "  {name:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
                 q.p50,
                 q.p90,

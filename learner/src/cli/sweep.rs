@@ -7,7 +7,8 @@ use crate::progress::Progress;
 use crate::replay::ReplayKind;
 use crate::study::grid::{STUDY_SCHEDULES, SweepSpec};
 use crate::study::{StudyError, figures, sweep, table};
-use dqn_common::{EnvId, Schedule};
+use dqn_env::EnvId;
+use dqn_rollout::Schedule;
 use std::path::{Path, PathBuf};
 
 /// Flags of `learner sweep`.
@@ -99,13 +100,13 @@ impl SweepArgs {
 fn report(root: &Path, spec: &SweepSpec) -> Result<(), Error> {
     let rows = table::rows(root, spec)?;
     let md = table::write(root, &rows)?;
-    dqn_common::outln!("{}", md.trim_end_matches('\n'));
-    dqn_common::outln!(
+    dqn_os::outln!("{}", md.trim_end_matches('\n'));
+    dqn_os::outln!(
         "  summary                {}",
         root.join("summary.md").display()
     );
     for png in figures::write_all(root, spec)? {
-        dqn_common::outln!("  figure                 {}", png.display());
+        dqn_os::outln!("  figure                 {}", png.display());
     }
     Ok(())
 }
@@ -113,7 +114,7 @@ fn report(root: &Path, spec: &SweepSpec) -> Result<(), Error> {
 pub(super) fn run_sweep(args: SweepArgs) -> Result<(), Error> {
     let (spec, root, jobs) = args.resolve()?;
     let r = sweep::run(&spec, &root, jobs, Progress::Shown)?;
-    dqn_common::outln!(
+    dqn_os::outln!(
         "sweep {}: {} runs, {} already finished, {} run now on {jobs} threads",
         root.display(),
         r.total,

@@ -8,7 +8,7 @@ use crate::engine::checkpoint::Checkpoint;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::{Existing, RunDir};
-use dqn_common::EnvId;
+use dqn_env::EnvId;
 use std::path::PathBuf;
 
 /// Flags of `learner train`. Unset flags take the preset's value (see README).
@@ -223,7 +223,7 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
     if print_config {
         let text = serde_json::to_string_pretty(&cfg)
             .map_err(|e| Error::Usage(format!("the configuration cannot be printed: {e}")))?;
-        dqn_common::outln!("{text}");
+        dqn_os::outln!("{text}");
         return Ok(false);
     }
     if cfg.hyper.engine == crate::config::Engine::Ipc {

@@ -4,7 +4,8 @@
 
 use super::{Engine, Field, TrainConfig};
 use crate::replay::ReplayKind;
-use dqn_common::{NetShape, Transition};
+use dqn_nn::NetShape;
+use dqn_wire::Transition;
 
 /// One consumer of memory.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,7 +117,7 @@ mod tests {
 
     #[test]
     fn the_default_run_is_small_and_a_huge_buffer_dominates() {
-        let c = Preset::Default.config(dqn_common::EnvId::CartPole);
+        let c = Preset::Default.config(dqn_env::EnvId::CartPole);
         let shape = NetShape::for_env(c.hyper.env.spec(), &c.hyper.hidden).expect("shape");
         let parts = estimate(&c, &shape);
         assert!(total(&parts) < 200 << 20, "{parts:?}");

@@ -11,7 +11,8 @@ pub use invalid::{ConfigError, Field, Rule};
 
 use crate::replay::{MAX_TERMINAL_RESERVE, PerParams, ReplayKind};
 use crate::trainer::Loss;
-use dqn_common::{EnvId, Schedule};
+use dqn_env::EnvId;
+use dqn_rollout::Schedule;
 
 /// Where env stepping happens.
 #[derive(
@@ -272,7 +273,7 @@ fn default_wait_timeout() -> f64 {
 }
 
 fn default_lease() -> f64 {
-    dqn_common::wire::remote::DEFAULT_LEASE.as_secs_f64()
+    dqn_wire::remote::DEFAULT_LEASE.as_secs_f64()
 }
 
 impl IpcConfig {
@@ -287,9 +288,9 @@ impl IpcConfig {
     }
 
     /// The TLS files, when all three are given.
-    pub fn tls(&self) -> Option<dqn_common::wire::remote::TlsFiles> {
+    pub fn tls(&self) -> Option<dqn_wire::remote::TlsFiles> {
         match (&self.tls_ca, &self.tls_cert, &self.tls_key) {
-            (Some(ca), Some(cert), Some(key)) => Some(dqn_common::wire::remote::TlsFiles {
+            (Some(ca), Some(cert), Some(key)) => Some(dqn_wire::remote::TlsFiles {
                 ca: ca.clone(),
                 cert: cert.clone(),
                 key: key.clone(),
@@ -300,18 +301,13 @@ impl IpcConfig {
 
     /// The Zenoh endpoint, lease and TLS files to listen with, and the run's `secret`,
     /// if the run listens.
-    pub fn remote(
-        &self,
-        secret: dqn_common::wire::remote::RunSecret,
-    ) -> Option<dqn_common::wire::RemoteConfig> {
-        self.listen
-            .as_ref()
-            .map(|endpoint| dqn_common::wire::RemoteConfig {
-                endpoint: endpoint.clone(),
-                lease: std::time::Duration::from_secs_f64(self.lease),
-                tls: self.tls(),
-                secret,
-            })
+    pub fn remote(&self, secret: dqn_wire::remote::RunSecret) -> Option<dqn_wire::RemoteConfig> {
+        self.listen.as_ref().map(|endpoint| dqn_wire::RemoteConfig {
+            endpoint: endpoint.clone(),
+            lease: std::time::Duration::from_secs_f64(self.lease),
+            tls: self.tls(),
+            secret,
+        })
     }
 
     /// The schedule actor `i` explores with.
@@ -322,8 +318,8 @@ impl IpcConfig {
             Schedule::apex(
                 i,
                 self.actors,
-                dqn_common::schedule::APEX_EPSILON,
-                dqn_common::schedule::APEX_ALPHA,
+                dqn_rollout::schedule::APEX_EPSILON,
+                dqn_rollout::schedule::APEX_ALPHA,
             )
         } else {
             default
@@ -593,7 +589,7 @@ impl TrainConfig {
                 Rule::Other("give one or more widths >= 1".into()),
             ));
         }
-        let shape = dqn_common::NetShape::for_env(h.env.spec(), &h.hidden).map_err(|e| {
+        let shape = dqn_nn::NetShape::for_env(h.env.spec(), &h.hidden).map_err(|e| {
             ConfigError::new(
                 Field::Hidden,
                 format!("{:?}", h.hidden),
@@ -691,7 +687,7 @@ impl TrainConfig {
             1,
             crate::trainer::MAX_THREADS as u64,
         )?;
-        let most = (dqn_common::wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
+        let most = (dqn_wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
         between(Field::Actors, ipc.actors as u64, 0, most)?;
         between(
             Field::RemoteActors,
@@ -711,7 +707,7 @@ impl TrainConfig {
             Field::EnvsPerActor,
             ipc.envs_per_actor as u64,
             1,
-            dqn_common::MAX_ENVS_PER_ACTOR as u64,
+            dqn_rollout::MAX_ENVS_PER_ACTOR as u64,
         )?;
         between(
             Field::QueueDepth,
@@ -761,7 +757,7 @@ impl TrainConfig {
             ));
         }
         if let Some(run) = &ipc.run_id
-            && let Err(e) = dqn_common::wire::validate_run_id(run)
+            && let Err(e) = dqn_wire::validate_run_id(run)
         {
             return Err(ConfigError::new(
                 Field::RunId,
@@ -777,7 +773,7 @@ impl TrainConfig {
     fn check_remote(&self) -> Result<(), ConfigError> {
         let ipc = &self.ipc;
         let lease = std::time::Duration::try_from_secs_f64(ipc.lease).ok();
-        let lease_ok = lease.and_then(|l| dqn_common::wire::remote::check_lease(l).err());
+        let lease_ok = lease.and_then(|l| dqn_wire::remote::check_lease(l).err());
         if lease.is_none() || lease_ok.is_some() {
             return Err(ConfigError::new(
                 Field::Lease,
@@ -828,10 +824,10 @@ impl TrainConfig {
             }
             return Ok(());
         };
-        if let Err(e) = dqn_common::wire::remote::check_endpoint(endpoint, true) {
+        if let Err(e) = dqn_wire::remote::check_endpoint(endpoint, true) {
             return Err(ConfigError::new(Field::Listen, endpoint, Rule::Other(e)));
         }
-        if let Err(e) = dqn_common::wire::remote::check_security(endpoint, ipc.tls().as_ref()) {
+        if let Err(e) = dqn_wire::remote::check_security(endpoint, ipc.tls().as_ref()) {
             let field = if e.starts_with("--tls-cert") {
                 Field::TlsCert
             } else if e.starts_with("--tls-key") {
@@ -911,10 +907,10 @@ impl TrainConfig {
 
     /// Refuses a run whose estimated memory is more than is available, naming its
     /// largest consumer.
-    fn check_memory(&self, shape: &dqn_common::NetShape) -> Result<(), ConfigError> {
+    fn check_memory(&self, shape: &dqn_nn::NetShape) -> Result<(), ConfigError> {
         let parts = memory::estimate(self, shape);
         let needs = memory::total(&parts);
-        let Err(e) = dqn_common::memory::ensure(needs) else {
+        let Err(e) = dqn_os::memory::ensure(needs) else {
             return Ok(());
         };
         let mut top: Vec<&memory::Part> = parts.iter().filter(|p| p.bytes > 0).collect();
@@ -922,7 +918,7 @@ impl TrainConfig {
         let detail = top
             .iter()
             .take(3)
-            .map(|p| format!("{} {}", p.what, dqn_common::memory::human(p.bytes)))
+            .map(|p| format!("{} {}", p.what, dqn_os::memory::human(p.bytes)))
             .collect::<Vec<_>>()
             .join(", ");
         let biggest = top.first().copied().unwrap_or(&parts[0]);

@@ -6,8 +6,9 @@ use crate::config::Hyperparameters;
 use crate::metrics::Latency;
 use crate::replay::{Batch, ReplayBuffer, ReplayError, ReplaySnapshot};
 use crate::trainer::{Trainer, TrainerConfig, Workers, WorkersError};
-use dqn_common::seed::{self, Rng, Stream};
-use dqn_common::{NetError, NetShape, QNetwork, Transition};
+use dqn_nn::{NetError, NetShape, QNetwork};
+use dqn_rollout::seed::{self, Rng, Stream};
+use dqn_wire::Transition;
 use std::time::Instant;
 
 /// Why an agent could not be built or restored.

@@ -7,8 +7,8 @@ use crate::config::{ConfigError, Engine};
 use crate::engine::checkpoint::CheckpointError;
 use crate::replay::ReplayError;
 use crate::rundir::IoError;
-use dqn_common::EnvError;
-use dqn_common::wire::WireError;
+use dqn_env::EnvError;
+use dqn_wire::WireError;
 
 /// Everything that can stop a run.
 #[derive(Debug, thiserror::Error)]
@@ -67,7 +67,7 @@ pub enum RunError {
     },
     /// The run secret could not be made or read.
     #[error(transparent)]
-    Secret(#[from] dqn_common::wire::remote::SecretError),
+    Secret(#[from] dqn_wire::remote::SecretError),
 }
 
 /// Bytes as MiB with one decimal.
@@ -106,7 +106,7 @@ impl RunError {
             Self::Checkpoint(e) => e.is_usage(),
             Self::Wire(e) => e.is_usage(),
             Self::Actors(e) => e.is_usage(),
-            Self::Secret(e) => !matches!(e, dqn_common::wire::remote::SecretError::Random(_)),
+            Self::Secret(e) => !matches!(e, dqn_wire::remote::SecretError::Random(_)),
             Self::Io(_) | Self::Replay(_) | Self::Env(_) => false,
         }
     }

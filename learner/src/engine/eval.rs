@@ -1,8 +1,9 @@
 //! Greedy evaluation on environments seeded apart from training, stepped together so
 //! that one batched forward pass serves every live episode.
 
-use dqn_common::seed::{self, Stream};
-use dqn_common::{Activations, AnyEnv, Env, EnvError, EnvId, Observation, QNetwork};
+use dqn_env::{AnyEnv, Env, EnvError, EnvId, Observation};
+use dqn_nn::{Activations, QNetwork};
+use dqn_rollout::seed::{self, Stream};
 
 /// Returns of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -116,7 +117,7 @@ pub fn play(
         let mut c = 0;
         live.retain(|&e| {
             let row = &q[c * heads..(c + 1) * heads];
-            let action = dqn_common::qnet::argmax(row);
+            let action = dqn_nn::qnet::argmax(row);
             let best = f64::from(row[action as usize]);
             q_sum += best;
             q_max = q_max.max(best);
@@ -150,7 +151,7 @@ pub fn play(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dqn_common::NetShape;
+    use dqn_nn::NetShape;
 
     #[test]
     fn evaluation_is_deterministic_and_matches_single_episodes_on_every_env() {

@@ -19,7 +19,8 @@ use crate::config::{Hyperparameters, TrainConfig};
 use crate::engine::checkpoint::{self, Checkpoint};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
-use dqn_common::{Episode, Transition};
+use dqn_rollout::Episode;
+use dqn_wire::Transition;
 use std::time::{Duration, Instant};
 
 /// How often the progress bar is redrawn (and a progress line considered).
@@ -278,7 +279,7 @@ impl<'a> Session<'a> {
 
     /// A stop reason when the wall-clock budget is spent or a signal arrived.
     pub fn interruption(&self) -> Option<StopReason> {
-        if dqn_common::signal::termination_requested() {
+        if dqn_os::signal::termination_requested() {
             return Some(StopReason::Interrupted);
         }
         self.cfg
@@ -411,7 +412,7 @@ impl<'a> Session<'a> {
         } else {
             h.final_eval_episodes
         };
-        let stop = dqn_common::signal::termination_requested;
+        let stop = dqn_os::signal::termination_requested;
         // (where the returns come from, their mean, episodes, cut short by a signal)
         let (evaluation, final_mean, final_episodes, interrupted) = if h.env.is_external() {
             let (mean, n) = self.rec.recent_mean();

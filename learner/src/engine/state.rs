@@ -2,7 +2,7 @@
 //! checkpoint.
 
 use super::ipc::ledger::LedgerState;
-use dqn_common::StepperState;
+use dqn_rollout::StepperState;
 
 /// The multi-process engine's own state. Actors start afresh on resume, as new
 /// incarnations that continue their slots' schedules.

@@ -6,7 +6,8 @@ use super::error::RunError;
 use super::outcome::RunMetrics;
 use super::session::Session;
 use super::state::EngineState;
-use dqn_common::{Activations, Stepper};
+use dqn_nn::Activations;
+use dqn_rollout::Stepper;
 
 /// Runs `session` to its end; `resumed` is the engine state of the checkpoint it
 /// continues, if any.

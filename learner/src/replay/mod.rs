@@ -15,8 +15,8 @@ pub use recent::Recent;
 pub use sumtree::SumMinTree;
 pub use uniform::Uniform;
 
-use dqn_common::Transition;
-use dqn_common::seed::Rng;
+use dqn_rollout::seed::Rng;
+use dqn_wire::Transition;
 
 /// Largest share of a buffer that may be kept for terminated transitions.
 pub const MAX_TERMINAL_RESERVE: f64 = 0.5;
@@ -513,7 +513,7 @@ mod tests {
                     transition(i as f32)
                 });
             }
-            let mut rng = dqn_common::seed::rng(1, dqn_common::seed::Stream::Replay, 0);
+            let mut rng = dqn_rollout::seed::rng(1, dqn_rollout::seed::Stream::Replay, 0);
             let mut batch = Batch::with_capacity(8);
             assert!(a.sample(8, &mut rng, &mut batch));
             let td: Vec<f32> = (0..8).map(|i| i as f32 * 0.3).collect();

@@ -36,7 +36,7 @@ pub fn power(x: f64, a: f64) -> f64 {
     v[0]
 }
 
-dqn_common::multiversioned! {
+dqn_nn::multiversioned! {
     fn powers_at_level(values: &mut [f64], a: f64) => powers_portable
 }
 
@@ -162,7 +162,7 @@ fn exp2(y: &[f64; CHUNK]) -> [f64; CHUNK] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dqn_common::seed::{self, Stream};
+    use dqn_rollout::seed::{self, Stream};
     use rand::RngExt;
 
     /// The stated bound on the relative error of `x^a`.

@@ -8,8 +8,8 @@
 
 use super::powers::{power, powers};
 use super::{Batch, ReplayError, ReplaySnapshot, Ring, SumMinTree};
-use dqn_common::Transition;
-use dqn_common::seed::Rng;
+use dqn_rollout::seed::Rng;
+use dqn_wire::Transition;
 use rand::RngExt;
 
 /// PER hyperparameters.
@@ -262,7 +262,7 @@ impl Prioritized {
 mod tests {
     use super::*;
     use crate::replay::transition;
-    use dqn_common::seed::{self, Stream};
+    use dqn_rollout::seed::{self, Stream};
 
     fn filled(capacity: usize, priorities: &[f64], params: PerParams) -> Prioritized {
         let mut p = Prioritized::new(capacity, params).expect("buffer");

@@ -1,7 +1,7 @@
 //! The study's "no experience replay": every update trains on the newest transitions.
 
 use super::{Batch, ReplayError, Ring};
-use dqn_common::Transition;
+use dqn_wire::Transition;
 
 /// Keeps the newest `capacity` transitions; a batch is the newest `size` of them.
 #[derive(Debug, Clone)]

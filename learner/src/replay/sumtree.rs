@@ -196,7 +196,7 @@ impl SumMinTree {
 /// Descents side by side in [`descend`]: one vector of f64 lanes.
 const LANES: usize = 4;
 
-dqn_common::multiversioned! {
+dqn_nn::multiversioned! {
     /// One level of every descent: each `node` of `level` becomes the child holding its
     /// `mass`, and the mass becomes what is left within it; the child's own children in
     /// `below` are fetched for the next level.
@@ -309,7 +309,7 @@ fn reduce(children: &[f64], op: impl Fn(f64, f64) -> f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dqn_common::seed::{self, Stream};
+    use dqn_rollout::seed::{self, Stream};
     use rand::RngExt;
 
     /// One descent by [`SumMinTree::find_each`].
@@ -404,7 +404,7 @@ mod tests {
     #[test]
     fn the_min_stays_exact_under_random_growth_and_shrinkage() {
         use rand::RngExt;
-        let mut rng = dqn_common::seed::rng(9, dqn_common::seed::Stream::Replay, 0);
+        let mut rng = dqn_rollout::seed::rng(9, dqn_rollout::seed::Stream::Replay, 0);
         for n in [1usize, 16, 17, 300, 5000] {
             let mut t = SumMinTree::new(n);
             let mut leaves = vec![f64::INFINITY; n];
@@ -432,7 +432,7 @@ mod tests {
     #[test]
     fn setting_many_leaves_at_once_gives_the_same_tree_as_one_by_one() {
         use rand::RngExt;
-        let mut rng = dqn_common::seed::rng(4, dqn_common::seed::Stream::Replay, 0);
+        let mut rng = dqn_rollout::seed::rng(4, dqn_rollout::seed::Stream::Replay, 0);
         let n = 3000;
         let (mut one, mut many) = (SumMinTree::new(n), SumMinTree::new(n));
         let mut dirty = Vec::new();

@@ -1,8 +1,8 @@
 //! Uniform experience replay.
 
 use super::{Batch, ReplayError, Ring};
-use dqn_common::Transition;
-use dqn_common::seed::Rng;
+use dqn_rollout::seed::Rng;
+use dqn_wire::Transition;
 use rand::RngExt;
 
 /// A ring buffer sampled uniformly with replacement.
@@ -58,7 +58,7 @@ impl Uniform {
 mod tests {
     use super::*;
     use crate::replay::transition;
-    use dqn_common::seed::{self, Stream};
+    use dqn_rollout::seed::{self, Stream};
 
     #[test]
     fn wraps_around_and_samples_only_stored_slots() {

@@ -11,7 +11,7 @@ use crate::engine::{self, RunMetrics, RunOptions};
 use crate::progress::Progress;
 use crate::replay::ReplayKind;
 use crate::rundir::{IoError, RunDir, write_file};
-use dqn_common::EnvId;
+use dqn_env::EnvId;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 

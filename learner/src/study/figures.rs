@@ -8,8 +8,8 @@ use super::grid::SweepSpec;
 use super::load::{self, RunResult};
 use super::plot::{Line, Panel, line_panels};
 use crate::replay::ReplayKind;
-use dqn_common::Schedule;
-use dqn_common::schedule::Decay;
+use dqn_rollout::Schedule;
+use dqn_rollout::schedule::Decay;
 use std::path::{Path, PathBuf};
 
 /// Moving-average window of DQN reward curves, in episodes.

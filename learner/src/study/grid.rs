@@ -5,7 +5,8 @@ use super::StudyError;
 use crate::config::{Engine, Preset, TrainConfig};
 use crate::replay::ReplayKind;
 use crate::tabular::QLearnConfig;
-use dqn_common::{EnvId, Schedule};
+use dqn_env::EnvId;
+use dqn_rollout::Schedule;
 use std::path::{Path, PathBuf};
 
 /// The study's seven schedules, with its parameters.
@@ -143,7 +144,7 @@ impl SweepSpec {
             for &schedule in &self.schedules {
                 let cfg = self.train_config(schedule, replay, 0);
                 cfg.validate().map_err(crate::engine::RunError::from)?;
-                let shape = dqn_common::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
+                let shape = dqn_nn::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
                     .map_err(|e| StudyError::Invalid {
                         field: "preset",
                         problem: e.to_string(),
@@ -154,7 +155,7 @@ impl SweepSpec {
             }
         }
         let parallel = needs.saturating_mul(jobs.min(self.jobs().len()).max(1) as u64);
-        dqn_common::memory::ensure(parallel).map_err(|e| StudyError::Invalid {
+        dqn_os::memory::ensure(parallel).map_err(|e| StudyError::Invalid {
             field: "jobs",
             problem: format!("{jobs} runs at once: {e}"),
         })?;

@@ -6,7 +6,7 @@ use super::{StudyError, is_finished};
 use crate::engine::outcome::RunMetrics;
 use crate::replay::ReplayKind;
 use crate::tabular::QLearnSummary;
-use dqn_common::Schedule;
+use dqn_rollout::Schedule;
 use std::path::Path;
 
 /// One finished run, DQN or tabular.

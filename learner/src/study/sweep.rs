@@ -88,7 +88,7 @@ pub fn run(
             let (todo, next) = (&todo, &next);
             s.spawn(move || {
                 loop {
-                    if dqn_common::signal::termination_requested() {
+                    if dqn_os::signal::termination_requested() {
                         break;
                     }
                     let i = next.fetch_add(1, Ordering::Relaxed);
@@ -105,7 +105,7 @@ pub fn run(
             bar.inc(1);
             bar.set_message(format!("last: {label}"));
             if let Err(e) = result {
-                if dqn_common::signal::termination_requested() {
+                if dqn_os::signal::termination_requested() {
                     continue;
                 }
                 bar.println(format!("sweep: {label} failed: {e}"));
@@ -114,7 +114,7 @@ pub fn run(
         }
     });
     bar.finish_and_clear();
-    if dqn_common::signal::termination_requested() {
+    if dqn_os::signal::termination_requested() {
         return Err(StudyError::Interrupted);
     }
     if let Some(first) = failures.first() {

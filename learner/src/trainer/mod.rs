@@ -1,5 +1,5 @@
 //! The DQN training step: batched forward and backward passes over the Q-network of
-//! `dqn_common`, TD targets from a target network (optionally Double DQN), Huber or MSE
+//! `dqn_nn`, TD targets from a target network (optionally Double DQN), Huber or MSE
 //! loss with importance weights, global-norm gradient clipping and Adam.
 //!
 //! A step runs in three phases, each cut into parts that the learner's threads share:
@@ -17,9 +17,9 @@ pub use crate::workers::{MAX_THREADS, Workers, WorkersError};
 use crate::adam::{self, Adam, AdamParams};
 use crate::replay::Batch;
 use crate::workers::{Cutter, split_evenly};
-use dqn_common::linalg;
-use dqn_common::qnet::argmax;
-use dqn_common::{Activations, NetError, QNetwork};
+use dqn_nn::linalg;
+use dqn_nn::qnet::argmax;
+use dqn_nn::{Activations, NetError, QNetwork};
 use nalgebra::DMatrix;
 use passes::Transposed;
 use smallvec::SmallVec;
@@ -427,8 +427,10 @@ impl<'a> LayerCutter<'a> {
 mod tests {
     use super::*;
     use crate::replay::Batch;
-    use dqn_common::seed::{self, Stream};
-    use dqn_common::{EnvId, NetShape, Observation, Transition};
+    use dqn_env::{EnvId, Observation};
+    use dqn_nn::NetShape;
+    use dqn_rollout::seed::{self, Stream};
+    use dqn_wire::Transition;
     use rand::RngExt;
 
     /// `n` random transitions of `env` (its observation slots filled, the rest 0).

@@ -1,7 +1,7 @@
 //! The trainer's batched forward and backward passes over runs of observations. Layers
 //! whose both sides are at least a vector wide (the hidden x hidden products) run on the
-//! packing GEMM of [`dqn_common::linalg`]; the narrow ones (the observation's input
-//! layer, the action head) run on [`dqn_common::kernels`], in the form that suits each
+//! packing GEMM of [`dqn_nn::linalg`]; the narrow ones (the observation's input
+//! layer, the action head) run on [`dqn_nn::kernels`], in the form that suits each
 //! product, so that none pays a general GEMM's packing and edge handling for 2 or 4
 //! columns.
 //!
@@ -15,10 +15,10 @@
 //! some output units exactly the bits of those units within the whole gradient: the
 //! trainer's parts may be cut anywhere.
 
-use dqn_common::QNetwork;
-use dqn_common::kernels::{self, Broadcast, Dims, Dots, Finish, LANES, Start, Strided};
-use dqn_common::linalg::{self, MatRef};
-use dqn_common::qnet::LayerLayout;
+use dqn_nn::QNetwork;
+use dqn_nn::kernels::{self, Broadcast, Dims, Dots, Finish, LANES, Start, Strided};
+use dqn_nn::linalg::{self, MatRef};
+use dqn_nn::qnet::LayerLayout;
 use nalgebra::{DMatrixView, DMatrixViewMut};
 use std::ops::Range;
 

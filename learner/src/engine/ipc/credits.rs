@@ -11,7 +11,7 @@
 //! so a slow owner (a Python actor on a slow env) never idles it while another could
 //! produce.
 
-use dqn_common::wire::MAX_ACTORS;
+use dqn_wire::MAX_ACTORS;
 
 /// Consecutive grants one slot gets before the next owner's turn.
 const TURN: u64 = 8;

@@ -1,7 +1,7 @@
 //! Spawning actor processes and making sure none outlives the learner.
 
 use crate::rundir::IoError;
-use dqn_common::launch::ActorArgs;
+use dqn_rollout::launch::ActorArgs;
 use std::fs::File;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};

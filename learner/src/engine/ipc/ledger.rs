@@ -3,8 +3,8 @@
 
 use super::roundtrip::{GrantClock, PublishClock};
 use crate::metrics::{Counts, Latency, Percentiles};
-use dqn_common::wire::remote::RemoteRefusals;
-use dqn_common::wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
+use dqn_wire::remote::RemoteRefusals;
+use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
 
 /// Which transport carried an actor's messages.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -341,9 +341,9 @@ impl Ledger {
 
     /// Counts remote bytes that were no message: another layout, or a length that is not
     /// the header's.
-    pub fn malformed(&mut self, e: &dqn_common::wire::remote::codec::DecodeError) {
+    pub fn malformed(&mut self, e: &dqn_wire::remote::codec::DecodeError) {
         match e {
-            dqn_common::wire::remote::codec::DecodeError::Layout { .. } => self.bad_layout += 1,
+            dqn_wire::remote::codec::DecodeError::Layout { .. } => self.bad_layout += 1,
             _ => self.bad_header += 1,
         }
     }

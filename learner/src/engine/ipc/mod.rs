@@ -39,11 +39,11 @@ use super::session::Session;
 use super::state::{EngineState, IpcState};
 use crate::rundir::RunDir;
 use credits::FlowControl;
-use dqn_common::Episode;
-use dqn_common::clock::monotonic_ns;
-use dqn_common::launch::ActorArgs;
-use dqn_common::wire::remote::{ListenLimits, RunSecret};
-use dqn_common::wire::{
+use dqn_os::clock::monotonic_ns;
+use dqn_rollout::Episode;
+use dqn_rollout::launch::ActorArgs;
+use dqn_wire::remote::{ListenLimits, RunSecret};
+use dqn_wire::{
     BatchHeader, Credits, Incoming, Kind, LearnerLink, RemoteLearnerLink, RemoteMessage, Settings,
 };
 use launcher::Actors;
@@ -99,7 +99,7 @@ pub struct Prepared {
     link: LearnerLink,
     remote: Option<RemoteLearnerLink>,
     settings: Settings,
-    stale: dqn_common::wire::StaleCleanup,
+    stale: dqn_wire::StaleCleanup,
 }
 
 /// The file in the run directory that holds the run secret.
@@ -135,7 +135,7 @@ fn check_shared_memory(
 ) -> Result<(), RunError> {
     let need = settings.shared_memory(cfg.ipc.actor_batch);
     let total = need.total(cfg.ipc.actors);
-    match dqn_common::wire::shared_memory_free() {
+    match dqn_wire::shared_memory_free() {
         Ok(free) if free < total => Err(RunError::SharedMemory {
             need: total,
             free,
@@ -154,7 +154,7 @@ impl Prepared {
     pub fn new(cfg: &crate::config::TrainConfig, dir: &RunDir) -> Result<Self, RunError> {
         let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
         let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
-        let shape = dqn_common::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
+        let shape = dqn_nn::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
             .map_err(super::agent::AgentError::from)?;
         let settings = Settings {
             max_actors: cfg.actor_slots(),
@@ -293,7 +293,7 @@ pub fn run(
     });
     session.announce(format!("learner: run id {run_id}; {local}{listening}"));
     if let Some(r) = &remote
-        && dqn_common::wire::remote::exposed_in_clear(r.endpoint())
+        && dqn_wire::remote::exposed_in_clear(r.endpoint())
     {
         session.println(format!(
             "learner: warning: {} is plain TCP beyond loopback: remote actors' messages are authenticated by the run secret but anyone on the network can read them and the weights; listen on quic/HOST:PORT with --tls-ca, --tls-cert and --tls-key to encrypt them",
@@ -380,7 +380,7 @@ pub fn run(
     let metrics = session.finish(reason, engine)?;
     stop?;
     for p in &problems {
-        dqn_common::errln!("learner: {p}");
+        dqn_os::errln!("learner: {p}");
     }
     Ok((metrics, ledger.metrics()))
 }
@@ -738,11 +738,8 @@ impl Runner<'_> {
     /// learns why (nothing else in it is used, and no slot changes hands).
     fn refuse_unauthenticated(&mut self, h: &BatchHeader) -> Result<(), RunError> {
         self.ledger.claim_refused();
-        self.slots.refuse(
-            h.actor as usize,
-            h.node_id(),
-            dqn_common::wire::Refusal::Secret,
-        );
+        self.slots
+            .refuse(h.actor as usize, h.node_id(), dqn_wire::Refusal::Secret);
         self.session.println(format!(
             "learner: refused a claim of actor slot {} without the run secret's tag",
             h.actor
@@ -825,7 +822,7 @@ impl Runner<'_> {
     fn on_data(
         &mut self,
         h: &BatchHeader,
-        transitions: &[dqn_common::Transition],
+        transitions: &[dqn_wire::Transition],
         via: Transport,
     ) -> Result<(), RunError> {
         let slot = h.actor as usize;

@@ -3,7 +3,7 @@
 //! trip (a grant published -> the batch it allowed received) and weights round trip
 //! (version v published -> the first batch acted with v received).
 
-use dqn_common::wire::MAX_ACTORS;
+use dqn_wire::MAX_ACTORS;
 use std::collections::VecDeque;
 
 /// Grants remembered per slot: more than any credit window; older ones are forgotten.

@@ -2,8 +2,8 @@
 //! the owner, the env steps the slot has taken (where a new owner's schedule continues),
 //! and the last claim it refused. Only an owner's messages are used.
 
-use dqn_common::EnvId;
-use dqn_common::wire::{BatchHeader, Credits, MAX_ACTORS, Refusal, node_words};
+use dqn_env::EnvId;
+use dqn_wire::{BatchHeader, Credits, MAX_ACTORS, Refusal, node_words};
 use std::time::Instant;
 
 /// The actor that owns a slot.
@@ -60,7 +60,7 @@ pub struct Expected {
     /// Parameters of the network.
     pub num_params: usize,
     /// The run's environment.
-    pub env: dqn_common::EnvId,
+    pub env: dqn_env::EnvId,
 }
 
 impl Slots {
@@ -258,12 +258,12 @@ impl Slots {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dqn_common::wire::{ASSIGN_GENERATION, Kind, LAYOUT_VERSION, node_of};
+    use dqn_wire::{ASSIGN_GENERATION, Kind, LAYOUT_VERSION, node_of};
 
     const EXPECTED: Expected = Expected {
         batch_size: 64,
         num_params: 100,
-        env: dqn_common::EnvId::CartPole,
+        env: dqn_env::EnvId::CartPole,
     };
 
     fn claim(slot: u32, node: u128, generation: u32) -> BatchHeader {
@@ -275,7 +275,7 @@ mod tests {
             node: node_words(node),
             batch_size: 64,
             num_params: 100,
-            env: dqn_common::EnvId::CartPole.code(),
+            env: dqn_env::EnvId::CartPole.code(),
             obs_dim: 4,
             num_actions: 2,
             ..BatchHeader::default()
@@ -363,7 +363,7 @@ mod tests {
             slots.decide(&h, EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::Shape)
         );
-        let acrobot = dqn_common::EnvId::Acrobot;
+        let acrobot = dqn_env::EnvId::Acrobot;
         for (env, obs_dim, num_actions) in [(acrobot.code(), 4, 2), (1, 6, 2), (1, 4, 3), (0, 4, 2)]
         {
             let mut h = claim(1, 3, ASSIGN_GENERATION);

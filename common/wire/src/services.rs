@@ -37,7 +37,7 @@ pub struct Settings {
     /// Length of the flat weights vector.
     pub num_params: usize,
     /// The run's environment, announced with every weights broadcast.
-    pub env: crate::EnvId,
+    pub env: dqn_env::EnvId,
 }
 
 impl Settings {

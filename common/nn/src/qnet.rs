@@ -85,7 +85,7 @@ pub enum NetError {
         /// The shape, as text.
         shape: String,
         /// How much it needs and how much there is.
-        source: crate::memory::MemoryError,
+        source: dqn_os::memory::MemoryError,
     },
     /// A NaN or infinite parameter.
     #[error("parameter {index} is not finite ({value})")]
@@ -133,20 +133,20 @@ impl NetShape {
     /// batched forward, the weights received, scratch) does not fit in the memory
     /// available.
     pub fn check_fits(&self) -> Result<(), NetError> {
-        crate::memory::ensure(self.param_bytes(5)).map_err(|source| NetError::NoMemory {
+        dqn_os::memory::ensure(self.param_bytes(5)).map_err(|source| NetError::NoMemory {
             shape: self.to_string(),
             source,
         })
     }
 
     /// The shape for `env`: its observation in, one Q-value per action out.
-    pub fn for_env(env: crate::EnvSpec, hidden: &[usize]) -> Result<Self, NetError> {
+    pub fn for_env(env: dqn_env::EnvSpec, hidden: &[usize]) -> Result<Self, NetError> {
         Self::new(env.obs_dim, hidden, env.num_actions)
     }
 
     /// The CartPole shape: 4 observations in, 2 Q-values out.
     pub fn cartpole(hidden: &[usize]) -> Result<Self, NetError> {
-        Self::for_env(crate::EnvId::CartPole.spec(), hidden)
+        Self::for_env(dqn_env::EnvId::CartPole.spec(), hidden)
     }
 
     /// Widths from input to output.

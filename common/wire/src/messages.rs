@@ -1,7 +1,7 @@
 //! The `#[repr(C)]` zero-copy messages between actor and learner processes.
 //!
 //! Transitions travel as a slice `[Transition]` with a [`BatchHeader`]; weights as a slice
-//! `[f32]` (the flat layout of [`crate::qnet`]) with a [`WeightsHeader`]; credits and slot
+//! `[f32]` (the flat layout of [`dqn_nn::qnet`]) with a [`WeightsHeader`]; credits and slot
 //! ownership as one [`Credits`] value. Every message carries [`LAYOUT_VERSION`] so that a
 //! peer built with another layout is refused.
 //!
@@ -122,7 +122,7 @@ pub struct BatchHeader {
     pub rejected: u64,
     /// Version of the weights the actor acted with (0: its initial weights).
     pub policy_version: u64,
-    /// [`crate::clock::monotonic_ns`] when the message was sent.
+    /// [`dqn_os::clock::monotonic_ns`] when the message was sent.
     pub send_time_ns: u64,
     /// Publish -> applied time of the weights the actor applied since its last batch, in
     /// ns (0: none applied).
@@ -137,7 +137,7 @@ pub struct BatchHeader {
     pub batch_size: u32,
     /// Claim only: parameters of the actor's network.
     pub num_params: u64,
-    /// Claim only: the actor's environment ([`crate::EnvId::code`]).
+    /// Claim only: the actor's environment ([`dqn_env::EnvId::code`]).
     pub env: u32,
     /// Claim only: its observation length.
     pub obs_dim: u32,
@@ -163,7 +163,7 @@ pub struct WeightsHeader {
     pub stop: u32,
     /// Process id of the learner, so that actors notice at once when it dies.
     pub learner_pid: u32,
-    /// The run's environment ([`crate::EnvId::code`]): an actor of another refuses it.
+    /// The run's environment ([`dqn_env::EnvId::code`]): an actor of another refuses it.
     pub env: u32,
     /// The run's observation length.
     pub obs_dim: u32,
@@ -173,7 +173,7 @@ pub struct WeightsHeader {
     pub version: u64,
     /// Gradient steps behind these weights.
     pub updates: u64,
-    /// [`crate::clock::monotonic_ns`] when published.
+    /// [`dqn_os::clock::monotonic_ns`] when published.
     pub publish_time_ns: u64,
 }
 

@@ -1,8 +1,8 @@
 //! How a learner starts an actor process: the actor binary's command line, written here
 //! once for both sides (the actor parses exactly these flags).
 
-use crate::EnvId;
 use crate::schedule::Schedule;
+use dqn_env::EnvId;
 
 /// What a spawned actor is told on its command line.
 #[derive(Debug, Clone, PartialEq)]

@@ -141,6 +141,7 @@ pub(crate) fn io<E: std::error::Error + Send + Sync + 'static>(
 }
 
 /// Builds a [`WireError::Remote`] from a Zenoh error.
+#[cfg(feature = "remote")]
 pub(crate) fn remote(op: &'static str, key: impl Into<String>) -> impl FnOnce(Source) -> WireError {
     let key = key.into();
     move |source| WireError::Remote { op, key, source }

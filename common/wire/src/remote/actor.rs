@@ -7,7 +7,8 @@ use super::super::transport::{
     WeightsPoll,
 };
 use super::{RemoteConfig, RunSecret, codec, keys, node_id, open_session, tls};
-use crate::{QNetwork, Transition};
+use crate::Transition;
+use dqn_nn::QNetwork;
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
@@ -106,7 +107,7 @@ pub struct RemoteActorLink {
     slot: Cell<SlotView>,
     index: usize,
     run: String,
-    env: crate::EnvId,
+    env: dqn_env::EnvId,
     endpoint: String,
     connect_timeout: Duration,
     lease: Duration,
@@ -134,7 +135,7 @@ fn reach(cfg: &RemoteActorConfig, start: Instant) -> Result<zenoh::Session, Link
         match open_session(&cfg.remote, false, None) {
             Ok(session) => return Ok(session),
             Err(e) => {
-                if crate::signal::termination_requested() {
+                if dqn_os::signal::termination_requested() {
                     return Err(LinkError::Interrupted);
                 }
                 let left = cfg.link.connect_timeout.saturating_sub(start.elapsed());
@@ -276,7 +277,7 @@ impl RemoteActorLink {
             if self.shared.lock().learner_seen && self.matched.load(Ordering::Relaxed) {
                 return Ok(());
             }
-            if crate::signal::termination_requested() {
+            if dqn_os::signal::termination_requested() {
                 return Err(LinkError::Interrupted);
             }
             if start.elapsed() >= self.connect_timeout {

@@ -125,7 +125,7 @@ fn dynamics(state: State, force: f64) -> State {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{CartPole, Env, EnvError};
+    use crate::{CartPole, Env, EnvError};
     use rand::SeedableRng;
     use rand::rngs::Xoshiro256PlusPlus;
 

@@ -86,7 +86,7 @@ fn clip(x: f64, lo: f64, hi: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{Env, MountainCar};
+    use crate::{Env, MountainCar};
 
     #[test]
     fn the_wall_stops_the_car_and_pushing_right_from_the_valley_is_not_enough() {

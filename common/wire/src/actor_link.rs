@@ -9,7 +9,7 @@ use super::transport::{
     self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
     WeightsPoll,
 };
-use crate::QNetwork;
+use dqn_nn::QNetwork;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -32,7 +32,7 @@ pub struct ActorLink {
     slot: Cell<SlotView>,
     index: usize,
     run: String,
-    env: crate::EnvId,
+    env: dqn_env::EnvId,
     connect_timeout: Duration,
     /// The learner's pid, from its weights (0 until the first weights arrive); shared with
     /// the send path's back-pressure handler.
@@ -124,7 +124,7 @@ impl ActorLink {
         let watch = ProcessWatch::new(Duration::ZERO);
         let learner_alive = move || {
             let p = pid.load(Ordering::Relaxed);
-            (p == 0 || watch.alive_now(p)) && !crate::signal::termination_requested()
+            (p == 0 || watch.alive_now(p)) && !dqn_os::signal::termination_requested()
         };
         let batches =
             transitions::publisher(&t_service, cfg.batch_size, cfg.send_timeout, learner_alive)
@@ -217,7 +217,7 @@ impl ActorTransport for ActorLink {
     /// batch), and fails once a signal asked this actor to stop.
     fn check_learner(&self) -> Result<(), LinkError> {
         self.learner_gone(|pid| self.learner_watch.alive(pid))?;
-        if crate::signal::termination_requested() {
+        if dqn_os::signal::termination_requested() {
             return Err(LinkError::Interrupted);
         }
         Ok(())

@@ -6,7 +6,7 @@ use super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
 use super::services::{Ipc, Settings, credits, events, transitions, weights};
 use super::transport::Incoming;
 use crate::Transition;
-use crate::clock::monotonic_ns;
+use dqn_os::clock::monotonic_ns;
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
@@ -64,7 +64,7 @@ pub struct LearnerLink {
     credits_ready: Vec<Notifier<Ipc>>,
     _transitions: transitions::Service,
     node: Node<Ipc>,
-    env: crate::EnvId,
+    env: dqn_env::EnvId,
     version: u64,
 }
 

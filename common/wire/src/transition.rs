@@ -1,6 +1,6 @@
 //! One environment transition, laid out for zero-copy transport between processes.
 
-use crate::env::{EnvSpec, Observation};
+use dqn_env::{EnvSpec, Observation};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// `(s, a, r, s', terminated)`. A truncated episode is NOT terminal: its `next_obs` still
@@ -51,7 +51,7 @@ impl Transition {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::EnvId;
+    use dqn_env::EnvId;
 
     #[test]
     fn non_finite_values_and_bad_actions_are_invalid() {

@@ -14,8 +14,10 @@ mod error;
 mod learner_link;
 pub mod liveness;
 pub mod messages;
+#[cfg(feature = "remote")]
 pub mod remote;
 pub mod services;
+mod transition;
 mod transport;
 
 pub use actor_link::ActorLink;
@@ -25,8 +27,10 @@ pub use messages::{
     ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES, Refusal,
     WeightsHeader, node_of, node_words,
 };
+#[cfg(feature = "remote")]
 pub use remote::{RemoteActorLink, RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
 pub use services::{Settings, SharedMemory, shared_memory_free};
+pub use transition::Transition;
 pub use transport::{
     ActorTransport, BatchSource, Claimed, Credit, Incoming, LinkConfig, LinkError, WeightsPoll,
 };

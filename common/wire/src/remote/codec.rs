@@ -183,7 +183,7 @@ pub fn decode_credits(bytes: &[u8]) -> Result<Credits, DecodeError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::messages::Kind;
+    use crate::messages::Kind;
 
     fn batch() -> (BatchHeader, Vec<Transition>) {
         let transitions: Vec<Transition> = (0..5)

@@ -2,10 +2,10 @@
 //! and episodes, and the greedy actions of all of them come from one batched forward
 //! pass, which costs far less per observation than one pass each.
 
-use crate::env::{EnvError, EnvId};
-use crate::qnet::{Activations, QNetwork, argmax};
 use crate::schedule::Schedule;
 use crate::stepper::{MAX_CONSECUTIVE_REJECTS, Step, Stepper};
+use dqn_env::{EnvError, EnvId};
+use dqn_nn::qnet::{Activations, QNetwork, argmax};
 
 /// Most environments one actor steps.
 pub const MAX_ENVS_PER_ACTOR: usize = 256;
@@ -171,9 +171,9 @@ impl VecStepper {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::NetShape;
     use crate::seed::{self, Stream};
     use crate::stepper::actor_stream;
+    use dqn_nn::NetShape;
 
     fn net() -> QNetwork {
         let shape = NetShape::for_env(EnvId::CartPole.spec(), &[16, 16]).expect("shape");
@@ -190,7 +190,7 @@ mod tests {
         s: Schedule,
         envs: usize,
         rounds: usize,
-    ) -> Vec<Vec<crate::Transition>> {
+    ) -> Vec<Vec<dqn_wire::Transition>> {
         let stream = actor_stream(2, 0);
         let mut v = VecStepper::new(EnvId::CartPole, s, 7, stream, envs, net).expect("envs");
         let mut acts = Activations::new(net.shape(), 1);
@@ -205,7 +205,7 @@ mod tests {
     }
 
     /// The same env stepped alone on its stream, at constant epsilon.
-    fn alone(net: &QNetwork, s: Schedule, env: usize, steps: usize) -> Vec<crate::Transition> {
+    fn alone(net: &QNetwork, s: Schedule, env: usize, steps: usize) -> Vec<dqn_wire::Transition> {
         let stream = env_stream(actor_stream(2, 0), env);
         let mut one = Stepper::new(EnvId::CartPole, s, 7, stream).expect("env");
         let mut acts = Activations::new(net.shape(), 1);

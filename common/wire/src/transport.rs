@@ -7,7 +7,9 @@ use super::error::WireError;
 use super::messages::{
     BatchHeader, Credits, LAYOUT_VERSION, MAX_ACTORS, Refusal, WeightsHeader, node_words,
 };
-use crate::{EnvId, QNetwork, Transition};
+use crate::Transition;
+use dqn_env::EnvId;
+use dqn_nn::QNetwork;
 use std::time::Duration;
 
 /// Why an actor's link to its learner failed.
@@ -89,7 +91,7 @@ pub struct LinkConfig {
     /// Transitions per batch.
     pub batch_size: usize,
     /// The environment this actor steps; the run's must be the same.
-    pub env: crate::EnvId,
+    pub env: dqn_env::EnvId,
     /// How long to wait for the learner's services and first weights.
     pub connect_timeout: Duration,
     /// How long a send may wait on a full queue before the actor checks that the learner
@@ -124,7 +126,7 @@ impl BatchSource for Farewell {
     }
 
     fn finish(&mut self, header: &mut BatchHeader) {
-        header.send_time_ns = crate::clock::monotonic_ns();
+        header.send_time_ns = dqn_os::clock::monotonic_ns();
     }
 }
 
@@ -138,7 +140,7 @@ pub trait ActorTransport {
     /// before every batch: a transport may answer from a look a few milliseconds old.
     fn check_learner(&self) -> Result<(), LinkError> {
         self.check_alive()?;
-        if crate::signal::termination_requested() {
+        if dqn_os::signal::termination_requested() {
             return Err(LinkError::Interrupted);
         }
         Ok(())
@@ -310,6 +312,7 @@ impl SlotView {
     }
 
     /// Whether the newest credits name `me` as the slot's owner.
+    #[cfg(feature = "remote")]
     pub(crate) fn held_by(&self, me: u128) -> bool {
         self.owner == me
     }

@@ -159,7 +159,7 @@ fn bound(x: f64, m: f64, big_m: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{Acrobot, Env};
+    use crate::{Acrobot, Env};
     use rand::SeedableRng;
     use rand::rngs::Xoshiro256PlusPlus;
 

@@ -2,11 +2,11 @@
 //! storable transitions out, with the episode bookkeeping. The actor process and the
 //! synchronous engine both step through this, so they act the same way.
 
-use crate::env::{AnyEnv, Env, EnvError, EnvId, Observation};
-use crate::qnet::{Activations, QNetwork};
 use crate::schedule::Schedule;
 use crate::seed::{self, Rng, Stream};
-use crate::transition::Transition;
+use dqn_env::{AnyEnv, Env, EnvError, EnvId, Observation};
+use dqn_nn::qnet::{Activations, QNetwork};
+use dqn_wire::Transition;
 use rand::RngExt;
 
 /// Consecutive refused transitions after which the env counts as broken.
@@ -15,7 +15,7 @@ pub(crate) const MAX_CONSECUTIVE_REJECTS: u32 = 1000;
 /// The stream index of actor `index` in incarnation `generation`: distinct for every pair,
 /// and never 0, which the synchronous engine's single stream uses.
 pub fn actor_stream(index: u32, generation: u32) -> u64 {
-    u64::from(generation) * crate::wire::MAX_ACTORS as u64 + u64::from(index) + 1
+    u64::from(generation) * dqn_wire::MAX_ACTORS as u64 + u64::from(index) + 1
 }
 
 /// An episode that a step ended.
@@ -214,7 +214,7 @@ impl Stepper {
     }
 
     /// The environment being stepped.
-    pub fn env(&self) -> &'static crate::EnvSpec {
+    pub fn env(&self) -> &'static dqn_env::EnvSpec {
         self.env.spec()
     }
 }
@@ -222,7 +222,7 @@ impl Stepper {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::NetShape;
+    use dqn_nn::NetShape;
 
     fn net() -> (QNetwork, Activations) {
         let shape = NetShape::for_env(EnvId::CartPole.spec(), &[8]).expect("shape");

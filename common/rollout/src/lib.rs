@@ -1,0 +1,13 @@
+//! Stepping environments into transitions: one env or several per actor, each action
+//! chosen epsilon-greedily under a decay schedule, every random stream seeded from the
+//! run's one seed, and the actor command line a learner spawns.
+
+pub mod launch;
+pub mod schedule;
+pub mod seed;
+pub mod stepper;
+pub mod vec_stepper;
+
+pub use schedule::{Decay, Schedule, ScheduleError};
+pub use stepper::{Episode, Step, Stepper, StepperState};
+pub use vec_stepper::{MAX_ENVS_PER_ACTOR, VecStepper};
