@@ -1,6 +1,7 @@
 //! What a newcomer meets first, on the real binaries: `learner evaluate`, progress where
 //! stderr is not a terminal, `--print-config`, the summary in words, readable run
-//! directory names, `--wait-for-actors` and the connect line of a listening learner.
+//! directory names, `--wait-for-actors`, the connect line of a listening learner, and
+//! the presets as files with `train --config`.
 
 use integration_tests::{
     KillOnDrop, Scratch, bin, free_endpoint, learner, metrics, ok, spawn, stderr_of, unique_run_id,
@@ -217,6 +218,108 @@ fn print_config_shows_the_resolved_values_and_runs_nothing() {
     );
     let help = text(&learner(&["train", "--help"]).stdout);
     assert!(help.contains("the preset's value for the env"), "{help}");
+}
+
+/// The JSON `learner train ... --print-config` prints.
+fn printed_config(args: &[&str]) -> serde_json::Value {
+    let mut all = vec!["train"];
+    all.extend_from_slice(args);
+    all.push("--print-config");
+    let out = learner(&all);
+    ok(&out);
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+#[test]
+fn every_preset_is_a_file_that_runs_as_a_config_as_the_preset_does() {
+    let listed = text(&learner(&["presets"]).stdout);
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../learner/presets");
+    let tmp = Scratch::new("presets");
+    for (preset, env) in [
+        ("default", "cartpole"),
+        ("default", "acrobot"),
+        ("default", "mountaincar"),
+        ("paper", "acrobot"),
+        ("zoo", "cartpole"),
+        ("zoo", "acrobot"),
+        ("zoo", "mountaincar"),
+    ] {
+        let shown = learner(&["presets", "show", preset, "--env", env]);
+        ok(&shown);
+        let shown = text(&shown.stdout);
+        let name = if preset == "paper" {
+            "paper.toml".to_string()
+        } else {
+            format!("{preset}-{env}.toml")
+        };
+        assert!(listed.contains(&name), "{name} not listed: {listed}");
+        let file = std::fs::read_to_string(repo.join(&name)).expect("preset file");
+        assert!(shown.contains(file.trim_end()), "{name}: shown is the file");
+        // The file, given as a config with its env and preset named in it, resolves to
+        // exactly what the preset does.
+        let mine = tmp.join(&format!("{preset}-{env}.toml"));
+        std::fs::write(
+            &mine,
+            format!("preset = \"{preset}\"\nenv = \"{env}\"\n{file}"),
+        )
+        .expect("write");
+        assert_eq!(
+            printed_config(&["--config", &mine]),
+            printed_config(&["--preset", preset, "--env", env]),
+            "{name}"
+        );
+    }
+    usage_error(&learner(&["presets", "show", "fast"]), "fast");
+}
+
+#[test]
+fn a_config_file_is_laid_over_the_preset_and_flags_override_it() {
+    let tmp = Scratch::new("config-file");
+    let mine = tmp.join("mine.toml");
+    std::fs::write(
+        &mine,
+        "env = \"acrobot\"\nreplay = \"per\"\nseed = 3\nmax_env_steps = 12_345\n\n[ipc]\nactors = 1\n",
+    )
+    .expect("write");
+    let c = printed_config(&["--config", &mine, "--seed", "9"]);
+    assert_eq!(c["env"], "acrobot");
+    assert_eq!(c["replay"], "per");
+    assert_eq!(c["seed"], 9, "the flag beats the file");
+    assert_eq!(c["max_env_steps"], 12_345);
+    assert_eq!(c["ipc"]["actors"], 1);
+    let acrobot = printed_config(&["--env", "acrobot"]);
+    assert_eq!(
+        c["learning_rate"], acrobot["learning_rate"],
+        "the rest is the preset's"
+    );
+    // The file's env gives way to the flag's, and the preset is that env's.
+    let c = printed_config(&["--config", &mine, "--env", "mountaincar"]);
+    assert_eq!(c["env"], "mountaincar");
+    assert_eq!(
+        c["gamma"],
+        printed_config(&["--env", "mountaincar"])["gamma"]
+    );
+    for (text_of, needle) in [
+        ("[ipc]\nactorz = 2\n", "unknown key 'ipc.actorz'"),
+        ("batch_size = \"large\"\n", "batch_size: "),
+        ("gamma = 2.0\n", "gamma"),
+        ("seed = \n", "not TOML"),
+    ] {
+        std::fs::write(&mine, text_of).expect("write");
+        usage_error(
+            &learner(&["train", "--config", &mine, "--print-config"]),
+            needle,
+        );
+    }
+    usage_error(
+        &learner(&[
+            "train",
+            "--config",
+            &tmp.join("absent.toml"),
+            "--print-config",
+        ]),
+        "absent.toml",
+    );
 }
 
 #[test]

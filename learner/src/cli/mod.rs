@@ -7,6 +7,7 @@ mod error;
 mod evaluate;
 mod flags;
 mod kernels;
+mod presets;
 mod qlearn;
 mod report;
 mod sweep;
@@ -50,6 +51,8 @@ enum Command {
     /// result).
     #[command(allow_negative_numbers = true)]
     Train(Box<train::TrainArgs>),
+    /// List the presets (one TOML file per preset and env, built in), or print one.
+    Presets(presets::PresetsArgs),
     /// Play greedy episodes of a saved policy (a run's best or last network) and print
     /// its mean return +- sd, min and max.
     #[command(allow_negative_numbers = true)]
@@ -100,6 +103,7 @@ pub fn run(cli: Cli) -> Result<Outcome, Error> {
         Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
         Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),
         Command::Train(args) => train::run(*args).map(Outcome::from_interrupted),
+        Command::Presets(args) => presets::run(args).map(|()| Outcome::Done),
         Command::Evaluate(args) => evaluate::run(args).map(Outcome::from_interrupted),
     }
 }

@@ -1,9 +1,10 @@
-//! `learner train`: a DQN run. A preset gives every value; each flag overrides one.
+//! `learner train`: a DQN run. A preset gives every value, a config file may change any,
+//! and each flag overrides one.
 
 use super::Error;
 use super::flags::{Overrides, flag_of};
 use super::report::{print_pipeline, print_summary};
-use crate::config::{Preset, TrainConfig};
+use crate::config::{ConfigFile, Preset, TrainConfig};
 use crate::engine::checkpoint::Checkpoint;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
@@ -29,6 +30,11 @@ pub struct TrainArgs {
     /// External env only: its number of discrete actions (2 to 256).
     #[arg(long, value_name = "A", conflicts_with = "resume")]
     actions: Option<u32>,
+    /// A config file in TOML: config.json's keys (`--print-config` prints them all), every
+    /// one optional, laid over the preset for the env; its `preset` and
+    /// `env` keys choose that preset, and every flag given overrides the file.
+    #[arg(long, value_name = "FILE.toml", conflicts_with = "resume")]
+    config: Option<PathBuf>,
     #[command(flatten)]
     flags: Overrides,
     /// Continue the run in DIR from its checkpoint. Only budgets (--max-env-steps,
@@ -101,6 +107,11 @@ fn usage(e: crate::config::ConfigError) -> Error {
     Error::Usage(format!("invalid configuration: {}", e.describe(&flag_of)))
 }
 
+/// A config file that cannot be used, as a usage error.
+fn file_usage(e: crate::config::ConfigFileError) -> Error {
+    Error::Usage(format!("--config {e}"))
+}
+
 /// The env `--env`, `--obs-dim` and `--actions` name.
 fn env_of(env: Option<EnvId>, obs_dim: Option<u32>, actions: Option<u32>) -> Result<EnvId, Error> {
     match (env.unwrap_or_default(), obs_dim, actions) {
@@ -127,8 +138,24 @@ impl TrainArgs {
             std::time::Duration::from_secs_f64(self.progress_every),
         );
         let Some(dir) = self.resume else {
-            let env = env_of(self.env, self.obs_dim, self.actions)?;
-            let mut c = self.preset.unwrap_or(Preset::Default).config(env);
+            let file = match &self.config {
+                Some(path) => Some(ConfigFile::read(path).map_err(file_usage)?),
+                None => None,
+            };
+            let from_file = |f: &ConfigFile| f.env().map_err(file_usage);
+            let env = match (&file, self.env, self.obs_dim, self.actions) {
+                (Some(f), None, None, None) => from_file(f)?.unwrap_or_default(),
+                _ => env_of(self.env, self.obs_dim, self.actions)?,
+            };
+            let preset = match (self.preset, &file) {
+                (Some(p), _) => p,
+                (None, Some(f)) => f.preset().map_err(file_usage)?.unwrap_or(Preset::Default),
+                (None, None) => Preset::Default,
+            };
+            let mut c = preset.config(env);
+            if let Some(f) = &file {
+                c = f.apply(&c).map_err(file_usage)?;
+            }
             self.flags.apply(&mut c);
             c.validate().map_err(usage)?;
             let out = self.out.unwrap_or_else(|| {
