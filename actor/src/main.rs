@@ -23,6 +23,12 @@ struct Args {
     /// This actor's index, unique within the run.
     #[arg(long)]
     index: u32,
+    /// Only warnings and errors on stderr.
+    #[arg(short, long, conflicts_with = "verbose")]
+    quiet: bool,
+    /// More on stderr: -v debug, -vv trace (RUST_LOG, when set, decides instead).
+    #[arg(short, long, action = clap::ArgAction::Count)]
+    verbose: u8,
     /// Incarnation the learner reserved for an actor it spawned (by hand: leave it out,
     /// and the learner assigns one).
     #[arg(long)]
@@ -172,7 +178,17 @@ fn main() -> ExitCode {
     // the actors it spawned) makes the actor stop cleanly.
     dqn_os::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let cfg = match Args::parse().resolve() {
+    let args = Args::parse();
+    let verbosity = if args.quiet {
+        -1
+    } else {
+        i8::try_from(args.verbose).unwrap_or(i8::MAX)
+    };
+    let bad_log = dqn_os::log::init(&format!("actor {}", args.index), verbosity);
+    for bad in bad_log {
+        tracing::warn!("RUST_LOG: '{bad}' is neither a level nor TARGET=LEVEL; ignored");
+    }
+    let cfg = match args.resolve() {
         Ok(cfg) => cfg,
         Err(msg) => {
             dqn_os::errln!("error: {msg}");
@@ -181,16 +197,16 @@ fn main() -> ExitCode {
     };
     let (index, envs) = (cfg.args.index, cfg.args.envs);
     let announce = |c: &dqn_wire::Claimed| {
-        dqn_os::errln!(
-            "actor {index}: claimed slot {index} as generation {}, stepping {envs} env(s); its schedule continues at env step {}",
+        tracing::info!(
+            "claimed slot {index} as generation {}, stepping {envs} env(s); its schedule continues at env step {}",
             c.generation,
             c.steps
         );
     };
     match actor::run(&cfg, announce) {
         Ok(r) => {
-            dqn_os::errln!(
-                "actor {index}: {} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
+            tracing::info!(
+                "{} batches sent ({} undelivered), {} env steps ({} transitions refused as non-finite), {} weight updates, last policy version {}",
                 r.batches_sent,
                 r.batches_undelivered,
                 r.env_steps,
@@ -205,7 +221,7 @@ fn main() -> ExitCode {
             }
         }
         Err(e) => {
-            dqn_os::errln!("actor {index}: error: {e}");
+            tracing::error!("{e}");
             ExitCode::from(match e {
                 ActorError::Config(_) => 2,
                 ActorError::Link(LinkError::Interrupted) => 130,

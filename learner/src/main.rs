@@ -9,11 +9,14 @@ fn main() -> ExitCode {
     dqn_os::signal::install();
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = learner::cli::Cli::parse();
+    for bad in dqn_os::log::init("learner", cli.verbosity()) {
+        tracing::warn!("RUST_LOG: '{bad}' is neither a level nor TARGET=LEVEL; ignored");
+    }
     let code = match learner::cli::run(cli) {
         Ok(learner::cli::Outcome::Done) => ExitCode::SUCCESS,
         Ok(learner::cli::Outcome::Interrupted) => {
             if let Some(signal) = dqn_os::signal::requested_signal() {
-                dqn_os::errln!("learner: stopped by {signal}; the results so far are written");
+                tracing::info!("stopped by {signal}; the results so far are written");
             }
             ExitCode::from(130)
         }

@@ -8,6 +8,15 @@ use std::time::Duration;
 /// A bar over `len` units with a message slot for live figures.
 pub fn bar(len: u64, unit: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
+    let shown = pb.clone();
+    // Log lines go above the bar while it is drawn, straight to stderr once it is done.
+    dqn_os::log::route(Some(Box::new(move |line| {
+        if shown.is_finished() || shown.is_hidden() {
+            dqn_os::errln!("{line}");
+        } else {
+            shown.println(line);
+        }
+    })));
     let template = format!("{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{msg}}");
     if let Ok(style) = ProgressStyle::with_template(&template) {
         pb.set_style(style.progress_chars("=> "));

@@ -326,7 +326,7 @@ fn a_partition_past_the_lease_is_noticed_on_both_sides_and_the_actor_rejoins() {
     let cut = Instant::now();
     // Whichever comes first: its token gone by the Zenoh lease, or the learner's own
     // lease on an owner that holds credit and sends nothing.
-    let gone = wait_for_line(&mut l, "learner: actor 1 ", LONG);
+    let gone = wait_for_line(&mut l, "learner: warning: actor 1 ", LONG);
     assert!(
         gone.contains("is gone") || gone.contains("past the learner's 1.0 s lease"),
         "{gone}"

@@ -3,5 +3,6 @@
 
 pub mod clock;
 pub mod console;
+pub mod log;
 pub mod memory;
 pub mod signal;

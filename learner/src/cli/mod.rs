@@ -37,8 +37,26 @@ use clap::{Parser, Subcommand};
     about = "DQN on CartPole-v1, Acrobot-v1 and MountainCar-v0: learner, engines and study tools"
 )]
 pub struct Cli {
+    /// Only warnings and errors on stderr (and no progress).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    /// More on stderr: -v debug, -vv trace (RUST_LOG, when set, decides instead, e.g.
+    /// RUST_LOG=learner=debug,zenoh=info).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
+}
+
+impl Cli {
+    /// How much goes to stderr: -1 quiet, 0 by default, 1 and up more.
+    pub fn verbosity(&self) -> i8 {
+        if self.quiet {
+            -1
+        } else {
+            i8::try_from(self.verbose).unwrap_or(i8::MAX)
+        }
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -102,7 +120,7 @@ pub fn run(cli: Cli) -> Result<Outcome, Error> {
         Command::Sweep(args) => sweep::run_sweep(args).map(|()| Outcome::Done),
         Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
         Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),
-        Command::Train(args) => train::run(*args).map(Outcome::from_interrupted),
+        Command::Train(args) => train::run(*args, cli.quiet).map(Outcome::from_interrupted),
         Command::Presets(args) => presets::run(args).map(|()| Outcome::Done),
         Command::Evaluate(args) => evaluate::run(args).map(Outcome::from_interrupted),
     }

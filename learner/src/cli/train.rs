@@ -62,11 +62,9 @@ pub struct TrainArgs {
     /// without running or writing anything.
     #[arg(long)]
     print_config: bool,
-    /// Show no progress on stderr (neither the bar on a terminal nor the lines elsewhere).
-    #[arg(long, short = 'q', conflicts_with = "progress_every")]
-    quiet: bool,
-    /// Seconds between two progress lines when stderr is not a terminal (0.1 to 86400).
-    #[arg(long, value_name = "S", default_value_t = crate::progress::LINE_EVERY_SECONDS, value_parser = progress_seconds)]
+    /// Seconds between two progress lines when stderr is not a terminal (0.1 to 86400;
+    /// `-q` shows none).
+    #[arg(long, value_name = "S", default_value_t = crate::progress::LINE_EVERY_SECONDS, value_parser = progress_seconds, conflicts_with = "quiet")]
     progress_every: f64,
 }
 
@@ -132,9 +130,9 @@ fn env_of(env: Option<EnvId>, obs_dim: Option<u32>, actions: Option<u32>) -> Res
 impl TrainArgs {
     /// Applies the flags over the preset (or over the checkpoint in `--resume DIR`, where
     /// only the flags a resumed run may change are accepted) and validates the result.
-    pub fn resolve(self) -> Result<Resolved, Error> {
+    pub fn resolve(self, quiet: bool) -> Result<Resolved, Error> {
         let progress = Progress::on_stderr(
-            self.quiet,
+            quiet,
             std::time::Duration::from_secs_f64(self.progress_every),
         );
         let Some(dir) = self.resume else {
@@ -237,7 +235,8 @@ fn spent_budget(c: &TrainConfig, ck: &Checkpoint) -> Option<String> {
 }
 
 /// Runs `learner train`; returns whether a termination signal cut the run short.
-pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
+/// Runs `learner train`; `quiet` shows no progress.
+pub(super) fn run(args: TrainArgs, quiet: bool) -> Result<bool, Error> {
     let Resolved {
         config: cfg,
         out,
@@ -246,7 +245,7 @@ pub(super) fn run(args: TrainArgs) -> Result<bool, Error> {
         tensorboard,
         progress,
         print_config,
-    } = args.resolve()?;
+    } = args.resolve(quiet)?;
     if print_config {
         let text = serde_json::to_string_pretty(&cfg)
             .map_err(|e| Error::Usage(format!("the configuration cannot be printed: {e}")))?;

@@ -355,23 +355,14 @@ impl Recorder {
             } else {
                 format!("{recent:.1}")
             };
-            dqn_os::errln!(
-                "learner: {:.0} s, env steps {env_step}/{} ({share:.0}%), episodes {}, mean return of the latest 10 {recent}, epsilon {epsilon:.3}, updates {updates} ({ups:.0}/s)",
+            tracing::info!(
+                "{:.0} s, env steps {env_step}/{} ({share:.0}%), episodes {}, mean return of the latest 10 {recent}, epsilon {epsilon:.3}, updates {updates} ({ups:.0}/s)",
                 self.elapsed(),
                 self.max_env_steps,
                 self.episodes,
             );
         }
         Ok(())
-    }
-
-    /// Prints a line above the progress bar.
-    pub fn println(&self, line: String) {
-        if self.bar.is_hidden() {
-            dqn_os::errln!("{line}");
-        } else {
-            self.bar.println(line);
-        }
     }
 
     /// Seconds spent in periodic evaluations so far.

@@ -307,16 +307,11 @@ impl<'a> Session<'a> {
         self.rec.release_clock();
     }
 
-    /// Prints a line above the progress bar.
-    pub fn println(&self, line: String) {
-        self.rec.println(line);
-    }
-
-    /// Prints one of the run's own lines (its run id, where it listens) above the
-    /// progress bar, unless the run does not announce itself (a run of a sweep).
+    /// Logs one of the run's own lines (its run id, where it listens), unless the run
+    /// does not announce itself (a run of a sweep).
     pub fn announce(&self, line: String) {
         if self.announce {
-            self.rec.println(line);
+            tracing::info!("{line}");
         }
     }
 

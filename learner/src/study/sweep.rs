@@ -108,7 +108,7 @@ pub fn run(
                 if dqn_os::signal::termination_requested() {
                     continue;
                 }
-                bar.println(format!("sweep: {label} failed: {e}"));
+                tracing::warn!("sweep: {label} failed: {e}");
                 failures.push(format!("{label}: {e}"));
             }
         }

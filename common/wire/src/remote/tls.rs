@@ -11,9 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock, PoisonError};
 use tracing_core::field::{Field, Visit};
-use tracing_core::span::{Attributes, Id, Record};
-use tracing_core::subscriber::Interest;
-use tracing_core::{Dispatch, Event, Level, LevelFilter, Metadata, Subscriber};
+use tracing_core::{Event, Level, Metadata};
 
 /// The files of one side of a TLS link, all PEM.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -159,15 +157,9 @@ static WARNINGS: OnceLock<Option<&'static ZenohWarnings>> = OnceLock::new();
 pub fn zenoh_warnings() -> Option<&'static ZenohWarnings> {
     *WARNINGS.get_or_init(|| {
         let warnings: &'static ZenohWarnings = Box::leak(Box::default());
-        tracing_core::dispatcher::set_global_default(Dispatch::new(Recorder(warnings)))
-            .ok()
-            .map(|()| warnings)
+        dqn_os::log::tap(wanted, Box::new(|event| record(warnings, event))).then_some(warnings)
     })
 }
-
-/// A tracing subscriber that only records the warnings of [`ZenohWarnings`] (warnings
-/// and errors of the QUIC link and of connection attempts).
-struct Recorder(&'static ZenohWarnings);
 
 /// The targets of Zenoh's QUIC link, which refuses connections in the TLS handshake.
 const SECURE_LINKS: [&str; 2] = ["zenoh_link_quic", "zenoh_link_commons::quic"];
@@ -228,55 +220,26 @@ fn without_locations(message: &str) -> String {
     out
 }
 
-impl Subscriber for Recorder {
-    fn register_callsite(&self, m: &'static Metadata<'static>) -> Interest {
-        if wanted(m) {
-            Interest::always()
-        } else {
-            Interest::never()
-        }
+/// Records one of the warnings [`ZenohWarnings`] keeps (warnings and errors of the QUIC
+/// link and of connection attempts).
+fn record(warnings: &ZenohWarnings, event: &Event<'_>) {
+    let mut message = Message(String::new());
+    event.record(&mut message);
+    message.0 = without_locations(&message.0);
+    let target = event.metadata().target();
+    if is_secure_link(target) {
+        let refused = &warnings.refused;
+        refused.count.fetch_add(1, Ordering::Relaxed);
+        let mut first = refused.first.lock().unwrap_or_else(PoisonError::into_inner);
+        first.get_or_insert_with(|| without_hint(message.0));
+    } else if message.0.starts_with("Unable to connect to ")
+        && !message.0.starts_with("Unable to connect to any of")
+    {
+        *warnings
+            .last_connect_failure
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(message.0);
     }
-
-    fn enabled(&self, m: &Metadata<'_>) -> bool {
-        wanted(m)
-    }
-
-    fn max_level_hint(&self) -> Option<LevelFilter> {
-        Some(LevelFilter::WARN)
-    }
-
-    fn new_span(&self, _: &Attributes<'_>) -> Id {
-        Id::from_u64(1)
-    }
-
-    fn record(&self, _: &Id, _: &Record<'_>) {}
-
-    fn record_follows_from(&self, _: &Id, _: &Id) {}
-
-    fn event(&self, event: &Event<'_>) {
-        let mut message = Message(String::new());
-        event.record(&mut message);
-        message.0 = without_locations(&message.0);
-        let target = event.metadata().target();
-        if is_secure_link(target) {
-            let refused = &self.0.refused;
-            refused.count.fetch_add(1, Ordering::Relaxed);
-            let mut first = refused.first.lock().unwrap_or_else(PoisonError::into_inner);
-            first.get_or_insert_with(|| without_hint(message.0));
-        } else if message.0.starts_with("Unable to connect to ")
-            && !message.0.starts_with("Unable to connect to any of")
-        {
-            *self
-                .0
-                .last_connect_failure
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner) = Some(message.0);
-        }
-    }
-
-    fn enter(&self, _: &Id) {}
-
-    fn exit(&self, _: &Id) {}
 }
 
 #[cfg(test)]

@@ -121,13 +121,13 @@ impl Peers {
     }
 
     /// Refuses a claim without the run secret's tag, so that its sender learns why
-    /// (nothing else in it is used, and no slot changes hands); returns the log line.
+    /// (nothing else in it is used, and no slot changes hands); says so in words.
     pub fn refuse_unauthenticated(&mut self, h: &BatchHeader) -> String {
         self.ledger.claim_refused();
         self.slots
             .refuse(h.actor as usize, h.node_id(), Refusal::Secret);
         format!(
-            "learner: refused a claim of actor slot {} without the run secret's tag",
+            "refused a claim of actor slot {} without the run secret's tag",
             h.actor
         )
     }
@@ -158,9 +158,7 @@ impl Peers {
             Decision::Refuse(why) => {
                 self.ledger.claim_refused();
                 self.flow.touch(slot);
-                Verdict::Refused(format!(
-                    "learner: refused a claim of actor slot {slot} ({why:?})"
-                ))
+                Verdict::Refused(format!("refused a claim of actor slot {slot} ({why:?})"))
             }
         }
     }
@@ -191,7 +189,7 @@ impl Runner<'_> {
             Some(RemoteMessage::Malformed(e)) => self.peers.ledger.malformed(&e),
             Some(RemoteMessage::UnauthenticatedClaim(h)) => {
                 let line = self.peers.refuse_unauthenticated(&h);
-                self.session.println(line);
+                tracing::warn!("{line}");
                 self.publish_credits()?;
             }
             None => return Ok(false),
@@ -224,7 +222,7 @@ impl Runner<'_> {
                 }
                 self.insert(&h, batch.transitions())?;
             }
-            Verdict::Refused(line) => self.session.println(line.clone()),
+            Verdict::Refused(line) => tracing::warn!("{line}"),
             Verdict::Dropped | Verdict::Claimed | Verdict::Freed => {}
         }
         if verdict.changes_credits() {
@@ -336,7 +334,7 @@ mod tests {
         let second = p.take(&claim(0, 9), 0, v, 0, &mut alive);
         assert_eq!(
             second,
-            Verdict::Refused("learner: refused a claim of actor slot 0 (Taken)".into())
+            Verdict::Refused("refused a claim of actor slot 0 (Taken)".into())
         );
         assert!(
             second.changes_credits(),
@@ -477,7 +475,7 @@ mod tests {
         let line = p.refuse_unauthenticated(&claim(2, 9));
         assert_eq!(
             line,
-            "learner: refused a claim of actor slot 2 without the run secret's tag"
+            "refused a claim of actor slot 2 without the run secret's tag"
         );
         assert_eq!(p.slots.owner(2).map(|o| o.node), Some(7));
         let c = p.slots.credits(p.flow.granted());

@@ -113,7 +113,7 @@ pub fn run(
     let metrics = session.finish(reason, engine)?;
     stop?;
     for p in &problems {
-        dqn_os::errln!("learner: {p}");
+        tracing::warn!("{p}");
     }
     Ok((metrics, ledger.metrics()))
 }
@@ -189,7 +189,7 @@ impl<'a> Runner<'a> {
             stale,
         } = prepared;
         if let Some(line) = prepare::stale_line(&stale) {
-            session.println(line);
+            tracing::info!("{line}");
         }
         let remote_slots = cfg.ipc.remote_slots();
         session.announce(prepare::run_id_line(
@@ -201,7 +201,7 @@ impl<'a> Runner<'a> {
             &remote_slots,
         ));
         if let Some(line) = prepare::clear_text_warning(remote.as_ref()) {
-            session.println(line);
+            tracing::warn!("{line}");
         }
         let expected = Expected {
             batch_size: cfg.ipc.actor_batch,
@@ -255,8 +255,7 @@ impl<'a> Runner<'a> {
             // Remote actors still there see the learner's token go at once; a failed close
             // loses nothing (they see it go by the lease) and does not fail the run.
             if let Err(e) = remote.close() {
-                self.session
-                    .println(format!("learner: closing the Zenoh session: {e}"));
+                tracing::warn!("closing the Zenoh session: {e}");
             }
         }
         (stop, problems)
@@ -411,7 +410,7 @@ impl Runner<'_> {
             self.waiting = None;
             self.session.release_clock();
             self.session.announce(format!(
-                "learner: {joined} actors hold a slot after {waited:.1} s of waiting; the run's clock starts"
+                "{joined} actors hold a slot after {waited:.1} s of waiting; the run's clock starts"
             ));
         } else if waited > timeout {
             return Err(ActorsError::NotJoined {

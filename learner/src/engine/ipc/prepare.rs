@@ -146,7 +146,7 @@ pub(super) fn stale_line(stale: &StaleCleanup) -> Option<String> {
         String::new()
     };
     Some(format!(
-        "learner: removed the stale shared-memory resources of {} dead iceoryx2 nodes (a crashed earlier run){failed}",
+        "removed the stale shared-memory resources of {} dead iceoryx2 nodes (a crashed earlier run){failed}",
         stale.cleaned
     ))
 }
@@ -199,7 +199,7 @@ pub(super) fn run_id_line(
             remote_slots.end - 1
         )
     });
-    format!("learner: run id {run_id}; {local}{listening}")
+    format!("run id {run_id}; {local}{listening}")
 }
 
 /// The warning for an endpoint that carries remote actors' messages in the clear beyond
@@ -208,7 +208,7 @@ pub(super) fn clear_text_warning(remote: Option<&RemoteLearnerLink>) -> Option<S
     let r = remote?;
     dqn_wire::remote::exposed_in_clear(r.endpoint()).then(|| {
         format!(
-            "learner: warning: {} is plain TCP beyond loopback: remote actors' messages are authenticated by the run secret but anyone on the network can read them and the weights; listen on quic/HOST:PORT with --tls-ca, --tls-cert and --tls-key to encrypt them",
+            "{} is plain TCP beyond loopback: remote actors' messages are authenticated by the run secret but anyone on the network can read them and the weights; listen on quic/HOST:PORT with --tls-ca, --tls-cert and --tls-key to encrypt them",
             r.endpoint()
         )
     })

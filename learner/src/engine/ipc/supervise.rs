@@ -127,12 +127,12 @@ impl Peers {
         AfterCrash::Respawn { restart: *restarts }
     }
 
-    /// Frees the slot of an owner joined by hand that is gone; returns the log line.
+    /// Frees the slot of an owner joined by hand that is gone; says so in words.
     pub fn lost(&mut self, slot: usize, generation: u32) -> String {
         let via = self.transport(slot);
         self.lose(slot, generation, gone_how(via));
         format!(
-            "learner: actor {slot} (joined by hand over {}) is gone; its slot is free",
+            "actor {slot} (joined by hand over {}) is gone; its slot is free",
             via.name()
         )
     }
@@ -193,10 +193,7 @@ impl Runner<'_> {
             if self.actors.has(s.slot, s.generation) {
                 self.actors.kill(s.slot, s.generation);
             }
-            self.session.println(format!(
-                "learner: actor {} {}; its credit goes to the others",
-                s.slot, s.how
-            ));
+            tracing::warn!("actor {} {}; its credit goes to the others", s.slot, s.how);
         }
         if !stalled.is_empty() {
             self.publish_credits()?;
@@ -221,16 +218,18 @@ impl Runner<'_> {
                 AfterCrash::BusError => {
                     return Err(ActorsError::BusError { index: g.index }.into());
                 }
-                AfterCrash::GiveUp => self.session.println(format!(
-                    "learner: actor {} {}; restart limit {limit} reached, going on without it",
-                    g.index, g.how
-                )),
+                AfterCrash::GiveUp => tracing::warn!(
+                    "actor {} {}; restart limit {limit} reached, going on without it",
+                    g.index,
+                    g.how
+                ),
                 AfterCrash::Respawn { restart } => {
                     self.spawn(g.index)?;
-                    self.session.println(format!(
-                        "learner: actor {} {}; cleaned {cleaned} dead iceoryx2 nodes, respawned it (restart {restart} of {limit})",
-                        g.index, g.how
-                    ));
+                    tracing::warn!(
+                        "actor {} {}; cleaned {cleaned} dead iceoryx2 nodes, respawned it (restart {restart} of {limit})",
+                        g.index,
+                        g.how
+                    );
                 }
             }
         }
@@ -281,7 +280,7 @@ impl Runner<'_> {
         for (slot, o) in gone {
             while self.store_next()? {}
             let line = self.peers.lost(slot, o.generation);
-            self.session.println(line);
+            tracing::warn!("{line}");
         }
         if changed {
             self.link.cleanup_dead_nodes();
@@ -444,7 +443,7 @@ mod tests {
         let line = p.lost(3, g);
         assert_eq!(
             line,
-            "learner: actor 3 (joined by hand over zenoh) is gone; its slot is free"
+            "actor 3 (joined by hand over zenoh) is gone; its slot is free"
         );
         assert!(p.slots.owner(3).is_none());
         assert_eq!(p.flow.outstanding(3), 0);
