@@ -1,18 +1,27 @@
-//! The learner process and the user's front door: tabular baseline, replay buffers, the
-//! DQN trainer, the engines, metrics and run directories.
+//! The learner: the training core (configuration, replay buffers, the DQN trainer and
+//! Adam, the engines, metrics and run directories) and, with the default `app` feature,
+//! the application on it (the command line, the study's sweep and figures, the tabular
+//! baseline, benchmarks, certificates). A program that embeds the core builds with
+//! `default-features = false` and links neither clap, plotters nor rcgen.
 
 pub mod adam;
-pub mod bench;
-pub mod certs;
-pub mod cli;
 pub mod config;
 pub mod engine;
 pub mod metrics;
 pub mod progress;
 pub mod replay;
 pub mod rundir;
-pub mod study;
-pub mod tabular;
 pub mod tensorboard;
 pub mod trainer;
 pub mod workers;
+
+#[cfg(feature = "app")]
+pub mod bench;
+#[cfg(feature = "app")]
+pub mod certs;
+#[cfg(feature = "app")]
+pub mod cli;
+#[cfg(feature = "app")]
+pub mod study;
+#[cfg(feature = "app")]
+pub mod tabular;

@@ -467,3 +467,31 @@ fn a_local_only_build_has_no_zenoh_quic_or_tls() {
         "the default build has the remote transport"
     );
 }
+
+#[test]
+fn the_training_core_builds_without_the_application() {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
+    let tree = |features: &[&str]| {
+        let out = std::process::Command::new(&cargo)
+            .current_dir(workspace())
+            .args(["tree", "--offline", "-e", "normal", "--prefix", "none"])
+            .args(["-p", "learner"])
+            .args(features)
+            .output()
+            .expect("cargo tree runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let core = tree(&["--no-default-features"]);
+    for name in ["clap ", "plotters ", "png ", "ab_glyph "] {
+        assert!(!core.contains(name), "the core pulls {name}");
+    }
+    assert!(
+        tree(&[]).contains("plotters "),
+        "the application has the figures"
+    );
+}

@@ -7,9 +7,8 @@ use dqn_env::EnvId;
 use dqn_rollout::Schedule;
 
 /// Where env stepping happens.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
     /// One thread steps the env and trains in turn: deterministic for a seed.
@@ -29,9 +28,8 @@ impl Engine {
 }
 
 /// A named starting point for the hyperparameters; flags override single fields.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
     /// Tuned here, per environment, to solve it fast and reliably.

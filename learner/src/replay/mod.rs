@@ -22,9 +22,8 @@ use dqn_wire::Transition;
 pub const MAX_TERMINAL_RESERVE: f64 = 0.5;
 
 /// Which replay a run uses.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ReplayKind {
     /// Train on the newest transitions only (the study's "no experience replay").

@@ -26,9 +26,8 @@ use smallvec::SmallVec;
 use std::ops::Range;
 
 /// The regression loss on TD errors.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Loss {
     /// Huber with delta 1 (PyTorch's `smooth_l1_loss`): quadratic near 0, linear beyond.
