@@ -5,13 +5,17 @@
 //! The CSV paths come from `CARTPOLE_GOLDEN`, `ACROBOT_GOLDEN` and `MOUNTAINCAR_GOLDEN`
 //! when set, else `tests/data/<env>_golden.csv` in this repository. A missing, unparsable
 //! or empty file fails the test; it never skips. `tests/data/record_golden.py` records the
-//! files from Gymnasium, and one test here runs it to check they are what Gymnasium gives.
+//! files from Gymnasium, and `tests/tests/golden_record.rs` runs it to check they are what
+//! Gymnasium gives. This test needs nothing but this crate: `cargo test -p dqn-env`.
 
 use dqn_env::{AnyEnv, Env, EnvId};
-use integration_tests::{ok, python, repo};
 use std::collections::HashMap;
-use std::path::PathBuf;
-use std::process::Command;
+use std::path::{Path, PathBuf};
+
+/// The repository root (this crate lives in `common/env`).
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
 
 fn golden_path(var: &str, file: &str) -> PathBuf {
     match std::env::var_os(var) {
@@ -206,16 +210,4 @@ fn mountaincar_matches_gymnasium_bit_for_bit() {
         "mountaincar_golden.csv",
         &Columns::numbered(2, 2),
     );
-}
-
-/// The committed files are what Gymnasium 1.4.0 records today, byte for byte: the script
-/// that made them is run again (in the test venv, which pins Gymnasium and numpy).
-#[test]
-fn the_files_are_what_gymnasium_records() {
-    let out = Command::new(python("DQN_PY_ACTOR_PYTHON"))
-        .arg(repo().join("tests/data/record_golden.py"))
-        .arg("--check")
-        .output()
-        .expect("python starts");
-    ok(&out);
 }
