@@ -469,7 +469,7 @@ fn a_local_only_build_has_no_zenoh_quic_or_tls() {
 }
 
 #[test]
-fn the_training_core_builds_without_the_application() {
+fn the_training_core_builds_without_the_application_or_zenoh() {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
     let tree = |features: &[&str]| {
         let out = std::process::Command::new(&cargo)
@@ -487,7 +487,15 @@ fn the_training_core_builds_without_the_application() {
         String::from_utf8_lossy(&out.stdout).to_string()
     };
     let core = tree(&["--no-default-features"]);
-    for name in ["clap ", "plotters ", "png ", "ab_glyph "] {
+    for name in [
+        "clap ",
+        "plotters ",
+        "png ",
+        "ab_glyph ",
+        "rcgen ",
+        "zenoh ",
+        "quinn ",
+    ] {
         assert!(!core.contains(name), "the core pulls {name}");
     }
     assert!(

@@ -14,7 +14,6 @@ mod error;
 mod learner_link;
 pub mod liveness;
 pub mod messages;
-#[cfg(feature = "remote")]
 pub mod remote;
 pub mod services;
 mod transition;
@@ -28,7 +27,8 @@ pub use messages::{
     WeightsHeader, node_of, node_words,
 };
 #[cfg(feature = "remote")]
-pub use remote::{RemoteActorLink, RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
+pub use remote::RemoteActorLink;
+pub use remote::{RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
 pub use services::{Settings, SharedMemory, shared_memory_free};
 pub use transition::Transition;
 pub use transport::{

@@ -287,6 +287,15 @@ impl TrainConfig {
             }
             return Ok(());
         };
+        if !dqn_wire::remote::AVAILABLE {
+            return Err(ConfigError::new(
+                Field::Listen,
+                endpoint,
+                Rule::Other(
+                    "this learner is built without remote actors (the remote feature)".into(),
+                ),
+            ));
+        }
         if let Err(e) = dqn_wire::remote::check_endpoint(endpoint, true) {
             return Err(ConfigError::new(Field::Listen, endpoint, Rule::Other(e)));
         }
@@ -426,5 +435,19 @@ mod tests {
         let mut c = Preset::Default.config(EnvId::CartPole);
         c.hyper.per.alpha = 2.0;
         assert_eq!(c.validate().unwrap_err().field, Field::PerAlpha);
+    }
+
+    #[test]
+    fn listening_needs_the_remote_transport_in_the_build() {
+        let mut c = Preset::Default.config(EnvId::CartPole);
+        c.ipc.listen = Some("tcp/127.0.0.1:7447".into());
+        c.ipc.remote_actors = 1;
+        let refused = c.validate().err().map(|e| e.to_string());
+        if dqn_wire::remote::AVAILABLE {
+            assert_eq!(refused, None);
+        } else {
+            let e = refused.expect("refused");
+            assert!(e.contains("without remote actors"), "{e}");
+        }
     }
 }

@@ -6,7 +6,8 @@ use super::super::transport::{
     self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
     WeightsPoll,
 };
-use super::{RemoteConfig, RunSecret, codec, keys, node_id, open_session, tls};
+use super::session::{keys, node_id, open_session};
+use super::{RemoteConfig, RunSecret, codec, tls};
 use crate::Transition;
 use dqn_nn::QNetwork;
 use std::cell::Cell;

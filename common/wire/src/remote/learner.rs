@@ -1,18 +1,14 @@
 //! The learner's end across hosts: a Zenoh session listening for remote actors.
 
 use super::super::error::{Source, WireError, remote};
-use super::super::messages::{
-    BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader,
-};
-use super::super::transport::Incoming;
-use super::codec::{self, DecodeError};
+use super::super::messages::{Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+use super::codec;
 use super::secret::{RunSecret, TAG_LEN};
+use super::session::{keys, open_session};
 use super::tls::{self, HandshakeRefusals};
-use super::{RemoteConfig, keys, open_session};
-use crate::Transition;
+use super::{ListenLimits, RemoteBatch, RemoteConfig, RemoteMessage, RemoteRefusals};
 use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
 use std::collections::HashMap;
-use std::mem::size_of;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
@@ -23,84 +19,12 @@ use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
-/// One batch from a remote actor, its tag checked and decoded (its header not yet
-/// checked by the learner).
-#[derive(Debug, Clone, PartialEq)]
-pub struct RemoteBatch {
-    header: BatchHeader,
-    transitions: Vec<Transition>,
-}
-
-impl Incoming for RemoteBatch {
-    fn header(&self) -> &BatchHeader {
-        &self.header
-    }
-
-    fn transitions(&self) -> &[Transition] {
-        &self.transitions
-    }
-}
-
-/// What arrived from a remote actor.
-#[derive(Debug, Clone, PartialEq)]
-pub enum RemoteMessage {
-    /// A message with the run secret's tag that decodes: a claim, a batch, a last message.
-    Batch(RemoteBatch),
-    /// Bytes with the run secret's tag that are no message (another layout, a wrong
-    /// length): to be counted.
-    Malformed(DecodeError),
-    /// A claim without the run secret's tag (already counted): to be refused, so that
-    /// its sender learns why. Nothing else in it is used.
-    UnauthenticatedClaim(BatchHeader),
-}
-
-/// How much one remote slot may have in the learner's queue, and how large a message
-/// may be: a peer past either has its messages refused and counted, so that no peer can
-/// exhaust the learner's memory or crowd out the others.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ListenLimits {
-    /// Transitions in a batch (the run's actor batch size).
-    pub batch_size: usize,
-    /// Messages of one slot waiting in the queue (its credit window, its claim and its
-    /// last message).
-    pub per_slot: usize,
-}
-
-impl ListenLimits {
-    /// Bytes of the largest message a remote actor may send.
-    pub fn max_message(&self) -> usize {
-        size_of::<BatchHeader>()
-            .saturating_add(self.batch_size.saturating_mul(size_of::<Transition>()))
-            .saturating_add(TAG_LEN)
-    }
-}
-
 /// Unauthenticated claims waiting at most, whoever sent them: past this they are only
 /// counted, so a peer without the secret cannot fill the queue.
 const UNAUTHENTICATED_IN_QUEUE: u32 = 4;
 /// Zenoh itself drops received messages this many times the largest allowed (they are
 /// not reassembled, so never held in memory; Zenoh does not report them).
 const ZENOH_DROPS_BEYOND: usize = 16;
-
-/// What the learner refused from remote peers before using anything in it.
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
-pub struct RemoteRefusals {
-    /// Connections refused in the TLS handshake (no certificate, one of another CA,
-    /// plain TCP to a TLS port); `None` where they could not be counted.
-    pub tls_handshakes: Option<u64>,
-    /// Why the first was refused, in Zenoh's words.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub first_tls_refusal: Option<String>,
-    /// Messages without the run secret's tag (another secret, or none).
-    pub unauthenticated: u64,
-    /// Messages larger than the largest batch of the run.
-    pub oversized: u64,
-    /// Messages of a slot that already had its whole window waiting in the queue (a peer
-    /// sending past its credit).
-    pub flooded: u64,
-    /// Messages dropped because the whole queue was full.
-    pub overflowed: u64,
-}
 
 /// Counts of the checks run on Zenoh's threads, before a message is queued.
 #[derive(Debug)]

@@ -7,7 +7,9 @@
 //! ([`ZenohWarnings`]).
 
 use super::keyfile::{self, Access};
-use std::path::{Path, PathBuf};
+#[cfg(feature = "remote")]
+use std::path::Path;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock, PoisonError};
 use tracing_core::field::{Field, Visit};
@@ -62,6 +64,7 @@ impl TlsFiles {
     }
 
     /// The Zenoh settings of a listening (learner) or connecting (actor) side.
+    #[cfg(feature = "remote")]
     pub(crate) fn settings(&self, listen: bool) -> Result<Vec<(&'static str, String)>, String> {
         let (cert, key) = if listen {
             (
@@ -88,6 +91,7 @@ impl TlsFiles {
 }
 
 /// `path` as a JSON string.
+#[cfg(feature = "remote")]
 fn json_path(path: &Path) -> Result<String, String> {
     let text = path
         .to_str()
@@ -286,12 +290,15 @@ mod tests {
         assert!(e.starts_with("--tls-key") && e.contains("chmod 600"), "{e}");
         std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
         assert_eq!(files.check(), Ok(()));
-        let settings = files.settings(true).unwrap();
-        assert!(
-            settings[1].1.ends_with("a \\\"cert\\\".pem\""),
-            "{settings:?}"
-        );
-        assert_eq!(settings[1].0, "transport/link/tls/listen_certificate");
+        #[cfg(feature = "remote")]
+        {
+            let settings = files.settings(true).unwrap();
+            assert!(
+                settings[1].1.ends_with("a \\\"cert\\\".pem\""),
+                "{settings:?}"
+            );
+            assert_eq!(settings[1].0, "transport/link/tls/listen_certificate");
+        }
         let swapped = TlsFiles {
             ca: cert.clone(),
             cert: key.clone(),
