@@ -195,8 +195,8 @@ fn one(p: &mut f32, g: f32, m: &mut f32, v: &mut f32, c: &Coefficients) -> bool 
 }
 
 /// Moments of parameters whose gradient stays zero (dead ReLU units) decay geometrically
-/// into the subnormal range, where x86 arithmetic is tens of times slower (a measured 32x
-/// slowdown of the whole step); they are flushed to zero there instead (a select, not a
+/// into the subnormal range, where x86 arithmetic is tens of times slower (see Adam in
+/// docs/architecture.md); they are flushed to zero there instead (a select, not a
 /// branch, so the loop stays vectorized).
 #[inline(always)]
 fn flush_subnormal(x: f32) -> f32 {

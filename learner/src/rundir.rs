@@ -390,7 +390,7 @@ impl std::fmt::Display for Short {
 }
 
 /// Seconds with four decimals, as `{:.4}` writes them, through integer arithmetic:
-/// fixed-precision float formatting was ~5% of the learner's time when it ingests
+/// fixed-precision float formatting showed in the learner's profile when it ingests
 /// tens of thousands of short episodes a second.
 pub struct Seconds(pub f64);
 

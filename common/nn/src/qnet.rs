@@ -18,9 +18,9 @@ use std::sync::OnceLock;
 /// 16 envs asks for 16 rows; the trainer's 64-row products were faster on the GEMM).
 const IN_PLACE_ROWS: usize = 32;
 /// Largest hidden weight matrix (in values) read in place: the product walks it once per
-/// block of 6 rows, from L1 or L2 (128 x 128 is 64 KB). For an actor stepping 16 or 32
-/// envs of the default 128 x 128 network this beat the packing GEMM by 15-50% in env
-/// steps per second; wider layers stay on the GEMM.
+/// block of 6 rows, from L1 or L2 (128 x 128 is 64 KB): for an actor stepping 16 or 32
+/// envs of the default 128 x 128 network it beats the packing GEMM (docs/results.md,
+/// envs per actor); wider layers stay on the GEMM.
 const IN_PLACE_WEIGHTS: usize = 128 * 128;
 
 /// Whether a batched forward may read `layer`'s transposed weights in place: its output

@@ -24,8 +24,8 @@ pub fn process_alive(pid: u32) -> bool {
 pub const LOOK_EVERY: Duration = Duration::from_millis(10);
 
 /// [`process_alive`] for a peer asked about before every batch, looked up at most once
-/// per period: a look reads `/proc` (~8 us), which before every batch cost an actor a
-/// fifth of its time at 12k batches a second. A death is still seen within a period of
+/// per period: a look reads `/proc`, which before every batch took a large share of a fast
+/// actor's time. A death is still seen within a period of
 /// the next question; a dead answer is kept, since a process never comes back.
 ///
 /// A peer that was this process's parent when the watch was made is gone as soon as it

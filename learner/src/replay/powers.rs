@@ -1,7 +1,6 @@
 //! `x^a` for many values at once: PER raises each batch's 64 new priorities to alpha and
-//! its 64 drawn leaves' ratios to the smallest leaf to -beta. libm's `powf` takes ~20 ns
-//! a call here, one call at a time: a third of a whole sample + update at 10^4 slots.
-//! [`powers`] computes `2^(a log2 x)` on vector lanes instead.
+//! its 64 drawn leaves' ratios to the smallest leaf to -beta. libm's `powf`, one call at a
+//! time, was a large share of a whole sample + update at small buffers. [`powers`] computes `2^(a log2 x)` on vector lanes instead.
 //!
 //! Every lane does the same IEEE operations in the same order (no fused multiply-add, no
 //! table), so a power is the same bits on every CPU level and in every position of a

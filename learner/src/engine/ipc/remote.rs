@@ -1,8 +1,8 @@
 //! Pacing what goes to remote actors. Weights are clocked by what they acknowledge: a
 //! new version goes out once a remote actor's batch says it acted with the last one sent
 //! (or after [`REMOTE_WEIGHTS_AFTER`]), so a slow link carries one weights message at a
-//! time, not a queue of stale ones in front of the credits (a 50 Mbit/s link saw 200 ms
-//! credit round trips behind queued weights). The latest credits go again every
+//! time, not a queue of stale ones in front of the credits (on a slow link queued weights
+//! held the credits back: docs/remote.md). The latest credits go again every
 //! [`REMOTE_CREDITS_EVERY`], so that one dropped under congestion is replaced.
 
 use super::Runner;
