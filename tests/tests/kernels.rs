@@ -28,8 +28,33 @@ fn the_kernel_report_has_every_key_and_consistent_figures() {
         v
     };
     assert_eq!(report["learner_threads"], 2, "{report}");
-    for size in ["64x64", "256x256"] {
+    for size in ["64x64", "128x128", "256x256"] {
         figure("train_step_threads_us", size);
+    }
+    // The machine's own peaks, and each train step judged against the best of them.
+    let peaks = report["peak_gflops"].as_object().expect("peak_gflops");
+    assert!(figure("peak_gflops", "sse2_mul_add") > 0.0);
+    let best = |op: &str| {
+        peaks
+            .iter()
+            .filter(|(k, _)| k.ends_with(op))
+            .filter_map(|(_, v)| v.as_f64())
+            .fold(0.0f64, f64::max)
+    };
+    assert!((figure("train_step_flops", "128x128") / 1e6 - 10.98).abs() < 0.01);
+    for size in ["64x64", "128x128", "256x256"] {
+        let us = figure("train_step_us", size);
+        let flops = figure("train_step_flops", size);
+        let over = figure("train_step_over_mul_add_peak", size);
+        let at_peak_us = flops / best("_mul_add") / 1e3;
+        assert!(
+            (over - us / at_peak_us).abs() < 1e-6 * over,
+            "{size}: {report}"
+        );
+        if peaks.keys().any(|k| k.ends_with("_fma")) {
+            let over = figure("train_step_over_fma_peak", size);
+            assert!((over - us / (flops / best("_fma") / 1e3)).abs() < 1e-6 * over);
+        }
     }
     let small = figure("train_step_us", "64x64");
     let big = figure("train_step_us", "256x256");
@@ -46,7 +71,7 @@ fn the_kernel_report_has_every_key_and_consistent_figures() {
         assert!((ratio - per / uniform).abs() < 1e-9 * ratio, "{report}");
     }
     let detail = report["detail"].as_array().expect("detail");
-    assert_eq!(detail.len(), 10, "{report}");
+    assert_eq!(detail.len(), 12, "{report}");
     for d in detail {
         let (wall, cpu) = (&d["timing"]["wall_us"], &d["timing"]["cpu_us"]);
         for s in [wall, cpu] {

@@ -1,5 +1,5 @@
 //! `learner bench kernels`: the learner's inner loops timed in isolation — the train step
-//! at two widths, PER's sample + priority update and uniform sampling at full buffers of
+//! at three widths, PER's sample + priority update and uniform sampling at full buffers of
 //! three sizes — as the median over blocks of wall and thread-CPU time, so that a figure
 //! taken on a busy machine can be told from one taken on a quiet one.
 
@@ -14,8 +14,9 @@ use dqn_rollout::seed::{self, Stream};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-/// Hidden widths of the timed train steps (two hidden layers each).
-pub const WIDTHS: [usize; 2] = [64, 256];
+/// Hidden widths of the timed train steps (two hidden layers each; 128 is the default
+/// preset's).
+pub const WIDTHS: [usize; 3] = [64, 128, 256];
 
 /// Replay capacities of the timed sample (+ update) calls.
 pub const CAPACITIES: [usize; 3] = [10_000, 100_000, 1_000_000];
@@ -82,7 +83,7 @@ pub struct Measured {
     /// `train_step`, `train_step_threads` (on [`KernelOptions::learner_threads`]),
     /// `per_sample_update` or `uniform_sample`.
     pub kernel: &'static str,
-    /// `64x64` and `256x256` for the train step, the capacity for replay.
+    /// `64x64`, `128x128` and `256x256` for the train step, the capacity for replay.
     pub size: String,
     /// Its cost.
     pub timing: Timing,

@@ -3,3 +3,4 @@
 
 pub mod fixtures;
 pub mod kernels;
+pub mod peak;

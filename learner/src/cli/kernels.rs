@@ -3,6 +3,7 @@
 
 use super::Error;
 use crate::bench::kernels::{self, KernelOptions, Measured, Spread};
+use crate::bench::peak::{self, Op, Peak};
 use std::collections::BTreeMap;
 use std::time::Duration;
 
@@ -72,7 +73,36 @@ struct Report<'a> {
     per_sample_update_us: BTreeMap<&'a str, f64>,
     uniform_sample_us: BTreeMap<&'a str, f64>,
     per_over_uniform: BTreeMap<&'a str, f64>,
+    /// This CPU's measured peaks, GFLOP/s of one thread, by `<level>_<op>`.
+    peak_gflops: BTreeMap<String, f64>,
+    /// FLOPs of each train step (its products).
+    train_step_flops: BTreeMap<&'a str, f64>,
+    /// Each train step's time over its FLOP time at the best FMA peak (1: at the peak).
+    train_step_over_fma_peak: BTreeMap<&'a str, f64>,
+    /// Each train step's time over its FLOP time at the best multiply-and-add peak (the
+    /// bound of kernels that never fuse).
+    train_step_over_mul_add_peak: BTreeMap<&'a str, f64>,
     detail: &'a [Measured],
+}
+
+/// Width of a train step's size (`128x128` -> 128).
+fn width_of(size: &str) -> Option<usize> {
+    size.split('x').next()?.parse().ok()
+}
+
+/// Each train step's wall median over its FLOP time at `peak` (GFLOP/s).
+fn over_peak<'a>(train: &BTreeMap<&'a str, f64>, peak: Option<&Peak>) -> BTreeMap<&'a str, f64> {
+    let Some(peak) = peak else {
+        return BTreeMap::new();
+    };
+    train
+        .iter()
+        .filter_map(|(size, us)| {
+            let flops = peak::train_step_flops(width_of(size)?, crate::bench::fixtures::BATCH);
+            let at_peak_us = flops / peak.gflops / 1e3;
+            Some((*size, us / at_peak_us.max(1e-12)))
+        })
+        .collect()
 }
 
 fn medians<'a>(measured: &'a [Measured], kernel: &str) -> BTreeMap<&'a str, f64> {
@@ -146,8 +176,30 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
         }
     };
     say(&header);
+    let peaks = peak::measure(
+        opts.blocks.min(11),
+        opts.block,
+        dqn_os::signal::termination_requested,
+    );
+    if dqn_os::signal::termination_requested() {
+        return Err(kernels::KernelBenchError::Interrupted.into());
+    }
+    for p in &peaks {
+        let op = match p.op {
+            Op::Fma => "fused multiply-add",
+            Op::MulAdd => "multiply, then add",
+        };
+        say(&format!(
+            "peak {:<8} {op:<19} {:>7.1} GFLOP/s (one thread, registers only)",
+            p.level, p.gflops
+        ));
+    }
     say(&columns);
     let measured = kernels::measure(&opts, |m| say(&row(m)))?;
+    let train = medians(&measured, "train_step");
+    let (fma, mul_add) = (peak::best(&peaks, Op::Fma), peak::best(&peaks, Op::MulAdd));
+    let over_fma = over_peak(&train, fma);
+    let over_mul_add = over_peak(&train, mul_add);
     let (per, uniform) = (
         medians(&measured, "per_sample_update"),
         medians(&measured, "uniform_sample"),
@@ -167,6 +219,27 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
             per_sample_update_us: per,
             uniform_sample_us: uniform,
             per_over_uniform,
+            peak_gflops: peaks
+                .iter()
+                .map(|p| {
+                    let op = match p.op {
+                        Op::Fma => "fma",
+                        Op::MulAdd => "mul_add",
+                    };
+                    (format!("{}_{op}", p.level), p.gflops)
+                })
+                .collect(),
+            train_step_flops: train
+                .keys()
+                .filter_map(|s| {
+                    Some((
+                        *s,
+                        peak::train_step_flops(width_of(s)?, crate::bench::fixtures::BATCH),
+                    ))
+                })
+                .collect(),
+            train_step_over_fma_peak: over_fma,
+            train_step_over_mul_add_peak: over_mul_add,
             detail: &measured,
         };
         let json = serde_json::to_string_pretty(&report).map_err(|e| Error::System {
@@ -176,7 +249,26 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
         dqn_os::outln!("{json}");
         return Ok(());
     }
-    let train = medians(&measured, "train_step");
+    for width in kernels::WIDTHS {
+        let size = format!("{width}x{width}");
+        let Some(us) = train.get(size.as_str()) else {
+            continue;
+        };
+        let flops = peak::train_step_flops(width, crate::bench::fixtures::BATCH);
+        let bound = |ratio: Option<&f64>, p: Option<&Peak>| match (ratio, p) {
+            (Some(r), Some(p)) => {
+                format!("{r:.2}x its time at {} {:.0} GFLOP/s", p.level, p.gflops)
+            }
+            _ => "no peak measured".into(),
+        };
+        dqn_os::outln!(
+            "train step {size}: {:.2} MFLOP in {us:.1} us = {:.1} GFLOP/s; {} (FMA), {} (multiply, then add)",
+            flops / 1e6,
+            flops / us / 1e3,
+            bound(over_fma.get(size.as_str()), fma),
+            bound(over_mul_add.get(size.as_str()), mul_add)
+        );
+    }
     if let (Some(small), Some(big)) = (train.get("64x64"), train.get("256x256")) {
         dqn_os::outln!(
             "train step 256x256 / 64x64 (wall medians): {:.2}x; 64x64 is {:.0} updates/s",
