@@ -438,30 +438,30 @@ fn the_checker_sees_a_circle_through_use_trees_and_inline_paths() {
     );
 }
 
+/// `cargo tree` of `args` (packages and features), one crate per line.
+fn cargo_tree(args: &[&str]) -> String {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
+    let out = std::process::Command::new(cargo)
+        .current_dir(workspace())
+        .args(["tree", "--offline", "-e", "normal", "--prefix", "none"])
+        .args(args)
+        .output()
+        .expect("cargo tree runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
 #[test]
 fn a_local_only_build_has_no_zenoh_quic_or_tls() {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
-    let tree = |features: &[&str]| {
-        let out = std::process::Command::new(&cargo)
-            .current_dir(workspace())
-            .args(["tree", "--offline", "-e", "normal", "--prefix", "none"])
-            .args(["-p", "actor", "-p", "dqn-rollout"])
-            .args(features)
-            .output()
-            .expect("cargo tree runs");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).to_string()
-    };
-    let remote_crates = ["zenoh ", "quinn ", "rustls ", "tokio "];
-    let local = tree(&["--no-default-features"]);
-    for name in remote_crates {
+    let local = cargo_tree(&["-p", "actor", "-p", "dqn-rollout", "--no-default-features"]);
+    for name in ["zenoh ", "quinn ", "rustls ", "tokio "] {
         assert!(!local.contains(name), "a local-only build pulls {name}");
     }
-    let full = tree(&[]);
+    let full = cargo_tree(&["-p", "actor", "-p", "dqn-rollout"]);
     assert!(
         full.contains("zenoh "),
         "the default build has the remote transport"
@@ -470,23 +470,7 @@ fn a_local_only_build_has_no_zenoh_quic_or_tls() {
 
 #[test]
 fn the_training_core_builds_without_the_application_or_zenoh() {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| env!("CARGO").to_string());
-    let tree = |features: &[&str]| {
-        let out = std::process::Command::new(&cargo)
-            .current_dir(workspace())
-            .args(["tree", "--offline", "-e", "normal", "--prefix", "none"])
-            .args(["-p", "learner"])
-            .args(features)
-            .output()
-            .expect("cargo tree runs");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).to_string()
-    };
-    let core = tree(&["--no-default-features"]);
+    let core = cargo_tree(&["-p", "learner", "--no-default-features"]);
     for name in [
         "clap ",
         "plotters ",
@@ -499,7 +483,7 @@ fn the_training_core_builds_without_the_application_or_zenoh() {
         assert!(!core.contains(name), "the core pulls {name}");
     }
     assert!(
-        tree(&[]).contains("plotters "),
+        cargo_tree(&["-p", "learner"]).contains("plotters "),
         "the application has the figures"
     );
 }

@@ -191,98 +191,79 @@ mod x86 {
     use std::arch::x86_64::*;
     use std::hint::black_box;
 
-    /// Sums the lanes of `acc` (so that nothing of the loop is dead).
-    fn total<const N: usize>(acc: &[[f32; N]]) -> f32 {
-        acc.iter().flatten().sum()
+    /// Defines `unsafe fn $name(iters) -> f32`: [`CHAINS`] accumulators of `$vec`, each
+    /// `x = $step(x, a, b)` for `iters` rounds, compiled with `$features`; returns the sum
+    /// of every lane (so that nothing of the loop is dead).
+    macro_rules! peak_loop {
+        ($name:ident, $features:literal, $needs:literal, $vec:ty, $lanes:literal,
+         $set1:ident, $store:ident, $step:expr) => {
+            /// [`CHAINS`] accumulators, `iters` rounds.
+            ///
+            /// # Safety
+            #[doc = concat!("The CPU must have ", $needs, ".")]
+            #[target_feature(enable = $features)]
+            pub unsafe fn $name(iters: u64) -> f32 {
+                let (a, b) = ($set1(black_box(0.999_999)), $set1(black_box(1e-6)));
+                let mut acc: [$vec; CHAINS] = [$set1(black_box(1.0)); CHAINS];
+                let step = $step;
+                for _ in 0..iters {
+                    for x in &mut acc {
+                        *x = step(*x, a, b);
+                    }
+                }
+                let mut total = 0.0;
+                for x in acc {
+                    let mut out = [0.0f32; $lanes];
+                    // SAFETY: `out` holds as many floats as one vector; the store is
+                    // unaligned.
+                    unsafe { $store(out.as_mut_ptr(), x) };
+                    total += out.iter().sum::<f32>();
+                }
+                total
+            }
+        };
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    /// [`CHAINS`] accumulators, `iters` rounds.
-    ///
-    /// # Safety
-    /// The CPU must have AVX2 and FMA.
-    pub unsafe fn avx2_fma(iters: u64) -> f32 {
-        let (a, b) = (
-            _mm256_set1_ps(black_box(0.999_999)),
-            _mm256_set1_ps(black_box(1e-6)),
-        );
-        let mut acc = [_mm256_set1_ps(black_box(1.0)); CHAINS];
-        for _ in 0..iters {
-            for x in &mut acc {
-                *x = _mm256_fmadd_ps(*x, a, b);
-            }
-        }
-        let lanes: [[f32; 8]; CHAINS] = std::array::from_fn(|i| {
-            let mut out = [0.0f32; 8];
-            // SAFETY: `out` holds 8 floats, an unaligned store writes 8.
-            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), acc[i]) };
-            out
-        });
-        total(&lanes)
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    /// [`CHAINS`] accumulators, `iters` rounds.
-    ///
-    /// # Safety
-    /// The CPU must have AVX2 and FMA.
-    pub unsafe fn avx2_mul_add(iters: u64) -> f32 {
-        let (a, b) = (
-            _mm256_set1_ps(black_box(0.999_999)),
-            _mm256_set1_ps(black_box(1e-6)),
-        );
-        let mut acc = [_mm256_set1_ps(black_box(1.0)); CHAINS];
-        for _ in 0..iters {
-            for x in &mut acc {
-                *x = _mm256_add_ps(_mm256_mul_ps(*x, a), b);
-            }
-        }
-        let lanes: [[f32; 8]; CHAINS] = std::array::from_fn(|i| {
-            let mut out = [0.0f32; 8];
-            // SAFETY: `out` holds 8 floats, an unaligned store writes 8.
-            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), acc[i]) };
-            out
-        });
-        total(&lanes)
-    }
-
-    #[target_feature(enable = "avx512f")]
-    /// [`CHAINS`] accumulators, `iters` rounds.
-    ///
-    /// # Safety
-    /// The CPU must have AVX-512F.
-    pub unsafe fn avx512_fma(iters: u64) -> f32 {
-        let (a, b) = (
-            _mm512_set1_ps(black_box(0.999_999)),
-            _mm512_set1_ps(black_box(1e-6)),
-        );
-        let mut acc = [_mm512_set1_ps(black_box(1.0)); CHAINS];
-        for _ in 0..iters {
-            for x in &mut acc {
-                *x = _mm512_fmadd_ps(*x, a, b);
-            }
-        }
-        acc.iter().map(|v| _mm512_reduce_add_ps(*v)).sum()
-    }
-
-    #[target_feature(enable = "avx512f")]
-    /// [`CHAINS`] accumulators, `iters` rounds.
-    ///
-    /// # Safety
-    /// The CPU must have AVX-512F.
-    pub unsafe fn avx512_mul_add(iters: u64) -> f32 {
-        let (a, b) = (
-            _mm512_set1_ps(black_box(0.999_999)),
-            _mm512_set1_ps(black_box(1e-6)),
-        );
-        let mut acc = [_mm512_set1_ps(black_box(1.0)); CHAINS];
-        for _ in 0..iters {
-            for x in &mut acc {
-                *x = _mm512_add_ps(_mm512_mul_ps(*x, a), b);
-            }
-        }
-        acc.iter().map(|v| _mm512_reduce_add_ps(*v)).sum()
-    }
+    peak_loop!(
+        avx2_fma,
+        "avx2,fma",
+        "AVX2 and FMA",
+        __m256,
+        8,
+        _mm256_set1_ps,
+        _mm256_storeu_ps,
+        |x, a, b| _mm256_fmadd_ps(x, a, b)
+    );
+    peak_loop!(
+        avx2_mul_add,
+        "avx2,fma",
+        "AVX2 and FMA",
+        __m256,
+        8,
+        _mm256_set1_ps,
+        _mm256_storeu_ps,
+        |x, a, b| _mm256_add_ps(_mm256_mul_ps(x, a), b)
+    );
+    peak_loop!(
+        avx512_fma,
+        "avx512f",
+        "AVX-512F",
+        __m512,
+        16,
+        _mm512_set1_ps,
+        _mm512_storeu_ps,
+        |x, a, b| _mm512_fmadd_ps(x, a, b)
+    );
+    peak_loop!(
+        avx512_mul_add,
+        "avx512f",
+        "AVX-512F",
+        __m512,
+        16,
+        _mm512_set1_ps,
+        _mm512_storeu_ps,
+        |x, a, b| _mm512_add_ps(_mm512_mul_ps(x, a), b)
+    );
 }
 
 #[cfg(test)]
