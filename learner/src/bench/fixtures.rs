@@ -60,20 +60,45 @@ pub fn filled_buffer(
     Ok(buf)
 }
 
-/// One sample and, for PER, one priority update with fresh TD errors: the replay work of
-/// one training step.
+/// TD errors for the priority updates, drawn before the timing starts: drawing 64 of
+/// them per call cost a few percent of the update being timed.
+#[derive(Debug, Clone)]
+pub struct TdErrors {
+    pool: Vec<f32>,
+    next: usize,
+}
+
+impl TdErrors {
+    /// Batches of TD errors in the pool, used in turn.
+    const BATCHES: usize = 1024;
+
+    /// A pool of TD errors uniform in [0, 2).
+    pub fn new(rng: &mut Rng) -> Self {
+        let pool = (0..Self::BATCHES * BATCH)
+            .map(|_| rng.random_range(0.0..2.0))
+            .collect();
+        Self { pool, next: 0 }
+    }
+
+    /// The next batch's TD errors.
+    fn next_batch(&mut self) -> &[f32] {
+        let start = self.next * BATCH;
+        self.next = (self.next + 1) % Self::BATCHES;
+        &self.pool[start..start + BATCH]
+    }
+}
+
+/// One sample and, for PER, one priority update with the pool's next TD errors: the
+/// replay work of one training step.
 pub fn sample_and_update(
     buf: &mut ReplayBuffer,
     rng: &mut Rng,
     out: &mut Batch,
-    td: &mut [f32],
+    td: &mut TdErrors,
 ) -> Result<(), ReplayError> {
     buf.sample(BATCH, rng, out);
     if buf.is_prioritized() {
-        for d in td.iter_mut() {
-            *d = rng.random_range(0.0..2.0);
-        }
-        buf.update_priorities(&out.indices, td)?;
+        buf.update_priorities(&out.indices, td.next_batch())?;
     }
     Ok(())
 }

@@ -3,7 +3,9 @@
 //! three sizes — as the median over blocks of wall and thread-CPU time, so that a figure
 //! taken on a busy machine can be told from one taken on a quiet one.
 
-use super::fixtures::{BATCH, filled_buffer, random_batch, sample_and_update, trainer_config};
+use super::fixtures::{
+    BATCH, TdErrors, filled_buffer, random_batch, sample_and_update, trainer_config,
+};
 use crate::replay::{Batch, ReplayError, ReplayKind};
 use crate::trainer::Trainer;
 use crate::trainer::{Workers, WorkersError};
@@ -172,7 +174,7 @@ fn replay(
     let rng = &mut seed::rng(opts.seed, Stream::Replay, 1);
     let mut buf = filled_buffer(kind, capacity, rng)?;
     let mut out = Batch::with_capacity(BATCH);
-    let mut td = vec![0.0f32; BATCH];
+    let mut td = TdErrors::new(rng);
     let mut failed = None;
     let timing = time(opts, thread_cpu_ns, || {
         if let Err(e) = sample_and_update(&mut buf, rng, &mut out, &mut td) {

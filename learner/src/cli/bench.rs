@@ -26,8 +26,9 @@ enum BenchWhat {
     /// --remote-actors.
     #[command(allow_negative_numbers = true)]
     Pipeline(PipelineArgs),
-    /// The learner's kernels in isolation: train step (64x64, 256x256), PER sample +
-    /// update and uniform sample at full 1e4/1e5/1e6 buffers; wall and thread-CPU time.
+    /// The learner's kernels in isolation: this CPU's FMA peak, train steps (64x64,
+    /// 128x128, 256x256) with their share of it, PER sample + update and uniform sample
+    /// at full 1e4/1e5/1e6 buffers; wall and thread-CPU time.
     #[command(allow_negative_numbers = true)]
     Kernels(super::kernels::KernelsArgs),
 }

@@ -2,6 +2,7 @@
 //! and proportional prioritized replay. Sampled batches land in caller-owned [`Batch`]
 //! storage, so sampling allocates nothing.
 
+mod descent;
 mod pages;
 mod powers;
 mod prefetch;
@@ -179,6 +180,11 @@ impl Ring {
     #[inline]
     fn prefetch(&self, slot: usize) {
         prefetch::prefetch(&self.slots[slot]);
+    }
+
+    /// The stored slots, in slot order (slot `i` is PER's leaf `i`).
+    fn slots(&self) -> &[Slot] {
+        &self.slots
     }
 
     /// Stores `t` and returns the slot it went to.

@@ -210,6 +210,7 @@ impl Prioritized {
         if let Some(&index) = indices.iter().find(|&&i| i >= len) {
             return Err(ReplayError::BadIndex { index, len });
         }
+        self.tree.prefetch_updates(indices);
         let (eps, alpha) = (self.params.eps, self.params.alpha);
         let leaves = &mut self.scratch;
         leaves.clear();
@@ -240,11 +241,10 @@ impl Prioritized {
         self.masses
             .extend((0..size).map(|k| ((k as f64 + rng.random::<f64>()) * segment).min(total)));
         out.indices.resize(size, 0);
-        self.tree.find_each(&mut self.masses, &mut out.indices);
-        // The transitions' misses overlap with the weights' arithmetic.
-        for &slot in &out.indices {
-            self.ring.prefetch(slot);
-        }
+        // The transitions' misses overlap with the last descents and the weights'
+        // arithmetic.
+        self.tree
+            .find_each_fetching(&mut self.masses, &mut out.indices, self.ring.slots());
         // max_j w_j = (N * P_min)^-beta; so w_i / max_j w_j = (p_i / p_min)^-beta.
         let p_min = self.tree.min();
         let ratios = &mut self.scratch;

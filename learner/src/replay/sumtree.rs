@@ -1,10 +1,12 @@
 //! A sum tree and a min tree over the same leaves, for any number of leaves.
 //!
-//! Each node has [`FANOUT`] children stored side by side, so a descent or an update
-//! touches one or two cache lines per level and a tree over 10^6 leaves is 5 levels deep
-//! (a binary tree is 20). Every level is padded to a whole number of nodes with empty
-//! slots (0 in the sum tree, +inf in the min tree), which makes any capacity work. The
-//! two trees share their leaves: a leaf of 0 is empty to the min tree, which keeps no
+//! Each node has [`FANOUT`] children stored side by side in one cache-line-aligned
+//! [`Node`], so a descent or an update touches exactly one cache line per level, and a
+//! tree over 10^6 leaves is 7 levels deep (a binary tree is 20). Eight children is where
+//! a level's work (one subtraction per child, for every descent) and the number of
+//! levels (one miss each) cost least together. Every level is padded to whole nodes with
+//! empty slots (0 in the sum tree, +inf in the min tree), which makes any capacity work.
+//! The two trees share their leaves: a leaf of 0 is empty to the min tree, which keeps no
 //! leaf array of its own (an update at a random leaf then misses in one array, not two).
 //!
 //! Drift: an update recomputes each sum ancestor from its children instead of adding a
@@ -19,18 +21,25 @@
 //! descent's loads); each descent makes the same choices with the same arithmetic as one
 //! descent at a time, so the same leaves are drawn.
 
+use super::descent::descend;
 use super::prefetch::prefetch;
 
-/// A level of `len` nodes set to `value`, on huge pages where it spans any.
-fn level(len: usize, value: f64) -> Vec<f64> {
+/// Children per node: one 64-byte cache line of f64.
+pub const FANOUT: usize = 8;
+
+/// One node's children, aligned to the cache line they fill.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+pub(super) struct Node(pub(super) [f64; FANOUT]);
+
+/// A level of `len` nodes with every child set to `value`, on huge pages where it spans
+/// any.
+fn level(len: usize, value: f64) -> Vec<Node> {
     let mut v = Vec::with_capacity(len);
     super::pages::advise_huge(&v);
-    v.resize(len, value);
+    v.resize(len, Node([value; FANOUT]));
     v
 }
-
-/// Children per node.
-pub const FANOUT: usize = 16;
 
 /// A leaf as the min tree sees it: 0 is empty.
 #[inline]
@@ -38,17 +47,28 @@ fn as_min(leaf: f64) -> f64 {
     if leaf > 0.0 { leaf } else { f64::INFINITY }
 }
 
+/// The smaller of two values that are never NaN.
+#[inline]
+fn smaller(a: f64, b: f64) -> f64 {
+    if b < a { b } else { a }
+}
+
 /// Sums (f64) and minima of non-negative leaf values; a leaf of 0 counts as empty for the
 /// minimum (it can never be drawn either).
 #[derive(Debug, Clone)]
 pub struct SumMinTree {
     n: usize,
-    /// `sum[0]` holds the leaves; `sum[k][j]` is the sum of `sum[k - 1][j*F..(j+1)*F]`.
-    sum: Vec<Vec<f64>>,
-    /// `min[k - 1]` is level `k` of the min tree: `min[0][j]` is the smallest non-zero
-    /// leaf of `sum[0][j*F..(j+1)*F]` (+inf if none), `min[k][j]` the smallest of
-    /// `min[k - 1][j*F..(j+1)*F]`.
-    min: Vec<Vec<f64>>,
+    /// `sum[0]` holds the leaves, leaf `i` as child `i % F` of node `i / F`; child `c` of
+    /// node `j` in `sum[k]` is the sum of node `j*F + c`'s children in `sum[k - 1]`. The
+    /// last level is one node.
+    sum: Vec<Vec<Node>>,
+    /// `min[k - 1]` is level `k` of the min tree, shaped like `sum[k]`: child `c` of node
+    /// `j` is the smallest non-zero leaf under that child of `sum[k]` (+inf if none).
+    min: Vec<Vec<Node>>,
+    /// Sum of the root node's children.
+    total: f64,
+    /// Smallest non-zero leaf (+inf if none).
+    min_leaf: f64,
 }
 
 impl SumMinTree {
@@ -57,21 +77,24 @@ impl SumMinTree {
         assert!(n >= 1, "tree needs at least one leaf");
         let mut sum = Vec::new();
         let mut min = Vec::new();
-        let mut len = n;
+        let mut len = n.div_ceil(FANOUT);
         loop {
-            let padded = len.div_ceil(FANOUT) * FANOUT;
-            sum.push(level(padded, 0.0));
+            sum.push(level(len, 0.0));
             if sum.len() > 1 {
-                min.push(level(padded, f64::INFINITY));
+                min.push(level(len, f64::INFINITY));
             }
-            len = padded / FANOUT;
             if len == 1 {
                 break;
             }
+            len = len.div_ceil(FANOUT);
         }
-        sum.push(vec![0.0]);
-        min.push(vec![f64::INFINITY]);
-        Self { n, sum, min }
+        Self {
+            n,
+            sum,
+            min,
+            total: 0.0,
+            min_leaf: f64::INFINITY,
+        }
     }
 
     /// Number of leaves.
@@ -83,15 +106,14 @@ impl SumMinTree {
     #[inline]
     pub fn set(&mut self, i: usize, value: f64) {
         debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
-        let old = std::mem::replace(&mut self.sum[0][i], value);
-        let mut node = i;
+        let old = std::mem::replace(&mut self.sum[0][i / FANOUT].0[i % FANOUT], value);
+        let mut node = i / FANOUT;
         for k in 1..self.sum.len() {
-            let parent = node / FANOUT;
-            let first = parent * FANOUT;
             let (below, above) = self.sum.split_at_mut(k);
-            above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| a + b);
-            node = parent;
+            above[0][node / FANOUT].0[node % FANOUT] = total_of(&below[k - 1][node]);
+            node /= FANOUT;
         }
+        self.total = total_of(&self.sum[self.sum.len() - 1][0]);
         self.set_min(i, old, value);
     }
 
@@ -106,76 +128,99 @@ impl SumMinTree {
         dirty.clear();
         for (i, value) in leaves {
             debug_assert!(i < self.n && value.is_finite() && value >= 0.0);
-            let old = std::mem::replace(&mut self.sum[0][i], value);
+            let old = std::mem::replace(&mut self.sum[0][i / FANOUT].0[i % FANOUT], value);
             self.set_min(i, old, value);
-            dirty.push(i / FANOUT);
+            // A batch drawn by stratified sampling comes in leaf order: most repeats are
+            // neighbours, and the list is already sorted.
+            if dirty.last() != Some(&(i / FANOUT)) {
+                dirty.push(i / FANOUT);
+            }
         }
-        dirty.sort_unstable();
-        dirty.dedup();
-        for k in 1..self.sum.len() {
-            let (below, above) = self.sum.split_at_mut(k);
-            for &parent in dirty.iter() {
-                let first = parent * FANOUT;
-                above[0][parent] = reduce(&below[k - 1][first..first + FANOUT], |a, b| a + b);
-            }
-            for p in dirty.iter_mut() {
-                *p /= FANOUT;
-            }
+        if !dirty.is_sorted() {
+            dirty.sort_unstable();
             dirty.dedup();
         }
+        for k in 1..self.sum.len() {
+            let (below, above) = self.sum.split_at_mut(k);
+            let mut kept = 0;
+            for d in 0..dirty.len() {
+                let node = dirty[d];
+                above[0][node / FANOUT].0[node % FANOUT] = total_of(&below[k - 1][node]);
+                // The parents of a sorted list, sorted and without repeats, in place.
+                let parent = node / FANOUT;
+                if kept == 0 || dirty[kept - 1] != parent {
+                    dirty[kept] = parent;
+                    kept += 1;
+                }
+            }
+            dirty.truncate(kept);
+        }
+        self.total = total_of(&self.sum[self.sum.len() - 1][0]);
     }
 
     /// The min-tree half of [`Self::set`], once leaf `i` went from `old` to `new` in the
     /// sum tree. Leaves are never NaN (checked before they reach the tree), so plain
     /// compares give exact minima.
-    #[inline]
+    #[inline(always)]
     fn set_min(&mut self, i: usize, old: f64, new: f64) {
         let (mut old_child, mut new_child) = (as_min(old), as_min(new));
-        let mut node = i;
-        for k in 1..self.sum.len() {
-            let parent = node / FANOUT;
-            let current = self.min[k - 1][parent];
+        // `node` is the node of level `k - 1` whose minimum may have changed.
+        let mut node = i / FANOUT;
+        for k in 1..=self.sum.len() {
+            let current = if k < self.sum.len() {
+                self.min[k - 1][node / FANOUT].0[node % FANOUT]
+            } else {
+                self.min_leaf
+            };
             let updated = if new_child <= current {
                 new_child
             } else if old_child > current {
                 // Neither the old nor the new value is this node's minimum.
                 return;
-            } else {
+            } else if k == 1 {
                 // The child that held the minimum grew: look at all of them.
-                let first = parent * FANOUT;
-                if k == 1 {
-                    reduce(&self.sum[0][first..first + FANOUT], |a, b| {
-                        let (a, b) = (as_min(a), as_min(b));
-                        if b < a { b } else { a }
-                    })
-                } else {
-                    reduce(&self.min[k - 2][first..first + FANOUT], |a, b| {
-                        if b < a { b } else { a }
-                    })
-                }
+                reduce(&self.sum[0][node].0.map(as_min), smaller)
+            } else {
+                reduce(&self.min[k - 2][node].0, smaller)
             };
             if updated == current {
                 return;
             }
-            self.min[k - 1][parent] = updated;
+            if k < self.sum.len() {
+                self.min[k - 1][node / FANOUT].0[node % FANOUT] = updated;
+            } else {
+                self.min_leaf = updated;
+            }
             (old_child, new_child) = (current, updated);
-            node = parent;
+            node /= FANOUT;
+        }
+    }
+
+    /// Starts loading the min-tree nodes that updates of `leaves` will read first (the
+    /// sum tree's are where the descent that drew them left them), so that their misses
+    /// overlap with whatever the caller does before [`Self::set_many`].
+    pub fn prefetch_updates(&self, leaves: &[usize]) {
+        if let Some(lowest) = self.min.first() {
+            for &i in leaves {
+                prefetch(&lowest[i / (FANOUT * FANOUT)]);
+            }
         }
     }
 
     /// Value of leaf `i`.
+    #[inline]
     pub fn get(&self, i: usize) -> f64 {
-        self.sum[0][i]
+        self.sum[0][i / FANOUT].0[i % FANOUT]
     }
 
     /// Sum of every leaf.
     pub fn total(&self) -> f64 {
-        self.sum[self.sum.len() - 1][0]
+        self.total
     }
 
     /// Smallest non-zero leaf (+inf when there is none).
     pub fn min(&self) -> f64 {
-        self.min[self.min.len() - 1][0]
+        self.min_leaf
     }
 
     /// For each mass in `masses` (`0 <= mass < total`), the leaf where the running sum,
@@ -183,119 +228,40 @@ impl SumMinTree {
     /// up). Never a zero leaf while `total() > 0`: mass that rounding carries past the
     /// end lands on the last non-empty child.
     pub fn find_each(&self, masses: &mut [f64], leaves: &mut [usize]) {
+        self.find_each_fetching::<()>(masses, leaves, &[]);
+    }
+
+    /// [`Self::find_each`], starting to load each found leaf's entry of `data` (one per
+    /// leaf; nothing when empty) into the cache as soon as the leaf is known, so that the
+    /// caller's reads of them overlap with the rest of the batch's descents.
+    pub fn find_each_fetching<T>(&self, masses: &mut [f64], leaves: &mut [usize], data: &[T]) {
         debug_assert_eq!(masses.len(), leaves.len());
+        debug_assert!(data.is_empty() || data.len() >= self.n);
         leaves.fill(0);
-        let levels = &self.sum[..self.sum.len() - 1];
-        for (depth, level) in levels.iter().enumerate().rev() {
-            let below = depth.checked_sub(1).map(|d| levels[d].as_slice());
-            descend(level, below, masses, leaves);
+        for (depth, level) in self.sum.iter().enumerate().rev() {
+            match depth.checked_sub(1) {
+                Some(d) => descend(level, Some(&self.sum[d]), masses, leaves),
+                None => descend(level, (!data.is_empty()).then_some(data), masses, leaves),
+            }
         }
     }
 }
 
-/// Descents side by side in [`descend`]: one vector of f64 lanes.
-const LANES: usize = 4;
-
-dqn_nn::multiversioned! {
-    /// One level of every descent: each `node` of `level` becomes the child holding its
-    /// `mass`, and the mass becomes what is left within it; the child's own children in
-    /// `below` are fetched for the next level.
-    fn descend(level: &[f64], below: Option<&[f64]>, masses: &mut [f64], nodes: &mut [usize])
-        => descend_portable
-}
-
+/// The sum of one node's children, by [`reduce`]'s pairs: written out, so that the first
+/// step is one vector addition.
 #[inline(always)]
-fn descend_portable(level: &[f64], below: Option<&[f64]>, masses: &mut [f64], nodes: &mut [usize]) {
-    let (mass_lanes, mass_tail) = masses.as_chunks_mut::<LANES>();
-    let (node_lanes, node_tail) = nodes.as_chunks_mut::<LANES>();
-    for (mass, node) in mass_lanes.iter_mut().zip(node_lanes) {
-        descend_lanes(level, below, mass, node);
-    }
-    if !mass_tail.is_empty() {
-        // The last few descents padded with empty ones at node 0 (which every level has).
-        let (mut mass, mut node) = ([0.0; LANES], [0; LANES]);
-        let n = mass_tail.len();
-        mass[..n].copy_from_slice(mass_tail);
-        node[..n].copy_from_slice(node_tail);
-        descend_lanes(level, below, &mut mass, &mut node);
-        mass_tail.copy_from_slice(&mass[..n]);
-        node_tail.copy_from_slice(&node[..n]);
-    }
+fn total_of(node: &Node) -> f64 {
+    const _: () = assert!(FANOUT == 8);
+    let v = &node.0;
+    let quads: [f64; 4] = std::array::from_fn(|i| v[i] + v[i + 4]);
+    let pairs = [quads[0] + quads[2], quads[1] + quads[3]];
+    pairs[0] + pairs[1]
 }
 
-/// One level of [`LANES`] descents: which child of each `node` holds its `mass`, and the
-/// mass left within it: the first non-zero child whose sum exceeds what the ones before
-/// it left, or, when rounding carried the mass past them all, the last non-zero child
-/// with its whole sum.
-///
-/// Without a branch on the data: the masses left after each child, `m - s_0`,
-/// `m - s_0 - s_1`, ..., are computed in that order (the same roundings as stopping at the
-/// child), and never grow, so the children they leave non-negative are the ones passed
-/// over (`m - s < 0` exactly when `m < s`; an empty child subtracts nothing). Counting
-/// them replaces a mispredicted exit per level, and the next descent no longer waits.
-#[inline(always)]
-fn descend_lanes(
-    level: &[f64],
-    below: Option<&[f64]>,
-    mass: &mut [f64; LANES],
-    node: &mut [usize; LANES],
-) {
-    let first = node.map(|n| n * FANOUT);
-    let children: [&[f64; FANOUT]; LANES] = std::array::from_fn(|j| children_of(level, first[j]));
-    let mut left = *mass;
-    let mut kept = *mass;
-    let mut passed = [0.0f64; LANES];
-    for sums in (0..FANOUT).map(|c| children.map(|lane| lane[c])) {
-        for j in 0..LANES {
-            left[j] -= sums[j];
-            let over = left[j] >= 0.0;
-            kept[j] = if over { left[j] } else { kept[j] };
-            passed[j] += if over { 1.0 } else { 0.0 };
-        }
-    }
-    for j in 0..LANES {
-        let (c, rest) = if passed[j] < FANOUT as f64 {
-            (passed[j] as usize, kept[j])
-        } else {
-            past_the_end(children[j])
-        };
-        (node[j], mass[j]) = (first[j] + c, rest);
-        fetch_children(below, node[j]);
-    }
-}
-
-/// The children of the node whose first child is at `first`.
-#[inline(always)]
-fn children_of(level: &[f64], first: usize) -> &[f64; FANOUT] {
-    level[first..first + FANOUT]
-        .try_into()
-        .expect("a node has FANOUT children")
-}
-
-/// Starts loading the children of `node` in `below`, if there is a level below.
-#[inline(always)]
-fn fetch_children(below: Option<&[f64]>, node: usize) {
-    if let Some(below) = below {
-        // A node's 128 bytes start anywhere within a cache line: up to 3 lines.
-        let first = node * FANOUT;
-        prefetch(&below[first]);
-        prefetch(&below[first + FANOUT / 2]);
-        prefetch(&below[first + FANOUT - 1]);
-    }
-}
-
-/// Where a mass that rounding carried past every child lands: the last non-zero child,
-/// with its whole sum.
-#[inline(always)]
-fn past_the_end(children: &[f64; FANOUT]) -> (usize, f64) {
-    let last = children.iter().rposition(|&s| s > 0.0).unwrap_or(0);
-    (last, children[last])
-}
-
-/// Pairwise reduction of one node's children: a dependency chain 4 deep instead of 16.
+/// Pairwise reduction of one node's children: a dependency chain 3 deep instead of 8.
 #[inline]
-fn reduce(children: &[f64], op: impl Fn(f64, f64) -> f64) -> f64 {
-    let mut v: [f64; FANOUT] = children.try_into().expect("a node has FANOUT children");
+fn reduce(children: &[f64; FANOUT], op: impl Fn(f64, f64) -> f64) -> f64 {
+    let mut v = *children;
     let mut width = FANOUT;
     while width > 1 {
         width /= 2;
@@ -323,9 +289,8 @@ mod tests {
     /// branches: the leaves drawn must not change.
     fn reference_find(t: &SumMinTree, mut mass: f64) -> usize {
         let mut node = 0;
-        for level in t.sum[..t.sum.len() - 1].iter().rev() {
-            let first = node * FANOUT;
-            let children = &level[first..first + FANOUT];
+        for level in t.sum.iter().rev() {
+            let children = &level[node].0;
             let mut chosen = None;
             let mut last_nonzero = 0;
             for (c, &s) in children.iter().enumerate() {
@@ -342,7 +307,7 @@ mod tests {
                 mass = children[last_nonzero];
                 last_nonzero
             });
-            node = first + c;
+            node = node * FANOUT + c;
         }
         node
     }
@@ -437,16 +402,34 @@ mod tests {
         let (mut one, mut many) = (SumMinTree::new(n), SumMinTree::new(n));
         let mut dirty = Vec::new();
         for _ in 0..200 {
-            // Repeats included: the later value must win in both.
-            let batch: Vec<(usize, f64)> = (0..64)
+            // Repeats included: the later value must win in both. Half the batches in
+            // leaf order, as stratified sampling draws them.
+            let mut batch: Vec<(usize, f64)> = (0..64)
                 .map(|_| (rng.random_range(0..n), rng.random::<f64>()))
                 .collect();
+            if rng.random_bool(0.5) {
+                batch.sort_by_key(|&(i, _)| i);
+            }
             for &(i, v) in &batch {
                 one.set(i, v);
             }
             many.set_many(batch.iter().copied(), &mut dirty);
             assert_eq!(one.sum, many.sum);
             assert_eq!(one.min, many.min);
+        }
+    }
+
+    #[test]
+    fn a_node_total_is_the_pairwise_reduction() {
+        let mut rng = seed::rng(6, Stream::Replay, 0);
+        for _ in 0..1000 {
+            let node = Node(std::array::from_fn(|_| {
+                rng.random::<f64>() * 10f64.powi(rng.random_range(-9..9))
+            }));
+            assert_eq!(
+                total_of(&node).to_bits(),
+                reduce(&node.0, |a, b| a + b).to_bits()
+            );
         }
     }
 
