@@ -61,12 +61,23 @@ fn powers_of_chunk(chunk: &mut [f64; CHUNK], a: f64) {
         *v *= a;
     }
     *chunk = exp2(&y);
-    for (v, &x) in chunk.iter_mut().zip(&x) {
-        // The fast path holds for a normal x and a result well inside the normal range
-        // (exp2 clamps its argument, which puts an out-of-range result outside it).
-        let normal = (f64::MIN_POSITIVE..=f64::MAX).contains(&x);
-        if !(normal && (LOW..=HIGH).contains(v)) {
-            *v = x.powf(a);
+    // The fast path holds for a normal x and a result well inside the normal range (exp2
+    // clamps its argument, which puts an out-of-range result outside it). Checked for the
+    // whole chunk with compares that do not branch, so that the common case costs one
+    // branch, not two per value.
+    // `RangeInclusive::contains` is two compares joined by a branch.
+    #[allow(clippy::manual_range_contains)]
+    let fast =
+        |x: f64, v: f64| (x >= f64::MIN_POSITIVE) & (x <= f64::MAX) & (v >= LOW) & (v <= HIGH);
+    let all_fast = chunk
+        .iter()
+        .zip(&x)
+        .fold(true, |all, (&v, &x)| all & fast(x, v));
+    if !all_fast {
+        for (v, &x) in chunk.iter_mut().zip(&x) {
+            if !fast(x, *v) {
+                *v = x.powf(a);
+            }
         }
     }
 }
