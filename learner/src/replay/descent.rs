@@ -130,13 +130,18 @@ fn past_the_end(children: &[f64; FANOUT]) -> (usize, f64) {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{Count, FANOUT, LANES, Node, advance, each_group};
+    use super::{FANOUT, LANES, Node, past_the_end};
+    use crate::replay::prefetch::prefetch;
     use std::arch::x86_64::{
-        __m256d, _CMP_GE_OQ, _mm256_blendv_pd, _mm256_castpd_si256, _mm256_cmp_pd, _mm256_load_pd,
-        _mm256_loadu_pd, _mm256_permute2f128_pd, _mm256_setzero_pd, _mm256_setzero_si256,
-        _mm256_storeu_pd, _mm256_storeu_si256, _mm256_sub_epi64, _mm256_sub_pd, _mm256_unpackhi_pd,
+        __m256d, __m256i, _CMP_GE_OQ, _mm256_add_epi64, _mm256_blendv_pd, _mm256_castpd_si256,
+        _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_cmpeq_epi64, _mm256_load_pd, _mm256_loadu_pd,
+        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_permute2f128_pd, _mm256_set1_epi64x,
+        _mm256_setzero_pd, _mm256_setzero_si256, _mm256_slli_epi64, _mm256_storeu_pd,
+        _mm256_storeu_si256, _mm256_sub_epi64, _mm256_sub_pd, _mm256_unpackhi_pd,
         _mm256_unpacklo_pd,
     };
+
+    const _: () = assert!(FANOUT == 8 && LANES == 4 && size_of::<usize>() == 8);
 
     /// [`super::descend`] on AVX2.
     #[target_feature(enable = "avx2")]
@@ -146,11 +151,48 @@ mod x86 {
         masses: &mut [f64],
         nodes: &mut [usize],
     ) {
-        each_group(masses, nodes, |mass, node| {
-            let children = node.map(|n| &level[n]);
-            let count = count(children, *mass);
-            advance(children, count, below, mass, node);
-        });
+        super::each_group(masses, nodes, |mass, node| step(level, below, mass, node));
+    }
+
+    /// One level of [`LANES`] descents: the count of the module's notes, the child it
+    /// chose and the mass left on vectors, the rare descent past the end fixed up after.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn step<T>(
+        level: &[Node],
+        below: Option<&[T]>,
+        mass: &mut [f64; LANES],
+        node: &mut [usize; LANES],
+    ) {
+        let children = node.map(|n| &level[n]);
+        // SAFETY: the loads and stores below each touch LANES 8-byte values of an array
+        // of LANES (a usize is 8 bytes here, asserted above).
+        let (first, left) = unsafe {
+            (
+                _mm256_loadu_si256(node.as_ptr().cast::<__m256i>()),
+                _mm256_loadu_pd(mass.as_ptr()),
+            )
+        };
+        let (passed, kept) = count(children, left);
+        let chosen = _mm256_add_epi64(_mm256_slli_epi64::<3>(first), passed);
+        let past = _mm256_cmpeq_epi64(passed, _mm256_set1_epi64x(FANOUT as i64));
+        // SAFETY: as above.
+        unsafe {
+            _mm256_storeu_si256(node.as_mut_ptr().cast::<__m256i>(), chosen);
+            _mm256_storeu_pd(mass.as_mut_ptr(), kept);
+        }
+        let past = _mm256_movemask_pd(_mm256_castsi256_pd(past));
+        if past != 0 {
+            for j in (0..LANES).filter(|j| past & (1 << j) != 0) {
+                let (c, rest) = past_the_end(&children[j].0);
+                (node[j], mass[j]) = (node[j] - FANOUT + c, rest);
+            }
+        }
+        if let Some(below) = below {
+            for &n in node.iter() {
+                prefetch(&below[n]);
+            }
+        }
     }
 
     /// Children `4h..4h + 4` of the lanes' nodes, one vector per child across the lanes.
@@ -171,14 +213,12 @@ mod x86 {
         ]
     }
 
-    /// [`super::count_portable`] on one vector per child.
+    /// [`super::count_portable`] on one vector per child: the children passed over, and
+    /// the mass left after the last of them.
     #[target_feature(enable = "avx2")]
     #[inline]
-    fn count(children: [&Node; LANES], mass: [f64; LANES]) -> Count {
-        const _: () = assert!(FANOUT == 8 && LANES == 4);
-        // SAFETY: reads LANES f64 from an array of LANES.
-        let mut left = unsafe { _mm256_loadu_pd(mass.as_ptr()) };
-        let (mut kept, mut passed) = (left, _mm256_setzero_si256());
+    fn count(children: [&Node; LANES], mass: __m256d) -> (__m256i, __m256d) {
+        let (mut left, mut kept, mut passed) = (mass, mass, _mm256_setzero_si256());
         let zero = _mm256_setzero_pd();
         let [c0, c1, c2, c3] = across(children, 0);
         let [c4, c5, c6, c7] = across(children, 1);
@@ -189,13 +229,7 @@ mod x86 {
             // A true compare is all ones, -1 as an integer.
             passed = _mm256_sub_epi64(passed, _mm256_castpd_si256(over));
         }
-        let (mut p, mut k) = ([0u64; LANES], [0.0; LANES]);
-        // SAFETY: each writes LANES 8-byte values into an array of LANES.
-        unsafe {
-            _mm256_storeu_si256(p.as_mut_ptr().cast(), passed);
-            _mm256_storeu_pd(k.as_mut_ptr(), kept);
-        }
-        (p, k)
+        (passed, kept)
     }
 }
 
