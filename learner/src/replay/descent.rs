@@ -15,8 +15,8 @@
 //! registers. Both do the same IEEE subtractions and compares, so they choose the same
 //! children (tested).
 
+use super::node::{FANOUT, Node};
 use super::prefetch::prefetch;
-use super::sumtree::{FANOUT, Node};
 
 /// Descents side by side: one AVX2 vector of f64.
 const LANES: usize = 4;

@@ -3,6 +3,7 @@
 //! storage, so sampling allocates nothing.
 
 mod descent;
+mod node;
 mod pages;
 mod powers;
 mod prefetch;

@@ -22,15 +22,8 @@
 //! descent at a time, so the same leaves are drawn.
 
 use super::descent::descend;
+use super::node::{FANOUT, Node};
 use super::prefetch::prefetch;
-
-/// Children per node: one 64-byte cache line of f64.
-pub const FANOUT: usize = 8;
-
-/// One node's children, aligned to the cache line they fill.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[repr(C, align(64))]
-pub(super) struct Node(pub(super) [f64; FANOUT]);
 
 /// A level of `len` nodes with every child set to `value`, on huge pages where it spans
 /// any.
