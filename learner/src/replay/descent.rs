@@ -28,7 +28,7 @@ type Count = ([u64; LANES], [f64; LANES]);
 /// One level of every descent: each `node` of `level` becomes the child holding its
 /// `mass` (a node of the level below, or a leaf under the last level), and the mass
 /// becomes what is left within it; that child's entry in `below` (its own children, or
-/// what the caller keeps per leaf) is fetched into the cache.
+/// what the caller keeps per leaf), where it has one, is fetched into the cache.
 pub(super) fn descend<T>(
     level: &[Node],
     below: Option<&[T]>,
@@ -114,8 +114,8 @@ fn advance<T>(
             past_the_end(&children[j].0)
         };
         (node[j], mass[j]) = (node[j] * FANOUT + c, rest);
-        if let Some(below) = below {
-            prefetch(&below[node[j]]);
+        if let Some(next) = below.and_then(|b| b.get(node[j])) {
+            prefetch(next);
         }
     }
 }
@@ -189,8 +189,8 @@ mod x86 {
             }
         }
         if let Some(below) = below {
-            for &n in node.iter() {
-                prefetch(&below[n]);
+            for next in node.iter().filter_map(|&n| below.get(n)) {
+                prefetch(next);
             }
         }
     }

@@ -224,12 +224,12 @@ impl SumMinTree {
         self.find_each_fetching::<()>(masses, leaves, &[]);
     }
 
-    /// [`Self::find_each`], starting to load each found leaf's entry of `data` (one per
-    /// leaf; nothing when empty) into the cache as soon as the leaf is known, so that the
-    /// caller's reads of them overlap with the rest of the batch's descents.
+    /// [`Self::find_each`], starting to load each found leaf's entry of `data` (entry `i`
+    /// for leaf `i`, e.g. the stored transitions of a buffer not yet full; a leaf without
+    /// one is fetched from nowhere) into the cache as soon as the leaf is known, so that
+    /// the caller's reads of them overlap with the rest of the batch's descents.
     pub fn find_each_fetching<T>(&self, masses: &mut [f64], leaves: &mut [usize], data: &[T]) {
         debug_assert_eq!(masses.len(), leaves.len());
-        debug_assert!(data.is_empty() || data.len() >= self.n);
         leaves.fill(0);
         for (depth, level) in self.sum.iter().enumerate().rev() {
             match depth.checked_sub(1) {
