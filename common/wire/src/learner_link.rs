@@ -237,22 +237,18 @@ impl LearnerLink {
         let (tx, rx) = crossbeam::channel::bounded::<()>(1);
         let (ready_tx, ready_rx) = crossbeam::channel::bounded(1);
         let run = run.to_string();
+        let starting = |source: Box<dyn std::error::Error + Send + Sync>| WireError::Io {
+            service: "data-ready",
+            op: "starting the remote waker thread",
+            source,
+        };
         std::thread::Builder::new()
             .name("remote-waker".into())
             .spawn(move || {
-                let opened = NodeBuilder::new()
-                    .signal_handling_mode(SignalHandlingMode::Disabled)
-                    .create::<Ipc>()
-                    .map_err(super::error::node_failure)
-                    .and_then(|node| {
-                        let service = events::open_data_ready(&node, &run)?;
-                        let notifier = events::notifier(&service, "data-ready")?;
-                        Ok((node, service, notifier))
-                    });
-                let notifier = match opened {
-                    Ok(parts) => {
+                let bell = match Doorbell::open(&run) {
+                    Ok(bell) => {
                         let _ = ready_tx.send(Ok(()));
-                        parts
+                        bell
                     }
                     Err(e) => {
                         let _ = ready_tx.send(Err(e));
@@ -260,24 +256,47 @@ impl LearnerLink {
                     }
                 };
                 while rx.recv().is_ok() {
-                    // A failed notification only delays the learner to its next idle
-                    // wake-up; nothing is lost.
-                    let _ = notifier.2.notify();
+                    bell.ring();
                 }
             })
-            .map_err(|e| WireError::Io {
-                service: "data-ready",
-                op: "starting the remote waker thread",
-                source: Box::new(e),
-            })?;
+            .map_err(|e| starting(Box::new(e)))?;
         match ready_rx.recv() {
             Ok(Ok(())) => Ok(Waker { tx }),
             Ok(Err(e)) => Err(e),
-            Err(e) => Err(WireError::Io {
-                service: "data-ready",
-                op: "starting the remote waker thread",
-                source: Box::new(e),
-            }),
+            Err(e) => Err(starting(Box::new(e))),
         }
+    }
+}
+
+/// The learner's data-ready event, rung from a thread of the learner other than the one
+/// that sleeps on it (the remote waker's, the training thread's): it has an iceoryx2 node
+/// of its own, because iceoryx2's ports stay on the thread that made them. Open it on the
+/// thread that rings it.
+pub struct Doorbell {
+    notifier: Notifier<Ipc>,
+    _service: events::Service,
+    _node: Node<Ipc>,
+}
+
+impl Doorbell {
+    /// Opens run `run`'s data-ready event for ringing, from the calling thread.
+    pub fn open(run: &str) -> Result<Self, WireError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(super::error::node_failure)?;
+        let service = events::open_data_ready(&node, run)?;
+        let notifier = events::notifier(&service, "data-ready")?;
+        Ok(Self {
+            notifier,
+            _service: service,
+            _node: node,
+        })
+    }
+
+    /// Wakes the learner's sleep on data, or its next one. A failed notification only
+    /// delays the learner to its next idle wake-up; nothing is lost.
+    pub fn ring(&self) {
+        let _ = self.notifier.notify();
     }
 }

@@ -21,7 +21,7 @@ mod transport;
 
 pub use actor_link::ActorLink;
 pub use error::{RunIdError, WireError};
-pub use learner_link::{BatchSample, LearnerLink, StaleCleanup};
+pub use learner_link::{BatchSample, Doorbell, LearnerLink, StaleCleanup};
 pub use messages::{
     ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES, Refusal,
     WeightsHeader, node_of, node_words,

@@ -41,11 +41,11 @@ pub struct Settings {
 }
 
 impl Settings {
-    /// Nodes that may open a shared service at once: the learner and its remote waker,
-    /// every slot's actor, and a few claimants that come to be refused (iceoryx2's
-    /// default of 20 would keep the 20th actor out).
+    /// Nodes that may open a shared service at once: the learner, its remote waker and
+    /// its training thread, every slot's actor, and a few claimants that come to be
+    /// refused (iceoryx2's default of 20 would keep the 20th actor out).
     fn max_nodes(&self) -> usize {
-        self.max_actors + events::SLOT_LISTENERS + 2
+        self.max_actors + events::SLOT_LISTENERS + 3
     }
 }
 
@@ -359,8 +359,9 @@ pub mod events {
     ) -> Result<Service, WireError> {
         node.service_builder(&name(DATA, run, DATA)?)
             .event()
-            // One per slot, and the learner's own waker for remote arrivals.
-            .max_notifiers(s.max_actors + 1)
+            // One per slot, the learner's waker for remote arrivals and its training
+            // thread's doorbell.
+            .max_notifiers(s.max_actors + 2)
             .max_listeners(1)
             .max_nodes(s.max_nodes())
             .create()
