@@ -542,7 +542,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
         );
     }
     dqn_os::outln!(
-        "{:<7} {:>6} {:>13} {:>12} {:>12} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8}",
+        "{:<7} {:>6} {:>13} {:>12} {:>12} {:>10} {:>10} {:>10} {:>12} {:>12} {:>8} {:>8} {:>8}",
         "load",
         "actors",
         "env steps/s",
@@ -554,6 +554,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
         "credit rtt99",
         "weights rtt99",
         "lag p50",
+        "lag p99",
         "dropped"
     );
     let mut rows = Vec::new();
@@ -616,7 +617,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
                 per_remote: per_actor(Transport::Zenoh, set.remote),
             };
             dqn_os::outln!(
-                "{:<7} {:>6} {:>13.0} {:>12.0} {:>12.0} {:>10.0} {:>10} {:>10} {:>12} {:>12} {:>8.0} {:>8}",
+                "{:<7} {:>6} {:>13.0} {:>12.0} {:>12.0} {:>10.0} {:>10} {:>10} {:>12} {:>12} {:>8.0} {:>8.0} {:>8}",
                 load_name(train),
                 set.to_string(),
                 m.env_steps_per_second,
@@ -628,6 +629,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
                 rtt(remote_or_local, false),
                 rtt(remote_or_local, true),
                 pm.policy_lag.p50,
+                pm.policy_lag.p99,
                 pm.transitions_dropped
             );
             rows.push(row);

@@ -68,6 +68,9 @@ pub enum RunError {
     /// The run secret could not be made or read.
     #[error(transparent)]
     Secret(#[from] dqn_wire::remote::SecretError),
+    /// The ipc engine's training thread could not start or stopped early.
+    #[error("the learner's training thread {0}")]
+    TrainingThread(String),
 }
 
 /// Bytes as MiB with one decimal.
@@ -107,7 +110,7 @@ impl RunError {
             Self::Wire(e) => e.is_usage(),
             Self::Actors(e) => e.is_usage(),
             Self::Secret(e) => !matches!(e, dqn_wire::remote::SecretError::Random(_)),
-            Self::Io(_) | Self::Replay(_) | Self::Env(_) => false,
+            Self::Io(_) | Self::Replay(_) | Self::Env(_) | Self::TrainingThread(_) => false,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! The learner's inbox: every message from an actor, local or remote, checked against
 //! the book of peers before anything in it is used. A header that does not hold, a
 //! sender that does not own its slot, a remote batch beyond its credit and a batch sent
-//! again are counted and dropped; claims are decided; an owner's data goes to the
+//! again are counted and dropped; claims are decided; an owner's data is staged for the
 //! session; a last message frees its slot.
 
 use super::Runner;
@@ -10,6 +10,7 @@ use super::peers::Peers;
 use super::slots::Decision;
 use super::supervise::gone_how;
 use crate::engine::error::RunError;
+use crate::engine::session::Session;
 use dqn_os::clock::monotonic_ns;
 use dqn_rollout::Episode;
 use dqn_wire::{BatchHeader, Incoming, Kind, Refusal, RemoteLearnerLink, RemoteMessage};
@@ -220,7 +221,7 @@ impl Runner<'_> {
                 if via == Transport::Zenoh {
                     self.remote_acted_with(h.policy_version)?;
                 }
-                self.insert(&h, batch.transitions())?;
+                self.stage.push(&h, batch.transitions());
             }
             Verdict::Refused(line) => tracing::warn!("{line}"),
             Verdict::Dropped | Verdict::Claimed | Verdict::Freed => {}
@@ -231,15 +232,17 @@ impl Runner<'_> {
         Ok(())
     }
 
-    /// Stores the transitions of an owner's batch: invalid ones (non-finite, bad action)
-    /// are counted and never stored, those past the budget are counted as discarded.
-    fn insert(
+    /// Stores the transitions of an owner's batch in `session`: invalid ones
+    /// (non-finite, bad action) are counted and never stored, those past the budget are
+    /// counted as discarded.
+    pub(super) fn insert(
         &mut self,
+        session: &mut Session<'_>,
         h: &BatchHeader,
         transitions: &[dqn_wire::Transition],
     ) -> Result<(), RunError> {
-        let env = self.session.config().hyper.env.spec();
-        let (session, ledger) = (&mut self.session, &mut self.peers.ledger);
+        let env = self.cfg.hyper.env.spec();
+        let ledger = &mut self.peers.ledger;
         let stats = ledger.actor(h.actor, h.generation);
         let lanes = h.lane_count() as usize;
         if stats.running.len() < lanes {

@@ -3,6 +3,11 @@
 //! owed, and broadcasts weights back. It differs from the sync engine only in how
 //! transitions arrive.
 //!
+//! Updates run on a training thread of their own ([`training`]) while this thread keeps
+//! receiving: a batch that comes during an update is admitted (header, owner, credit,
+//! accounts) at once and staged ([`stage`]); the runner inserts it when the update job
+//! is done and the session is its own again.
+//!
 //! Rate limiting (Reverb's idea): the session owes `gradient_steps` updates per
 //! `train_frequency` inserted transitions after `learning_starts`, the sync engine's
 //! ratio. The learner trains while it owes updates, and stops reading batches while it is
@@ -33,7 +38,9 @@ mod reach;
 mod remote;
 pub mod roundtrip;
 pub mod slots;
+mod stage;
 mod supervise;
+mod training;
 
 pub use launcher::{ActorsError, actor_binary};
 pub use ledger::{ActorStats, PipelineMetrics};
@@ -43,6 +50,7 @@ use super::error::RunError;
 use super::outcome::{RunMetrics, StopReason};
 use super::session::Session;
 use super::state::{EngineState, IpcState};
+use crate::config::TrainConfig;
 use crate::rundir::RunDir;
 use dqn_os::clock::monotonic_ns;
 use dqn_wire::{Credits, LearnerLink, RemoteLearnerLink};
@@ -50,8 +58,11 @@ use launcher::Actors;
 use peers::Peers;
 use remote::RemotePacing;
 use slots::{Expected, Slots};
+use stage::Stage;
+use std::sync::{Mutex, PoisonError};
 use std::time::{Duration, Instant};
 use supervise::{Patience, Spawner};
+use training::{Job, TrainingThread, lock};
 
 /// How long the learner sleeps on the data event before it re-checks its actors.
 const IDLE_WAIT: Duration = Duration::from_millis(20);
@@ -63,7 +74,8 @@ const STARVED_GRANT_AFTER: Duration = Duration::from_millis(1);
 const STOP_TIMEOUT: Duration = Duration::from_secs(5);
 /// Seconds without any data, with no actor left, after which the run stops.
 const NO_DATA_SECS: f64 = 2.0;
-/// Batches taken per ingest round before the learner looks at training again.
+/// Batches taken per ingest round before the learner looks at training (or the trainer)
+/// again.
 const INGEST_ROUND: usize = 16;
 /// How often the learner looks at its actors (exits, stalls, late joiners): by time,
 /// not per batch or per idle wake-up, so that it costs the same with 1 actor or 64.
@@ -85,28 +97,31 @@ pub fn run(
     dir: &RunDir,
     resumed: Option<EngineState>,
 ) -> Result<(RunMetrics, PipelineMetrics), RunError> {
-    let mut runner = Runner::new(session, prepared, dir, resumed)?;
+    let mut session = session;
+    let mut runner = Runner::new(&mut session, prepared, dir, resumed)?;
     let switches_at_start = context_switches();
-    runner.broadcast(false)?;
+    runner.broadcast(&session, false)?;
     runner.publish_credits()?;
     // A signal that came before the actors would start leaves them unstarted.
-    if runner.session.interruption().is_none() {
-        for i in 0..runner.session.config().ipc.actors {
+    if session.interruption().is_none() {
+        for i in 0..runner.cfg.ipc.actors {
             runner.spawn(i)?;
         }
     }
-    let outcome = runner.train_loop();
+    let shared = Mutex::new(session);
+    let outcome = std::thread::scope(|scope| {
+        let (run, every) = (&runner.spawner.run_id, runner.cfg.ipc.weights_every);
+        let mut trainer = TrainingThread::spawn(scope, &shared, run, every)?;
+        runner.train_loop(&shared, &mut trainer)
+    });
+    let mut session = shared.into_inner().unwrap_or_else(PoisonError::into_inner);
     // The transport's last figures, while the actors still own their slots.
-    let logged = runner
-        .session
-        .log_scalars(&runner.peers.ledger.live_scalars());
-    let (stop, problems) = runner.shut_down();
+    let logged = session.log_scalars(&runner.peers.ledger.live_scalars());
+    let (stop, problems) = runner.shut_down(&session);
     let reason = outcome?;
     logged?;
     let engine = runner.state();
-    let Runner {
-        session, mut peers, ..
-    } = runner;
+    let Runner { mut peers, .. } = runner;
     let ledger = &mut peers.ledger;
     ledger.work.context_switches = context_switches().saturating_sub(switches_at_start);
     ledger.end_unfinished();
@@ -138,9 +153,10 @@ fn engine_state(slots: &Slots, ledger: &ledger::Ledger) -> EngineState {
     })
 }
 
-/// The learner's side of a running ipc session.
+/// The learner's side of a running ipc session, apart from the session itself (which
+/// the training thread holds during updates): its transports, its actors and its book.
 struct Runner<'a> {
-    session: Session<'a>,
+    cfg: &'a TrainConfig,
     link: LearnerLink,
     /// The Zenoh session for remote actors, with `listen`.
     remote: Option<RemoteLearnerLink>,
@@ -163,13 +179,15 @@ struct Runner<'a> {
     /// Owners that may produce at once while not training-bound: twice the machine's cores
     /// (one producer per core left the learner waiting; more only queue their batches).
     producers: usize,
+    /// Batches admitted and not yet inserted.
+    stage: Stage,
 }
 
 impl<'a> Runner<'a> {
     /// The runner of `session` over the prepared services, its book continuing
     /// `resumed`'s; says what was cleaned and how actors join.
     fn new(
-        session: Session<'a>,
+        session: &mut Session<'a>,
         prepared: Prepared,
         dir: &RunDir,
         resumed: Option<EngineState>,
@@ -229,12 +247,13 @@ impl<'a> Runner<'a> {
             starved_since: None,
             waiting: None,
             producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
+            stage: Stage::default(),
             link,
             remote,
-            session,
+            cfg,
         };
-        if runner.session.config().ipc.wait_for_actors > 0 {
-            runner.session.hold_clock();
+        if cfg.ipc.wait_for_actors > 0 {
+            session.hold_clock();
             runner.waiting = Some(Instant::now());
         }
         Ok(runner)
@@ -243,8 +262,8 @@ impl<'a> Runner<'a> {
     /// Stops the actors whatever happened, keeping count of what they still send, and
     /// closes the Zenoh session; returns the stop order's outcome and the actors'
     /// problems.
-    fn shut_down(&mut self) -> (Result<u64, RunError>, Vec<String>) {
-        let stop = self.stop_actors();
+    fn shut_down(&mut self, session: &Session<'_>) -> (Result<u64, RunError>, Vec<String>) {
+        let stop = self.stop_actors(session);
         let mut actors = std::mem::take(&mut self.actors);
         let stopping = Instant::now();
         let problems = actors.finish(STOP_TIMEOUT, || self.drain());
@@ -285,12 +304,17 @@ impl Runner<'_> {
         Ok(())
     }
 
-    /// Publishes the online network's weights (or the stop order) on both transports;
+    /// Publishes `session`'s online weights (or the stop order) on both transports;
     /// returns the version.
-    fn broadcast(&mut self, stop: bool) -> Result<u64, RunError> {
-        let agent = self.session.agent();
-        let params = agent.online().params();
-        let h = self.link.publish(params, agent.updates(), stop)?;
+    fn broadcast(&mut self, session: &Session<'_>, stop: bool) -> Result<u64, RunError> {
+        let agent = session.agent();
+        self.publish(agent.online().params(), agent.updates(), stop)
+    }
+
+    /// Publishes `params` after `updates` gradient steps (or the stop order) on both
+    /// transports; returns the version.
+    fn publish(&mut self, params: &[f32], updates: u64, stop: bool) -> Result<u64, RunError> {
+        let h = self.link.publish(params, updates, stop)?;
         if let Some(remote) = &mut self.remote {
             remote.stage(&h, params);
         }
@@ -309,13 +333,13 @@ impl Runner<'_> {
 
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
     /// and in the weights.
-    fn stop_actors(&mut self) -> Result<u64, RunError> {
+    fn stop_actors(&mut self, session: &Session<'_>) -> Result<u64, RunError> {
         let credits = self.stop_credits();
         self.link.grant(&credits, [])?;
         if let Some(remote) = &mut self.remote {
             remote.grant(&credits)?;
         }
-        self.broadcast(true)
+        self.broadcast(session, true)
     }
 
     /// The stop order, with the slots' owners as they are now.
@@ -327,54 +351,67 @@ impl Runner<'_> {
 
     /// Receives, stores and trains until a budget, a solve (with `until_solved`), the
     /// time limit, divergence or a signal ends the run, or every actor is gone (an error).
-    fn train_loop(&mut self) -> Result<StopReason, RunError> {
-        let ipc = &self.session.config().ipc;
+    /// The session is the runner's except while `trainer` does a job of updates.
+    fn train_loop(
+        &mut self,
+        shared: &Mutex<Session<'_>>,
+        trainer: &mut TrainingThread,
+    ) -> Result<StopReason, RunError> {
+        let ipc = &self.cfg.ipc;
         let mut last_data = Instant::now();
         loop {
-            if let Some(reason) = self.session.exhausted() {
+            let mut session = lock(shared);
+            // What the last look at the actors staged (nothing staged is left behind).
+            self.insert_staged(&mut session)?;
+            if let Some(reason) = session.exhausted() {
                 return Ok(reason);
             }
-            self.check_wait()?;
-            let mut progressed = false;
+            self.check_wait(&mut session)?;
             // Receive, unless the learner is too far behind its updates (then actors'
             // stall clocks stop: it is the learner that does not take their batches).
-            if self.session.owed() <= ipc.rate_error_buffer {
-                for _ in 0..INGEST_ROUND {
-                    if !self.store_next()? {
-                        break;
-                    }
-                    progressed = true;
-                }
-            } else {
+            let receiving = session.owed() <= ipc.rate_error_buffer;
+            let mut progressed = receiving && self.receive_round()?;
+            if !receiving {
                 self.peers.restart_stall_clocks();
             }
-            self.grant_credits()?;
-            if self.session.train(1)? > 0 {
-                progressed = true;
-                if self
-                    .session
-                    .agent()
-                    .updates()
-                    .is_multiple_of(ipc.weights_every)
-                {
-                    self.broadcast(false)?;
-                    self.peers.ledger.work.weights_published += 1;
-                }
+            self.insert_staged(&mut session)?;
+            self.grant_credits(session.training_bound(), session.owed())?;
+            let (bound, owed) = (session.training_bound(), session.owed());
+            if owed > 0 {
+                drop(session);
+                // Woken when the next batch's credit is due, not only at the end.
+                let wake_after = if bound {
+                    owed.saturating_sub(ipc.credit_lead)
+                } else {
+                    0
+                };
+                trainer.start(Job {
+                    steps: owed,
+                    wake_after,
+                })?;
+                let done = self.receive_while_training(trainer, bound, owed, receiving)?;
+                self.publish_trained(trainer)?;
+                session = lock(shared);
+                self.insert_staged(&mut session)?;
+                progressed |= done > 0;
             }
             let (slots, ledger) = (&self.peers.slots, &self.peers.ledger);
-            if let Some(reason) = self.session.due(&|| engine_state(slots, ledger))? {
+            if let Some(reason) = session.due(&|| engine_state(slots, ledger))? {
                 return Ok(reason);
             }
             if self.last_logged.elapsed() >= LOG_EVERY {
                 self.last_logged = Instant::now();
-                self.session
-                    .log_scalars(&self.peers.ledger.live_scalars())?;
+                session.log_scalars(&self.peers.ledger.live_scalars())?;
             }
-            if progressed {
+            let wait = if progressed {
                 last_data = Instant::now();
                 self.starved_since = None;
+                None
             } else {
-                let wait = self.grant_when_starved()?;
+                Some(self.grant_when_starved(session.training_bound(), session.owed())?)
+            };
+            drop(session);
+            if let Some(wait) = wait {
                 self.link.wait_for_data(wait)?;
                 self.peers.ledger.work.idle_waits += 1;
             }
@@ -389,27 +426,96 @@ impl Runner<'_> {
                 return Err(ActorsError::AllGone {
                     actors: ipc.actors,
                     secs: NO_DATA_SECS,
-                    env_steps: self.session.env_steps(),
+                    env_steps: lock(shared).env_steps(),
                 }
                 .into());
             }
         }
     }
 
+    /// Takes up to [`INGEST_ROUND`] queued messages; returns whether there was any.
+    fn receive_round(&mut self) -> Result<bool, RunError> {
+        let mut any = false;
+        for _ in 0..INGEST_ROUND {
+            if !self.store_next()? {
+                break;
+            }
+            any = true;
+        }
+        Ok(any)
+    }
+
+    /// Publishes the weights the trainer copied out, if it has since the last call.
+    fn publish_trained(&mut self, trainer: &TrainingThread) -> Result<(), RunError> {
+        if let Some(published) =
+            trainer.take_weights(|params, updates| self.publish(params, updates, false))
+        {
+            published?;
+            self.peers.ledger.work.weights_published += 1;
+        }
+        Ok(())
+    }
+
+    /// Receives (when `receiving`), grants credits and looks at the actors while
+    /// `trainer` does its job, sleeping on the data-ready event that both the actors and
+    /// the trainer ring; returns the updates the job did. Credits are granted for the
+    /// updates still owed: `owed` at the job's start, less those done, plus those the
+    /// staged transitions will bring (`bound`: the learner was training-bound).
+    fn receive_while_training(
+        &mut self,
+        trainer: &mut TrainingThread,
+        bound: bool,
+        owed: u64,
+        receiving: bool,
+    ) -> Result<u64, RunError> {
+        let h = &self.cfg.hyper;
+        loop {
+            if let Some(done) = trainer.finished() {
+                return done;
+            }
+            self.publish_trained(trainer)?;
+            let any = receiving && self.receive_round()?;
+            let staged = self.stage.transitions() as u64 / h.train_frequency * h.gradient_steps;
+            let left = owed
+                .saturating_sub(trainer.progress())
+                .saturating_add(staged);
+            self.grant_credits(bound, left)?;
+            self.look_at_peers()?;
+            if any {
+                continue;
+            }
+            if let Some(done) = trainer.finished() {
+                return done;
+            }
+            self.link.wait_for_data(IDLE_WAIT)?;
+        }
+    }
+
+    /// Inserts the staged batches into `session`.
+    fn insert_staged(&mut self, session: &mut Session<'_>) -> Result<(), RunError> {
+        let mut stage = std::mem::take(&mut self.stage);
+        for (h, transitions) in stage.iter() {
+            self.insert(session, h, transitions)?;
+        }
+        stage.clear();
+        self.stage = stage;
+        Ok(())
+    }
+
     /// Starts the run's clock once `--wait-for-actors` actors hold a slot; fails when
     /// they do not within `--wait-timeout`.
-    fn check_wait(&mut self) -> Result<(), RunError> {
+    fn check_wait(&mut self, session: &mut Session<'_>) -> Result<(), RunError> {
         let Some(since) = self.waiting else {
             return Ok(());
         };
-        let ipc = &self.session.config().ipc;
+        let ipc = &self.cfg.ipc;
         let (wanted, timeout) = (ipc.wait_for_actors, ipc.wait_timeout);
         let joined = self.peers.slots.owned().count();
         let waited = since.elapsed().as_secs_f64();
         if joined >= wanted {
             self.waiting = None;
-            self.session.release_clock();
-            self.session.announce(format!(
+            session.release_clock();
+            session.announce(format!(
                 "{joined} actors hold a slot after {waited:.1} s of waiting; the run's clock starts"
             ));
         } else if waited > timeout {
@@ -423,15 +529,15 @@ impl Runner<'_> {
         Ok(())
     }
 
-    /// Grants credits just in time: while training-bound, one batch at a time and only
-    /// when the owed updates are nearly done; otherwise a window to twice as many owners
-    /// as there are cores (more producing at once only queue their batches: by Little's
-    /// law every batch in flight adds to the transit of all).
-    fn grant_credits(&mut self) -> Result<(), RunError> {
-        let ipc = &self.session.config().ipc;
-        let want = if !self.session.training_bound() {
+    /// Grants credits just in time: while training-bound (`bound`), one batch at a time
+    /// and only when the `owed` updates are nearly done; otherwise a window to twice as
+    /// many owners as there are cores (more producing at once only queue their batches:
+    /// by Little's law every batch in flight adds to the transit of all).
+    fn grant_credits(&mut self, bound: bool, owed: u64) -> Result<(), RunError> {
+        let ipc = &self.cfg.ipc;
+        let want = if !bound {
             ipc.credit_window * self.peers.flow.owners().min(self.producers) as u64
-        } else if self.session.owed() <= ipc.credit_lead {
+        } else if owed <= ipc.credit_lead {
             1
         } else {
             0
@@ -446,8 +552,8 @@ impl Runner<'_> {
     /// training-bound with nothing to train for [`STARVED_GRANT_AFTER`] (credits are
     /// work-conserving: round-robin turns give every owner its share, and no owner's
     /// slowness idles the learner); returns how long to wait for data.
-    fn grant_when_starved(&mut self) -> Result<Duration, RunError> {
-        if !self.session.training_bound() || self.session.owed() > 0 {
+    fn grant_when_starved(&mut self, bound: bool, owed: u64) -> Result<Duration, RunError> {
+        if !bound || owed > 0 {
             self.starved_since = None;
             return Ok(IDLE_WAIT);
         }

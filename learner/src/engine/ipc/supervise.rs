@@ -167,7 +167,7 @@ impl Spawner {
 impl Runner<'_> {
     /// Starts an actor in slot `index`, with a generation reserved for it.
     pub(super) fn spawn(&mut self, index: usize) -> Result<(), RunError> {
-        let cfg = self.session.config();
+        let cfg = self.cfg;
         let generation = self.peers.slots.reserve(index);
         let args = ActorArgs {
             run: self.spawner.run_id.clone(),
@@ -211,7 +211,7 @@ impl Runner<'_> {
         // Complete batches the dead sent are still queued: keep them, then clean up.
         while self.store_next()? {}
         let cleaned = self.link.cleanup_dead_nodes();
-        let limit = self.session.config().ipc.actor_restarts;
+        let limit = self.cfg.ipc.actor_restarts;
         for g in gone {
             let restarts = &mut self.spawner.restarts[g.index];
             match self.peers.after_crash(&g, restarts, limit) {
