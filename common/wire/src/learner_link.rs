@@ -245,15 +245,10 @@ impl LearnerLink {
         std::thread::Builder::new()
             .name("remote-waker".into())
             .spawn(move || {
-                let bell = match Doorbell::open(&run) {
-                    Ok(bell) => {
-                        let _ = ready_tx.send(Ok(()));
-                        bell
-                    }
-                    Err(e) => {
-                        let _ = ready_tx.send(Err(e));
-                        return;
-                    }
+                let Some(bell) = Doorbell::open_reporting(&run, |r| {
+                    let _ = ready_tx.send(r);
+                }) else {
+                    return;
                 };
                 while rx.recv().is_ok() {
                     bell.ring();
@@ -292,6 +287,22 @@ impl Doorbell {
             _service: service,
             _node: node,
         })
+    }
+
+    /// Opens the doorbell like [`Self::open`] on a thread started to ring it, and tells
+    /// the thread's starter how that went through `report`; None when it failed (the
+    /// thread then has nothing to do).
+    pub fn open_reporting(run: &str, report: impl FnOnce(Result<(), WireError>)) -> Option<Self> {
+        match Self::open(run) {
+            Ok(bell) => {
+                report(Ok(()));
+                Some(bell)
+            }
+            Err(e) => {
+                report(Err(e));
+                None
+            }
+        }
     }
 
     /// Wakes the learner's sleep on data, or its next one. A failed notification only

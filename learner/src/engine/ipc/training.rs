@@ -82,15 +82,10 @@ impl TrainingThread {
         std::thread::Builder::new()
             .name("training".into())
             .spawn_scoped(scope, move || {
-                let bell = match Doorbell::open(&run) {
-                    Ok(bell) => {
-                        let _ = ready_tx.send(Ok(()));
-                        bell
-                    }
-                    Err(e) => {
-                        let _ = ready_tx.send(Err(e));
-                        return;
-                    }
+                let Some(bell) = Doorbell::open_reporting(&run, |r| {
+                    let _ = ready_tx.send(r);
+                }) else {
+                    return;
                 };
                 while let Some(job) = next_job(&job_rx) {
                     let outcome = train(&mut lock(session), job, &out, &bell);
