@@ -1,8 +1,8 @@
 //! The learner's inbox: every message from an actor, local or remote, checked against
 //! the book of peers before anything in it is used. A header that does not hold, a
 //! sender that does not own its slot, a remote batch beyond its credit and a batch sent
-//! again are counted and dropped; claims are decided; an owner's data is staged for the
-//! session; a last message frees its slot.
+//! again are counted and dropped; claims are decided; an owner's data is stored (or
+//! staged, while the training thread holds the session); a last message frees its slot.
 
 use super::Runner;
 use super::ledger::{Admission, Transport};
@@ -178,15 +178,18 @@ impl Peers {
 }
 
 impl Runner<'_> {
-    /// Takes the next queued message, local first, if any; returns whether there was
-    /// one.
-    pub(super) fn store_next(&mut self) -> Result<bool, RunError> {
+    /// Takes the next queued message, local first, if any, its data into `session` when
+    /// the runner holds it and into the stage otherwise; returns whether there was one.
+    pub(super) fn store_next(
+        &mut self,
+        session: Option<&mut Session<'_>>,
+    ) -> Result<bool, RunError> {
         if let Some(batch) = self.link.receive()? {
-            self.store(&batch, Transport::Iceoryx2)?;
+            self.store(&batch, Transport::Iceoryx2, session)?;
             return Ok(true);
         }
         match self.remote.as_ref().and_then(RemoteLearnerLink::receive) {
-            Some(RemoteMessage::Batch(batch)) => self.store(&batch, Transport::Zenoh)?,
+            Some(RemoteMessage::Batch(batch)) => self.store(&batch, Transport::Zenoh, session)?,
             Some(RemoteMessage::Malformed(e)) => self.peers.ledger.malformed(&e),
             Some(RemoteMessage::UnauthenticatedClaim(h)) => {
                 let line = self.peers.refuse_unauthenticated(&h);
@@ -198,8 +201,14 @@ impl Runner<'_> {
         Ok(true)
     }
 
-    /// Uses one message that came by `via`: what the book says of it is done.
-    fn store(&mut self, batch: &impl Incoming, via: Transport) -> Result<(), RunError> {
+    /// Uses one message that came by `via`: what the book says of it is done; an owner's
+    /// data goes straight from shared memory into `session` if given, or is staged.
+    fn store(
+        &mut self,
+        batch: &impl Incoming,
+        via: Transport,
+        session: Option<&mut Session<'_>>,
+    ) -> Result<(), RunError> {
         let h = *batch.header();
         let mut live_nodes = None;
         let (link, remote) = (&self.link, self.remote.as_ref());
@@ -221,7 +230,10 @@ impl Runner<'_> {
                 if via == Transport::Zenoh {
                     self.remote_acted_with(h.policy_version)?;
                 }
-                self.stage.push(&h, batch.transitions());
+                match session {
+                    Some(session) => self.insert(session, &h, batch.transitions())?,
+                    None => self.stage.push(&h, batch.transitions()),
+                }
             }
             Verdict::Refused(line) => tracing::warn!("{line}"),
             Verdict::Dropped | Verdict::Claimed | Verdict::Freed => {}

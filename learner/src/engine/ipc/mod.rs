@@ -370,7 +370,7 @@ impl Runner<'_> {
             // Receive, unless the learner is too far behind its updates (then actors'
             // stall clocks stop: it is the learner that does not take their batches).
             let receiving = session.owed() <= ipc.rate_error_buffer;
-            let mut progressed = receiving && self.receive_round()?;
+            let mut progressed = receiving && self.receive_round(Some(&mut session))?;
             if !receiving {
                 self.peers.restart_stall_clocks();
             }
@@ -433,11 +433,12 @@ impl Runner<'_> {
         }
     }
 
-    /// Takes up to [`INGEST_ROUND`] queued messages; returns whether there was any.
-    fn receive_round(&mut self) -> Result<bool, RunError> {
+    /// Takes up to [`INGEST_ROUND`] queued messages, their data into `session` when the
+    /// runner holds it and into the stage otherwise; returns whether there was any.
+    fn receive_round(&mut self, mut session: Option<&mut Session<'_>>) -> Result<bool, RunError> {
         let mut any = false;
         for _ in 0..INGEST_ROUND {
-            if !self.store_next()? {
+            if !self.store_next(session.as_deref_mut())? {
                 break;
             }
             any = true;
@@ -474,7 +475,7 @@ impl Runner<'_> {
                 return done;
             }
             self.publish_trained(trainer)?;
-            let any = receiving && self.receive_round()?;
+            let any = receiving && self.receive_round(None)?;
             let staged = self.stage.transitions() as u64 / h.train_frequency * h.gradient_steps;
             let left = owed
                 .saturating_sub(trainer.progress())

@@ -209,7 +209,7 @@ impl Runner<'_> {
             return Ok(());
         }
         // Complete batches the dead sent are still queued: keep them, then clean up.
-        while self.store_next()? {}
+        while self.store_next(None)? {}
         let cleaned = self.link.cleanup_dead_nodes();
         let limit = self.cfg.ipc.actor_restarts;
         for g in gone {
@@ -278,7 +278,7 @@ impl Runner<'_> {
         let gone = self.gone_by_hand()?;
         let changed = !gone.is_empty();
         for (slot, o) in gone {
-            while self.store_next()? {}
+            while self.store_next(None)? {}
             let line = self.peers.lost(slot, o.generation);
             tracing::warn!("{line}");
         }
