@@ -61,6 +61,15 @@ pub enum ConfigError {
     /// No envs, or more than one actor may step.
     #[error("{0} envs per actor: must be in 1..={MAX_ENVS_PER_ACTOR}")]
     Envs(usize),
+    /// A batch that does not hold whole rounds of the envs (transition `i` of a batch is
+    /// env lane `i % envs`).
+    #[error("batch size {batch} must be a multiple of the {envs} envs per actor")]
+    BatchOfRounds {
+        /// Transitions per batch.
+        batch: usize,
+        /// Envs stepped together.
+        envs: usize,
+    },
     /// The network shape is unusable.
     #[error(transparent)]
     Shape(#[from] NetError),
@@ -129,6 +138,12 @@ impl ActorConfig {
         if !(1..=MAX_ENVS_PER_ACTOR).contains(&a.envs) {
             return Err(ConfigError::Envs(a.envs));
         }
+        if !a.batch_size.is_multiple_of(a.envs) {
+            return Err(ConfigError::BatchOfRounds {
+                batch: a.batch_size,
+                envs: a.envs,
+            });
+        }
         if a.env.is_external() {
             return Err(ConfigError::External);
         }
@@ -165,6 +180,7 @@ impl BatchSource for Acting<'_> {
 
     fn finish(&mut self, header: &mut BatchHeader) {
         header.env_steps = self.stepper.steps();
+        header.lanes = self.stepper.len() as u32;
         header.rejected = self.stepper.rejected();
         header.epsilon = self.stepper.epsilon();
         header.send_time_ns = monotonic_ns();

@@ -128,6 +128,7 @@ impl Args {
             ConfigError::Index(_) => format!("--index: {e}"),
             ConfigError::BatchSize(_) => format!("--batch-size: {e}"),
             ConfigError::Envs(_) => format!("--envs-per-actor: {e}"),
+            ConfigError::BatchOfRounds { .. } => format!("--batch-size, --envs-per-actor: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
             ConfigError::External => format!("--env: {e}"),
             ConfigError::Endpoint(_) => format!("--connect: {e}"),

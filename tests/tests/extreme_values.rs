@@ -274,4 +274,6 @@ fn the_actor_refuses_every_extreme_value() {
     for v in ["0", "257"] {
         refused("actor", &base, "--envs-per-actor", v, None);
     }
+    // The default batch of 64 is not whole rounds of 3 envs.
+    refused("actor", &base, "--envs-per-actor", "3", None);
 }

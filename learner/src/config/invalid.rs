@@ -137,6 +137,8 @@ pub enum Rule {
     NotAbove(Field, String),
     /// It must exceed another field's value.
     Above(Field, String),
+    /// It must be a multiple of another field's value.
+    MultipleOf(Field, String),
     /// A list must have one entry per unit of another field.
     OnePer(Field, String),
     /// The run would need more memory than there is.
@@ -188,6 +190,9 @@ impl ConfigError {
             Rule::Within(range) => format!("{me} {v} must be {range}"),
             Rule::NotAbove(other, ov) => format!("{me} {v} is larger than {} {ov}", name(*other)),
             Rule::Above(other, ov) => format!("{me} {v} must exceed {} {ov}", name(*other)),
+            Rule::MultipleOf(other, ov) => {
+                format!("{me} {v} must be a multiple of {} {ov}", name(*other))
+            }
             Rule::OnePer(other, ov) => {
                 format!(
                     "{me} given {v} times for {} {ov}: give one per actor",

@@ -172,6 +172,14 @@ impl TrainConfig {
             1,
             dqn_rollout::MAX_ENVS_PER_ACTOR as u64,
         )?;
+        // Transition i of a batch belongs to env lane i % K: a batch holds whole rounds.
+        if !ipc.actor_batch.is_multiple_of(ipc.envs_per_actor) {
+            return Err(ConfigError::new(
+                Field::ActorBatch,
+                ipc.actor_batch,
+                Rule::MultipleOf(Field::EnvsPerActor, ipc.envs_per_actor.to_string()),
+            ));
+        }
         between(
             Field::QueueDepth,
             ipc.queue_depth as u64,
