@@ -56,8 +56,8 @@ fn transition(i: usize) -> Transition {
         next_obs: [x + 0.01, -x, 0.5 * x, 0.2, 0.0, 0.0],
         action: (i % 2) as u32,
         reward: 1.0,
-        terminated: u32::from(i.is_multiple_of(17)),
-        truncated: 0,
+        terminated: u8::from(i.is_multiple_of(17)),
+        ..Transition::default()
     }
 }
 

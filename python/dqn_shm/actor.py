@@ -31,8 +31,10 @@ TRANSITION_DTYPE = np.dtype(
         ("next_obs", "<f4", (wire.MAX_OBS_DIM,)),
         ("action", "<u4"),
         ("reward", "<f4"),
-        ("terminated", "<u4"),
-        ("truncated", "<u4"),
+        ("terminated", "u1"),
+        ("truncated", "u1"),
+        ("steps", "<u2"),
+        ("reserved", "<u4"),
     ]
 )
 assert TRANSITION_DTYPE.itemsize == ctypes.sizeof(wire.Transition) == 64
@@ -466,8 +468,10 @@ class Actor:
         nxt = np.zeros((b, wire.MAX_OBS_DIM), np.float32)
         act = np.zeros(b, np.uint32)
         rew = np.zeros(b, np.float32)
-        term = np.zeros(b, np.uint32)
-        trunc = np.zeros(b, np.uint32)
+        term = np.zeros(b, np.uint8)
+        trunc = np.zeros(b, np.uint8)
+        steps = np.ones(b, np.uint16)
+        reserved = np.zeros(b, np.uint32)
         filled, rejects, eps = 0, 0, 0.0
         while filled < b:
             t = slot_steps + self._steps
@@ -516,7 +520,7 @@ class Actor:
                 self._obs = self._reset_again()
             else:
                 self._obs = o2
-        return (obs, nxt, act, rew, term, trunc), eps
+        return (obs, nxt, act, rew, term, trunc, steps, reserved), eps
 
     def run(self, on_claimed=None):
         """Acts until the learner says stop, a signal does, or the learner dies (an

@@ -8,7 +8,7 @@ what iceoryx2 does not compare (the meaning of the fields).
 
 import ctypes
 
-LAYOUT_VERSION = 7
+LAYOUT_VERSION = 8
 MAX_ACTORS = 64
 MAX_OBS_DIM = 6
 MAX_LANES = 1024
@@ -36,15 +36,18 @@ ENV_NAMES = {1: "CartPole-v1", 2: "Acrobot-v1", 3: "MountainCar-v0", 100: "an ex
 
 
 class Transition(ctypes.Structure):
-    """(s, a, r, s', terminated, truncated); 64 bytes."""
+    """(s, a, r, s', terminated, truncated) over `steps` env steps (1 from an actor);
+    64 bytes."""
 
     _fields_ = [
         ("obs", ctypes.c_float * MAX_OBS_DIM),
         ("next_obs", ctypes.c_float * MAX_OBS_DIM),
         ("action", ctypes.c_uint32),
         ("reward", ctypes.c_float),
-        ("terminated", ctypes.c_uint32),
-        ("truncated", ctypes.c_uint32),
+        ("terminated", ctypes.c_uint8),
+        ("truncated", ctypes.c_uint8),
+        ("steps", ctypes.c_uint16),
+        ("reserved", ctypes.c_uint32),
     ]
 
     @staticmethod

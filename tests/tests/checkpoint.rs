@@ -43,31 +43,41 @@ fn sync_args<'a>(replay: &'a str, dir: &'a str) -> Vec<&'a str> {
 #[test]
 fn a_stopped_sync_run_resumes_bit_identically() {
     let tmp = Scratch::new("resume");
-    for replay in ["uniform", "per", "none"] {
+    // The last case stops with steps in its n-step window, which the checkpoint keeps.
+    for (replay, n_step) in [("uniform", "1"), ("per", "1"), ("none", "1"), ("per", "3")] {
         let (a, b) = (
-            tmp.join(&format!("{replay}-a")),
-            tmp.join(&format!("{replay}-b")),
+            tmp.join(&format!("{replay}-{n_step}-a")),
+            tmp.join(&format!("{replay}-{n_step}-b")),
         );
-        ok(&learner(&sync_args(replay, &a)));
+        let mut whole = sync_args(replay, &a);
+        whole.extend(["--n-step", n_step]);
+        ok(&learner(&whole));
         // B stops early at its time budget (with a checkpoint), then resumes to the end.
         let mut stopped = sync_args(replay, &b);
-        stopped.extend(["--max-seconds", "0.000001"]);
+        stopped.extend(["--n-step", n_step, "--max-seconds", "0.000001"]);
         ok(&learner(&stopped));
+        if n_step != "1" {
+            let ckpt = std::fs::read(format!("{b}/checkpoint.safetensors")).expect("checkpoint");
+            assert!(
+                String::from_utf8_lossy(&ckpt).contains("pending"),
+                "the stop left no steps in the window: the case tests nothing"
+            );
+        }
         let partial = episodes_without_wall(&b).len();
         assert!(
             partial < episodes_without_wall(&a).len(),
-            "{replay}: did not stop early"
+            "{replay} n={n_step}: did not stop early"
         );
         let resumed = learner(&["train", "--resume", &b, "--max-seconds", "100000"]);
         ok(&resumed);
         assert_eq!(
             episodes_without_wall(&a),
             episodes_without_wall(&b),
-            "{replay}: episodes differ"
+            "{replay} n={n_step}: episodes differ"
         );
         assert!(
             tensor_bytes(&a) == tensor_bytes(&b),
-            "{replay}: final networks, optimiser or replay differ"
+            "{replay} n={n_step}: final networks, optimiser or replay differ"
         );
     }
 }

@@ -61,6 +61,7 @@ fn learner_train_refuses_every_extreme_value() {
     let flags = [
         "--hidden",
         "--gamma",
+        "--n-step",
         "--batch-size",
         "--buffer-size",
         "--learning-starts",
@@ -122,9 +123,11 @@ fn learner_train_refuses_every_extreme_value() {
         "--wait-timeout",
         "--progress-every",
         "--hidden",
+        "--n-step",
     ] {
         refused("learner", &base, flag, "0", Some(&out));
     }
+    refused("learner", &base, "--n-step", "11", Some(&out));
     refused("learner", &base, "--envs-per-actor", "257", Some(&out));
     refused("learner", &base, "--learner-threads", "257", Some(&out));
     for v in ["1e400", "nan", "-1", "0"] {

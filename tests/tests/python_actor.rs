@@ -98,6 +98,8 @@ fn the_python_wire_types_are_the_rust_ones() {
                 ("reward", offset_of!(Transition, reward)),
                 ("terminated", offset_of!(Transition, terminated)),
                 ("truncated", offset_of!(Transition, truncated)),
+                ("steps", offset_of!(Transition, steps)),
+                ("reserved", offset_of!(Transition, reserved)),
             ],
         ),
         (

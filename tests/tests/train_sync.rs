@@ -188,6 +188,12 @@ fn bad_input_exits_2_with_a_clear_message() {
         (vec!["--max-seconds", "nan"], "--max-seconds"),
         (vec!["--gamma", "1.5"], "--gamma"),
         (vec!["--tau", "0"], "--tau"),
+        (vec!["--n-step", "0"], "--n-step"),
+        (vec!["--n-step", "11"], "--n-step 11 must be <= 10"),
+        (
+            vec!["--envs-per-actor", "3"],
+            "--actor-batch 64 must be a multiple of --envs-per-actor 3",
+        ),
     ] {
         let mut full = vec!["train", "--out", out_dir.as_str()];
         full.extend(args.iter().copied());

@@ -178,8 +178,9 @@ impl Stepper {
             next_obs: out.obs,
             action,
             reward: out.reward,
-            terminated: u32::from(out.terminated),
-            truncated: u32::from(out.truncated),
+            terminated: u8::from(out.terminated),
+            truncated: u8::from(out.truncated),
+            ..Transition::default()
         };
         self.steps += 1;
         self.episode_return += f64::from(out.reward);

@@ -30,7 +30,7 @@ pub use messages::{
 pub use remote::RemoteActorLink;
 pub use remote::{RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};
 pub use services::{Settings, SharedMemory, shared_memory_free};
-pub use transition::Transition;
+pub use transition::{MAX_N_STEP, Transition};
 pub use transport::{
     ActorTransport, BatchSource, Claimed, Credit, Incoming, LinkConfig, LinkError, WeightsPoll,
 };

@@ -20,7 +20,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 7;
+pub const LAYOUT_VERSION: u32 = 8;
 
 /// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
 pub const MAX_ACTORS: usize = 64;

@@ -3,9 +3,17 @@
 use dqn_env::{EnvSpec, Observation};
 use iceoryx2::prelude::ZeroCopySend;
 
-/// `(s, a, r, s', terminated)`. A truncated episode is NOT terminal: its `next_obs` still
-/// has a value, so `terminated` is false and the learner bootstraps from it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+/// Most env steps one stored transition may span (`--n-step`).
+pub const MAX_N_STEP: u16 = 10;
+
+/// `(s, a, r, s', terminated)`, over `steps` env steps. A truncated episode is NOT
+/// terminal: its `next_obs` still has a value, so `terminated` is false and the learner
+/// bootstraps from it.
+///
+/// Actors send single steps (`steps == 1`); the learner folds them into the n-step
+/// transitions it stores, whose `reward` is the discounted sum of `steps` rewards and
+/// whose bootstrap is discounted by `gamma^steps`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[repr(C)]
 #[type_name("dqn::Transition")]
 pub struct Transition {
@@ -15,12 +23,32 @@ pub struct Transition {
     pub next_obs: Observation,
     /// Action taken (`0..num_actions`).
     pub action: u32,
-    /// Reward received.
+    /// Reward received (over `steps` steps: their discounted sum).
     pub reward: f32,
     /// 1 when the episode terminated on this step (no bootstrap), 0 otherwise.
-    pub terminated: u32,
+    pub terminated: u8,
     /// 1 when the time limit ended the episode on this step (still bootstrapped).
-    pub truncated: u32,
+    pub truncated: u8,
+    /// Env steps from `obs` to `next_obs`: 1 from actors, up to [`MAX_N_STEP`] in replay.
+    pub steps: u16,
+    /// Padding that keeps the record at 64 bytes; always 0.
+    pub reserved: u32,
+}
+
+impl Default for Transition {
+    /// A single step of zeros.
+    fn default() -> Self {
+        Self {
+            obs: Observation::default(),
+            next_obs: Observation::default(),
+            action: 0,
+            reward: 0.0,
+            terminated: 0,
+            truncated: 0,
+            steps: 1,
+            reserved: 0,
+        }
+    }
 }
 
 impl Transition {
@@ -35,12 +63,15 @@ impl Transition {
     }
 
     /// True when the transition may be stored in a run on `env`: finite, one of its
-    /// actions, 0/1 flags, and 0 in the observation slots the env does not use.
+    /// actions, 0/1 flags, 1 to [`MAX_N_STEP`] steps, 0 padding, and 0 in the observation
+    /// slots the env does not use.
     pub fn is_valid(&self, env: &EnvSpec) -> bool {
         self.is_finite()
             && (self.action as usize) < env.num_actions
             && self.terminated <= 1
             && self.truncated <= 1
+            && (1..=MAX_N_STEP).contains(&self.steps)
+            && self.reserved == 0
             && self.obs[env.obs_dim..]
                 .iter()
                 .chain(&self.next_obs[env.obs_dim..])
@@ -77,6 +108,16 @@ mod tests {
         assert!(!t.is_valid(cartpole));
         let mut t = ok;
         t.terminated = 7;
+        assert!(!t.is_valid(cartpole));
+        let mut t = ok;
+        t.steps = 0;
+        assert!(!t.is_valid(cartpole));
+        t.steps = MAX_N_STEP + 1;
+        assert!(!t.is_valid(cartpole));
+        t.steps = MAX_N_STEP;
+        assert!(t.is_valid(cartpole));
+        let mut t = ok;
+        t.reserved = 1;
         assert!(!t.is_valid(cartpole));
         let mut t = ok;
         t.obs[4] = 0.5;

@@ -31,8 +31,8 @@ pub fn random_transition(rng: &mut Rng) -> Transition {
         next_obs: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
         action: rng.random_range(0..2),
         reward: 1.0,
-        terminated: u32::from(rng.random_bool(0.05)),
-        truncated: 0,
+        terminated: u8::from(rng.random_bool(0.05)),
+        ..Transition::default()
     }
 }
 

@@ -95,6 +95,10 @@ overrides! {
     /// Discount factor.
     #[arg(long)]
     gamma: f32 => Field::Gamma, Fixed, |c, v| c.hyper.gamma = v;
+    /// Env steps summed into each stored transition (n-step returns), 1 to 10; 1 is
+    /// one-step DQN. Sums stop at episode ends; the bootstrap is discounted by gamma^k.
+    #[arg(long)]
+    n_step: u64 => Field::NStep, Fixed, |c, v| c.hyper.n_step = v;
     /// Transitions per gradient step.
     #[arg(long)]
     batch_size: usize => Field::BatchSize, Fixed, |c, v| c.hyper.batch_size = v;

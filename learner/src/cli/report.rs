@@ -97,10 +97,11 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
 /// Prints the transport table of an ipc run.
 pub(super) fn print_pipeline(p: &PipelineMetrics) {
     dqn_os::outln!(
-        "  transitions            {} sent, {} received ({} stored, {} rejected as invalid, {} discarded after the budget), {} dropped; {} refused by the actors before sending",
+        "  transitions            {} sent, {} received ({} stored, {} left in n-step windows, {} rejected as invalid, {} discarded after the budget), {} dropped; {} refused by the actors before sending",
         p.transitions_sent,
         p.transitions_received,
         p.transitions_stored,
+        p.transitions_pending,
         p.transitions_rejected,
         p.transitions_discarded,
         p.transitions_dropped,

@@ -78,6 +78,12 @@ pub struct Hyperparameters {
     pub solved_lr_scale: f32,
     /// Discount factor.
     pub gamma: f32,
+    /// Env steps summed into each stored transition (n-step returns; 1 is one-step DQN,
+    /// at most [`dqn_wire::MAX_N_STEP`]). A sum is cut where its episode ends: a
+    /// terminated episode does not bootstrap, a truncated one bootstraps from its last
+    /// observation, discounted by `gamma^k` for the `k` steps taken.
+    #[serde(default = "one_step")]
+    pub n_step: u64,
     /// Transitions per gradient step.
     pub batch_size: usize,
     /// Replay capacity in transitions.
@@ -117,6 +123,10 @@ pub struct Hyperparameters {
 
 fn unit_scale() -> f32 {
     1.0
+}
+
+fn one_step() -> u64 {
+    1
 }
 
 /// When a run stops, how often it saves itself and how many threads train: a resumed run

@@ -74,6 +74,7 @@ impl TrainConfig {
             ));
         }
         unit(Field::Gamma, f64::from(h.gamma))?;
+        between(Field::NStep, h.n_step, 1, u64::from(dqn_wire::MAX_N_STEP))?;
         between(
             Field::BatchSize,
             h.batch_size as u64,

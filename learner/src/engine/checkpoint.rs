@@ -8,8 +8,9 @@
 //!   the prefix `online.`; `target.*` likewise for the target network;
 //! - `adam.m`, `adam.v` `[P]` (f32): Adam's moments over the flat parameter vector;
 //! - optionally `replay.obs`, `replay.next_obs` `[N, 4]` (f32), `replay.action` `[N]` (u32),
-//!   `replay.reward` `[N]` (f32), `replay.terminated`, `replay.truncated` `[N]` (u8) and,
-//!   for prioritized replay, `replay.priority` `[N]` (f64, the stored `p^alpha`).
+//!   `replay.reward` `[N]` (f32), `replay.terminated`, `replay.truncated` `[N]` (u8),
+//!   `replay.steps` `[N]` (u16, the env steps each spans; absent in older checkpoints,
+//!   which hold single steps) and, for prioritized replay, `replay.priority` `[N]` (f64, the stored `p^alpha`).
 //!
 //! The metadata holds `format` (`dqn-shm-checkpoint`), `format_version`, `state` (a JSON
 //! object with the resolved config, counters, random-generator states and the engine's
@@ -215,18 +216,23 @@ fn replay_tensors(r: &ReplaySnapshot, dim: usize, prioritized: bool, out: &mut V
         vec![n],
         f32_bytes(&t.iter().map(|x| x.reward).collect::<Vec<_>>()),
     ));
-    let flag = |v: u32| u8::from(v != 0);
     out.push((
         "replay.terminated".into(),
         Dtype::U8,
         vec![n],
-        t.iter().map(|x| flag(x.terminated)).collect(),
+        t.iter().map(|x| x.terminated).collect(),
     ));
     out.push((
         "replay.truncated".into(),
         Dtype::U8,
         vec![n],
-        t.iter().map(|x| flag(x.truncated)).collect(),
+        t.iter().map(|x| x.truncated).collect(),
+    ));
+    out.push((
+        "replay.steps".into(),
+        Dtype::U16,
+        vec![n],
+        t.iter().flat_map(|x| x.steps.to_le_bytes()).collect(),
     ));
     if prioritized {
         out.push((
@@ -628,6 +634,14 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
         );
         let term = tensor("replay.terminated", Dtype::U8, &[n])?;
         let trunc = tensor("replay.truncated", Dtype::U8, &[n])?;
+        // Checkpoints written before n-step returns hold single steps only.
+        let steps = match st.tensor("replay.steps") {
+            Ok(_) => Some(le_values(
+                tensor("replay.steps", Dtype::U16, &[n])?,
+                u16::from_le_bytes,
+            )),
+            Err(_) => None,
+        };
         let row = |v: &[f32], i: usize| -> Observation {
             let mut o = [0.0; MAX_OBS_DIM];
             o[..dim].copy_from_slice(&v[dim * i..dim * (i + 1)]);
@@ -639,8 +653,10 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
                 next_obs: row(&next, i),
                 action: action[i],
                 reward: reward[i],
-                terminated: u32::from(term[i]),
-                truncated: u32::from(trunc[i]),
+                terminated: term[i],
+                truncated: trunc[i],
+                steps: steps.as_ref().map_or(1, |s| s[i]),
+                reserved: 0,
             })
             .collect();
         if let Some(i) = transitions.iter().position(|t| !t.is_valid(&env)) {

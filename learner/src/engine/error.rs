@@ -30,6 +30,16 @@ pub enum RunError {
         /// The engine asked for.
         asked: &'static str,
     },
+    /// The sync engine's state in the checkpoint holds steps its n-step window cannot.
+    #[error(
+        "the checkpoint's sync engine state holds {pending} pending steps that an n-step window of {n_step} cannot hold (or steps that are not valid single steps)"
+    )]
+    PendingSteps {
+        /// Steps the checkpoint holds.
+        pending: usize,
+        /// The run's n.
+        n_step: u64,
+    },
     /// Writing the run directory failed.
     #[error(transparent)]
     Io(#[from] IoError),
@@ -104,6 +114,7 @@ impl RunError {
             Self::Config(_)
             | Self::Agent(_)
             | Self::WrongEngine { .. }
+            | Self::PendingSteps { .. }
             | Self::Damaged(_)
             | Self::SharedMemory { .. } => true,
             Self::Checkpoint(e) => e.is_usage(),

@@ -7,6 +7,7 @@ pub mod checkpoint;
 mod error;
 pub mod eval;
 pub mod ipc;
+pub mod nstep;
 pub mod outcome;
 pub mod recorder;
 pub mod session;

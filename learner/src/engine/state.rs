@@ -3,6 +3,7 @@
 
 use super::ipc::ledger::LedgerState;
 use dqn_rollout::StepperState;
+use dqn_wire::Transition;
 
 /// The multi-process engine's own state. Actors start afresh on resume, as new
 /// incarnations that continue their slots' schedules.
@@ -18,12 +19,24 @@ pub struct IpcState {
     pub ledger: LedgerState,
 }
 
+/// The sync engine's own state: its stepper, and the steps its n-step window holds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SyncState {
+    /// The environment and random streams.
+    #[serde(flatten)]
+    pub stepper: StepperState,
+    /// Single steps waiting for their n-step sums, oldest first (none with one-step
+    /// returns, and in checkpoints written before them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pending: Vec<Transition>,
+}
+
 /// Which engine wrote a checkpoint, with its state.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EngineState {
-    /// The sync engine: its one stepper (environment and random streams).
-    Sync(StepperState),
+    /// The sync engine.
+    Sync(SyncState),
     /// The ipc engine.
     Ipc(IpcState),
 }

@@ -3,9 +3,10 @@
 //! and a run resumed from a checkpoint continues exactly as the uninterrupted run would.
 
 use super::error::RunError;
+use super::nstep::NStep;
 use super::outcome::RunMetrics;
 use super::session::Session;
-use super::state::EngineState;
+use super::state::{EngineState, SyncState};
 use dqn_nn::Activations;
 use dqn_rollout::Stepper;
 
@@ -13,10 +14,28 @@ use dqn_rollout::Stepper;
 /// continues, if any.
 pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<RunMetrics, RunError> {
     let h = &session.config().hyper;
-    let mut stepper = match resumed {
-        Some(EngineState::Sync(s)) => Stepper::restore(h.env, h.schedule, &s)?,
+    let window = NStep::new(h.n_step, h.gamma);
+    let (mut stepper, mut window) = match resumed {
+        Some(EngineState::Sync(s)) => (
+            Stepper::restore(h.env, h.schedule, &s.stepper)?,
+            s.pending
+                .iter()
+                .all(|t| t.is_valid(&h.env.spec()))
+                .then(|| window.restored(&s.pending))
+                .flatten()
+                .ok_or(RunError::PendingSteps {
+                    pending: s.pending.len(),
+                    n_step: h.n_step,
+                })?,
+        ),
         Some(other) => return Err(RunError::wrong_engine(other.engine(), h.engine)),
-        None => Stepper::new(h.env, h.schedule, h.seed, 0)?,
+        None => (Stepper::new(h.env, h.schedule, h.seed, 0)?, window),
+    };
+    let state = |stepper: &Stepper, window: &NStep| {
+        EngineState::Sync(SyncState {
+            stepper: stepper.state(),
+            pending: window.pending(),
+        })
     };
     let mut acts = Activations::new(session.agent().online().shape(), 1);
     let reason = loop {
@@ -24,14 +43,14 @@ pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<Run
             break reason;
         }
         let step = stepper.step(session.agent().online(), &mut acts)?;
-        session.insert(&step.transition);
+        window.push(&step.transition, |t| session.insert(t));
         if let Some(episode) = step.episode {
             session.episode(episode, step.epsilon)?;
         }
         session.train(session.owed())?;
-        if let Some(reason) = session.due(&|| EngineState::Sync(stepper.state()))? {
+        if let Some(reason) = session.due(&|| state(&stepper, &window))? {
             break reason;
         }
     };
-    session.finish(reason, EngineState::Sync(stepper.state()))
+    session.finish(reason, state(&stepper, &window))
 }

@@ -395,8 +395,7 @@ pub(crate) fn transition(tag: f32) -> Transition {
         next_obs: [tag + 0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
         action: 1,
         reward: 1.0,
-        terminated: 0,
-        truncated: 0,
+        ..Transition::default()
     }
 }
 

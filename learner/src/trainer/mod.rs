@@ -51,6 +51,15 @@ pub struct TrainerConfig {
     pub max_grad_norm: Option<f32>,
 }
 
+impl TrainerConfig {
+    /// The discount of a bootstrap `steps` env steps ahead: `gamma^steps` (`gamma` itself
+    /// for a single step, bit for bit).
+    #[inline]
+    pub fn discount(&self, steps: u16) -> f32 {
+        (1..steps).fold(self.gamma, |d, _| d * self.gamma)
+    }
+}
+
 /// What one training step reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepReport {
@@ -373,7 +382,7 @@ impl RowPart<'_> {
             let bootstrap = if t.terminated != 0 {
                 0.0
             } else {
-                cfg.gamma * next_col[a_next]
+                cfg.discount(t.steps) * next_col[a_next]
             };
             let y = t.reward + bootstrap;
             let a = t.action as usize;
@@ -454,8 +463,9 @@ mod tests {
                 next_obs,
                 action: rng.random_range(0..spec.num_actions as u32),
                 reward: rng.random_range(-1.0..2.0),
-                terminated: u32::from(rng.random_bool(0.3)),
-                truncated: 0,
+                terminated: u8::from(rng.random_bool(0.3)),
+                steps: rng.random_range(1..=dqn_wire::MAX_N_STEP),
+                ..Transition::default()
             });
             b.indices.push(0);
             b.weights.push(rng.random_range(0.2..1.0));
@@ -534,7 +544,7 @@ mod tests {
             let boot = if tr.terminated != 0 {
                 0.0
             } else {
-                f64::from(t.cfg.gamma) * qt[a_next]
+                f64::from(t.cfg.gamma).powi(i32::from(tr.steps)) * qt[a_next]
             };
             let y = f64::from(tr.reward) + boot;
             let d = forward64(shape, p, &tr.obs)[tr.action as usize] - y;
@@ -546,6 +556,29 @@ mod tests {
             total += f64::from(w) * l;
         }
         total / n
+    }
+
+    #[test]
+    fn a_bootstrap_k_steps_ahead_is_discounted_by_gamma_to_the_k() {
+        let cfg = TrainerConfig {
+            adam: AdamParams::with_lr(1e-3),
+            gamma: 0.97,
+            loss: Loss::Huber,
+            double_dqn: true,
+            max_grad_norm: None,
+        };
+        assert_eq!(
+            cfg.discount(1).to_bits(),
+            0.97f32.to_bits(),
+            "one step: gamma"
+        );
+        for k in 2..=dqn_wire::MAX_N_STEP {
+            let want = 0.97f64.powi(i32::from(k));
+            assert!(
+                (f64::from(cfg.discount(k)) - want).abs() < 1e-6,
+                "{k} steps"
+            );
+        }
     }
 
     #[test]

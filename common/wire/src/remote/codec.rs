@@ -192,8 +192,8 @@ mod tests {
                 next_obs: [f32::MIN_POSITIVE, 2.0, -0.0, 1e30, 0.0, 0.0],
                 action: i % 2,
                 reward: 1.0,
-                terminated: u32::from(i == 4),
-                truncated: 0,
+                terminated: u8::from(i == 4),
+                ..Transition::default()
             })
             .collect();
         let header = BatchHeader {

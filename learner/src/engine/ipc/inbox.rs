@@ -5,7 +5,7 @@
 //! staged, while the training thread holds the session); a last message frees its slot.
 
 use super::Runner;
-use super::ledger::{Admission, Transport};
+use super::ledger::{Admission, Lane, Transport};
 use super::peers::Peers;
 use super::slots::Decision;
 use super::supervise::gone_how;
@@ -257,28 +257,38 @@ impl Runner<'_> {
         let ledger = &mut self.peers.ledger;
         let stats = ledger.actor(h.actor, h.generation);
         let lanes = h.lane_count() as usize;
+        let hyper = &self.cfg.hyper;
         if stats.running.len() < lanes {
-            stats.running.resize(lanes, (0.0, 0));
+            stats
+                .running
+                .resize_with(lanes, || Lane::new(hyper.n_step, hyper.gamma));
         }
         for (i, t) in transitions.iter().enumerate() {
             if session.exhausted().is_some() || session.interruption().is_some() {
                 stats.transitions_discarded += 1;
                 continue;
             }
-            if !t.is_valid(&env) {
+            // Actors send single steps; the learner makes the n-step sums.
+            if !t.is_valid(&env) || t.steps != 1 {
                 stats.transitions_rejected_by_learner += 1;
                 continue;
             }
-            session.insert(t);
-            stats.transitions_stored += 1;
             let lane = &mut stats.running[i % lanes];
-            lane.0 += f64::from(t.reward);
-            lane.1 += 1;
+            let mut stored = 0;
+            lane.window.push(t, |s| {
+                session.insert(s);
+                stored += 1;
+            });
+            stats.transitions_stored += stored;
+            lane.ret += f64::from(t.reward);
+            lane.length += 1;
             if t.episode_end() {
-                let (ret, length) = std::mem::take(lane);
+                let (ret, length) = (lane.ret, lane.length);
+                (lane.ret, lane.length) = (0.0, 0);
                 session.episode(Episode { ret, length }, h.epsilon)?;
             }
         }
+        stats.transitions_pending = stats.running.iter().map(|l| l.window.len() as u64).sum();
         Ok(())
     }
 

@@ -2,6 +2,7 @@
 //! checked before it is used, and nothing is lost without being counted.
 
 use super::roundtrip::{GrantClock, PublishClock};
+use crate::engine::nstep::NStep;
 use crate::metrics::{Counts, Latency, Percentiles};
 use dqn_wire::remote::RemoteRefusals;
 use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
@@ -49,10 +50,16 @@ pub struct ActorStats {
     pub batches_received: u64,
     /// Batches missing from the sequence.
     pub batches_dropped: u64,
-    /// Transitions received (= stored + rejected by the learner + discarded).
+    /// Transitions received (= stored + pending + rejected by the learner + discarded).
     pub transitions_received: u64,
-    /// Transitions stored in replay.
+    /// Transitions stored in replay (with n-step returns: received steps whose n-step
+    /// sum was stored).
     pub transitions_stored: u64,
+    /// Received steps still waiting in n-step windows for the steps after them, which
+    /// never came if the incarnation has ended: counted, not in replay (always 0 with
+    /// one-step returns).
+    #[serde(default)]
+    pub transitions_pending: u64,
     /// Transitions that arrived after the run's budget was spent, discarded.
     pub transitions_discarded: u64,
     /// The actor's env steps, from its latest header.
@@ -82,9 +89,31 @@ pub struct ActorStats {
     first_env_steps: Option<u64>,
     #[serde(default)]
     batch_size: u64,
-    /// The return and length so far of the running episode of each env lane.
+    /// The running episode of each env lane.
     #[serde(skip)]
-    pub(crate) running: Vec<(f64, u32)>,
+    pub(crate) running: Vec<Lane>,
+}
+
+/// One env lane of an actor incarnation: its running episode and n-step window.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Lane {
+    /// Return of the running episode so far.
+    pub(crate) ret: f64,
+    /// Its steps so far.
+    pub(crate) length: u32,
+    /// Its steps waiting for their n-step sums.
+    pub(crate) window: NStep,
+}
+
+impl Lane {
+    /// A lane before its first step, summing `n_step` rewards discounted by `gamma`.
+    pub(crate) fn new(n_step: u64, gamma: f32) -> Self {
+        Self {
+            ret: 0.0,
+            length: 0,
+            window: NStep::new(n_step, gamma),
+        }
+    }
 }
 
 impl ActorStats {
@@ -116,6 +145,10 @@ pub struct PipelineMetrics {
     pub transitions_rejected_by_actors: u64,
     /// Transitions stored in replay.
     pub transitions_stored: u64,
+    /// Received steps whose n-step sums never completed (their incarnation ended, or the
+    /// run did, before the steps after them came): counted, not stored. With stored,
+    /// rejected and discarded, they make up every received transition.
+    pub transitions_pending: u64,
     /// Transitions that arrived after the budget was spent: counted, not stored.
     pub transitions_discarded: u64,
     /// Batches refused for another message layout.
@@ -579,6 +612,7 @@ impl Ledger {
                 .map(|a| a.transitions_rejected_by_actor)
                 .sum(),
             transitions_stored: actors.iter().map(|a| a.transitions_stored).sum(),
+            transitions_pending: actors.iter().map(|a| a.transitions_pending).sum(),
             transitions_discarded: actors.iter().map(|a| a.transitions_discarded).sum(),
             batches_bad_layout: self.bad_layout,
             batches_bad_header: self.bad_header,
