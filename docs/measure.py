@@ -419,23 +419,27 @@ def learning_ipc(args):
 
 
 def envs(args):
-    """PER against uniform on every env (issue 14): the env_study bench, once (env-step
-    figures do not depend on timing; seconds are one run at a time)."""
+    """PER against uniform on every env (issue 14), with one-step, 3-step and 5-step returns (issue
+    38): the env_study bench, once (env-step figures do not depend on timing; seconds are
+    one run at a time)."""
     s = Section("envs")
-    cmd = "cargo bench -p dqn-benches --bench env_study -- --plot docs/figures"
+    cmd = "cargo bench -p dqn-benches --bench env_study -- --n-steps 1,3,5 --plot docs/figures"
     out = s.run(cmd.split()[:-1] + [FIGURES])
     rows = re.findall(
-        r"^(\S+)\s+(uniform|per)\s+(\d+/\d+)\s+(\S+ \[\S+\])\s+(\S+ \[\S+\])\s+([\d.]+)\s+(\S+)$",
+        r"^(\S+)\s+(uniform|per)\s+(\d+)\s+(\d+/\d+)\s+(\S+ \[\S+\])\s+(\S+ \[\S+\])\s+([\d.]+)\s+(\S+)$",
         out, re.M,
     )
-    md = [s.stamp(cmd) + " Sync engine, default preset of each env, seeds 0..=9, until solved "
-          "within the preset's budget, one run at a time; median [min-max] over the seeds that solved.", ""]
+    if not rows:
+        sys.exit("[envs] no row of the bench's output was understood: its columns changed")
+    md = [s.stamp(cmd) + " Sync engine, default preset of each env (`--n-step` as given), seeds 0..=9,"
+          " until solved within the preset's budget, one run at a time; median [min-max] over the"
+          " seeds that solved.", ""]
     md += [
-        "| env | replay | solved | env steps to solve | seconds to solve | learner us per update | PER / uniform per update |",
-        "|---|---|---|---|---|---|---|",
+        "| env | n-step | replay | solved | env steps to solve | seconds to solve | learner us per update | PER / uniform per update |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for env, replay, solved, steps, secs, cost, ratio in rows:
-        md.append(f"| {env} | {replay} | {solved} | {steps} | {secs} | {float(cost):.0f} | {ratio} |")
+    for env, replay, n, solved, steps, secs, cost, ratio in rows:
+        md.append(f"| {env} | {n} | {replay} | {solved} | {steps} | {secs} | {float(cost):.0f} | {ratio} |")
     md += ["", "![env steps to solve per env](figures/env_study.png)"]
     s.finish("\n".join(md))
 
@@ -557,22 +561,26 @@ def pipeline(args):
         + f" Actors and learner share the 2 cores; each count measured {args.repeat} times, alternating;"
         " median [min-max] over them.",
         "",
-        "| load | actors | env steps/s | updates/s | transit p99 |",
-        "|---|---|---|---|---|",
+        "| load | actors | env steps/s | updates/s | transit p50 | transit p99 | policy lag p99 |",
+        "|---|---|---|---|---|---|---|",
     ]
     rows = {}
     dropped = 0
     # load, actors, env steps/s, per local, per remote, updates/s, transit p50, p99,
-    # credit rtt p99, weights rtt p99, lag p50, dropped
-    for load, actors, env, _, _, ups, _, t99, *_, drop in re.findall(
-        r"^(ingest|train)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)us\s+(\d+)us\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)$", out, re.M
+    # credit rtt p99, weights rtt p99, lag p50, lag p99, dropped
+    for load, actors, env, _, _, ups, t50, t99, _, _, _, lag99, drop in re.findall(
+        r"^(ingest|train)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)\s+(\d+)us\s+(\d+)us\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)\s+(\d+)$", out, re.M
     ):
-        rows.setdefault((load, int(actors)), []).append((float(env), float(ups), float(t99)))
+        rows.setdefault((load, int(actors)), []).append(
+            (float(env), float(ups), float(t50), float(t99), float(lag99))
+        )
         dropped += int(drop)
     for (load, actors), v in rows.items():
         col = lambda i, f: spread([r[i] for r in v], f)
+        whole = lambda x: f"{x:,.0f}"
         md.append(
-            f"| {load} | {actors} | {col(0, si)} | {col(1, lambda x: f'{x:,.0f}')} | {col(2, lambda x: f'{x:,.0f}')} us |"
+            f"| {load} | {actors} | {col(0, si)} | {col(1, whole)} | {col(2, whole)} us"
+            f" | {col(3, whole)} us | {col(4, whole)} |"
         )
     if not rows:
         sys.exit("[pipeline] no row of the bench's output was understood: its columns changed")
