@@ -57,27 +57,31 @@ fn check_sums(s: &Stored, n: u16, episodes_ended: usize) -> usize {
     s.steps.iter().filter(|&&k| k == n).count()
 }
 
+/// A CartPole run of `steps` env steps in `dir` with `flags`, checkpointed at its end
+/// (with its replay).
+fn train(dir: &str, steps: &str, flags: &[&str]) {
+    let mut args = vec![
+        "train",
+        "--max-env-steps",
+        steps,
+        "--learning-starts",
+        "500",
+        "--checkpoint-every",
+        steps,
+        "--final-eval-episodes",
+        "2",
+        "--out",
+        dir,
+    ];
+    args.extend(flags);
+    ok(&learner(&args));
+}
+
 #[test]
 fn a_sync_run_stores_n_step_sums_cut_at_every_episode_end() {
     let tmp = Scratch::new("nstep-sync");
     let dir = tmp.join("run");
-    ok(&learner(&[
-        "train",
-        "--engine",
-        "sync",
-        "--n-step",
-        "3",
-        "--max-env-steps",
-        "4000",
-        "--learning-starts",
-        "500",
-        "--checkpoint-every",
-        "4000",
-        "--final-eval-episodes",
-        "2",
-        "--out",
-        &dir,
-    ]));
+    train(&dir, "4000", &["--engine", "sync", "--n-step", "3"]);
     let s = stored(&dir);
     // Every env step starts one stored transition, but the last two, still pending.
     let m = metrics(&dir);
@@ -96,27 +100,8 @@ fn an_ipc_run_keeps_each_env_lane_in_its_own_window() {
     let dir = tmp.join("run");
     // Two actors of four interleaved env lanes each: were the lanes folded together, no
     // step would continue the one before it and every sum would be cut at one step.
-    ok(&learner(&[
-        "train",
-        "--engine",
-        "ipc",
-        "--actors",
-        "2",
-        "--envs-per-actor",
-        "4",
-        "--n-step",
-        "4",
-        "--max-env-steps",
-        "6000",
-        "--learning-starts",
-        "500",
-        "--checkpoint-every",
-        "6000",
-        "--final-eval-episodes",
-        "2",
-        "--out",
-        &dir,
-    ]));
+    let lanes = ["--engine", "ipc", "--actors", "2", "--envs-per-actor", "4"];
+    train(&dir, "6000", &[&lanes[..], &["--n-step", "4"]].concat());
     let m = metrics(&dir);
     assert_eq!(m["transitions_sent"], m["transitions_received"]);
     assert_eq!(u(&m["transitions_dropped"]), 0);

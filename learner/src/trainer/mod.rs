@@ -477,6 +477,17 @@ mod tests {
         batch_of(EnvId::CartPole, n, seed)
     }
 
+    /// The update's settings at Adam's step 1e-3.
+    fn config(gamma: f32, loss: Loss, double_dqn: bool, clip: Option<f32>) -> TrainerConfig {
+        TrainerConfig {
+            adam: AdamParams::with_lr(1e-3),
+            gamma,
+            loss,
+            double_dqn,
+            max_grad_norm: clip,
+        }
+    }
+
     fn trainer(hidden: &[usize], loss: Loss, double_dqn: bool) -> Trainer {
         trainer_of(EnvId::CartPole, hidden, loss, double_dqn)
     }
@@ -484,14 +495,7 @@ mod tests {
     fn trainer_of(env: EnvId, hidden: &[usize], loss: Loss, double_dqn: bool) -> Trainer {
         let shape = NetShape::for_env(env.spec(), hidden).expect("shape");
         let online = QNetwork::init(shape, &mut seed::rng(1, Stream::NetInit, 0));
-        let cfg = TrainerConfig {
-            adam: AdamParams::with_lr(1e-3),
-            gamma: 0.9,
-            loss,
-            double_dqn,
-            max_grad_norm: None,
-        };
-        let mut t = Trainer::new(online, cfg, 16);
+        let mut t = Trainer::new(online, config(0.9, loss, double_dqn, None), 16);
         // A target network different from the online one, so Double DQN matters.
         let mut rng = seed::rng(2, Stream::NetInit, 0);
         let other = QNetwork::init(t.online.shape().clone(), &mut rng);
@@ -560,13 +564,7 @@ mod tests {
 
     #[test]
     fn a_bootstrap_k_steps_ahead_is_discounted_by_gamma_to_the_k() {
-        let cfg = TrainerConfig {
-            adam: AdamParams::with_lr(1e-3),
-            gamma: 0.97,
-            loss: Loss::Huber,
-            double_dqn: true,
-            max_grad_norm: None,
-        };
+        let cfg = config(0.97, Loss::Huber, true, None);
         assert_eq!(
             cfg.discount(1).to_bits(),
             0.97f32.to_bits(),
@@ -663,13 +661,7 @@ mod tests {
         ] {
             let shape = NetShape::for_env(EnvId::CartPole.spec(), hidden).expect("shape");
             let online = QNetwork::init(shape, &mut seed::rng(3, Stream::NetInit, 0));
-            let cfg = TrainerConfig {
-                adam: AdamParams::with_lr(1e-3),
-                gamma: 0.99,
-                loss: Loss::Huber,
-                double_dqn: double,
-                max_grad_norm: clip,
-            };
+            let cfg = config(0.99, Loss::Huber, double, clip);
             let run = |threads: usize| {
                 let workers = Workers::new(threads).expect("workers");
                 let mut t = Trainer::new(online.clone(), cfg, 64).with_workers(workers);
