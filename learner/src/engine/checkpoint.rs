@@ -10,7 +10,8 @@
 //! - optionally `replay.obs`, `replay.next_obs` `[N, 4]` (f32), `replay.action` `[N]` (u32),
 //!   `replay.reward` `[N]` (f32), `replay.terminated`, `replay.truncated` `[N]` (u8),
 //!   `replay.steps` `[N]` (u16, the env steps each spans; absent in older checkpoints,
-//!   which hold single steps) and, for prioritized replay, `replay.priority` `[N]` (f64, the stored `p^alpha`).
+//!   which hold single steps) and, for prioritized replay, `replay.priority` `[N]` (f64,
+//!   the stored `p^alpha`).
 //!
 //! The metadata holds `format` (`dqn-shm-checkpoint`), `format_version`, `state` (a JSON
 //! object with the resolved config, counters, random-generator states and the engine's
