@@ -18,8 +18,8 @@ pub fn actor_stream(index: u32, generation: u32) -> u64 {
     u64::from(generation) * dqn_wire::MAX_ACTORS as u64 + u64::from(index) + 1
 }
 
-/// An episode that a step ended.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// An episode that a step ended (or, by default, one not begun).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Episode {
     /// Sum of its rewards.
     pub ret: f64,

@@ -12,7 +12,6 @@ use super::supervise::gone_how;
 use crate::engine::error::RunError;
 use crate::engine::session::Session;
 use dqn_os::clock::monotonic_ns;
-use dqn_rollout::Episode;
 use dqn_wire::{BatchHeader, Incoming, Kind, Refusal, RemoteLearnerLink, RemoteMessage};
 
 /// What a message asks of the learner once the book has taken it in.
@@ -280,12 +279,10 @@ impl Runner<'_> {
                 stored += 1;
             });
             stats.transitions_stored += stored;
-            lane.ret += f64::from(t.reward);
-            lane.length += 1;
+            lane.episode.ret += f64::from(t.reward);
+            lane.episode.length += 1;
             if t.episode_end() {
-                let (ret, length) = (lane.ret, lane.length);
-                (lane.ret, lane.length) = (0.0, 0);
-                session.episode(Episode { ret, length }, h.epsilon)?;
+                session.episode(std::mem::take(&mut lane.episode), h.epsilon)?;
             }
         }
         stats.transitions_pending = stats.running.iter().map(|l| l.window.len() as u64).sum();

@@ -4,6 +4,7 @@
 use super::roundtrip::{GrantClock, PublishClock};
 use crate::engine::nstep::NStep;
 use crate::metrics::{Counts, Latency, Percentiles};
+use dqn_rollout::Episode;
 use dqn_wire::remote::RemoteRefusals;
 use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
 
@@ -97,10 +98,8 @@ pub struct ActorStats {
 /// One env lane of an actor incarnation: its running episode and n-step window.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Lane {
-    /// Return of the running episode so far.
-    pub(crate) ret: f64,
-    /// Its steps so far.
-    pub(crate) length: u32,
+    /// The running episode so far.
+    pub(crate) episode: Episode,
     /// Its steps waiting for their n-step sums.
     pub(crate) window: NStep,
 }
@@ -109,8 +108,7 @@ impl Lane {
     /// A lane before its first step, summing `n_step` rewards discounted by `gamma`.
     pub(crate) fn new(n_step: u64, gamma: f32) -> Self {
         Self {
-            ret: 0.0,
-            length: 0,
+            episode: Episode::default(),
             window: NStep::new(n_step, gamma),
         }
     }
