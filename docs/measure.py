@@ -419,28 +419,36 @@ def learning_ipc(args):
 
 
 def envs(args):
-    """PER against uniform on every env (issue 14), with one-step, 3-step and 5-step returns (issue
-    38): the env_study bench, once (env-step figures do not depend on timing; seconds are
-    one run at a time)."""
+    """PER against uniform on every env (issue 14), asked again with Ape-X's parts (issue 38):
+    one-step and 3-step returns x a plain and a dueling head x uniform, PER from the largest
+    priority and PER from the stepper's scores. The env_study bench, once (env-step figures do
+    not depend on timing; seconds are one run at a time)."""
     s = Section("envs")
-    cmd = "cargo bench -p dqn-benches --bench env_study -- --n-steps 1,3,5 --plot docs/figures"
+    cmd = ("cargo bench -p dqn-benches --bench env_study -- --n-steps 1,3 --dueling off,on"
+           " --initial max,actor --plot docs/figures")
     out = s.run(cmd.split()[:-1] + [FIGURES])
     rows = re.findall(
-        r"^(\S+)\s+(uniform|per)\s+(\d+)\s+(\d+/\d+)\s+(\S+ \[\S+\])\s+(\S+ \[\S+\])\s+([\d.]+)\s+(\S+)$",
+        r"^(\S+)\s+(uniform|per|per-actor)\s+(\d+)\s+(on|off)\s+(\d+/\d+)\s+(\S+ \[\S+\])"
+        r"\s+(\S+ \[\S+\])\s+(\S+ \[\S+\])\s+([\d.]+)\s+(\S+)\s+([\d.]+)$",
         out, re.M,
     )
     if not rows:
         sys.exit("[envs] no row of the bench's output was understood: its columns changed")
-    md = [s.stamp(cmd) + " Sync engine, default preset of each env (`--n-step` as given), seeds 0..=9,"
-          " until solved within the preset's budget, one run at a time; median [min-max] over the"
-          " seeds that solved.", ""]
+    md = [s.stamp(cmd) + " Sync engine, default preset of each env (`--n-step`, `--dueling` and"
+          " `--initial-priority` as given), seeds 0..=9, until solved within the preset's budget,"
+          " one run at a time; median [min-max] over the seeds that solved (final return: over"
+          " all seeds, the 100-episode final evaluation).", ""]
     md += [
-        "| env | n-step | replay | solved | env steps to solve | seconds to solve | learner us per update | PER / uniform per update |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | n-step | dueling | replay | solved | env steps to solve | seconds to solve | final return | learner us per update | / uniform | PER us per update |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for env, replay, n, solved, steps, secs, cost, ratio in rows:
-        md.append(f"| {env} | {n} | {replay} | {solved} | {steps} | {secs} | {float(cost):.0f} | {ratio} |")
+    for env, replay, n, duel, solved, steps, secs, final, cost, ratio, per in rows:
+        per_us = "-" if replay == "uniform" else f"{float(per):.0f}"
+        md.append(f"| {env} | {n} | {duel} | {replay} | {solved} | {steps} | {secs} | {final} "
+                  f"| {float(cost):.0f} | {ratio} | {per_us} |")
     md += ["", "![env steps to solve per env](figures/env_study.png)"]
+    for name in ("cartpole", "acrobot", "mountaincar"):
+        md.append(f"![evaluations per env: {name}](figures/env_study_{name}.png)")
     s.finish("\n".join(md))
 
 

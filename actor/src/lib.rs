@@ -5,7 +5,7 @@
 //! they are published.
 
 use dqn_env::EnvError;
-use dqn_nn::{Activations, NetError, NetShape, QNetwork};
+use dqn_nn::{Activations, Head, NetError, NetShape, QNetwork};
 use dqn_os::clock::monotonic_ns;
 use dqn_rollout::launch::ActorArgs;
 use dqn_rollout::seed::{self, Stream};
@@ -73,6 +73,9 @@ pub enum ConfigError {
     /// The network shape is unusable.
     #[error(transparent)]
     Shape(#[from] NetError),
+    /// A scoring discount outside [0, 1].
+    #[error("discount {0} must be a number in [0, 1]")]
+    Gamma(f32),
     /// An external env is stepped by the actor that brings it (e.g. a Python actor).
     #[error(
         "this actor steps cartpole, acrobot or mountaincar; an external env's actors bring their own env (see python/)"
@@ -153,7 +156,12 @@ impl ActorConfig {
             check_lease(r.lease).map_err(ConfigError::Lease)?;
             check_security(&r.endpoint, r.tls.as_ref()).map_err(ConfigError::Tls)?;
         }
-        let shape = NetShape::for_env(a.env.spec(), &a.hidden)?;
+        if let Some(s) = a.scorer
+            && !(0.0..=1.0).contains(&s.gamma)
+        {
+            return Err(ConfigError::Gamma(s.gamma));
+        }
+        let shape = NetShape::for_env_with(a.env.spec(), &a.hidden, Head::of(a.dueling))?;
         shape.check_fits()?;
         Ok(shape)
     }
@@ -181,6 +189,7 @@ impl BatchSource for Acting<'_> {
     fn finish(&mut self, header: &mut BatchHeader) {
         header.env_steps = self.stepper.steps();
         header.lanes = self.stepper.len() as u32;
+        header.scored = u32::from(self.stepper.scores());
         header.rejected = self.stepper.rejected();
         header.epsilon = self.stepper.epsilon();
         header.send_time_ns = monotonic_ns();
@@ -230,12 +239,13 @@ fn drive(
     let first = link.wait_for_weights(&mut net)?;
     report.policy_version = first.version;
     report.weight_updates = 1;
-    let claimed = link.claim(a.generation, a.batch_size, shape.num_params())?;
+    let claimed = link.claim(a.generation, a.batch_size, &shape)?;
     on_claimed(&claimed);
     report.generation = claimed.generation;
     let stream = actor_stream(a.index, claimed.generation);
     let mut stepper = VecStepper::new(a.env, a.schedule, a.seed, stream, a.envs, &net)?
-        .continuing_at(claimed.steps);
+        .continuing_at(claimed.steps)
+        .scored(a.scorer);
     loop {
         let credit = match link
             .check_learner()

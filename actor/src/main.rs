@@ -3,8 +3,8 @@
 use actor::{ActorConfig, ActorError, ConfigError};
 use clap::Parser;
 use dqn_env::EnvId;
-use dqn_rollout::Schedule;
 use dqn_rollout::launch::ActorArgs;
+use dqn_rollout::{Schedule, Scorer};
 use dqn_wire::LinkError;
 #[cfg(feature = "remote")]
 use dqn_wire::remote::{RunSecret, TlsFiles};
@@ -48,6 +48,14 @@ struct Args {
     /// Hidden widths of the network; must match the learner's.
     #[arg(long, value_delimiter = ',', default_value = "128,128")]
     hidden: Vec<usize>,
+    /// The network has a dueling head (Q = V + A - mean(A)); must match the learner's.
+    #[arg(long)]
+    dueling: bool,
+    /// Score every step's priority, its |TD error| under this actor's network with this
+    /// discount (the learner's --gamma), for a run with --initial-priority actor; without
+    /// it the steps go unscored and start at the largest priority.
+    #[arg(long, value_name = "GAMMA")]
+    priority_gamma: Option<f32>,
     /// Environments stepped together, each with its own seed streams and episodes; their
     /// greedy actions come from one batched forward pass.
     #[arg(long, default_value_t = 1)]
@@ -121,6 +129,8 @@ impl Args {
                 batch_size: self.batch_size,
                 hidden: self.hidden,
                 envs: self.envs_per_actor,
+                dueling: self.dueling,
+                scorer: self.priority_gamma.map(|gamma| Scorer { gamma }),
             },
         };
         cfg.validate().map_err(|e| match e {
@@ -130,6 +140,7 @@ impl Args {
             ConfigError::Envs(_) => format!("--envs-per-actor: {e}"),
             ConfigError::BatchOfRounds { .. } => format!("--batch-size, --envs-per-actor: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
+            ConfigError::Gamma(_) => format!("--priority-gamma: {e}"),
             ConfigError::External => format!("--env: {e}"),
             ConfigError::Endpoint(_) => format!("--connect: {e}"),
             ConfigError::Lease(_) => format!("--lease: {e}"),
@@ -238,7 +249,7 @@ mod tests {
 
     #[test]
     fn the_learners_command_line_parses_back_to_the_same_arguments() {
-        let spawned = ActorArgs {
+        let plain = ActorArgs {
             run: "r1".into(),
             index: 3,
             generation: 7,
@@ -248,12 +259,21 @@ mod tests {
             batch_size: 32,
             hidden: vec![16, 8],
             envs: 4,
+            dueling: false,
+            scorer: None,
         };
-        let argv = std::iter::once("actor".to_string()).chain(spawned.to_args());
-        let cfg = Args::try_parse_from(argv)
-            .expect("the actor parses what the learner writes")
-            .resolve()
-            .expect("valid");
-        assert_eq!(cfg.args, spawned);
+        let scored = ActorArgs {
+            dueling: true,
+            scorer: Some(Scorer { gamma: 0.987 }),
+            ..plain.clone()
+        };
+        for spawned in [plain, scored] {
+            let argv = std::iter::once("actor".to_string()).chain(spawned.to_args());
+            let cfg = Args::try_parse_from(argv)
+                .expect("the actor parses what the learner writes")
+                .resolve()
+                .expect("valid");
+            assert_eq!(cfg.args, spawned);
+        }
     }
 }

@@ -34,7 +34,7 @@ TRANSITION_DTYPE = np.dtype(
         ("terminated", "u1"),
         ("truncated", "u1"),
         ("steps", "<u2"),
-        ("reserved", "<u4"),
+        ("priority", "<f4"),
     ]
 )
 assert TRANSITION_DTYPE.itemsize == ctypes.sizeof(wire.Transition) == 64
@@ -129,7 +129,9 @@ class Actor:
     `env` is a Gymnasium env id (made here, `num_envs` > 1 makes a vector env of that
     many copies, each its own episode lane) or an env object (a `gymnasium.Env`, or a
     `gymnasium.vector.VectorEnv` in SAME_STEP autoreset mode). `hidden` must be the
-    learner's `--hidden`, `batch_size` its `--actor-batch`.
+    learner's `--hidden`, `dueling` its `--dueling`, `batch_size` its `--actor-batch`. Its
+    steps go unscored: with `--initial-priority actor` the learner starts them at its
+    largest priority.
     """
 
     def __init__(
@@ -143,6 +145,7 @@ class Actor:
         seed=0,
         batch_size=64,
         hidden=(128, 128),
+        dueling=False,
         connect_timeout=30.0,
     ):
         if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", str(run)):
@@ -169,8 +172,9 @@ class Actor:
             raise ValueError(
                 f"batch size {self.batch_size} must be a multiple of the {self.lanes} env lanes"
             )
-        sizes = layer_sizes(self.obs_dim, self.hidden, self.num_actions)
-        self.net = QNetwork(sizes)
+        self.dueling = bool(dueling)
+        sizes = layer_sizes(self.obs_dim, self.hidden, self.num_actions, self.dueling)
+        self.net = QNetwork(sizes, self.dueling)
         self._stop = _Stop()
 
     # -- the env ------------------------------------------------------------------------
@@ -405,6 +409,7 @@ class Actor:
             wire.ASSIGN_GENERATION,
             batch_size=self.batch_size,
             num_params=self.net.num_params,
+            head=wire.HEAD_DUELING if self.dueling else wire.HEAD_Q,
             env=self._run_env_code,
             obs_dim=self.obs_dim,
             num_actions=self.num_actions,
@@ -471,7 +476,8 @@ class Actor:
         term = np.zeros(b, np.uint8)
         trunc = np.zeros(b, np.uint8)
         steps = np.ones(b, np.uint16)
-        reserved = np.zeros(b, np.uint32)
+        # Unscored: the header says so, and the learner starts them at its largest priority.
+        priority = np.zeros(b, np.float32)
         filled, rejects, eps = 0, 0, 0.0
         while filled < b:
             t = slot_steps + self._steps
@@ -520,7 +526,7 @@ class Actor:
                 self._obs = self._reset_again()
             else:
                 self._obs = o2
-        return (obs, nxt, act, rew, term, trunc, steps, reserved), eps
+        return (obs, nxt, act, rew, term, trunc, steps, priority), eps
 
     def run(self, on_claimed=None):
         """Acts until the learner says stop, a signal does, or the learner dies (an

@@ -62,6 +62,7 @@ def parser():
     p.add_argument("--seed", type=_int_in("seed", 0, 2**64 - 1), default=0, help="root seed (the actor's streams derive from it and the index)")
     p.add_argument("--batch-size", type=_int_in("size", 1, 1 << 20), default=64, help="transitions per batch: the learner's --actor-batch")
     p.add_argument("--hidden", type=_hidden, default=[128, 128], help="hidden widths: the learner's --hidden")
+    p.add_argument("--dueling", action="store_true", help="a dueling head: the learner's --dueling")
     p.add_argument("--connect-timeout", type=_seconds, default=30.0, help="seconds to wait for the learner")
     return p
 
@@ -79,6 +80,7 @@ def main(argv=None):
             seed=args.seed,
             batch_size=args.batch_size,
             hidden=args.hidden,
+            dueling=args.dueling,
             connect_timeout=args.connect_timeout,
         )
     except ValueError as e:

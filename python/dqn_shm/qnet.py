@@ -2,15 +2,16 @@
 
 The flat layout is PyTorch's `nn.Sequential` of `nn.Linear` layers (common/nn/src/qnet.rs):
 for each layer, the weight matrix `[out, in]` row-major, then the bias `[out]`; ReLU
-between layers, none after the last.
+between layers, none after the last. A dueling network's last layer gives the value V,
+then the advantages A, and its Q-values are V + A - mean(A).
 """
 
 import numpy as np
 
 
-def layer_sizes(obs_dim, hidden, num_actions):
-    """Widths from input to output."""
-    return [obs_dim, *hidden, num_actions]
+def layer_sizes(obs_dim, hidden, num_actions, dueling=False):
+    """Widths from input to the last layer's outputs (one more with a dueling head)."""
+    return [obs_dim, *hidden, num_actions + 1 if dueling else num_actions]
 
 
 def num_params(sizes):
@@ -21,8 +22,9 @@ def num_params(sizes):
 class QNetwork:
     """A Q-network of fixed widths whose parameters are replaced by each broadcast."""
 
-    def __init__(self, sizes):
+    def __init__(self, sizes, dueling=False):
         self.sizes = list(sizes)
+        self.dueling = bool(dueling)
         self.num_params = num_params(self.sizes)
         self.layers = []
         self.params = np.zeros(self.num_params, dtype=np.float32)
@@ -53,6 +55,8 @@ class QNetwork:
             x = x @ wt + b
             if k < last:
                 np.maximum(x, 0.0, out=x)
+        if self.dueling:
+            x = x[:, :1] + (x[:, 1:] - x[:, 1:].mean(axis=1, keepdims=True, dtype=np.float32))
         return x
 
     def greedy(self, obs):

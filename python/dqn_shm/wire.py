@@ -8,7 +8,7 @@ what iceoryx2 does not compare (the meaning of the fields).
 
 import ctypes
 
-LAYOUT_VERSION = 8
+LAYOUT_VERSION = 9
 MAX_ACTORS = 64
 MAX_OBS_DIM = 6
 MAX_LANES = 1024
@@ -21,7 +21,7 @@ KIND_LAST = 2
 REFUSALS = {
     1: "another live actor owns the slot",
     2: "its batch size is not the run's (give the learner's --actor-batch as --batch-size)",
-    3: "its network is not the run's (give the learner's --hidden)",
+    3: "its network is not the run's (give the learner's --hidden, and --dueling if it has it)",
     4: "the run has no such slot",
     5: "the run learns another environment",
     6: "the slot is one of the run's remote (Zenoh) slots",
@@ -32,6 +32,10 @@ REFUSALS = {
 # started with `--env external` under EXTERNAL_CODE.
 BUILTIN_CODES = {"CartPole-v1": 1, "Acrobot-v1": 2, "MountainCar-v0": 3}
 EXTERNAL_CODE = 100
+
+# Claim header's `head`: a plain Q head, or a dueling one (the last layer gives V, then A).
+HEAD_Q = 0
+HEAD_DUELING = 1
 ENV_NAMES = {1: "CartPole-v1", 2: "Acrobot-v1", 3: "MountainCar-v0", 100: "an external env"}
 
 
@@ -47,7 +51,8 @@ class Transition(ctypes.Structure):
         ("terminated", ctypes.c_uint8),
         ("truncated", ctypes.c_uint8),
         ("steps", ctypes.c_uint16),
-        ("reserved", ctypes.c_uint32),
+        # |TD error| under the actor's network; 0 from an actor that scores none (this one).
+        ("priority", ctypes.c_float),
     ]
 
     @staticmethod
@@ -78,6 +83,9 @@ class BatchHeader(ctypes.Structure):
         ("obs_dim", ctypes.c_uint32),
         ("num_actions", ctypes.c_uint32),
         ("lanes", ctypes.c_uint32),
+        # Claim: the network head (HEAD_Q, HEAD_DUELING). Data: 1 when priorities are scored.
+        ("head", ctypes.c_uint32),
+        ("scored", ctypes.c_uint32),
     ]
 
     @staticmethod

@@ -7,7 +7,11 @@ exactly the keys and shapes of its `nn.Sequential` (strict `load_state_dict`), a
 forward pass of those tensors (x @ W.T + b, ReLU as written) is printed as JSON for the
 caller to compare with the learner's own Q-values.
 
-usage: python3 pytorch_snippet.py docs/usage/train.md FILE.safetensors OBS_JSON
+The block checked is the one whose network ends in the head named: `q` (a plain
+`nn.Sequential`) or `dueling` (one followed by the `Dueling()` combine step, whose forward
+must read as the learner computes it: Q = V + A - mean(A)).
+
+usage: python3 pytorch_snippet.py docs/usage/train.md FILE.safetensors OBS_JSON q|dueling
 """
 
 import json
@@ -23,11 +27,16 @@ def fail(msg):
     sys.exit(1)
 
 
-def snippet(readme):
+DUELING_FORWARD = "return x[:, :1] + x[:, 1:] - x[:, 1:].mean(dim=1, keepdim=True)"
+
+
+def snippet(readme, head):
     blocks = re.findall(r"```python\n(.*?)```", readme, re.S)
-    found = [b for b in blocks if "safetensors.torch" in b]
+    found = [
+        b for b in blocks if "safetensors.torch" in b and (("Dueling()" in b) == (head == "dueling"))
+    ]
     if len(found) != 1:
-        fail(f"expected one python block using safetensors.torch, found {len(found)}")
+        fail(f"expected one python block using safetensors.torch for the {head} head, found {len(found)}")
     return found[0]
 
 
@@ -37,20 +46,25 @@ def modules(code):
     if not m:
         fail("no torch.nn.Sequential(...) in the snippet")
     mods = []
-    for name, args in re.findall(r"torch\.nn\.(Linear|ReLU)\(([^)]*)\)", m.group(1)):
-        if name == "Linear":
+    for name, args in re.findall(r"(torch\.nn\.Linear|torch\.nn\.ReLU|Dueling)\(([^)]*)\)", m.group(1)):
+        if name == "torch.nn.Linear":
             fan_in, fan_out = (int(a) for a in args.split(","))
             mods.append(("Linear", fan_in, fan_out))
+        elif name == "Dueling":
+            mods.append(("Dueling",))
         else:
             mods.append(("ReLU",))
     return mods
 
 
 def main():
-    readme_path, weights_path, obs_json = sys.argv[1:4]
-    code = snippet(open(readme_path, encoding="utf-8").read())
+    readme_path, weights_path, obs_json, head = sys.argv[1:5]
+    code = snippet(open(readme_path, encoding="utf-8").read(), head)
     lines = [l.strip() for l in code.splitlines()]
-    for need in ("import torch", "from safetensors.torch import load_file"):
+    needs = ["import torch", "from safetensors.torch import load_file"]
+    if head == "dueling":
+        needs += ["class Dueling(torch.nn.Module):", DUELING_FORWARD]
+    for need in needs:
         if need not in lines:
             fail(f"the snippet lacks the line `{need}`")
     call = re.search(r"net\.load_state_dict\((.*)\)\s*$", code, re.M)
@@ -71,6 +85,8 @@ def main():
     for i, mod in enumerate(mods):
         if mod[0] == "Linear":
             x = x @ state[f"{i}.weight"].T + state[f"{i}.bias"]
+        elif mod[0] == "Dueling":
+            x = x[:, :1] + x[:, 1:] - x[:, 1:].mean(axis=1, keepdims=True)
         else:
             x = np.maximum(x, 0)
     print(json.dumps(x.tolist()))

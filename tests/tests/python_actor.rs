@@ -99,7 +99,7 @@ fn the_python_wire_types_are_the_rust_ones() {
                 ("terminated", offset_of!(Transition, terminated)),
                 ("truncated", offset_of!(Transition, truncated)),
                 ("steps", offset_of!(Transition, steps)),
-                ("reserved", offset_of!(Transition, reserved)),
+                ("priority", offset_of!(Transition, priority)),
             ],
         ),
         (
@@ -127,6 +127,8 @@ fn the_python_wire_types_are_the_rust_ones() {
                 ("obs_dim", offset_of!(BatchHeader, obs_dim)),
                 ("num_actions", offset_of!(BatchHeader, num_actions)),
                 ("lanes", offset_of!(BatchHeader, lanes)),
+                ("head", offset_of!(BatchHeader, head)),
+                ("scored", offset_of!(BatchHeader, scored)),
             ],
         ),
         (

@@ -1,4 +1,5 @@
-//! docs/usage/train.md's PyTorch snippet for loading a checkpoint, checked against a real one.
+//! docs/usage/train.md's PyTorch snippets for loading a checkpoint, checked against real ones
+//! (a plain and a dueling head).
 //!
 //! A CPU torch wheel is too heavy for CI, so `tests/python/pytorch_snippet.py`
 //! reads the snippet out of docs/usage/train.md and checks with `safetensors` + numpy what torch
@@ -7,16 +8,27 @@
 //! the learner's. The Python (with numpy and safetensors) comes from `DQN_PYTHON`, else
 //! the test venv that `scripts/test` makes.
 
-use dqn_nn::{Activations, NetShape, QNetwork};
+use dqn_nn::{Activations, QNetwork};
 use integration_tests::{Scratch, learner, python, repo};
 use std::path::Path;
 use std::process::Command;
 
 #[test]
 fn the_documented_pytorch_snippet_loads_the_checkpoints_online_network() {
-    let tmp = Scratch::new("pytorch-snippet");
+    check_snippet("q", &[]);
+}
+
+#[test]
+fn the_documented_dueling_snippet_loads_a_dueling_checkpoint() {
+    check_snippet("dueling", &["--dueling"]);
+}
+
+/// Trains a short sync run with `extra` flags and checks the snippet for `head` on its
+/// checkpoint.
+fn check_snippet(head: &str, extra: &[&str]) {
+    let tmp = Scratch::new(&format!("pytorch-snippet-{head}"));
     let dir = tmp.join("run");
-    let out = learner(&[
+    let mut args = vec![
         "train",
         "--engine",
         "sync",
@@ -36,12 +48,21 @@ fn the_documented_pytorch_snippet_loads_the_checkpoints_online_network() {
         "1000",
         "--out",
         &dir,
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let out = learner(&args);
     integration_tests::ok(&out);
 
     let ck = learner::engine::checkpoint::load(Path::new(&dir)).expect("checkpoint");
-    let shape =
-        NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden).expect("shape");
+    let best = learner::engine::checkpoint::load_policy(&Path::new(&dir).join("best.safetensors"))
+        .expect("the best policy");
+    assert_eq!(
+        best.net.shape().head().name(),
+        head,
+        "the policy file names its head"
+    );
+    let shape = ck.config.hyper.net_shape().expect("shape");
+    assert_eq!(shape.head().name(), head);
     let net = QNetwork::from_params(shape, ck.agent.online.clone()).expect("online network");
     let obs: [[f32; 4]; 3] = [
         [0.01, -0.02, 0.03, 0.04],
@@ -58,6 +79,7 @@ fn the_documented_pytorch_snippet_loads_the_checkpoints_online_network() {
         .arg(root.join("docs/usage/train.md"))
         .arg(format!("{dir}/checkpoint.safetensors"))
         .arg(&obs_json)
+        .arg(head)
         .output()
         .unwrap_or_else(|e| panic!("cannot start {} ({e})", py.display()));
     let stderr = String::from_utf8_lossy(&run.stderr);

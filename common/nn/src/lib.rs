@@ -6,4 +6,4 @@ pub mod linalg;
 pub mod qnet;
 pub mod simd;
 
-pub use qnet::{Activations, LayerLayout, NetError, NetShape, QNetwork};
+pub use qnet::{Activations, Head, LayerLayout, NetError, NetShape, QNetwork};

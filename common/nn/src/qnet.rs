@@ -5,6 +5,13 @@
 //! here once, by [`NetShape::layers`]: for every layer in order, the weight matrix in
 //! PyTorch's `nn.Linear` layout (`[out, in]`, row-major), then the bias (`[out]`). A
 //! PyTorch `state_dict` of the same `nn.Sequential` is therefore the same bytes.
+//!
+//! A dueling network ([`Head::Dueling`], Wang et al. 2016) splits into its value and
+//! advantage streams at the last layer: that layer has `1 + actions` outputs, the value
+//! `V` first, then the advantages `A`, and the Q-values are `V + A - mean(A)`. The two
+//! streams are one `nn.Linear` each in a PyTorch module; stacked as one `nn.Linear(h, 1 +
+//! actions)` they keep the flat layout above, so the same `nn.Sequential` followed by a
+//! parameterless combine step loads the same bytes (docs/usage/train.md has the module).
 
 use crate::kernels::{self, Broadcast, Dims, Dots, Finish, LANES, Start, Strided};
 use crate::linalg::{self, MatRef};
@@ -97,29 +104,143 @@ pub enum NetError {
     },
 }
 
-/// Layer widths from input to output, e.g. `[4, 64, 64, 2]`.
+/// How the last layer's outputs become Q-values.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]
+pub enum Head {
+    /// The last layer's outputs are the Q-values.
+    #[default]
+    Q,
+    /// The last layer's outputs are the value and the advantages: `Q = V + A - mean(A)`.
+    Dueling,
+}
+
+impl Head {
+    /// The head of a run that asked for `dueling` or not.
+    pub fn of(dueling: bool) -> Self {
+        if dueling { Self::Dueling } else { Self::Q }
+    }
+
+    /// Outputs of the last layer for `actions` Q-values (None if it cannot be counted).
+    pub fn width(self, actions: usize) -> Option<usize> {
+        match self {
+            Self::Q => Some(actions),
+            Self::Dueling => actions.checked_add(1),
+        }
+    }
+
+    /// Its name in files and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Q => "q",
+            Self::Dueling => "dueling",
+        }
+    }
+
+    /// The Q-value of action `a` from one observation's last-layer outputs `raw`.
+    #[inline]
+    pub fn q(self, raw: &[f32], a: usize) -> f32 {
+        match self {
+            Self::Q => raw[a],
+            Self::Dueling => raw[0] + (raw[1 + a] - mean(&raw[1..])),
+        }
+    }
+
+    /// All Q-values of one observation's last-layer outputs `raw` into `q`.
+    #[inline]
+    pub fn q_values(self, raw: &[f32], q: &mut [f32]) {
+        match self {
+            Self::Q => q.copy_from_slice(raw),
+            Self::Dueling => {
+                let (v, m) = (raw[0], mean(&raw[1..]));
+                for (q, adv) in q.iter_mut().zip(&raw[1..]) {
+                    *q = v + (adv - m);
+                }
+            }
+        }
+    }
+
+    /// The greedy action of one observation's last-layer outputs `raw`: [`argmax`] of
+    /// its Q-values, as [`Self::q`] computes them.
+    #[inline]
+    pub fn greedy(self, raw: &[f32]) -> u32 {
+        match self {
+            Self::Q => argmax(raw),
+            Self::Dueling => {
+                let (v, m) = (raw[0], mean(&raw[1..]));
+                let mut best = (0, v + (raw[1] - m));
+                for (a, adv) in raw.iter().enumerate().skip(2) {
+                    let q = v + (adv - m);
+                    if q > best.1 {
+                        best = (a - 1, q);
+                    }
+                }
+                best.0 as u32
+            }
+        }
+    }
+
+    /// d loss / d (last-layer outputs) into `delta` (one observation's row), when d loss /
+    /// d Q(a) is `g` and no other Q-value enters the loss.
+    #[inline]
+    pub fn backward(self, a: usize, g: f32, delta: &mut [f32]) {
+        match self {
+            Self::Q => delta[a] = g,
+            Self::Dueling => {
+                // dQ(a)/dV = 1; dQ(a)/dA(k) = [k = a] - 1/n.
+                let share = g / (delta.len() - 1) as f32;
+                delta[0] = g;
+                delta[1..].fill(-share);
+                delta[1 + a] += g;
+            }
+        }
+    }
+}
+
+/// The mean of `values`, summed in order.
+#[inline]
+fn mean(values: &[f32]) -> f32 {
+    values.iter().sum::<f32>() / values.len() as f32
+}
+
+/// Layer widths from input to output, e.g. `[4, 64, 64, 2]`, and the head on the last
+/// layer (whose width is then the head's, e.g. `1 + 2` for a dueling one).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct NetShape {
     sizes: Vec<usize>,
+    head: Head,
 }
 
 impl NetShape {
-    /// A shape with the given input width, hidden widths and output width.
+    /// A shape with the given input width, hidden widths and output width (Q-values).
     pub fn new(input: usize, hidden: &[usize], output: usize) -> Result<Self, NetError> {
+        Self::with_head(input, hidden, output, Head::Q)
+    }
+
+    /// A shape with the given input width, hidden widths, number of actions and head.
+    pub fn with_head(
+        input: usize,
+        hidden: &[usize],
+        actions: usize,
+        head: Head,
+    ) -> Result<Self, NetError> {
         let mut sizes = Vec::with_capacity(hidden.len() + 2);
         sizes.push(input);
         sizes.extend_from_slice(hidden);
-        sizes.push(output);
+        sizes.push(actions);
         if sizes.contains(&0) {
             return Err(NetError::ZeroWidth(sizes));
         }
+        let Some(last) = head.width(actions) else {
+            return Err(NetError::TooLarge(sizes));
+        };
+        *sizes.last_mut().expect("an output width") = last;
         let count = sizes.windows(2).try_fold(0usize, |acc, w| {
             w[0].checked_mul(w[1])?.checked_add(w[1])?.checked_add(acc)
         });
         if count.is_none_or(|n| n.checked_mul(16).is_none()) {
             return Err(NetError::TooLarge(sizes));
         }
-        Ok(Self { sizes })
+        Ok(Self { sizes, head })
     }
 
     /// Bytes of `copies` parameter vectors of this shape.
@@ -144,14 +265,34 @@ impl NetShape {
         Self::new(env.obs_dim, hidden, env.num_actions)
     }
 
+    /// The shape for `env` with the given head.
+    pub fn for_env_with(
+        env: dqn_env::EnvSpec,
+        hidden: &[usize],
+        head: Head,
+    ) -> Result<Self, NetError> {
+        Self::with_head(env.obs_dim, hidden, env.num_actions, head)
+    }
+
     /// The CartPole shape: 4 observations in, 2 Q-values out.
     pub fn cartpole(hidden: &[usize]) -> Result<Self, NetError> {
         Self::for_env(dqn_env::EnvId::CartPole.spec(), hidden)
     }
 
-    /// Widths from input to output.
+    /// Layer widths from input to the last layer's outputs.
     pub fn sizes(&self) -> &[usize] {
         &self.sizes
+    }
+
+    /// How the last layer's outputs become Q-values.
+    pub fn head(&self) -> Head {
+        self.head
+    }
+
+    /// Outputs of the last layer (the number of actions, plus the value with a dueling
+    /// head).
+    pub fn last_width(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
     }
 
     /// Input width.
@@ -161,7 +302,10 @@ impl NetShape {
 
     /// Output width (the number of actions).
     pub fn output(&self) -> usize {
-        self.sizes[self.sizes.len() - 1]
+        match self.head {
+            Head::Q => self.last_width(),
+            Head::Dueling => self.last_width() - 1,
+        }
     }
 
     /// Hidden widths.
@@ -197,7 +341,11 @@ impl NetShape {
 impl std::fmt::Display for NetShape {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let parts: Vec<String> = self.sizes.iter().map(usize::to_string).collect();
-        f.write_str(&parts.join("x"))
+        f.write_str(&parts.join("x"))?;
+        match self.head {
+            Head::Q => Ok(()),
+            Head::Dueling => f.write_str(" dueling"),
+        }
     }
 }
 
@@ -208,17 +356,25 @@ pub struct Activations {
     /// `layers[0]` is the input, `layers[l]` the (post-ReLU) output of layer `l`; each is
     /// `width x capacity`, one observation per column.
     layers: Vec<DMatrix<f32>>,
+    /// The Q-values of a dueling head (`actions x capacity`); empty for a plain one,
+    /// whose last layer holds them.
+    q: DMatrix<f32>,
 }
 
 impl Activations {
     /// Storage for batches of up to `capacity` observations.
     pub fn new(shape: &NetShape, capacity: usize) -> Self {
+        let cols = capacity.max(1);
         Self {
             layers: shape
                 .sizes()
                 .iter()
-                .map(|&w| DMatrix::zeros(w, capacity.max(1)))
+                .map(|&w| DMatrix::zeros(w, cols))
                 .collect(),
+            q: match shape.head() {
+                Head::Q => DMatrix::zeros(0, 0),
+                Head::Dueling => DMatrix::zeros(shape.output(), cols),
+            },
         }
     }
 
@@ -245,7 +401,26 @@ impl Activations {
 
     /// The Q-values, one column per observation.
     pub fn output(&self) -> &DMatrix<f32> {
-        &self.layers[self.layers.len() - 1]
+        if self.q.is_empty() {
+            &self.layers[self.layers.len() - 1]
+        } else {
+            &self.q
+        }
+    }
+
+    /// The Q-values of the first `n` columns from the last layer's outputs, for `head`.
+    fn combine(&mut self, head: Head, n: usize) {
+        if head == Head::Q {
+            return;
+        }
+        let raw = &self.layers[self.layers.len() - 1];
+        let (width, actions) = (raw.nrows(), self.q.nrows());
+        for (raw, q) in raw.as_slice()[..width * n]
+            .chunks_exact(width)
+            .zip(self.q.as_mut_slice().chunks_exact_mut(actions))
+        {
+            head.q_values(raw, q);
+        }
     }
 }
 
@@ -365,6 +540,12 @@ impl QNetwork {
             n <= acts.capacity(),
             "batch {n} exceeds activations capacity"
         );
+        self.layers_forward(acts, n);
+        acts.combine(self.shape.head(), n);
+    }
+
+    /// Every layer of [`Self::forward_batch`], up to the last layer's outputs.
+    fn layers_forward(&self, acts: &mut Activations, n: usize) {
         let last = self.layers.len() - 1;
         for (l, layer) in self.layers.iter().enumerate() {
             let (before, after) = acts.layers.split_at_mut(l + 1);
@@ -466,6 +647,7 @@ impl QNetwork {
 }
 
 /// Index of the largest value (the first one on ties; NaN never wins).
+#[inline]
 pub fn argmax(values: &[f32]) -> u32 {
     let mut best = 0;
     for (i, &v) in values.iter().enumerate().skip(1) {
@@ -622,6 +804,76 @@ mod tests {
                     q.load_params(fresh.params()).expect("same shape");
                 } else {
                     q.params_mut().copy_from_slice(fresh.params());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_dueling_head_adds_the_value_to_the_centred_advantages() {
+        let shape = NetShape::for_env_with(dqn_env::EnvId::Acrobot.spec(), &[9, 17], Head::Dueling)
+            .expect("shape");
+        assert_eq!(shape.sizes(), &[6, 9, 17, 4]);
+        assert_eq!((shape.output(), shape.last_width()), (3, 4));
+        assert_eq!(shape.to_string(), "6x9x17x4 dueling");
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
+        let q = QNetwork::init(shape, &mut rng);
+        let obs: Vec<[f32; 6]> = (0..40)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-2.0..2.0)))
+            .collect();
+        let mut batch = Activations::new(q.shape(), obs.len());
+        for (j, o) in obs.iter().enumerate() {
+            batch.input_mut().column_mut(j).copy_from_slice(o);
+        }
+        q.forward_batch(&mut batch, obs.len());
+        assert_eq!(batch.output().nrows(), 3);
+        let mut one = Activations::new(q.shape(), 1);
+        for (j, o) in obs.iter().enumerate() {
+            let raw = reference(&q, o);
+            let mean = (raw[1] + raw[2] + raw[3]) / 3.0;
+            let want: Vec<f32> = (1..4).map(|k| raw[0] + raw[k] - mean).collect();
+            let single = q.q_values(o, &mut one).to_vec();
+            for a in 0..3 {
+                assert!(
+                    (single[a] - want[a]).abs() < 1e-4,
+                    "single {single:?} {want:?}"
+                );
+                assert!((batch.output()[(a, j)] - want[a]).abs() < 1e-4, "batch");
+                assert_eq!(Head::Dueling.q(&raw, a), {
+                    let mut all = [0.0; 3];
+                    Head::Dueling.q_values(&raw, &mut all);
+                    all[a]
+                });
+            }
+            assert_eq!(q.greedy_action(o, &mut one), argmax(&single));
+            assert_eq!(Head::Dueling.greedy(&raw), {
+                let mut all = [0.0; 3];
+                Head::Dueling.q_values(&raw, &mut all);
+                argmax(&all)
+            });
+        }
+    }
+
+    #[test]
+    fn a_heads_backward_is_the_derivative_of_its_q_value() {
+        let raw = [0.3f32, -1.0, 0.5, 2.0, 0.25];
+        for head in [Head::Q, Head::Dueling] {
+            let width = raw.len();
+            let actions = if head == Head::Q { width } else { width - 1 };
+            for a in 0..actions {
+                let mut delta = vec![0.0f32; width];
+                head.backward(a, 2.0, &mut delta);
+                for k in 0..width {
+                    let h = 1e-2;
+                    let (mut up, mut down) = (raw, raw);
+                    up[k] += h;
+                    down[k] -= h;
+                    let numeric = 2.0 * (head.q(&up, a) - head.q(&down, a)) / (2.0 * h);
+                    assert!(
+                        (numeric - delta[k]).abs() < 1e-3,
+                        "{head:?} a={a} k={k}: {numeric} against {}",
+                        delta[k]
+                    );
                 }
             }
         }

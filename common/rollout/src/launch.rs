@@ -2,6 +2,7 @@
 //! once for both sides (the actor parses exactly these flags).
 
 use crate::schedule::Schedule;
+use crate::score::Scorer;
 use dqn_env::EnvId;
 
 /// What a spawned actor is told on its command line.
@@ -25,6 +26,10 @@ pub struct ActorArgs {
     pub hidden: Vec<usize>,
     /// Environments the actor steps together (1..=[`crate::MAX_ENVS_PER_ACTOR`]).
     pub envs: usize,
+    /// The network has a dueling head.
+    pub dueling: bool,
+    /// Scores every step's priority (None: sends them unscored).
+    pub scorer: Option<Scorer>,
 }
 
 impl ActorArgs {
@@ -44,6 +49,12 @@ impl ActorArgs {
         ]
         .into_iter()
         .flat_map(|(flag, value)| [flag.to_string(), value])
+        .chain(self.dueling.then(|| "--dueling".to_string()))
+        .chain(
+            self.scorer
+                .iter()
+                .flat_map(|s| ["--priority-gamma".to_string(), s.gamma.to_string()]),
+        )
         .collect()
     }
 }

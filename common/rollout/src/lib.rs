@@ -4,10 +4,12 @@
 
 pub mod launch;
 pub mod schedule;
+pub mod score;
 pub mod seed;
 pub mod stepper;
 pub mod vec_stepper;
 
 pub use schedule::{Decay, Schedule, ScheduleError};
+pub use score::Scorer;
 pub use stepper::{Episode, Step, Stepper, StepperState};
 pub use vec_stepper::{MAX_ENVS_PER_ACTOR, VecStepper};

@@ -3,9 +3,10 @@
 //! synchronous engine both step through this, so they act the same way.
 
 use crate::schedule::Schedule;
+use crate::score::Scorer;
 use crate::seed::{self, Rng, Stream};
 use dqn_env::{AnyEnv, Env, EnvError, EnvId, Observation};
-use dqn_nn::qnet::{Activations, QNetwork};
+use dqn_nn::qnet::{Activations, QNetwork, argmax};
 use dqn_wire::Transition;
 use rand::RngExt;
 
@@ -66,6 +67,8 @@ pub struct Stepper {
     steps: u64,
     rejected: u64,
     episode_return: f64,
+    /// Scores each step's priority (a setting of the run, not state).
+    scorer: Option<Scorer>,
 }
 
 impl Stepper {
@@ -84,7 +87,15 @@ impl Stepper {
             steps: 0,
             rejected: 0,
             episode_return: 0.0,
+            scorer: None,
         })
+    }
+
+    /// The same stepper scoring every step's priority with `scorer` (None: no scores,
+    /// and no forward pass for an exploring step).
+    pub fn scored(mut self, scorer: Option<Scorer>) -> Self {
+        self.scorer = scorer;
+        self
     }
 
     /// The same stepper with `steps` env steps already behind its schedule: a slot's new
@@ -107,6 +118,7 @@ impl Stepper {
             steps: state.env_steps,
             rejected: 0,
             episode_return: state.episode_return,
+            scorer: None,
         })
     }
 
@@ -137,18 +149,29 @@ impl Stepper {
         self.schedule.epsilon(self.steps)
     }
 
-    /// The next storable transition. One with a NaN or infinite value is counted and
-    /// dropped, and its episode abandoned (the env is reset): it never reaches replay.
+    /// The next storable transition, scored if the stepper scores. One with a NaN or
+    /// infinite value is counted and dropped, and its episode abandoned (the env is
+    /// reset): it never reaches replay. Scoring draws the same random numbers, so the
+    /// same network acts the same way with it or without.
     pub fn step(&mut self, net: &QNetwork, acts: &mut Activations) -> Result<Step, EnvError> {
+        let dim = self.env.spec().obs_dim;
         for _ in 0..MAX_CONSECUTIVE_REJECTS {
             let epsilon = self.schedule.epsilon(self.steps);
-            let action = net.epsilon_greedy(
-                &self.obs[..self.env.spec().obs_dim],
-                epsilon,
-                &mut self.explore_rng,
-                acts,
-            );
-            if let Some(step) = self.apply(action, epsilon)? {
+            let Some(scorer) = self.scorer else {
+                let action =
+                    net.epsilon_greedy(&self.obs[..dim], epsilon, &mut self.explore_rng, acts);
+                match self.apply(action, epsilon)? {
+                    Some(step) => return Ok(step),
+                    None => continue,
+                }
+            };
+            let explored = self.explore(epsilon, net.shape().output() as u32);
+            let q = net.q_values(&self.obs[..dim], acts);
+            let action = explored.unwrap_or_else(|| argmax(q));
+            let q_taken = q[action as usize];
+            if let Some(mut step) = self.apply(action, epsilon)? {
+                let q_next = net.q_values(&step.transition.next_obs[..dim], acts);
+                scorer.assign(&mut step.transition, q_taken, q_next);
                 return Ok(step);
             }
         }

@@ -3,6 +3,7 @@
 //! pass, which costs far less per observation than one pass each.
 
 use crate::schedule::Schedule;
+use crate::score::Scorer;
 use crate::stepper::{MAX_CONSECUTIVE_REJECTS, Step, Stepper};
 use dqn_env::{EnvError, EnvId};
 use dqn_nn::qnet::{Activations, QNetwork, argmax};
@@ -35,6 +36,12 @@ pub struct VecStepper {
     next: usize,
     /// Consecutive refused transitions per env.
     refused: Vec<u32>,
+    /// Scores each step's priority (a setting of the run, not state).
+    scorer: Option<Scorer>,
+    /// With a scorer: each env's Q-value of the action it took this round.
+    q_taken: Vec<f32>,
+    /// The env of each step in `ready`.
+    ready_env: Vec<usize>,
 }
 
 impl VecStepper {
@@ -69,7 +76,21 @@ impl VecStepper {
             ready: Vec::with_capacity(envs),
             next: 0,
             refused: vec![0; envs],
+            scorer: None,
+            q_taken: vec![0.0; envs],
+            ready_env: Vec::with_capacity(envs),
         })
+    }
+
+    /// The same envs scoring every step's priority with `scorer` (None: no scores, and
+    /// no forward pass for the exploring envs).
+    pub fn scored(mut self, scorer: Option<Scorer>) -> Self {
+        self.envs = std::mem::take(&mut self.envs)
+            .into_iter()
+            .map(|e| e.scored(scorer))
+            .collect();
+        self.scorer = scorer;
+        self
     }
 
     /// The same envs with `steps` env steps of the slot already behind the schedule.
@@ -80,6 +101,11 @@ impl VecStepper {
             self.base = steps;
         }
         self
+    }
+
+    /// True when every step is scored.
+    pub fn scores(&self) -> bool {
+        self.scorer.is_some()
     }
 
     /// Environments stepped together.
@@ -123,15 +149,17 @@ impl VecStepper {
     }
 
     /// One step of every env: exploring envs draw their action, the others get theirs
-    /// from one forward pass over their observations.
+    /// from one forward pass over their observations (with a scorer, every env is in
+    /// that pass, and one more over the next observations scores the steps).
     fn round(&mut self, net: &QNetwork) -> Result<(), EnvError> {
         let epsilon = self.epsilon();
         let n_actions = net.shape().output() as u32;
+        let scoring = self.scorer.is_some();
         self.rows.clear();
         let input = self.acts.input_mut();
         for (j, env) in self.envs.iter_mut().enumerate() {
             self.actions[j] = env.explore(epsilon, n_actions);
-            if self.actions[j].is_none() {
+            if self.actions[j].is_none() || scoring {
                 let obs = env.observation();
                 input
                     .column_mut(self.rows.len())
@@ -144,10 +172,13 @@ impl VecStepper {
             net.forward_batch(&mut self.acts, self.rows.len());
             let out = self.acts.output();
             for (r, &j) in self.rows.iter().enumerate() {
-                self.actions[j] = Some(argmax(out.column(r).as_slice()));
+                let q = out.column(r);
+                let action = *self.actions[j].get_or_insert_with(|| argmax(q.as_slice()));
+                self.q_taken[j] = q[action as usize];
             }
         }
         self.ready.clear();
+        self.ready_env.clear();
         self.next = 0;
         for (j, env) in self.envs.iter_mut().enumerate() {
             let action = self.actions[j].unwrap_or_default();
@@ -155,6 +186,7 @@ impl VecStepper {
                 Some(step) => {
                     self.refused[j] = 0;
                     self.ready.push(step);
+                    self.ready_env.push(j);
                 }
                 None => {
                     self.refused[j] += 1;
@@ -164,7 +196,42 @@ impl VecStepper {
                 }
             }
         }
+        if let Some(scorer) = self.scorer {
+            self.score(net, scorer);
+        }
         Ok(())
+    }
+
+    /// Scores the round's steps from one forward pass over the next observations of
+    /// those that did not terminate.
+    fn score(&mut self, net: &QNetwork, scorer: Scorer) {
+        let dim = net.shape().input();
+        self.rows.clear();
+        let input = self.acts.input_mut();
+        for (k, step) in self.ready.iter().enumerate() {
+            if step.transition.terminated == 0 {
+                input
+                    .column_mut(self.rows.len())
+                    .rows_mut(0, dim)
+                    .copy_from_slice(&step.transition.next_obs[..dim]);
+                self.rows.push(k);
+            }
+        }
+        if !self.rows.is_empty() {
+            net.forward_batch(&mut self.acts, self.rows.len());
+        }
+        let out = self.acts.output();
+        let mut row = 0;
+        for (k, step) in self.ready.iter_mut().enumerate() {
+            let q_next = if self.rows.get(row) == Some(&k) {
+                row += 1;
+                out.column(row - 1)
+            } else {
+                out.column(0)
+            };
+            let q_taken = self.q_taken[self.ready_env[k]];
+            scorer.assign(&mut step.transition, q_taken, q_next.as_slice());
+        }
     }
 }
 
@@ -191,8 +258,21 @@ mod tests {
         envs: usize,
         rounds: usize,
     ) -> Vec<Vec<dqn_wire::Transition>> {
+        scored_per_env(net, s, envs, rounds, None)
+    }
+
+    /// [`per_env`] with each step scored by `scorer`.
+    fn scored_per_env(
+        net: &QNetwork,
+        s: Schedule,
+        envs: usize,
+        rounds: usize,
+        scorer: Option<Scorer>,
+    ) -> Vec<Vec<dqn_wire::Transition>> {
         let stream = actor_stream(2, 0);
-        let mut v = VecStepper::new(EnvId::CartPole, s, 7, stream, envs, net).expect("envs");
+        let mut v = VecStepper::new(EnvId::CartPole, s, 7, stream, envs, net)
+            .expect("envs")
+            .scored(scorer);
         let mut acts = Activations::new(net.shape(), 1);
         let mut out = vec![Vec::new(); envs];
         for _ in 0..rounds {
@@ -219,6 +299,45 @@ mod tests {
         let net = net();
         let s = schedule("linear:300,end=0.05");
         assert_eq!(per_env(&net, s, 1, 500)[0], alone(&net, s, 0, 500));
+    }
+
+    #[test]
+    fn a_scored_step_is_the_same_step_priced_by_its_td_error() {
+        let net = net();
+        let scorer = Scorer { gamma: 0.9 };
+        let mut one = Activations::new(net.shape(), 1);
+        for envs in [1, 4] {
+            let s = schedule("const:0.3");
+            let plain = per_env(&net, s, envs, 200);
+            let scored = scored_per_env(&net, s, envs, 200, Some(scorer));
+            let mut terminals = 0;
+            for (p, q) in plain.iter().flatten().zip(scored.iter().flatten()) {
+                assert_eq!(p.priority, 0.0);
+                assert_eq!(
+                    dqn_wire::Transition {
+                        priority: 0.0,
+                        ..*q
+                    },
+                    *p,
+                    "scoring changed a step ({envs} envs)"
+                );
+                let q_taken = net.q_values(&p.obs[..4], &mut one)[p.action as usize];
+                let bootstrap = if p.terminated == 0 {
+                    let next = net.q_values(&p.next_obs[..4], &mut one);
+                    0.9 * next[argmax(next) as usize]
+                } else {
+                    terminals += 1;
+                    0.0
+                };
+                let want = (q_taken - (p.reward + bootstrap)).abs();
+                assert!(
+                    (q.priority - want).abs() <= 1e-5 * (1.0 + want),
+                    "{envs} envs: priority {} against {want}",
+                    q.priority
+                );
+            }
+            assert!(terminals > 0, "no episode ended in {envs} envs");
+        }
     }
 
     #[test]

@@ -229,7 +229,7 @@ impl ActorTransport for ActorLink {
         &self,
         generation: u32,
         batch_size: usize,
-        num_params: usize,
+        net: &dqn_nn::NetShape,
     ) -> Result<Claimed, LinkError> {
         let who = transport::Claimant {
             run: &self.run,
@@ -238,7 +238,7 @@ impl ActorTransport for ActorLink {
             timeout: self.connect_timeout,
             generation,
             batch_size,
-            num_params,
+            net,
         };
         transport::claim_slot(
             self,

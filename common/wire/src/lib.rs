@@ -24,7 +24,7 @@ pub use error::{RunIdError, WireError};
 pub use learner_link::{BatchSample, Doorbell, LearnerLink, StaleCleanup};
 pub use messages::{
     ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES, Refusal,
-    WeightsHeader, node_of, node_words,
+    WeightsHeader, head_code, node_of, node_words,
 };
 #[cfg(feature = "remote")]
 pub use remote::RemoteActorLink;

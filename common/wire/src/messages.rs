@@ -20,7 +20,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 8;
+pub const LAYOUT_VERSION: u32 = 9;
 
 /// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
 pub const MAX_ACTORS: usize = 64;
@@ -147,6 +147,19 @@ pub struct BatchHeader {
     /// transition `i` belongs to lane `i % lanes`, so `count` is a multiple of it; 0 and
     /// 1 both mean one env. The learner follows each lane's episodes apart.
     pub lanes: u32,
+    /// Claim only: the actor's network head ([`head_code`]: 0 plain Q, 1 dueling).
+    pub head: u32,
+    /// Data: 1 when every transition's `priority` is the actor's |TD error| for it, 0
+    /// when the actor scores none (its priorities are 0 and unread).
+    pub scored: u32,
+}
+
+/// The wire code of a network head.
+pub fn head_code(head: dqn_nn::Head) -> u32 {
+    match head {
+        dqn_nn::Head::Q => 0,
+        dqn_nn::Head::Dueling => 1,
+    }
 }
 
 /// Most env lanes one actor may interleave in its batches.

@@ -13,6 +13,10 @@ pub const MAX_N_STEP: u16 = 10;
 /// Actors send single steps (`steps == 1`); the learner folds them into the n-step
 /// transitions it stores, whose `reward` is the discounted sum of `steps` rewards and
 /// whose bootstrap is discounted by `gamma^steps`.
+///
+/// An actor that scores its steps (Ape-X) puts the step's |TD error| under its own copy
+/// of the network in `priority`, and says so in its batch header; prioritized replay then
+/// starts the transition there instead of at the largest priority seen.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[repr(C)]
 #[type_name("dqn::Transition")]
@@ -31,8 +35,9 @@ pub struct Transition {
     pub truncated: u8,
     /// Env steps from `obs` to `next_obs`: 1 from actors, up to [`MAX_N_STEP`] in replay.
     pub steps: u16,
-    /// Padding that keeps the record at 64 bytes; always 0.
-    pub reserved: u32,
+    /// |TD error| of the step under the sending actor's network (>= 0; 0 from an actor
+    /// that does not score its steps, whose batch header says so).
+    pub priority: f32,
 }
 
 impl Default for Transition {
@@ -46,7 +51,7 @@ impl Default for Transition {
             terminated: 0,
             truncated: 0,
             steps: 1,
-            reserved: 0,
+            priority: 0.0,
         }
     }
 }
@@ -57,21 +62,22 @@ impl Transition {
         self.terminated != 0 || self.truncated != 0
     }
 
-    /// True when every float in the transition is finite.
+    /// True when every float the env produced (observations, reward) is finite.
     pub fn is_finite(&self) -> bool {
         self.obs.iter().chain(&self.next_obs).all(|v| v.is_finite()) && self.reward.is_finite()
     }
 
     /// True when the transition may be stored in a run on `env`: finite, one of its
-    /// actions, 0/1 flags, 1 to [`MAX_N_STEP`] steps, 0 padding, and 0 in the observation
-    /// slots the env does not use.
+    /// actions, 0/1 flags, 1 to [`MAX_N_STEP`] steps, a finite priority >= 0, and 0 in
+    /// the observation slots the env does not use.
     pub fn is_valid(&self, env: &EnvSpec) -> bool {
         self.is_finite()
             && (self.action as usize) < env.num_actions
             && self.terminated <= 1
             && self.truncated <= 1
             && (1..=MAX_N_STEP).contains(&self.steps)
-            && self.reserved == 0
+            && self.priority.is_finite()
+            && self.priority >= 0.0
             && self.obs[env.obs_dim..]
                 .iter()
                 .chain(&self.next_obs[env.obs_dim..])
@@ -117,8 +123,12 @@ mod tests {
         t.steps = MAX_N_STEP;
         assert!(t.is_valid(cartpole));
         let mut t = ok;
-        t.reserved = 1;
-        assert!(!t.is_valid(cartpole));
+        t.priority = 2.5;
+        assert!(t.is_valid(cartpole));
+        for bad in [-1e-3, f32::NAN, f32::INFINITY] {
+            t.priority = bad;
+            assert!(!t.is_valid(cartpole), "priority {bad}");
+        }
         let mut t = ok;
         t.obs[4] = 0.5;
         assert!(!t.is_valid(cartpole));

@@ -147,12 +147,13 @@ pub trait ActorTransport {
     }
     /// Blocks until the learner's first weights arrive and loads them into `net`.
     fn wait_for_weights(&self, net: &mut QNetwork) -> Result<WeightsHeader, LinkError>;
-    /// Claims this actor's slot and waits for the learner's answer.
+    /// Claims this actor's slot, for batches of `batch_size` and a network of shape
+    /// `net`, and waits for the learner's answer.
     fn claim(
         &self,
         generation: u32,
         batch_size: usize,
-        num_params: usize,
+        net: &dqn_nn::NetShape,
     ) -> Result<Claimed, LinkError>;
     /// Waits until batch `seq` may be produced or the learner says stop.
     fn wait_for_credit(&self, seq: u64) -> Result<Credit, LinkError>;
@@ -177,24 +178,20 @@ pub trait Incoming {
     fn transitions(&self) -> &[Transition];
 }
 
-/// The claim message of an actor of `env` for slot `index`.
-fn claim_header(
-    index: usize,
-    generation: u32,
-    batch_size: usize,
-    num_params: usize,
-    env: EnvId,
-) -> BatchHeader {
+/// The claim message of `who`.
+fn claim_header(who: &Claimant<'_>) -> BatchHeader {
+    let env = who.env.spec();
     BatchHeader {
         layout: LAYOUT_VERSION,
         kind: super::Kind::Claim as u32,
-        actor: index as u32,
-        generation,
-        batch_size: batch_size as u32,
-        num_params: num_params as u64,
-        env: env.code(),
-        obs_dim: env.spec().obs_dim as u32,
-        num_actions: env.spec().num_actions as u32,
+        actor: who.index as u32,
+        generation: who.generation,
+        batch_size: who.batch_size as u32,
+        num_params: who.net.num_params() as u64,
+        env: who.env.code(),
+        obs_dim: env.obs_dim as u32,
+        num_actions: env.num_actions as u32,
+        head: super::head_code(who.net.head()),
         ..BatchHeader::default()
     }
 }
@@ -213,8 +210,8 @@ pub(crate) struct Claimant<'a> {
     pub generation: u32,
     /// Transitions per batch it will send.
     pub batch_size: usize,
-    /// Parameters of its network.
-    pub num_params: usize,
+    /// Its network's shape.
+    pub net: &'a dqn_nn::NetShape,
 }
 
 /// Sends `link`'s claim of its slot and waits for the learner's answer, reading the
@@ -226,13 +223,7 @@ pub(crate) fn claim_slot(
     mut newest: impl FnMut() -> Result<Option<Credits>, LinkError>,
     mut sleep: impl FnMut() -> Result<(), LinkError>,
 ) -> Result<Claimed, LinkError> {
-    let mut claim = claim_header(
-        who.index,
-        who.generation,
-        who.batch_size,
-        who.num_params,
-        who.env,
-    );
+    let mut claim = claim_header(who);
     link.send_batch(0, &mut claim, &mut Farewell)?;
     let start = std::time::Instant::now();
     loop {
@@ -277,7 +268,7 @@ pub(crate) fn claim_answer(
             "its batch size is not the run's (give the learner's --actor-batch as --batch-size)"
                 .into()
         }
-        Some(Refusal::Shape) => "its network is not the run's (give the learner's --hidden)".into(),
+        Some(Refusal::Shape) => "its network is not the run's (give the learner's --hidden, and --dueling if it has it)".into(),
         Some(Refusal::NoSuchSlot) => "the run has no such slot".into(),
         Some(Refusal::Env) => format!(
             "the run learns another environment than {} with its sizes (an actor joins a run of its own env, or an external run of its env's sizes)",

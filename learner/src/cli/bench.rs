@@ -422,6 +422,8 @@ impl RemoteActors {
                 batch_size: cfg.ipc.actor_batch,
                 hidden: cfg.hyper.hidden.clone(),
                 envs: cfg.ipc.envs_per_actor,
+                dueling: cfg.hyper.dueling,
+                scorer: cfg.hyper.scorer(),
             };
             let log = std::fs::File::create(logs.join(format!("remote-{index}.log"))).map_err(
                 |source| Error::System {

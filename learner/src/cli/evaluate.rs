@@ -76,7 +76,10 @@ fn load_file(file: &Path) -> Result<Loaded, Error> {
     let format = checkpoint::file_format(file).map_err(usage)?;
     if format == checkpoint::FORMAT {
         let ck = checkpoint::load(file).map_err(usage)?;
-        let shape = dqn_nn::NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden)
+        let shape = ck
+            .config
+            .hyper
+            .net_shape()
             .map_err(|e| Error::Usage(format!("{}: {e}", file.display())))?;
         let net = QNetwork::from_params(shape, ck.agent.online.clone())
             .map_err(|e| Error::Usage(format!("{}: {e}", file.display())))?;

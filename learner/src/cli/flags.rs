@@ -4,7 +4,7 @@
 //! resume check and the field -> flag names of error messages are all made from it.
 
 use crate::config::{Engine, Field, TrainConfig};
-use crate::replay::ReplayKind;
+use crate::replay::{InitialPriority, ReplayKind};
 use crate::trainer::Loss;
 use dqn_rollout::Schedule;
 use std::path::PathBuf;
@@ -130,6 +130,10 @@ overrides! {
     /// Double DQN targets (true/false).
     #[arg(long)]
     double_dqn: bool => Field::DoubleDqn, Fixed, |c, v| c.hyper.double_dqn = v;
+    /// A dueling head: the last layer gives V and the advantages A, Q = V + A - mean(A)
+    /// (true/false; the flag alone is true).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    dueling: bool => Field::Dueling, Fixed, |c, v| c.hyper.dueling = v;
     /// Global gradient-norm clip; 0 turns clipping off.
     #[arg(long)]
     max_grad_norm: f32 => Field::MaxGradNorm, Fixed, |c, v| c.hyper.max_grad_norm = (v != 0.0).then_some(v);
@@ -169,6 +173,11 @@ overrides! {
     /// PER priority exponent alpha.
     #[arg(long)]
     per_alpha: f64 => Field::PerAlpha, Fixed, |c, v| c.hyper.per.alpha = v;
+    /// PER: where a new transition's priority starts. max: the largest seen; actor: its
+    /// |TD error| under the acting network, computed by the actors (Ape-X) or the sync
+    /// engine's stepper, capped at the largest seen. Ignored without --replay per.
+    #[arg(long, value_enum)]
+    initial_priority: InitialPriority => Field::InitialPriority, Fixed, |c, v| c.hyper.per.initial_priority = v;
     /// PER importance-sampling exponent at the start (annealed to 1).
     #[arg(long)]
     per_beta0: f64 => Field::PerBeta0, Fixed, |c, v| c.hyper.per.beta0 = v;

@@ -118,7 +118,7 @@ mod tests {
     #[test]
     fn the_default_run_is_small_and_a_huge_buffer_dominates() {
         let c = Preset::Default.config(dqn_env::EnvId::CartPole);
-        let shape = NetShape::for_env(c.hyper.env.spec(), &c.hyper.hidden).expect("shape");
+        let shape = c.hyper.net_shape().expect("shape");
         let parts = estimate(&c, &shape);
         assert!(total(&parts) < 200 << 20, "{parts:?}");
         let mut big = c.clone();

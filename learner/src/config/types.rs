@@ -107,6 +107,10 @@ pub struct Hyperparameters {
     pub loss: Loss,
     /// Double DQN targets.
     pub double_dqn: bool,
+    /// A dueling head: the last layer gives the state's value and each action's
+    /// advantage, and `Q = V + A - mean(A)` (Wang et al. 2016).
+    #[serde(default)]
+    pub dueling: bool,
     /// Global gradient-norm clip (None: off).
     pub max_grad_norm: Option<f32>,
     /// Env steps between greedy evaluations.
@@ -119,6 +123,27 @@ pub struct Hyperparameters {
     pub checkpoint_replay: bool,
     /// Prioritized replay's parameters (used with `replay = per`).
     pub per: PerParams,
+}
+
+impl Hyperparameters {
+    /// How the steps of this run are scored where they are made: with `gamma` when new
+    /// transitions start at their actor's priority (PER, `initial_priority = actor`),
+    /// else not at all.
+    pub fn scorer(&self) -> Option<dqn_rollout::Scorer> {
+        (self.replay == ReplayKind::Per
+            && self.per.initial_priority == crate::replay::InitialPriority::Actor)
+            .then_some(dqn_rollout::Scorer { gamma: self.gamma })
+    }
+
+    /// The Q-network this run learns: the env's observation in, its actions out, the
+    /// hidden widths and head between.
+    pub fn net_shape(&self) -> Result<dqn_nn::NetShape, dqn_nn::NetError> {
+        dqn_nn::NetShape::for_env_with(
+            self.env.spec(),
+            &self.hidden,
+            dqn_nn::Head::of(self.dueling),
+        )
+    }
 }
 
 fn unit_scale() -> f32 {

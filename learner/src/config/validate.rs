@@ -52,7 +52,7 @@ impl TrainConfig {
                 Rule::Other("give one or more widths >= 1".into()),
             ));
         }
-        let shape = dqn_nn::NetShape::for_env(h.env.spec(), &h.hidden).map_err(|e| {
+        let shape = h.net_shape().map_err(|e| {
             ConfigError::new(
                 Field::Hidden,
                 format!("{:?}", h.hidden),

@@ -6,7 +6,7 @@ use crate::config::Hyperparameters;
 use crate::metrics::Latency;
 use crate::replay::{Batch, ReplayBuffer, ReplayError, ReplaySnapshot};
 use crate::trainer::{Trainer, TrainerConfig, Workers, WorkersError};
-use dqn_nn::{NetError, NetShape, QNetwork};
+use dqn_nn::{NetError, QNetwork};
 use dqn_rollout::seed::{self, Rng, Stream};
 use dqn_wire::Transition;
 use std::time::Instant;
@@ -79,6 +79,8 @@ pub struct Agent {
     batch: Batch,
     batch_size: usize,
     tau: f32,
+    /// New transitions start at their actor's score (PER with `initial_priority = actor`).
+    actor_priorities: bool,
     inserted: u64,
     /// Time of one gradient step (forward, backward, Adam).
     pub train_step: Latency,
@@ -92,7 +94,7 @@ impl Agent {
     /// A fresh agent for `h`, training on `threads` threads: network initialised from the
     /// run seed.
     pub fn new(h: &Hyperparameters, threads: usize) -> Result<Self, AgentError> {
-        let shape = NetShape::for_env(h.env.spec(), &h.hidden)?;
+        let shape = h.net_shape()?;
         let online = QNetwork::init(shape, &mut seed::rng(h.seed, Stream::NetInit, 0));
         let trainer_cfg = TrainerConfig {
             adam: AdamParams::with_lr(h.learning_rate),
@@ -111,6 +113,7 @@ impl Agent {
             batch: Batch::with_capacity(h.batch_size),
             batch_size: h.batch_size,
             tau: h.tau,
+            actor_priorities: h.scorer().is_some(),
             inserted: 0,
             train_step: Latency::new(),
             replay_sample: Latency::new(),
@@ -118,10 +121,15 @@ impl Agent {
         })
     }
 
-    /// Stores one transition.
+    /// Stores one transition, at the priority its actor scored if `scored` and the run
+    /// takes actors' priorities, else at the largest.
     #[inline]
-    pub fn insert(&mut self, t: &Transition) {
-        self.replay.push(t);
+    pub fn insert(&mut self, t: &Transition, scored: bool) {
+        if scored && self.actor_priorities {
+            self.replay.push_scored(t);
+        } else {
+            self.replay.push(t);
+        }
         self.inserted += 1;
     }
 

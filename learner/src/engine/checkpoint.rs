@@ -26,7 +26,7 @@ use crate::engine::state::EngineState;
 use crate::replay::{ReplayKind, ReplaySnapshot};
 use crate::rundir::{IoError, RunDir};
 use dqn_env::{MAX_OBS_DIM, Observation};
-use dqn_nn::{NetShape, QNetwork};
+use dqn_nn::{Head, NetShape, QNetwork};
 use dqn_rollout::seed::Rng;
 use dqn_wire::Transition;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
@@ -252,7 +252,10 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         path: path.clone(),
         msg,
     };
-    let shape = NetShape::for_env(ck.config.hyper.env.spec(), &ck.config.hyper.hidden)
+    let shape = ck
+        .config
+        .hyper
+        .net_shape()
         .map_err(|e| encode(e.to_string()))?;
     let mut owned = Vec::new();
     net_tensors("online.", &shape, &ck.agent.online, &mut owned);
@@ -340,7 +343,8 @@ pub const POLICY_FORMAT: &str = "dqn-shm-policy";
 /// Writes the network `net` as `best.safetensors` (atomically): the tensors are the
 /// `state_dict` of PyTorch's `nn.Sequential(Linear, ReLU, ..., Linear)` without a prefix
 /// (`0.weight`, `0.bias`, `2.weight`, ...), so `load_state_dict` takes it as is; the
-/// metadata says where it came from and holds CRC-32C checksums like a checkpoint's.
+/// metadata names the head (`q` or `dueling`), says where the policy came from and holds
+/// CRC-32C checksums like a checkpoint's.
 pub fn write_policy(
     dir: &RunDir,
     net: &QNetwork,
@@ -350,6 +354,7 @@ pub fn write_policy(
     net_tensors("", net.shape(), net.params(), &mut owned);
     let meta = HashMap::from([
         ("format".to_string(), POLICY_FORMAT.to_string()),
+        ("head".to_string(), net.shape().head().name().to_string()),
         ("env_step".to_string(), origin.env_step.to_string()),
         ("updates".to_string(), origin.updates.to_string()),
         (
@@ -502,10 +507,19 @@ pub fn load_policy(path: &Path) -> Result<Policy, CheckpointError> {
             le_values(b.data(), f32::from_le_bytes),
         ));
     }
-    let (Some(&input), Some(&output)) = (sizes.first(), sizes.last()) else {
+    let (Some(&input), Some(&last)) = (sizes.first(), sizes.last()) else {
         return Err(format("no tensor 0.weight: not a policy".into()));
     };
-    let shape = NetShape::new(input, &sizes[1..sizes.len() - 1], output)
+    let (head, actions) = match meta.get("head").map(String::as_str) {
+        None | Some("q") => (Head::Q, last),
+        Some("dueling") => (Head::Dueling, last - 1),
+        Some(other) => {
+            return Err(format(format!(
+                "head {other:?} is neither \"q\" nor \"dueling\""
+            )));
+        }
+    };
+    let shape = NetShape::with_head(input, &sizes[1..sizes.len() - 1], actions, head)
         .map_err(|e| format(e.to_string()))?;
     let mut params = vec![0.0f32; shape.num_params()];
     for (layer, (w, b)) in shape.layers().iter().zip(&values) {
@@ -560,7 +574,9 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
     let cfg = &state.config;
     cfg.validate()
         .map_err(|e| incompatible(format!("its config: {e}")))?;
-    let shape = NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
+    let shape = cfg
+        .hyper
+        .net_shape()
         .map_err(|e| incompatible(e.to_string()))?;
 
     let tensor = |name: &str, dtype: Dtype, dims: &[usize]| -> Result<&[u8], CheckpointError> {
@@ -657,7 +673,7 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
                 terminated: term[i],
                 truncated: trunc[i],
                 steps: steps.as_ref().map_or(1, |s| s[i]),
-                reserved: 0,
+                priority: 0.0,
             })
             .collect();
         if let Some(i) = transitions.iter().position(|t| !t.is_valid(&env)) {

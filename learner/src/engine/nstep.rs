@@ -118,7 +118,7 @@ impl NStep {
             terminated: last.terminated,
             truncated: last.truncated,
             steps: self.pending.len() as u16,
-            reserved: 0,
+            priority: first.priority,
         }
     }
 }

@@ -188,9 +188,10 @@ impl<'a> Session<'a> {
         (self.agent.inserted() >= b.max_env_steps || episodes_spent).then_some(StopReason::Budget)
     }
 
-    /// Stores one transition; a training round may come due.
-    pub fn insert(&mut self, t: &Transition) {
-        self.agent.insert(t);
+    /// Stores one transition (at its actor's priority if `scored` and the run takes
+    /// them); a training round may come due.
+    pub fn insert(&mut self, t: &Transition, scored: bool) {
+        self.agent.insert(t, scored);
         let (h, n) = (&self.cfg.hyper, self.agent.inserted());
         if self.learn
             && n > h.learning_starts

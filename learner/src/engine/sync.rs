@@ -15,7 +15,8 @@ use dqn_rollout::Stepper;
 pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<RunMetrics, RunError> {
     let h = &session.config().hyper;
     let window = NStep::new(h.n_step, h.gamma);
-    let (mut stepper, mut window) = match resumed {
+    let scorer = h.scorer();
+    let (stepper, mut window) = match resumed {
         Some(EngineState::Sync(s)) => (
             Stepper::restore(h.env, h.schedule, &s.stepper)?,
             s.pending
@@ -31,6 +32,7 @@ pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<Run
         Some(other) => return Err(RunError::wrong_engine(other.engine(), h.engine)),
         None => (Stepper::new(h.env, h.schedule, h.seed, 0)?, window),
     };
+    let mut stepper = stepper.scored(scorer);
     let state = |stepper: &Stepper, window: &NStep| {
         EngineState::Sync(SyncState {
             stepper: stepper.state(),
@@ -43,7 +45,7 @@ pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<Run
             break reason;
         }
         let step = stepper.step(session.agent().online(), &mut acts)?;
-        window.push(&step.transition, |t| session.insert(t));
+        window.push(&step.transition, |t| session.insert(t, scorer.is_some()));
         if let Some(episode) = step.episode {
             session.episode(episode, step.epsilon)?;
         }

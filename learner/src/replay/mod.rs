@@ -12,7 +12,7 @@ mod recent;
 mod sumtree;
 mod uniform;
 
-pub use prioritized::{PerParams, Prioritized};
+pub use prioritized::{InitialPriority, PerParams, Prioritized};
 pub use recent::Recent;
 pub use sumtree::SumMinTree;
 pub use uniform::Uniform;
@@ -322,6 +322,16 @@ impl ReplayBuffer {
             Self::None(b) => b.push(t),
             Self::Uniform(b) => b.push(t),
             Self::Per(b) => b.push(t),
+        }
+    }
+
+    /// Stores one transition that its actor scored: prioritized replay starts it at its
+    /// score ([`Prioritized::push_scored`]); the others store it as [`Self::push`] does.
+    #[inline]
+    pub fn push_scored(&mut self, t: &Transition) {
+        match self {
+            Self::Per(b) => b.push_scored(t),
+            _ => self.push(t),
         }
     }
 

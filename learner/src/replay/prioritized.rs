@@ -12,6 +12,21 @@ use dqn_rollout::seed::Rng;
 use dqn_wire::Transition;
 use rand::RngExt;
 
+/// Where a new transition's priority comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "app", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum InitialPriority {
+    /// The largest priority seen so far (Schaul et al.): every new transition is drawn
+    /// soon, whatever it holds.
+    #[default]
+    Max,
+    /// Its |TD error| under the acting network, computed by whoever stepped the env (the
+    /// actors, as in Ape-X; the sync engine's own stepper), capped at the largest
+    /// priority seen. Transitions an actor sent unscored start at the largest.
+    Actor,
+}
+
 /// PER hyperparameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PerParams {
@@ -21,6 +36,9 @@ pub struct PerParams {
     pub beta0: f64,
     /// Added to |TD| so that no transition's priority is zero.
     pub eps: f64,
+    /// Where a new transition's priority comes from.
+    #[serde(default)]
+    pub initial_priority: InitialPriority,
 }
 
 impl Default for PerParams {
@@ -29,6 +47,7 @@ impl Default for PerParams {
             alpha: 0.6,
             beta0: 0.4,
             eps: 1e-6,
+            initial_priority: InitialPriority::Max,
         }
     }
 }
@@ -147,6 +166,21 @@ impl Prioritized {
     pub fn push(&mut self, t: &Transition) {
         let slot = self.ring.push(t);
         self.tree.set(slot, self.max_leaf);
+    }
+
+    /// Stores one transition at the priority its actor scored, `t.priority + eps`, at
+    /// most the current maximum: an actor can lower where its transitions start, never
+    /// raise them above what the learner's own TD errors have reached. The score was
+    /// validated (finite, >= 0) when it was received.
+    pub fn push_scored(&mut self, t: &Transition) {
+        let slot = self.ring.push(t);
+        let raw = (f64::from(t.priority) + self.params.eps).min(self.max_priority);
+        let leaf = if raw < self.max_priority {
+            power(raw, self.params.alpha)
+        } else {
+            self.max_leaf
+        };
+        self.tree.set(slot, leaf);
     }
 
     /// Transitions stored.
@@ -320,7 +354,7 @@ mod tests {
         let params = PerParams {
             alpha: 1.0,
             beta0: 0.5,
-            eps: 1e-6,
+            ..PerParams::default()
         };
         let mut p = filled(2, &[1.0, 3.0], params);
         let mut rng = seed::rng(0, Stream::Replay, 0);
@@ -338,6 +372,43 @@ mod tests {
         assert_eq!(p.beta(), 1.0);
         p.set_progress(0.5);
         assert!((p.beta() - 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_scored_transition_starts_at_its_score_and_never_above_the_largest() {
+        let params = PerParams {
+            alpha: 0.5,
+            ..PerParams::default()
+        };
+        let mut p = Prioritized::new(8, params).expect("buffer");
+        p.update_priorities(&[], &[]).expect("nothing to update");
+        let scored = |priority| Transition {
+            priority,
+            ..transition(0.0)
+        };
+        p.push(&transition(0.0));
+        p.push_scored(&scored(0.25));
+        p.push_scored(&scored(9.0));
+        p.push_scored(&scored(0.0));
+        let leaf = |p: &Prioritized, i| p.tree.get(i);
+        let p = &mut p;
+        assert_eq!(
+            leaf(p, 0),
+            1.0,
+            "unscored: the largest priority, 1 at the start"
+        );
+        assert!((leaf(p, 1) - (0.25f64 + 1e-6).sqrt()).abs() < 1e-9);
+        assert_eq!(leaf(p, 2), 1.0, "capped at the largest priority");
+        assert!(
+            (leaf(p, 3) - 1e-6f64.sqrt()).abs() < 1e-12,
+            "eps keeps it drawable"
+        );
+        p.update_priorities(&[0], &[3.0]).expect("finite");
+        p.push_scored(&scored(9.0));
+        assert!(
+            (leaf(p, 4) - (3.0f64 + 1e-6).sqrt()).abs() < 1e-9,
+            "the new largest"
+        );
     }
 
     #[test]

@@ -144,11 +144,10 @@ impl SweepSpec {
             for &schedule in &self.schedules {
                 let cfg = self.train_config(schedule, replay, 0);
                 cfg.validate().map_err(crate::engine::RunError::from)?;
-                let shape = dqn_nn::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
-                    .map_err(|e| StudyError::Invalid {
-                        field: "preset",
-                        problem: e.to_string(),
-                    })?;
+                let shape = cfg.hyper.net_shape().map_err(|e| StudyError::Invalid {
+                    field: "preset",
+                    problem: e.to_string(),
+                })?;
                 needs = needs.max(crate::config::memory::total(
                     &crate::config::memory::estimate(&cfg, &shape),
                 ));

@@ -18,7 +18,6 @@ use crate::adam::{self, Adam, AdamParams};
 use crate::replay::Batch;
 use crate::workers::{Cutter, split_evenly};
 use dqn_nn::linalg;
-use dqn_nn::qnet::argmax;
 use dqn_nn::{Activations, NetError, QNetwork};
 use nalgebra::DMatrix;
 use passes::Transposed;
@@ -368,25 +367,27 @@ impl RowPart<'_> {
         }
 
         let last = self.deltas.len() - 1;
-        let heads = nets.online.shape().sizes()[last + 1];
-        let out_delta = &mut self.deltas[last][..nj * heads];
+        let head = nets.online.shape().head();
+        let width = nets.online.shape().last_width();
+        let out_delta = &mut self.deltas[last][..nj * width];
         out_delta.fill(0.0);
-        let (q, q_next_target) = (&self.cur[last + 1], &self.next_target[last + 1]);
+        let (raw, raw_next_target) = (&self.cur[last + 1], &self.next_target[last + 1]);
         for (jj, (t, &w)) in transitions.iter().zip(weights).enumerate() {
-            let next_col = &q_next_target[jj * heads..][..heads];
+            let row = jj * width..(jj + 1) * width;
+            let next_target = &raw_next_target[row.clone()];
             let a_next = if double {
-                argmax(&self.next_online[last + 1][jj * heads..][..heads])
+                head.greedy(&self.next_online[last + 1][row.clone()])
             } else {
-                argmax(next_col)
+                head.greedy(next_target)
             } as usize;
             let bootstrap = if t.terminated != 0 {
                 0.0
             } else {
-                cfg.discount(t.steps) * next_col[a_next]
+                cfg.discount(t.steps) * head.q(next_target, a_next)
             };
             let y = t.reward + bootstrap;
             let a = t.action as usize;
-            let delta = q[jj * heads + a] - y;
+            let delta = head.q(&raw[row.clone()], a) - y;
             self.td[jj] = delta;
             let (l, dl) = match cfg.loss {
                 Loss::Huber if delta.abs() <= 1.0 => (0.5 * delta * delta, delta),
@@ -394,7 +395,7 @@ impl RowPart<'_> {
                 Loss::Mse => (delta * delta, 2.0 * delta),
             };
             self.losses[jj] = f64::from(w * l);
-            out_delta[jj * heads + a] = w * dl / n;
+            head.backward(a, w * dl / n, &mut out_delta[row]);
         }
         passes::back_deltas(nets.online, &self.cur, &mut self.deltas, nj);
     }
@@ -436,7 +437,7 @@ mod tests {
     use super::*;
     use crate::replay::Batch;
     use dqn_env::{EnvId, Observation};
-    use dqn_nn::NetShape;
+    use dqn_nn::{Head, NetShape};
     use dqn_rollout::seed::{self, Stream};
     use dqn_wire::Transition;
     use rand::RngExt;
@@ -493,7 +494,17 @@ mod tests {
     }
 
     fn trainer_of(env: EnvId, hidden: &[usize], loss: Loss, double_dqn: bool) -> Trainer {
-        let shape = NetShape::for_env(env.spec(), hidden).expect("shape");
+        trainer_with(env, hidden, Head::Q, loss, double_dqn)
+    }
+
+    fn trainer_with(
+        env: EnvId,
+        hidden: &[usize],
+        head: Head,
+        loss: Loss,
+        double_dqn: bool,
+    ) -> Trainer {
+        let shape = NetShape::for_env_with(env.spec(), hidden, head).expect("shape");
         let online = QNetwork::init(shape, &mut seed::rng(1, Stream::NetInit, 0));
         let mut t = Trainer::new(online, config(0.9, loss, double_dqn, None), 16);
         // A target network different from the online one, so Double DQN matters.
@@ -504,8 +515,20 @@ mod tests {
         t
     }
 
-    /// f64 forward pass over the documented flat layout.
+    /// f64 Q-values over the documented flat layout and head.
     fn forward64(shape: &NetShape, p: &[f64], x: &[f32]) -> Vec<f64> {
+        let raw = layers64(shape, p, x);
+        match shape.head() {
+            Head::Q => raw,
+            Head::Dueling => {
+                let mean = raw[1..].iter().sum::<f64>() / (raw.len() - 1) as f64;
+                raw[1..].iter().map(|a| raw[0] + a - mean).collect()
+            }
+        }
+    }
+
+    /// f64 last-layer outputs over the documented flat layout.
+    fn layers64(shape: &NetShape, p: &[f64], x: &[f32]) -> Vec<f64> {
         let mut h: Vec<f64> = x[..shape.input()].iter().map(|v| f64::from(*v)).collect();
         let layers = shape.layers();
         for (l, layer) in layers.iter().enumerate() {
@@ -583,14 +606,24 @@ mod tests {
     fn gradients_match_finite_differences() {
         // Narrow layers only (scalar tails, dot products), and wide hidden layers beside
         // a narrow input layer (its transposed gradient) and action head.
-        for (env, loss, double, hidden) in [
-            (EnvId::CartPole, Loss::Huber, true, &[7, 5][..]),
-            (EnvId::CartPole, Loss::Mse, false, &[7, 5]),
-            (EnvId::CartPole, Loss::Huber, false, &[20, 17]),
-            (EnvId::Acrobot, Loss::Huber, true, &[16, 33]),
-            (EnvId::MountainCar, Loss::Mse, false, &[7, 5]),
+        // A dueling head on every env, with both losses and with and without Double DQN.
+        for (env, head, loss, double, hidden) in [
+            (EnvId::CartPole, Head::Q, Loss::Huber, true, &[7, 5][..]),
+            (EnvId::CartPole, Head::Q, Loss::Mse, false, &[7, 5]),
+            (EnvId::CartPole, Head::Q, Loss::Huber, false, &[20, 17]),
+            (EnvId::Acrobot, Head::Q, Loss::Huber, true, &[16, 33]),
+            (EnvId::MountainCar, Head::Q, Loss::Mse, false, &[7, 5]),
+            (EnvId::CartPole, Head::Dueling, Loss::Huber, true, &[7, 5]),
+            (EnvId::Acrobot, Head::Dueling, Loss::Mse, false, &[16, 33]),
+            (
+                EnvId::MountainCar,
+                Head::Dueling,
+                Loss::Huber,
+                false,
+                &[20, 17],
+            ),
         ] {
-            let mut t = trainer_of(env, hidden, loss, double);
+            let mut t = trainer_with(env, hidden, head, loss, double);
             let b = batch_of(env, 12, 4);
             let reported = t.compute_gradients(&b);
             let p0: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
@@ -610,7 +643,7 @@ mod tests {
             }
             assert!(
                 worst < 1e-2,
-                "{env} {loss:?} double={double} {hidden:?}: worst relative error {worst}"
+                "{env} {head:?} {loss:?} double={double} {hidden:?}: worst relative error {worst}"
             );
         }
     }
@@ -652,14 +685,17 @@ mod tests {
     fn a_step_computes_the_same_bits_on_any_number_of_threads() {
         // Batches that split unevenly, shapes on every kernel path (narrow only, wide
         // hidden layers of one and several gradient parts), with and without Double DQN
-        // and clipping; Adam over more than one part of parameters at 256 x 256.
-        for (hidden, double, clip, n) in [
-            (&[64, 64][..], true, Some(0.5), 61),
-            (&[256, 256], false, None, 64),
-            (&[20, 17], true, None, 13),
-            (&[7, 5], false, Some(1e-3), 5),
+        // and clipping, with either head; Adam over more than one part of parameters at
+        // 256 x 256.
+        for (hidden, head, double, clip, n) in [
+            (&[64, 64][..], Head::Q, true, Some(0.5), 61),
+            (&[256, 256], Head::Q, false, None, 64),
+            (&[20, 17], Head::Q, true, None, 13),
+            (&[7, 5], Head::Q, false, Some(1e-3), 5),
+            (&[64, 64], Head::Dueling, true, None, 37),
         ] {
-            let shape = NetShape::for_env(EnvId::CartPole.spec(), hidden).expect("shape");
+            let shape =
+                NetShape::for_env_with(EnvId::CartPole.spec(), hidden, head).expect("shape");
             let online = QNetwork::init(shape, &mut seed::rng(3, Stream::NetInit, 0));
             let cfg = config(0.99, Loss::Huber, double, clip);
             let run = |threads: usize| {
@@ -681,7 +717,7 @@ mod tests {
             for threads in [2, 3, 4] {
                 assert!(
                     run(threads) == one,
-                    "{hidden:?} double={double}: {threads} threads differ from one"
+                    "{hidden:?} {head:?} double={double}: {threads} threads differ from one"
                 );
             }
         }

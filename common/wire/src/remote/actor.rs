@@ -395,7 +395,7 @@ impl ActorTransport for RemoteActorLink {
         &self,
         generation: u32,
         batch_size: usize,
-        num_params: usize,
+        net: &dqn_nn::NetShape,
     ) -> Result<Claimed, LinkError> {
         let who = transport::Claimant {
             run: &self.run,
@@ -404,7 +404,7 @@ impl ActorTransport for RemoteActorLink {
             timeout: self.connect_timeout,
             generation,
             batch_size,
-            num_params,
+            net,
         };
         transport::claim_slot(
             self,

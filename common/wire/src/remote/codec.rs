@@ -215,7 +215,7 @@ mod tests {
         assert_eq!(size_of::<Transition>(), 12 * 4 + 4 * 4);
         assert_eq!(
             size_of::<BatchHeader>(),
-            4 * 4 + 16 + 6 * 8 + 8 + 2 * 4 + 8 + 4 * 4
+            4 * 4 + 16 + 6 * 8 + 8 + 2 * 4 + 8 + 6 * 4
         );
         assert_eq!(size_of::<WeightsHeader>(), 6 * 4 + 3 * 8);
         assert_eq!(size_of::<Credits>(), 4 * 4 + 64 * (8 + 16 + 4 + 8 + 16 + 4));

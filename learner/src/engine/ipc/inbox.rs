@@ -275,7 +275,7 @@ impl Runner<'_> {
             let lane = &mut stats.running[i % lanes];
             let mut stored = 0;
             lane.window.push(t, |s| {
-                session.insert(s);
+                session.insert(s, h.scored == 1);
                 stored += 1;
             });
             stats.transitions_stored += stored;

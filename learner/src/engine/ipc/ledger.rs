@@ -359,7 +359,9 @@ impl Ledger {
         let slot_ok = h.slot().is_some_and(|s| s < self.slots);
         let count_ok = h.count as usize == payload_len
             && match h.kind() {
-                Some(Kind::Data) => h.lanes <= MAX_LANES && h.count.is_multiple_of(h.lane_count()),
+                Some(Kind::Data) => {
+                    h.lanes <= MAX_LANES && h.count.is_multiple_of(h.lane_count()) && h.scored <= 1
+                }
                 Some(Kind::Claim | Kind::Last) => payload_len == 0,
                 None => false,
             };
@@ -815,8 +817,17 @@ mod tests {
             h.lanes = lanes;
             assert_eq!(ledger.admit(&h, 8), Admission::Accepted, "{lanes} lanes");
         }
+        for (scored, admitted) in [(0, true), (1, true), (2, false), (u32::MAX, false)] {
+            let mut h = header(0, 0, 0);
+            h.scored = scored;
+            assert_eq!(
+                ledger.admit(&h, 8) == Admission::Accepted,
+                admitted,
+                "scored = {scored}"
+            );
+        }
         let m = ledger.metrics();
-        assert_eq!(m.batches_bad_header, 9);
+        assert_eq!(m.batches_bad_header, 11);
         assert!(
             m.actors.is_empty(),
             "no stats were made for a refused header"

@@ -224,6 +224,7 @@ impl<'a> Runner<'a> {
         let expected = Expected {
             batch_size: cfg.ipc.actor_batch,
             num_params: settings.num_params,
+            head: dqn_wire::head_code(dqn_nn::Head::of(cfg.hyper.dueling)),
             env: cfg.hyper.env,
         };
         let now = Instant::now();

@@ -94,6 +94,7 @@ pub(super) mod fixture {
             Expected {
                 batch_size: BATCH as usize,
                 num_params: 100,
+                head: 0,
                 env: dqn_env::EnvId::CartPole,
             },
             None,

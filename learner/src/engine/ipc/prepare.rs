@@ -83,7 +83,9 @@ impl Prepared {
     pub fn new(cfg: &TrainConfig, dir: &RunDir) -> Result<Self, RunError> {
         let bin = actor_binary(cfg.ipc.actor_bin.as_deref())?;
         let run_id = cfg.ipc.run_id.clone().unwrap_or_else(default_run_id);
-        let shape = dqn_nn::NetShape::for_env(cfg.hyper.env.spec(), &cfg.hyper.hidden)
+        let shape = cfg
+            .hyper
+            .net_shape()
             .map_err(crate::engine::agent::AgentError::from)?;
         let settings = Settings {
             max_actors: cfg.actor_slots(),

@@ -59,6 +59,8 @@ pub struct Expected {
     pub batch_size: usize,
     /// Parameters of the network.
     pub num_params: usize,
+    /// The network's head ([`dqn_wire::head_code`]).
+    pub head: u32,
     /// The run's environment.
     pub env: dqn_env::EnvId,
 }
@@ -170,7 +172,7 @@ impl Slots {
         if !admitted {
             return refuse(&mut self.slots[slot], Refusal::Env);
         }
-        if h.num_params != expected.num_params as u64 {
+        if h.num_params != expected.num_params as u64 || h.head != expected.head {
             return refuse(&mut self.slots[slot], Refusal::Shape);
         }
         let mut displaced = None;
@@ -263,6 +265,7 @@ mod tests {
     const EXPECTED: Expected = Expected {
         batch_size: 64,
         num_params: 100,
+        head: 0,
         env: dqn_env::EnvId::CartPole,
     };
 
@@ -362,6 +365,13 @@ mod tests {
         assert_eq!(
             slots.decide(&h, EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::Shape)
+        );
+        let mut h = claim(1, 3, ASSIGN_GENERATION);
+        h.head = 1;
+        assert_eq!(
+            slots.decide(&h, EXPECTED, false, &mut alive),
+            Decision::Refuse(Refusal::Shape),
+            "a dueling actor in a plain run"
         );
         let acrobot = dqn_env::EnvId::Acrobot;
         for (env, obs_dim, num_actions) in [(acrobot.code(), 4, 2), (1, 6, 2), (1, 4, 3), (0, 4, 2)]

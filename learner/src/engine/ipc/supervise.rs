@@ -179,6 +179,8 @@ impl Runner<'_> {
             batch_size: cfg.ipc.actor_batch,
             hidden: cfg.hyper.hidden.clone(),
             envs: cfg.ipc.envs_per_actor,
+            dueling: cfg.hyper.dueling,
+            scorer: cfg.hyper.scorer(),
         };
         let log = self.spawner.log(index, generation);
         self.actors.spawn(&self.spawner.bin, &args, &log)?;
