@@ -170,8 +170,13 @@ impl Stepper {
             let action = explored.unwrap_or_else(|| argmax(q));
             let q_taken = q[action as usize];
             if let Some(mut step) = self.apply(action, epsilon)? {
-                let q_next = net.q_values(&step.transition.next_obs[..dim], acts);
-                scorer.assign(&mut step.transition, q_taken, q_next);
+                let t = &mut step.transition;
+                let q_next: &[f32] = if t.terminated == 0 {
+                    net.q_values(&t.next_obs[..dim], acts)
+                } else {
+                    &[]
+                };
+                scorer.assign(t, q_taken, q_next);
                 return Ok(step);
             }
         }
