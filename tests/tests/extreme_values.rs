@@ -128,6 +128,8 @@ fn learner_train_refuses_every_extreme_value() {
         refused("learner", &base, flag, "0", Some(&out));
     }
     refused("learner", &base, "--n-step", "11", Some(&out));
+    refused("learner", &base, "--initial-priority", "largest", Some(&out));
+    refused("learner", &base, "--dueling", "maybe", Some(&out));
     refused("learner", &base, "--envs-per-actor", "257", Some(&out));
     refused("learner", &base, "--learner-threads", "257", Some(&out));
     for v in ["1e400", "nan", "-1", "0"] {
@@ -259,6 +261,7 @@ fn the_actor_refuses_every_extreme_value() {
         "--connect-timeout",
         "--send-timeout",
         "--generation",
+        "--priority-gamma",
     ] {
         for v in EXTREMES {
             refused("actor", &base, flag, v, None);
