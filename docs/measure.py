@@ -452,6 +452,42 @@ def envs(args):
     s.finish("\n".join(md))
 
 
+def initial(args):
+    """Issue 38's third goal side by side: PER's time per update (replay sample + priority
+    update) with `--initial-priority max` and `actor`, same seeds and fixed budgets (so both
+    take the same updates), sync engine, alternated run by run, `--repeat` rounds."""
+    s = Section("initial-priority")
+    cases = [("mountaincar", 40000), ("acrobot", 30000), ("cartpole", 30000)]
+    got = {}
+    for env, steps in cases:
+        for _ in range(args.repeat):
+            for seed in (0, 1, 2):
+                for init in ("max", "actor"):
+                    d = Path(tempfile.mkdtemp(prefix="dqn-measure-initial-"))
+                    s.run([BIN / "learner", "-q", "train", "--env", env, "--engine", "sync",
+                           "--replay", "per", "--initial-priority", init, "--seed", seed,
+                           "--max-env-steps", steps, "--final-eval-episodes", 5,
+                           "--no-tensorboard", "--out", d / "r"])
+                    m = json.loads((d / "r" / "metrics.json").read_text())
+                    shutil.rmtree(d)
+                    per = (m["replay_sample"]["sum"] + m["replay_update"]["sum"]) / max(1, m["updates"])
+                    got.setdefault((env, init), []).append((per, m["train_step"]["sum"] / max(1, m["updates"]), m["updates"]))
+    cmd = ("learner train --env E --engine sync --replay per --initial-priority max|actor --seed S"
+           " --max-env-steps N, S in 0..=2")
+    md = [s.stamp(cmd) + f" {args.repeat} rounds of the 3 seeds, max and actor alternated run by run;"
+          " median [min-max] over the runs.", "",
+          "| env | env steps | updates | PER us per update, max | PER us per update, actor | actor / max | train step us, max / actor |",
+          "|---|---|---|---|---|---|---|"]
+    for env, steps in cases:
+        a, b = got[(env, "max")], got[(env, "actor")]
+        pa, pb = [x[0] for x in a], [x[0] for x in b]
+        ma, mb = statistics.median(pa), statistics.median(pb)
+        ta, tb = statistics.median([x[1] for x in a]), statistics.median([x[1] for x in b])
+        md.append(f"| {env} | {steps:,} | {a[0][2]:,} | {ma:.2f} [{min(pa):.2f}-{max(pa):.2f}] "
+                  f"| {mb:.2f} [{min(pb):.2f}-{max(pb):.2f}] | {mb / ma:.2f}x | {ta:.0f} / {tb:.0f} |")
+    s.finish("\n".join(md))
+
+
 def stay(args):
     """Issue 16's goals: the sync bench (both presets, both replays, a figure), then the ipc
     engine at 1M env steps with 2 actors, one run at a time."""
@@ -668,6 +704,7 @@ SECTIONS = {
     "stay": stay,
     "stay-variants": stay_variants,
     "envs": envs,
+    "initial-priority": initial,
     "pipeline": pipeline,
     "envs-per-actor": envs_per_actor,
     "latency": latency,
