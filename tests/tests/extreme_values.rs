@@ -128,7 +128,13 @@ fn learner_train_refuses_every_extreme_value() {
         refused("learner", &base, flag, "0", Some(&out));
     }
     refused("learner", &base, "--n-step", "11", Some(&out));
-    refused("learner", &base, "--initial-priority", "largest", Some(&out));
+    refused(
+        "learner",
+        &base,
+        "--initial-priority",
+        "largest",
+        Some(&out),
+    );
     refused("learner", &base, "--dueling", "maybe", Some(&out));
     refused("learner", &base, "--envs-per-actor", "257", Some(&out));
     refused("learner", &base, "--learner-threads", "257", Some(&out));
