@@ -263,7 +263,11 @@ class Actor:
             start,
         )
         d_service = self._open_until("data-ready service", lambda: event("data_ready"), start)
-        c_service = self._open_until("credits service", lambda: pubsub("credits", wire.Credits), start)
+        c_service = self._open_until(
+            "credits service",
+            lambda: pubsub("credits", iox2.Slice[wire.SlotCredit], wire.CreditsHeader),
+            start,
+        )
         slots = t_service.static_config.max_publishers
         if self.index >= slots:
             raise ActorError(
@@ -305,26 +309,39 @@ class Actor:
             raise ActorError(f"learner gone: learner process {pid} exited")
 
     def _newest_credits(self):
+        """The newest credits' header and this slot's part (None: the run has no such
+        slot), or None when none arrived."""
         newest = None
         while True:
             sample = self._credits.receive()
             if sample is None:
                 break
-            c = sample.payload().contents
-            if c.layout != wire.LAYOUT_VERSION:
-                raise ActorError(
-                    f"incompatible learner: it sends credit layout {c.layout}, this actor speaks {wire.LAYOUT_VERSION}"
-                )
-            newest = wire.Credits.from_buffer_copy(c)
-        if newest is not None:
-            i = self.index
-            self._credits_seen = True
-            self._granted = newest.granted[i]
-            self._owner = tuple(newest.owner[i])
-            self._credit_stop = newest.stop != 0
-            if newest.learner_pid:
-                self._learner_pid = newest.learner_pid
-        return newest
+            newest = sample
+        if newest is None:
+            return None
+        h = wire.CreditsHeader.from_buffer_copy(newest.user_header().contents)
+        if h.layout != wire.LAYOUT_VERSION:
+            raise ActorError(
+                f"incompatible learner: it sends credit layout {h.layout}, this actor speaks {wire.LAYOUT_VERSION}"
+            )
+        # The binding reports a slice's length in bytes (iceoryx2 issue #1533): accept both.
+        got = newest.header.number_of_elements
+        size = ctypes.sizeof(wire.SlotCredit)
+        if h.slots > wire.MAX_ACTORS or got not in (h.slots, h.slots * size):
+            raise ActorError(
+                f"incompatible learner: its credits announce {h.slots} slots and carry {got}"
+            )
+        mine = None
+        if self.index < h.slots:
+            mine = wire.SlotCredit.from_address(newest.payload_ptr + self.index * size)
+            mine = wire.SlotCredit.from_buffer_copy(mine)
+        self._credits_seen = True
+        self._granted = mine.granted if mine else 0
+        self._owner = tuple(mine.owner) if mine else (0, 0)
+        self._credit_stop = h.stop != 0
+        if h.learner_pid:
+            self._learner_pid = h.learner_pid
+        return (h, mine)
 
     def _sleep_on_credits(self):
         try:
@@ -420,10 +437,15 @@ class Actor:
         while True:
             c = self._newest_credits()
             if c is not None:
-                if tuple(c.owner[i]) == self._me:
-                    return c.generation[i], c.steps[i]
-                if tuple(c.refused[i]) == self._me:
-                    reason = wire.REFUSALS.get(c.refusal[i], f"reason code {c.refusal[i]}")
+                h, mine = c
+                if mine is None:
+                    raise ActorError(
+                        f"slot {i} refused: the run has {h.slots} actor slots, 0 to {h.slots - 1}"
+                    )
+                if tuple(mine.owner) == self._me:
+                    return mine.generation, mine.steps
+                if tuple(mine.refused) == self._me:
+                    reason = wire.REFUSALS.get(mine.refusal, f"reason code {mine.refusal}")
                     raise ActorError(f"slot {i} refused: {reason}")
             self._check_learner()
             if self._stop.requested:

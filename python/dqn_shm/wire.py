@@ -8,8 +8,8 @@ what iceoryx2 does not compare (the meaning of the fields).
 
 import ctypes
 
-LAYOUT_VERSION = 9
-MAX_ACTORS = 64
+LAYOUT_VERSION = 10
+MAX_ACTORS = 256
 MAX_OBS_DIM = 6
 MAX_LANES = 1024
 ASSIGN_GENERATION = 0xFFFF_FFFF
@@ -113,25 +113,36 @@ class WeightsHeader(ctypes.Structure):
         return "dqn::WeightsHeader"
 
 
-class Credits(ctypes.Structure):
-    """Flow control, slot ownership and the stop order (the latest value wins)."""
+class CreditsHeader(ctypes.Structure):
+    """Header of the credits (the latest value wins): one SlotCredit per slot follows."""
 
     _fields_ = [
         ("layout", ctypes.c_uint32),
         ("stop", ctypes.c_uint32),
         ("learner_pid", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
-        ("granted", ctypes.c_uint64 * MAX_ACTORS),
-        ("owner", (ctypes.c_uint64 * 2) * MAX_ACTORS),
-        ("generation", ctypes.c_uint32 * MAX_ACTORS),
-        ("steps", ctypes.c_uint64 * MAX_ACTORS),
-        ("refused", (ctypes.c_uint64 * 2) * MAX_ACTORS),
-        ("refusal", ctypes.c_uint32 * MAX_ACTORS),
+        ("slots", ctypes.c_uint32),
     ]
 
     @staticmethod
     def type_name():
-        return "dqn::Credits"
+        return "dqn::CreditsHeader"
+
+
+class SlotCredit(ctypes.Structure):
+    """One slot's credit, owner and last refusal."""
+
+    _fields_ = [
+        ("granted", ctypes.c_uint64),
+        ("owner", ctypes.c_uint64 * 2),
+        ("steps", ctypes.c_uint64),
+        ("refused", ctypes.c_uint64 * 2),
+        ("generation", ctypes.c_uint32),
+        ("refusal", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name():
+        return "dqn::SlotCredit"
 
 
 def service_names(run, index):
@@ -154,7 +165,7 @@ def layout_table():
     """Name, size and alignment of every wire type, and each field's offset: what the
     Rust side must agree with (tests/tests/python_actor.rs compares them)."""
     table = {}
-    for t in (Transition, BatchHeader, WeightsHeader, Credits):
+    for t in (Transition, BatchHeader, WeightsHeader, CreditsHeader, SlotCredit):
         fields = {name: getattr(t, name).offset for name, _ in t._fields_}
         table[t.type_name()] = {
             "size": ctypes.sizeof(t),

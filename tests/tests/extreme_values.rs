@@ -93,6 +93,7 @@ fn learner_train_refuses_every_extreme_value() {
         "--wait-for-actors",
         "--wait-timeout",
         "--progress-every",
+        "--join-slots",
     ];
     for flag in flags {
         for v in EXTREMES {
@@ -137,6 +138,22 @@ fn learner_train_refuses_every_extreme_value() {
     );
     refused("learner", &base, "--dueling", "maybe", Some(&out));
     refused("learner", &base, "--envs-per-actor", "257", Some(&out));
+    refused("learner", &base, "--join-slots", "257", Some(&out));
+    let ipc = ["train", "--out", out.as_str(), "--engine", "ipc"];
+    refused(
+        "learner",
+        &[&ipc[..], &["--actors", "0"]].concat(),
+        "--join-slots",
+        "0",
+        Some(&out),
+    );
+    refused(
+        "learner",
+        &[&ipc[..], &["--join-slots", "200"]].concat(),
+        "--actors",
+        "57",
+        Some(&out),
+    );
     refused("learner", &base, "--learner-threads", "257", Some(&out));
     for v in ["1e400", "nan", "-1", "0"] {
         refused("learner", &base, "--learning-rate", v, Some(&out));
@@ -247,7 +264,7 @@ fn the_study_commands_refuse_every_extreme_value() {
     // row is valid.
     let o = run(
         "learner",
-        &["bench", "pipeline", "--actors", "1,99"].map(String::from),
+        &["bench", "pipeline", "--actors", "1,300"].map(String::from),
     );
     assert_eq!(o.status.code(), Some(2));
     assert!(

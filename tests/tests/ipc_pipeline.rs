@@ -538,3 +538,64 @@ fn many_actors_all_deliver_and_idle_ones_sleep_through_weight_broadcasts() {
         );
     }
 }
+
+#[test]
+fn a_run_of_256_slots_takes_an_actor_in_its_last_slot_and_none_beyond() {
+    let _serial = serial();
+    let tmp = Scratch::new("ipc-256-slots");
+    let dir = tmp.join("run");
+    let run = unique_run_id("slots");
+    let before = shm_files();
+    let mut l = integration_tests::spawn(
+        "learner",
+        &[
+            "train",
+            "--engine",
+            "ipc",
+            "--actors",
+            "0",
+            "--join-slots",
+            "256",
+            "--max-env-steps",
+            "8000",
+            "--learning-starts",
+            "1000",
+            "--final-eval-episodes",
+            "1",
+            "--run-id",
+            &run,
+            "--out",
+            &dir,
+        ],
+    );
+    let beyond = Command::new(bin("actor"))
+        .args(["--run", &run, "--index", "256", "--connect-timeout", "1"])
+        .output()
+        .expect("actor starts");
+    let err = String::from_utf8_lossy(&beyond.stderr);
+    assert_eq!(beyond.status.code(), Some(2), "{err}");
+    assert!(err.contains("must be below 256"), "{err}");
+    let last = Command::new(bin("actor"))
+        .args(["--run", &run, "--index", "255", "--seed", "4"])
+        .args(["--connect-timeout", "60"])
+        .output()
+        .expect("actor starts");
+    let err = String::from_utf8_lossy(&last.stderr);
+    assert!(last.status.success(), "{err}");
+    assert!(err.contains("claimed slot 255"), "{err}");
+    let status = wait_exit(&mut l, "the learner did not finish");
+    let err = stderr_of(&mut l);
+    assert!(status.success(), "{err}");
+    let m = metrics(&dir);
+    assert_eq!(m["transitions_dropped"], 0);
+    assert_eq!(m["transitions_sent"], m["transitions_received"]);
+    let listed = m["actors"].as_array().expect("actors");
+    assert_eq!(listed.len(), 1, "{listed:?}");
+    assert_eq!(listed[0]["index"], 255);
+    assert!(listed[0]["batches_received"].as_u64().expect("received") > 0);
+    assert_eq!(
+        new_shm_files(&before),
+        Vec::<String>::new(),
+        "shm left behind"
+    );
+}

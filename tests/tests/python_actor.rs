@@ -7,7 +7,7 @@
 
 use dqn_env::EnvId;
 use dqn_wire::Transition;
-use dqn_wire::{BatchHeader, Credits, WeightsHeader};
+use dqn_wire::{BatchHeader, CreditsHeader, SlotCredit, WeightsHeader};
 use iceoryx2::prelude::ZeroCopySend;
 use integration_tests::{
     KillOnDrop, Scratch, actor_stats, metrics, python, repo, serial, signal, spawn, stderr_of, u,
@@ -149,18 +149,23 @@ fn the_python_wire_types_are_the_rust_ones() {
             ],
         ),
         (
-            rust_type::<Credits>(),
+            rust_type::<CreditsHeader>(),
             vec![
-                ("layout", offset_of!(Credits, layout)),
-                ("stop", offset_of!(Credits, stop)),
-                ("learner_pid", offset_of!(Credits, learner_pid)),
-                ("reserved", offset_of!(Credits, reserved)),
-                ("granted", offset_of!(Credits, granted)),
-                ("owner", offset_of!(Credits, owner)),
-                ("generation", offset_of!(Credits, generation)),
-                ("steps", offset_of!(Credits, steps)),
-                ("refused", offset_of!(Credits, refused)),
-                ("refusal", offset_of!(Credits, refusal)),
+                ("layout", offset_of!(CreditsHeader, layout)),
+                ("stop", offset_of!(CreditsHeader, stop)),
+                ("learner_pid", offset_of!(CreditsHeader, learner_pid)),
+                ("slots", offset_of!(CreditsHeader, slots)),
+            ],
+        ),
+        (
+            rust_type::<SlotCredit>(),
+            vec![
+                ("granted", offset_of!(SlotCredit, granted)),
+                ("owner", offset_of!(SlotCredit, owner)),
+                ("steps", offset_of!(SlotCredit, steps)),
+                ("refused", offset_of!(SlotCredit, refused)),
+                ("generation", offset_of!(SlotCredit, generation)),
+                ("refusal", offset_of!(SlotCredit, refusal)),
             ],
         ),
     ];
@@ -472,7 +477,7 @@ fn python_actors_die_interrupted_or_killed_and_a_killed_learner_stops_them_withi
 fn the_console_entry_refuses_bad_values_with_usage_errors() {
     for (args, says) in [
         (vec!["--run", "a b", "--index", "0"], "run id"),
-        (vec!["--run", "r", "--index", "64"], "index 64"),
+        (vec!["--run", "r", "--index", "256"], "index 256"),
         (
             vec!["--run", "r", "--index", "0", "--schedule", "exp:2"],
             "out of range",

@@ -317,9 +317,9 @@ fn wrong_endpoints_ports_runs_and_networks_get_clear_errors() {
         (
             vec![
                 "--actors",
-                "60",
+                "250",
                 "--remote-actors",
-                "3",
+                "5",
                 "--listen",
                 free.as_str(),
             ],

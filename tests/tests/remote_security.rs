@@ -325,8 +325,9 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
             .expect("credits")
             .expect("credits before the timeout");
         let c = codec::decode_credits(&sample.payload().to_bytes()).expect("credits decode");
-        if c.owner[1] == node && c.granted[1] > 0 {
-            break (c.generation[1], c.granted[1]);
+        let slot = c.slots[1];
+        if slot.owner == node && slot.granted > 0 {
+            break (slot.generation, slot.granted);
         }
     };
     let batch = vec![Transition::default(); 64];
@@ -352,7 +353,7 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
         );
         if let Ok(Some(sample)) = credits.recv_timeout(Duration::from_millis(100)) {
             let c = codec::decode_credits(&sample.payload().to_bytes()).expect("credits");
-            if c.granted[1] > first_grant {
+            if c.slots[1].granted > first_grant {
                 break;
             }
         }

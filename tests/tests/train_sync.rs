@@ -184,7 +184,7 @@ fn bad_input_exits_2_with_a_clear_message() {
         (vec!["--buffer-size", "0"], "--buffer-size"),
         (vec!["--checkpoint-every", "0"], "--checkpoint-every"),
         (vec!["--max-episodes", "0"], "--max-episodes"),
-        (vec!["--actors", "63"], "--actors"),
+        (vec!["--actors", "255"], "--actors"),
         (vec!["--max-seconds", "nan"], "--max-seconds"),
         (vec!["--gamma", "1.5"], "--gamma"),
         (vec!["--tau", "0"], "--tau"),

@@ -3,7 +3,7 @@
 
 use super::error::{WireError, io};
 use super::liveness::{LOOK_EVERY, ProcessWatch};
-use super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
+use super::messages::{BatchHeader, Kind, MAX_ACTORS, SlotCredits, WeightsHeader, node_words};
 use super::services::{Ipc, credits, events, transitions, weights};
 use super::transport::{
     self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
@@ -97,12 +97,9 @@ impl ActorLink {
         let c_service = open_until(cfg, start, "credits service", || credits::open(&node, run))?;
         let slots = t_service.static_config().max_publishers();
         if cfg.index as usize >= slots {
-            return Err(LinkError::Refused {
+            return Err(LinkError::NoSuchSlot {
                 index: cfg.index,
-                reason: format!(
-                    "the run has {slots} actor slots, 0 to {}",
-                    slots.saturating_sub(1)
-                ),
+                slots: slots as u32,
             });
         }
         let c_ready = open_until(cfg, start, "credits-ready service", || {
@@ -175,18 +172,23 @@ impl ActorLink {
     }
 
     /// Reads the newest credits, if any arrived.
-    fn newest_credits(&self) -> Result<Option<Credits>, LinkError> {
+    fn newest_credits(&self) -> Result<Option<SlotCredits>, LinkError> {
         let mut newest = None;
         while let Some(sample) = self.credits.receive().map_err(io("credits", "receiving"))? {
-            transport::check_credits_layout(&sample)?;
-            newest = Some(*sample);
+            let header = *sample.user_header();
+            transport::check_credits_layout(&header)?;
+            newest = Some(SlotCredits {
+                header,
+                slot: sample.payload().get(self.index).copied(),
+            });
         }
         if let Some(c) = &newest {
             let mut view = self.slot.get();
-            view.apply(c, self.index);
+            view.apply(c);
             self.slot.set(view);
-            if c.learner_pid != 0 {
-                self.learner_pid.store(c.learner_pid, Ordering::Relaxed);
+            if c.header.learner_pid != 0 {
+                self.learner_pid
+                    .store(c.header.learner_pid, Ordering::Relaxed);
             }
         }
         Ok(newest)

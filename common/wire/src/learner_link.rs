@@ -2,7 +2,7 @@
 //! learner-side ports.
 
 use super::error::{WireError, io};
-use super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
+use super::messages::{BatchHeader, Credits, CreditsHeader, LAYOUT_VERSION, WeightsHeader};
 use super::services::{Ipc, Settings, credits, events, transitions, weights};
 use super::transport::Incoming;
 use crate::Transition;
@@ -106,7 +106,7 @@ impl LearnerLink {
             batches: transitions::subscriber(&t_service, settings.queue_depth)?,
             weights: weights::publisher(&w_service, settings.num_params)?,
             data_ready: events::listener(&data, "data-ready")?,
-            credits: credits::publisher(&c_service)?,
+            credits: credits::publisher(&c_service, settings.max_actors)?,
             credits_ready: c_ready
                 .iter()
                 .map(|e| events::notifier(e, "credits-ready"))
@@ -170,13 +170,20 @@ impl LearnerLink {
         credits: &Credits,
         wake: impl IntoIterator<Item = usize>,
     ) -> Result<(), WireError> {
-        let mut c = *credits;
-        c.layout = LAYOUT_VERSION;
-        c.learner_pid = std::process::id();
-        self.credits
-            .send_copy(c)
-            .map_err(io("credits", "sending"))?;
-        if c.stop != 0 {
+        let header = CreditsHeader {
+            layout: LAYOUT_VERSION,
+            learner_pid: std::process::id(),
+            slots: credits.slots.len() as u32,
+            ..credits.header
+        };
+        let sample = self
+            .credits
+            .loan_slice_uninit(credits.slots.len())
+            .map_err(io("credits", "loaning"))?;
+        let mut sample = sample.write_from_slice(&credits.slots);
+        *sample.user_header_mut() = header;
+        sample.send().map_err(io("credits", "sending"))?;
+        if header.stop != 0 {
             return self.wake(0..self.credits_ready.len());
         }
         self.wake(wake)

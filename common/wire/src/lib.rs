@@ -23,8 +23,8 @@ pub use actor_link::ActorLink;
 pub use error::{RunIdError, WireError};
 pub use learner_link::{BatchSample, Doorbell, LearnerLink, StaleCleanup};
 pub use messages::{
-    ASSIGN_GENERATION, BatchHeader, Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES, Refusal,
-    WeightsHeader, head_code, node_of, node_words,
+    ASSIGN_GENERATION, BatchHeader, Credits, CreditsHeader, Kind, LAYOUT_VERSION, MAX_ACTORS,
+    MAX_LANES, Refusal, SlotCredit, SlotCredits, WeightsHeader, head_code, node_of, node_words,
 };
 #[cfg(feature = "remote")]
 pub use remote::RemoteActorLink;

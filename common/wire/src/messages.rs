@@ -2,11 +2,12 @@
 //!
 //! Transitions travel as a slice `[Transition]` with a [`BatchHeader`]; weights as a slice
 //! `[f32]` (the flat layout of [`dqn_nn::qnet`]) with a [`WeightsHeader`]; credits and slot
-//! ownership as one [`Credits`] value. Every message carries [`LAYOUT_VERSION`] so that a
-//! peer built with another layout is refused.
+//! ownership as a slice `[SlotCredit]`, one per slot of the run, with a
+//! [`CreditsHeader`]. Every message carries [`LAYOUT_VERSION`] so that a peer built with
+//! another layout is refused.
 //!
 //! The claim protocol: an actor's first message is a claim ([`Kind::Claim`]) of its slot,
-//! naming itself by its iceoryx2 node id. The learner answers in [`Credits`]: the slot's
+//! naming itself by its iceoryx2 node id. The learner answers in the credits: the slot's
 //! owner becomes the claimant (with the generation it is given and the env steps the slot
 //! has taken, where its epsilon schedule continues), or the claimant is named in the
 //! slot's refusal with the reason. Only the owner's batches are stored; the owner's final
@@ -20,10 +21,12 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 9;
+pub const LAYOUT_VERSION: u32 = 10;
 
-/// Most actors one run can have (the size of the per-slot arrays of [`Credits`]).
-pub const MAX_ACTORS: usize = 64;
+/// Most actor slots one run can have (local, remote and joined by hand together). The
+/// credits carry one [`SlotCredit`] per slot of the run, not per possible slot, so a
+/// small run sends a small message.
+pub const MAX_ACTORS: usize = 256;
 
 /// A claim's generation when the actor asks the learner to assign one (an actor joined
 /// by hand); the learner gives the actors it spawns their generation.
@@ -190,50 +193,83 @@ pub struct WeightsHeader {
     pub publish_time_ns: u64,
 }
 
-/// Flow control, slot ownership and the stop order, learner -> actors (the latest value
-/// wins). An actor steps its env only while it holds a credit, so a batch is fresh when
-/// sent and no actor can crowd the others out of the learner's queue.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+/// Header of the credits, learner -> actors (the latest value wins): flow control, slot
+/// ownership and the stop order. An actor steps its env only while it holds a credit, so
+/// a batch is fresh when sent and no actor can crowd the others out of the learner's
+/// queue. The payload is one [`SlotCredit`] per slot of the run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("dqn::Credits")]
-pub struct Credits {
+#[type_name("dqn::CreditsHeader")]
+pub struct CreditsHeader {
     /// [`LAYOUT_VERSION`] of the sender.
     pub layout: u32,
     /// 1 tells every actor to finish: send its last message and exit.
     pub stop: u32,
     /// Process id of the learner.
     pub learner_pid: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
-    /// Batches each slot's owner may have sent in total.
-    pub granted: [u64; MAX_ACTORS],
-    /// Node id of each slot's owner ([0, 0]: free).
-    pub owner: [[u64; 2]; MAX_ACTORS],
-    /// Generation given to each slot's owner.
-    pub generation: [u32; MAX_ACTORS],
-    /// Env steps each slot had taken when its owner claimed it.
-    pub steps: [u64; MAX_ACTORS],
-    /// Node id of the last claimant each slot refused.
-    pub refused: [[u64; 2]; MAX_ACTORS],
-    /// Why it was refused (a [`Refusal`]).
-    pub refusal: [u32; MAX_ACTORS],
+    /// Slots of the run: the payload's length.
+    pub slots: u32,
 }
 
-impl Default for Credits {
-    fn default() -> Self {
+/// One actor slot's credit, owner and last refusal.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("dqn::SlotCredit")]
+pub struct SlotCredit {
+    /// Batches the slot's owner may have sent in total.
+    pub granted: u64,
+    /// Node id of the slot's owner ([0, 0]: free).
+    pub owner: [u64; 2],
+    /// Env steps the slot had taken when its owner claimed it.
+    pub steps: u64,
+    /// Node id of the last claimant the slot refused.
+    pub refused: [u64; 2],
+    /// Generation given to the slot's owner.
+    pub generation: u32,
+    /// Why the last claimant was refused (a [`Refusal`]).
+    pub refusal: u32,
+}
+
+/// The whole credits message as the learner builds it: the header and every slot's part.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Credits {
+    /// Layout, stop order, learner pid and slot count (kept equal to `slots.len()` by
+    /// the links that send it).
+    pub header: CreditsHeader,
+    /// One per slot of the run.
+    pub slots: Vec<SlotCredit>,
+}
+
+impl Credits {
+    /// Credits for `slots` slots, nothing granted.
+    pub fn new(slots: usize) -> Self {
         Self {
-            layout: LAYOUT_VERSION,
-            stop: 0,
-            learner_pid: std::process::id(),
-            reserved: 0,
-            granted: [0; MAX_ACTORS],
-            owner: [[0; 2]; MAX_ACTORS],
-            generation: [0; MAX_ACTORS],
-            steps: [0; MAX_ACTORS],
-            refused: [[0; 2]; MAX_ACTORS],
-            refusal: [0; MAX_ACTORS],
+            header: CreditsHeader {
+                layout: LAYOUT_VERSION,
+                slots: slots as u32,
+                ..CreditsHeader::default()
+            },
+            slots: vec![SlotCredit::default(); slots],
         }
     }
+
+    /// What the credits say of slot `index`.
+    pub fn of_slot(&self, index: usize) -> SlotCredits {
+        SlotCredits {
+            header: self.header,
+            slot: self.slots.get(index).copied(),
+        }
+    }
+}
+
+/// What an actor reads of the credits: the header and its own slot's part (None when the
+/// run has no such slot).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SlotCredits {
+    /// Layout, stop order, learner pid and the run's slot count.
+    pub header: CreditsHeader,
+    /// The slot's part.
+    pub slot: Option<SlotCredit>,
 }
 
 impl BatchHeader {

@@ -12,7 +12,7 @@
 //! | `dqn/<run>/credits-ready/<slot>` | event, one per slot | learner -> one slot's actor | wakes the actor of a slot whose credit, ownership or refusal changed (all of them for the stop order); weights wake nobody: an actor takes the newest when it starts a batch |
 
 use super::error::{WireError, io, port};
-use super::messages::{BatchHeader, Credits, WeightsHeader};
+use super::messages::{BatchHeader, CreditsHeader, SlotCredit, WeightsHeader};
 use crate::Transition;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
@@ -97,7 +97,13 @@ impl Settings {
             1,
             std::mem::size_of::<WeightsHeader>() + 4 * self.num_params,
         );
-        let credits = data_segment(self.max_actors, 1, 1, std::mem::size_of::<Credits>());
+        let credits = data_segment(
+            self.max_actors,
+            1,
+            1,
+            std::mem::size_of::<CreditsHeader>()
+                + self.max_actors * std::mem::size_of::<SlotCredit>(),
+        );
         let services = 4 + self.max_actors as u64;
         SharedMemory {
             learner: weights + credits + SERVICE_OVERHEAD * services,
@@ -292,16 +298,17 @@ pub mod credits {
     const SERVICE: &str = "credits";
 
     /// The service handle.
-    pub type Service = publish_subscribe::PortFactory<Ipc, Credits, ()>;
+    pub type Service = publish_subscribe::PortFactory<Ipc, [SlotCredit], CreditsHeader>;
     /// The learner's end.
-    pub type Sender = Publisher<Ipc, Credits, ()>;
+    pub type Sender = Publisher<Ipc, [SlotCredit], CreditsHeader>;
     /// An actor's end.
-    pub type Receiver = Subscriber<Ipc, Credits, ()>;
+    pub type Receiver = Subscriber<Ipc, [SlotCredit], CreditsHeader>;
 
     /// Creates the service of run `run`.
     pub fn create(node: &Node<Ipc>, run: &str, s: &Settings) -> Result<Service, WireError> {
         node.service_builder(&name(SERVICE, run, "credits")?)
-            .publish_subscribe::<Credits>()
+            .publish_subscribe::<[SlotCredit]>()
+            .user_header::<CreditsHeader>()
             .max_publishers(1)
             .max_subscribers(s.max_actors)
             .max_nodes(s.max_nodes())
@@ -315,15 +322,17 @@ pub mod credits {
     /// Opens the existing service of run `run`.
     pub fn open(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
         node.service_builder(&name(SERVICE, run, "credits")?)
-            .publish_subscribe::<Credits>()
+            .publish_subscribe::<[SlotCredit]>()
+            .user_header::<CreditsHeader>()
             .open()
             .map_err(io(SERVICE, "opening"))
     }
 
-    /// The learner's publisher.
-    pub fn publisher(service: &Service) -> Result<Sender, WireError> {
+    /// The learner's publisher, of one credit per slot.
+    pub fn publisher(service: &Service, slots: usize) -> Result<Sender, WireError> {
         service
             .publisher_builder()
+            .initial_max_slice_len(slots.max(1))
             .create()
             .map_err(port(SERVICE, "publisher"))
     }

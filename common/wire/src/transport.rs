@@ -5,7 +5,8 @@
 
 use super::error::WireError;
 use super::messages::{
-    BatchHeader, Credits, LAYOUT_VERSION, MAX_ACTORS, Refusal, WeightsHeader, node_words,
+    BatchHeader, CreditsHeader, LAYOUT_VERSION, MAX_ACTORS, Refusal, SlotCredits, WeightsHeader,
+    node_words,
 };
 use crate::Transition;
 use dqn_env::EnvId;
@@ -53,9 +54,20 @@ pub enum LinkError {
     /// The learner speaks another message layout or has another network shape.
     #[error("incompatible learner: {0}")]
     Incompatible(String),
-    /// The actor slot does not exist.
+    /// The actor slot cannot exist in any run.
     #[error("actor index {0} is not below {MAX_ACTORS}")]
     BadIndex(u32),
+    /// The run has fewer slots than the actor's index.
+    #[error(
+        "slot {index} refused: the run has {slots} actor slots, 0 to {} (the learner's --join-slots adds slots for actors joined by hand)",
+        slots.saturating_sub(1)
+    )]
+    NoSuchSlot {
+        /// The slot asked for.
+        index: u32,
+        /// The run's slots.
+        slots: u32,
+    },
     /// A transport operation failed.
     #[error(transparent)]
     Wire(#[from] WireError),
@@ -220,7 +232,7 @@ pub(crate) struct Claimant<'a> {
 pub(crate) fn claim_slot(
     link: &impl ActorTransport,
     who: &Claimant<'_>,
-    mut newest: impl FnMut() -> Result<Option<Credits>, LinkError>,
+    mut newest: impl FnMut() -> Result<Option<SlotCredits>, LinkError>,
     mut sleep: impl FnMut() -> Result<(), LinkError>,
 ) -> Result<Claimed, LinkError> {
     let mut claim = claim_header(who);
@@ -247,22 +259,28 @@ pub(crate) fn claim_slot(
 /// What the credits say to the claimant `me` of slot `index`: accepted, refused (with
 /// the reason in words), or nothing about it yet.
 pub(crate) fn claim_answer(
-    c: &Credits,
+    c: &SlotCredits,
     index: usize,
     me: u128,
     env: EnvId,
 ) -> Option<Result<Claimed, LinkError>> {
+    let Some(slot) = c.slot else {
+        return Some(Err(LinkError::NoSuchSlot {
+            index: index as u32,
+            slots: c.header.slots,
+        }));
+    };
     let me = node_words(me);
-    if c.owner[index] == me {
+    if slot.owner == me {
         return Some(Ok(Claimed {
-            generation: c.generation[index],
-            steps: c.steps[index],
+            generation: slot.generation,
+            steps: slot.steps,
         }));
     }
-    if c.refused[index] != me {
+    if slot.refused != me {
         return None;
     }
-    let reason = match Refusal::of(c.refusal[index]) {
+    let reason = match Refusal::of(slot.refusal) {
         Some(Refusal::Taken) => "another live actor owns it".to_string(),
         Some(Refusal::BatchSize) => {
             "its batch size is not the run's (give the learner's --actor-batch as --batch-size)"
@@ -276,7 +294,7 @@ pub(crate) fn claim_answer(
         ),
         Some(Refusal::Transport) => "the slot is for the other transport: local actors take slots 0 to --actors - 1 and the spares after the remote ones, remote actors (--connect) take slots --actors to --actors + --remote-actors - 1".into(),
         Some(Refusal::Secret) => "its messages do not carry the run secret's tag: give the learner's run-secret file (in its run directory) as --run-secret-file".into(),
-        None => format!("reason code {}", c.refusal[index]),
+        None => format!("reason code {}", slot.refusal),
     };
     Some(Err(LinkError::Refused {
         index: index as u32,
@@ -294,12 +312,14 @@ pub(crate) struct SlotView {
 }
 
 impl SlotView {
-    /// Takes in the newest credits for slot `index`.
-    pub(crate) fn apply(&mut self, c: &Credits, index: usize) {
+    /// Takes in the newest credits of the slot (a slot the run does not have is owned
+    /// by nobody).
+    pub(crate) fn apply(&mut self, c: &SlotCredits) {
+        let slot = c.slot.unwrap_or_default();
         self.seen = true;
-        self.granted = c.granted[index];
-        self.owner = super::node_of(c.owner[index]);
-        self.stop = c.stop != 0;
+        self.granted = slot.granted;
+        self.owner = super::node_of(slot.owner);
+        self.stop = c.header.stop != 0;
     }
 
     /// Whether the newest credits name `me` as the slot's owner.
@@ -327,7 +347,7 @@ impl SlotView {
 }
 
 /// Refuses credits of another layout.
-pub(crate) fn check_credits_layout(c: &Credits) -> Result<(), LinkError> {
+pub(crate) fn check_credits_layout(c: &CreditsHeader) -> Result<(), LinkError> {
     if c.layout == LAYOUT_VERSION {
         return Ok(());
     }

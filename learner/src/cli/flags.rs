@@ -241,6 +241,10 @@ overrides! {
     /// joined with `actor --connect`.
     #[arg(long)]
     remote_actors: usize => Field::RemoteActors, Fixed, |c, v| c.ipc.remote_actors = v;
+    /// ipc: slots for actors joined by hand on this host (Python actors, `actor
+    /// --index`), after the spawned and remote ones (default 2; 256 slots in all at most).
+    #[arg(long, value_name = "N")]
+    join_slots: usize => Field::JoinSlots, Fixed, |c, v| c.ipc.join_slots = v;
     /// ipc: seconds without a word on a Zenoh link after which its peer counts as gone.
     #[arg(long, value_name = "SECS")]
     lease: f64 => Field::Lease, Free, |c, v| c.ipc.lease = v;

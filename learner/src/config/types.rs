@@ -235,6 +235,11 @@ pub struct IpcConfig {
     /// Actor slots for remote actors: indices `actors` to `actors + remote_actors - 1`.
     #[serde(default)]
     pub remote_actors: usize,
+    /// Actor slots for actors joined by hand on this host, after the spawned and the
+    /// remote ones (Python actors, `actor --index`). A run has at most
+    /// [`dqn_wire::MAX_ACTORS`] slots in all.
+    #[serde(default = "default_join_slots")]
+    pub join_slots: usize,
     /// Seconds without a word on a Zenoh link after which its peer counts as gone (a
     /// remote actor's slot is freed; a remote actor whose learner went silent exits).
     #[serde(default = "default_lease")]
@@ -276,6 +281,7 @@ impl Default for IpcConfig {
             wait_timeout: default_wait_timeout(),
             listen: None,
             remote_actors: 0,
+            join_slots: default_join_slots(),
             lease: default_lease(),
             tls_ca: None,
             tls_cert: None,
@@ -283,6 +289,10 @@ impl Default for IpcConfig {
             run_secret_file: None,
         }
     }
+}
+
+fn default_join_slots() -> usize {
+    2
 }
 
 fn default_envs_per_actor() -> usize {
@@ -368,9 +378,6 @@ pub struct TrainConfig {
 /// Most transitions in one shared-memory batch.
 pub const MAX_ACTOR_BATCH: usize = 4096;
 
-/// Actor slots the learner keeps free beside its spawned actors, for actors joined by hand.
-pub const SPARE_ACTOR_SLOTS: usize = 2;
-
 /// Largest env-step count a budget or a cadence may name (10^12: weeks at a million
 /// steps per second).
 pub const MAX_STEPS: u64 = 1_000_000_000_000;
@@ -395,8 +402,8 @@ pub const MAX_STALL_SECONDS: f64 = 86_400.0;
 
 impl TrainConfig {
     /// The actor slots the run's services are sized for: the spawned actors, the remote
-    /// ones, and room for [`SPARE_ACTOR_SLOTS`] more joined by hand on this host.
+    /// ones, and `join_slots` more for actors joined by hand on this host.
     pub fn actor_slots(&self) -> usize {
-        self.ipc.remote_slots().end + SPARE_ACTOR_SLOTS
+        self.ipc.remote_slots().end + self.ipc.join_slots
     }
 }

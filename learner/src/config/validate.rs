@@ -151,7 +151,9 @@ impl TrainConfig {
             1,
             crate::trainer::MAX_THREADS as u64,
         )?;
-        let most = (dqn_wire::MAX_ACTORS - SPARE_ACTOR_SLOTS) as u64;
+        let all = dqn_wire::MAX_ACTORS as u64;
+        between(Field::JoinSlots, ipc.join_slots as u64, 0, all)?;
+        let most = all - ipc.join_slots as u64;
         between(Field::Actors, ipc.actors as u64, 0, most)?;
         between(
             Field::RemoteActors,
@@ -160,6 +162,15 @@ impl TrainConfig {
             most - ipc.actors as u64,
         )?;
         self.check_remote()?;
+        if self.hyper.engine == Engine::Ipc && self.actor_slots() == 0 {
+            return Err(ConfigError::new(
+                Field::JoinSlots,
+                0,
+                Rule::Other(
+                    "the run would have no actor slot: give --actors, --remote-actors (with --listen) or --join-slots".into(),
+                ),
+            ));
+        }
         self.check_external()?;
         between(
             Field::ActorBatch,

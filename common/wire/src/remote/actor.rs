@@ -1,7 +1,9 @@
 //! An actor's end across hosts: a Zenoh client session connected to the learner's.
 
 use super::super::error::{WireError, remote};
-use super::super::messages::{BatchHeader, Credits, Kind, MAX_ACTORS, WeightsHeader, node_words};
+use super::super::messages::{
+    BatchHeader, Kind, MAX_ACTORS, SlotCredits, WeightsHeader, node_words,
+};
 use super::super::transport::{
     self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
     WeightsPoll,
@@ -40,7 +42,8 @@ pub struct RemoteActorConfig {
 /// What the learner's messages left for the actor, written by Zenoh's threads.
 #[derive(Debug, Default)]
 struct Inbox {
-    credits: Option<Credits>,
+    /// The newest credits' header and this slot's part.
+    credits: Option<SlotCredits>,
     /// The newest weights (highest version), header and parameters.
     weights: Option<(WeightsHeader, Vec<f32>)>,
     /// Set when newer weights arrived since the actor last looked.
@@ -206,12 +209,13 @@ impl RemoteActorLink {
             .map_err(remote("subscribing to liveliness", key))?;
         let on_credits = Arc::clone(&shared);
         let key = keys::credits(run);
+        let index = link.index as usize;
         session
             .declare_subscriber(&key)
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
                 match codec::decode_credits(&bytes) {
-                    Ok(c) => on_credits.update(|i| i.credits = Some(c)),
+                    Ok(c) => on_credits.update(|i| i.credits = Some(c.of_slot(index))),
                     Err(e) => on_credits.update(|i| {
                         i.bad
                             .get_or_insert(format!("credits from the learner: {e}"));
@@ -328,7 +332,7 @@ impl RemoteActorLink {
     }
 
     /// The newest credits, checked, applied to this slot's view.
-    fn newest_credits(&self) -> Result<Option<Credits>, LinkError> {
+    fn newest_credits(&self) -> Result<Option<SlotCredits>, LinkError> {
         let newest = {
             let mut inbox = self.shared.lock();
             if let Some(bad) = &inbox.bad {
@@ -337,9 +341,9 @@ impl RemoteActorLink {
             inbox.credits.take()
         };
         if let Some(c) = &newest {
-            transport::check_credits_layout(c)?;
+            transport::check_credits_layout(&c.header)?;
             let mut view = self.slot.get();
-            view.apply(c, self.index);
+            view.apply(c);
             self.slot.set(view);
         }
         Ok(newest)

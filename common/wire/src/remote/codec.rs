@@ -3,7 +3,9 @@
 //! payload. Every length is checked on the way in, and the layout version before
 //! anything else is read: nothing from the wire is used before it holds.
 
-use super::super::messages::{BatchHeader, Credits, LAYOUT_VERSION, WeightsHeader};
+use super::super::messages::{
+    BatchHeader, Credits, CreditsHeader, LAYOUT_VERSION, MAX_ACTORS, SlotCredit, WeightsHeader,
+};
 use crate::Transition;
 use std::mem::size_of;
 
@@ -37,6 +39,12 @@ pub enum DecodeError {
         /// Bytes per item.
         item: usize,
     },
+    /// Credits for more slots than any run has.
+    #[error("credits for {slots} slots, more than a run can have ({MAX_ACTORS})")]
+    Slots {
+        /// The slot count announced.
+        slots: u32,
+    },
 }
 
 /// Plain data that every bit pattern is a valid value of (integers and floats only,
@@ -52,7 +60,9 @@ unsafe impl Pod for BatchHeader {}
 // SAFETY: as above.
 unsafe impl Pod for WeightsHeader {}
 // SAFETY: as above.
-unsafe impl Pod for Credits {}
+unsafe impl Pod for CreditsHeader {}
+// SAFETY: as above.
+unsafe impl Pod for SlotCredit {}
 // SAFETY: as above.
 unsafe impl Pod for Transition {}
 // SAFETY: a float.
@@ -167,17 +177,36 @@ pub fn decode_weights(bytes: &[u8], params: &mut Vec<f32>) -> Result<WeightsHead
     Ok(header)
 }
 
-/// Bytes of a credits message.
-pub fn encode_credits(credits: &Credits) -> Vec<u8> {
-    bytes_of(std::slice::from_ref(credits)).to_vec()
+/// Bytes of a credits message: its header (whose slot count is the slots'), then one
+/// credit per slot.
+pub fn encode_credits(header: &CreditsHeader, slots: &[SlotCredit]) -> Vec<u8> {
+    let header = CreditsHeader {
+        slots: slots.len() as u32,
+        ..*header
+    };
+    let mut out = Vec::with_capacity(size_of::<CreditsHeader>() + std::mem::size_of_val(slots));
+    out.extend_from_slice(bytes_of(std::slice::from_ref(&header)));
+    out.extend_from_slice(bytes_of(slots));
+    out
 }
 
-/// A credits message, which must be exactly its size.
+/// A credits message, which must hold exactly the slots its header announces (at most
+/// [`MAX_ACTORS`]).
 pub fn decode_credits(bytes: &[u8]) -> Result<Credits, DecodeError> {
-    let need = size_of::<Credits>();
+    let need = size_of::<CreditsHeader>();
     check_layout(bytes, need)?;
-    payload::<u8>(bytes, need, 0)?;
-    Ok(read(bytes))
+    let header: CreditsHeader = read(bytes);
+    if header.slots as usize > MAX_ACTORS {
+        return Err(DecodeError::Slots {
+            slots: header.slots,
+        });
+    }
+    let mut slots = Vec::new();
+    read_all(
+        payload::<SlotCredit>(bytes, need, u64::from(header.slots))?,
+        &mut slots,
+    );
+    Ok(Credits { header, slots })
 }
 
 #[cfg(test)]
@@ -218,7 +247,8 @@ mod tests {
             4 * 4 + 16 + 6 * 8 + 8 + 2 * 4 + 8 + 6 * 4
         );
         assert_eq!(size_of::<WeightsHeader>(), 6 * 4 + 3 * 8);
-        assert_eq!(size_of::<Credits>(), 4 * 4 + 64 * (8 + 16 + 4 + 8 + 16 + 4));
+        assert_eq!(size_of::<CreditsHeader>(), 4 * 4);
+        assert_eq!(size_of::<SlotCredit>(), 8 + 16 + 8 + 16 + 4 + 4);
     }
 
     #[test]
@@ -247,10 +277,19 @@ mod tests {
         let bytes = encode_weights(&header, &params);
         assert_eq!(decode_weights(&bytes, &mut out), Ok(header));
         assert_eq!(out, params);
-        let mut credits = Credits::default();
-        credits.granted[63] = u64::MAX;
-        credits.owner[1] = [3, 4];
-        assert_eq!(decode_credits(&encode_credits(&credits)), Ok(credits));
+        for slots in [0, 1, 3, MAX_ACTORS] {
+            let mut credits = Credits::new(slots);
+            credits.header.stop = 1;
+            if let Some(last) = credits.slots.last_mut() {
+                last.granted = u64::MAX;
+                last.owner = [3, 4];
+                last.refusal = 7;
+            }
+            assert_eq!(
+                decode_credits(&encode_credits(&credits.header, &credits.slots)),
+                Ok(credits)
+            );
+        }
     }
 
     #[test]
@@ -287,11 +326,25 @@ mod tests {
                 found: LAYOUT_VERSION + 1
             })
         );
-        let credits = encode_credits(&Credits::default());
+        let credits = encode_credits(&Credits::new(3).header, &Credits::new(3).slots);
         assert!(decode_credits(&credits[..credits.len() - 1]).is_err());
         let mut longer = credits.clone();
         longer.push(0);
         assert!(decode_credits(&longer).is_err());
+        let mut one_more = credits.clone();
+        one_more.extend_from_slice(&[0; size_of::<SlotCredit>()]);
+        assert!(matches!(
+            decode_credits(&one_more),
+            Err(DecodeError::Length { count: 3, .. })
+        ));
+        let mut too_many = Credits::new(MAX_ACTORS + 1);
+        too_many.header.slots = (MAX_ACTORS + 1) as u32;
+        assert_eq!(
+            decode_credits(&encode_credits(&too_many.header, &too_many.slots)),
+            Err(DecodeError::Slots {
+                slots: MAX_ACTORS as u32 + 1
+            })
+        );
         let weights = encode_weights(&WeightsHeader::default(), &[1.0]);
         assert!(matches!(
             decode_weights(&weights, &mut Vec::new()),

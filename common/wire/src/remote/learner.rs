@@ -1,7 +1,9 @@
 //! The learner's end across hosts: a Zenoh session listening for remote actors.
 
 use super::super::error::{Source, WireError, remote};
-use super::super::messages::{Credits, Kind, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader};
+use super::super::messages::{
+    Credits, CreditsHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, WeightsHeader,
+};
 use super::codec;
 use super::secret::{RunSecret, TAG_LEN};
 use super::session::{keys, open_session};
@@ -342,10 +344,12 @@ impl RemoteLearnerLink {
     /// Publishes the credits (the learner's pid means nothing on another host: it is
     /// left 0 there).
     pub fn grant(&mut self, credits: &Credits) -> Result<(), WireError> {
-        let mut c = *credits;
-        c.layout = LAYOUT_VERSION;
-        c.learner_pid = 0;
-        self.latest_credits = ZBytes::from(codec::encode_credits(&c));
+        let header = CreditsHeader {
+            layout: LAYOUT_VERSION,
+            learner_pid: 0,
+            ..credits.header
+        };
+        self.latest_credits = ZBytes::from(codec::encode_credits(&header, &credits.slots));
         self.refresh()
     }
 

@@ -11,8 +11,6 @@
 //! so a slow owner (a Python actor on a slow env) never idles it while another could
 //! produce.
 
-use dqn_wire::MAX_ACTORS;
-
 /// Consecutive grants one slot gets before the next owner's turn.
 const TURN: u64 = 8;
 
@@ -20,42 +18,36 @@ const TURN: u64 = 8;
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlowControl {
     /// Batches each slot may have sent in total.
-    granted: [u64; MAX_ACTORS],
+    granted: Vec<u64>,
     /// Batches each slot's owner has used (received, or missing from its sequence).
-    used: [u64; MAX_ACTORS],
-    owned: [bool; MAX_ACTORS],
+    used: Vec<u64>,
+    owned: Vec<bool>,
     owners: usize,
     /// Sum over owned slots of granted - used.
     outstanding: u64,
     /// Where the round-robin continues.
     cursor: usize,
     /// Grants left in each slot's turn.
-    turn_left: [u64; MAX_ACTORS],
+    turn_left: Vec<u64>,
     /// Slots in their turn (a few: at most one more than can hold credit at once).
     in_turn: Vec<usize>,
     /// Slots whose actors should be woken: their credit or ownership changed.
     changed: Vec<usize>,
 }
 
-impl Default for FlowControl {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
 impl FlowControl {
-    /// No slot holds credit: a slot gets some when an actor claims it.
-    pub fn new() -> Self {
+    /// `slots` slots, none holding credit: a slot gets some when an actor claims it.
+    pub fn new(slots: usize) -> Self {
         Self {
-            granted: [0; MAX_ACTORS],
-            used: [0; MAX_ACTORS],
-            owned: [false; MAX_ACTORS],
+            granted: vec![0; slots],
+            used: vec![0; slots],
+            owned: vec![false; slots],
             owners: 0,
             outstanding: 0,
             cursor: 0,
-            turn_left: [0; MAX_ACTORS],
-            in_turn: Vec::with_capacity(MAX_ACTORS),
-            changed: Vec::with_capacity(MAX_ACTORS),
+            turn_left: vec![0; slots],
+            in_turn: Vec::with_capacity(slots),
+            changed: Vec::with_capacity(slots),
         }
     }
 
@@ -156,10 +148,11 @@ impl FlowControl {
         if let Some(&s) = self.in_turn.iter().find(|&&s| room(self, s)) {
             return Some(s);
         }
-        let s = (0..MAX_ACTORS)
-            .map(|k| (self.cursor + k) % MAX_ACTORS)
+        let slots = self.granted.len();
+        let s = (0..slots)
+            .map(|k| (self.cursor + k) % slots)
             .find(|&s| room(self, s) && self.turn_left[s] == 0)?;
-        self.cursor = (s + 1) % MAX_ACTORS;
+        self.cursor = (s + 1) % slots;
         self.turn_left[s] = TURN;
         self.in_turn.push(s);
         Some(s)
@@ -170,8 +163,8 @@ impl FlowControl {
         self.changed.drain(..)
     }
 
-    /// The current grants, as published to actors.
-    pub fn granted(&self) -> &[u64; MAX_ACTORS] {
+    /// The current grants, as published to actors (one per slot).
+    pub fn granted(&self) -> &[u64] {
         &self.granted
     }
 }
@@ -187,7 +180,7 @@ mod tests {
             let g = fc.granted()[s];
             fc.note_used(s, g);
         }
-        let before = *fc.granted();
+        let before = fc.granted().to_vec();
         fc.take_changed();
         fc.top_up(want, 2);
         (0..slots)
@@ -197,7 +190,7 @@ mod tests {
 
     #[test]
     fn owners_take_turns_of_consecutive_grants() {
-        let mut fc = FlowControl::new();
+        let mut fc = FlowControl::new(4);
         for slot in 0..3 {
             fc.own(slot);
         }
@@ -211,7 +204,7 @@ mod tests {
 
     #[test]
     fn a_window_is_spread_over_owners_by_the_cap() {
-        let mut fc = FlowControl::new();
+        let mut fc = FlowControl::new(4);
         for slot in 0..4 {
             fc.own(slot);
         }
@@ -225,7 +218,7 @@ mod tests {
 
     #[test]
     fn a_late_joiner_gets_its_share_not_every_credit() {
-        let mut fc = FlowControl::new();
+        let mut fc = FlowControl::new(4);
         fc.own(0);
         for _ in 0..1000 {
             round(&mut fc, 1, 1);
@@ -246,7 +239,7 @@ mod tests {
 
     #[test]
     fn a_released_slot_gets_nothing_and_a_new_owner_starts_afresh() {
-        let mut fc = FlowControl::new();
+        let mut fc = FlowControl::new(4);
         fc.own(0);
         fc.own(1);
         assert!(fc.top_up(4, 2));

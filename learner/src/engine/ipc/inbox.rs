@@ -500,7 +500,8 @@ mod tests {
             "refused a claim of actor slot 2 without the run secret's tag"
         );
         assert_eq!(p.slots.owner(2).map(|o| o.node), Some(7));
-        let c = p.slots.credits(p.flow.granted());
-        assert_eq!(c.refusal[2], Refusal::Secret as u32);
+        let mut c = dqn_wire::Credits::default();
+        p.slots.write_credits(p.flow.granted(), &mut c);
+        assert_eq!(c.slots[2].refusal, Refusal::Secret as u32);
     }
 }

@@ -6,7 +6,7 @@ use crate::engine::nstep::NStep;
 use crate::metrics::{Counts, Latency, Percentiles};
 use dqn_rollout::Episode;
 use dqn_wire::remote::RemoteRefusals;
-use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_ACTORS, MAX_LANES};
+use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_LANES};
 
 /// Which transport carried an actor's messages.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -281,7 +281,7 @@ pub struct Ledger {
     claims_refused: u64,
     restarts: u64,
     /// The position in `actors` of each slot's current owner.
-    current: [Option<usize>; MAX_ACTORS],
+    current: Vec<Option<usize>>,
     /// Counters of the learner's own work.
     pub work: Work,
     /// Send -> receive latency of every data batch.
@@ -323,12 +323,12 @@ impl Ledger {
             unclaimed: r.unclaimed,
             claims_refused: r.claims_refused,
             restarts: r.restarts,
-            current: [None; MAX_ACTORS],
+            current: vec![None; slots],
             work: Work::default(),
             transit: Latency::new(),
             staleness: Latency::new(),
             lag: Counts::new(),
-            grants: GrantClock::default(),
+            grants: GrantClock::new(slots),
             publishes: PublishClock::default(),
             round_trips: Default::default(),
             remote: None,
@@ -569,7 +569,7 @@ impl Ledger {
     /// (p50 and p99 since the start), and each current actor's env steps per second
     /// since its first batch.
     pub fn live_scalars(&self) -> Vec<(String, f64)> {
-        let mut out = Vec::with_capacity(6 + MAX_ACTORS);
+        let mut out = Vec::with_capacity(6 + self.slots);
         for (name, p) in [
             ("batch_transit_us", self.transit.percentiles()),
             ("weight_staleness_us", self.staleness.percentiles()),

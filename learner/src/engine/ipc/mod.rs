@@ -53,7 +53,7 @@ use super::state::{EngineState, IpcState};
 use crate::config::TrainConfig;
 use crate::rundir::RunDir;
 use dqn_os::clock::monotonic_ns;
-use dqn_wire::{Credits, LearnerLink, RemoteLearnerLink};
+use dqn_wire::{LearnerLink, RemoteLearnerLink};
 use launcher::Actors;
 use peers::Peers;
 use remote::RemotePacing;
@@ -291,16 +291,25 @@ impl Runner<'_> {
     /// Publishes the credits and slot ownership on both transports, and wakes the local
     /// actors of the slots that changed; the grants' times are kept for round trips.
     fn publish_credits(&mut self) -> Result<(), RunError> {
-        let credits = self.peers.slots.credits(self.peers.flow.granted());
-        self.peers.ledger.work.credits_published += 1;
+        let Peers {
+            slots,
+            ledger,
+            flow,
+            credits,
+            ..
+        } = &mut self.peers;
+        slots.write_credits(flow.granted(), credits);
+        credits.header.stop = 0;
+        ledger.work.credits_published += 1;
         let now = monotonic_ns();
-        let Peers { ledger, flow, .. } = &mut self.peers;
-        let changed = flow
-            .take_changed()
-            .inspect(|&s| ledger.granted(s, credits.granted[s], now));
-        self.link.grant(&credits, changed)?;
+        let changed = flow.take_changed().inspect(|&s| {
+            if let Some(c) = credits.slots.get(s) {
+                ledger.granted(s, c.granted, now);
+            }
+        });
+        self.link.grant(credits, changed)?;
         if let Some(remote) = &mut self.remote {
-            remote.grant(&credits)?;
+            remote.grant(credits)?;
         }
         Ok(())
     }
@@ -335,19 +344,24 @@ impl Runner<'_> {
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
     /// and in the weights.
     fn stop_actors(&mut self, session: &Session<'_>) -> Result<u64, RunError> {
-        let credits = self.stop_credits();
-        self.link.grant(&credits, [])?;
+        self.write_stop_credits();
+        self.link.grant(&self.peers.credits, [])?;
         if let Some(remote) = &mut self.remote {
-            remote.grant(&credits)?;
+            remote.grant(&self.peers.credits)?;
         }
         self.broadcast(session, true)
     }
 
-    /// The stop order, with the slots' owners as they are now.
-    fn stop_credits(&self) -> Credits {
-        let mut credits = self.peers.slots.credits(self.peers.flow.granted());
-        credits.stop = 1;
-        credits
+    /// Writes the stop order, with the slots' owners as they are now.
+    pub(super) fn write_stop_credits(&mut self) {
+        let Peers {
+            slots,
+            flow,
+            credits,
+            ..
+        } = &mut self.peers;
+        slots.write_credits(flow.granted(), credits);
+        credits.header.stop = 1;
     }
 
     /// Receives, stores and trains until a budget, a solve (with `until_solved`), the

@@ -5,6 +5,7 @@
 use super::credits::FlowControl;
 use super::ledger::{Ledger, LedgerState, Transport};
 use super::slots::{Expected, Slots};
+use dqn_wire::Credits;
 use std::ops::Range;
 
 /// Slot ownership, credit and accounts of one run's actors.
@@ -18,6 +19,8 @@ pub(super) struct Peers {
     pub flow: FlowControl,
     /// What a claim must match.
     pub expected: Expected,
+    /// The credits message last written, reused from one to the next.
+    pub credits: Credits,
 }
 
 impl Peers {
@@ -36,8 +39,9 @@ impl Peers {
         Self {
             slots: Slots::new(max_actors, remote, next_generation, &slot_steps),
             ledger: Ledger::new(max_actors, ledger),
-            flow: FlowControl::new(),
+            flow: FlowControl::new(max_actors),
             expected,
+            credits: Credits::new(max_actors),
         }
     }
 

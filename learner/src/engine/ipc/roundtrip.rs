@@ -3,7 +3,6 @@
 //! trip (a grant published -> the batch it allowed received) and weights round trip
 //! (version v published -> the first batch acted with v received).
 
-use dqn_wire::MAX_ACTORS;
 use std::collections::VecDeque;
 
 /// Grants remembered per slot: more than any credit window; older ones are forgotten.
@@ -17,19 +16,18 @@ pub struct GrantClock {
     /// Per slot: (batches granted in all, when that grant was published), oldest first.
     grants: Vec<VecDeque<(u64, u64)>>,
     /// Per slot: the total granted at the last grant noted.
-    last: [u64; MAX_ACTORS],
-}
-
-impl Default for GrantClock {
-    fn default() -> Self {
-        Self {
-            grants: (0..MAX_ACTORS).map(|_| VecDeque::new()).collect(),
-            last: [0; MAX_ACTORS],
-        }
-    }
+    last: Vec<u64>,
 }
 
 impl GrantClock {
+    /// The grants of `slots` slots, none yet.
+    pub fn new(slots: usize) -> Self {
+        Self {
+            grants: (0..slots).map(|_| VecDeque::new()).collect(),
+            last: vec![0; slots],
+        }
+    }
+
     /// Notes that `slot` may have sent `granted` batches in all since `now_ns`.
     pub fn granted(&mut self, slot: usize, granted: u64, now_ns: u64) {
         let Some(q) = self.grants.get_mut(slot) else {
@@ -97,7 +95,7 @@ mod tests {
 
     #[test]
     fn a_batch_is_timed_from_the_grant_that_allowed_it() {
-        let mut c = GrantClock::default();
+        let mut c = GrantClock::new(4);
         c.granted(3, 2, 100); // batches 0 and 1
         c.granted(3, 2, 150); // nothing new
         c.granted(3, 3, 200); // batch 2
@@ -108,7 +106,7 @@ mod tests {
         c.reset(3);
         c.granted(3, 1, 400);
         assert_eq!(c.received(3, 0, 410), Some(10));
-        assert_eq!(c.received(MAX_ACTORS, 0, 1), None);
+        assert_eq!(c.received(4, 0, 1), None, "beyond the run's slots");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! and the last claim it refused. Only an owner's messages are used.
 
 use dqn_env::EnvId;
-use dqn_wire::{BatchHeader, Credits, MAX_ACTORS, Refusal, node_words};
+use dqn_wire::{BatchHeader, Credits, MAX_ACTORS, Refusal, SlotCredit, node_words};
 use std::time::Instant;
 
 /// The actor that owns a slot.
@@ -238,22 +238,24 @@ impl Slots {
         }
     }
 
-    /// The credits message: `granted` with every slot's ownership and last refusal.
-    pub fn credits(&self, granted: &[u64; MAX_ACTORS]) -> Credits {
-        let mut c = Credits {
-            granted: *granted,
-            ..Credits::default()
-        };
-        for (i, s) in self.slots.iter().enumerate() {
-            if let Some(o) = s.owner {
-                c.owner[i] = node_words(o.node);
-                c.generation[i] = o.generation;
-            }
-            c.steps[i] = s.steps;
-            c.refused[i] = node_words(s.refused);
-            c.refusal[i] = s.refusal;
+    /// Writes the credits message into `out` (reused from one message to the next):
+    /// `granted` (one per slot) with every slot's ownership and last refusal.
+    pub fn write_credits(&self, granted: &[u64], out: &mut Credits) {
+        out.slots.resize(self.slots.len(), SlotCredit::default());
+        out.header.slots = self.slots.len() as u32;
+        for (i, (c, s)) in out.slots.iter_mut().zip(&self.slots).enumerate() {
+            let (owner, generation) = s
+                .owner
+                .map_or(([0; 2], 0), |o| (node_words(o.node), o.generation));
+            *c = SlotCredit {
+                granted: granted.get(i).copied().unwrap_or(0),
+                owner,
+                steps: s.steps,
+                refused: node_words(s.refused),
+                generation,
+                refusal: s.refusal,
+            };
         }
-        c
     }
 }
 
@@ -268,6 +270,12 @@ mod tests {
         head: 0,
         env: dqn_env::EnvId::CartPole,
     };
+
+    fn credits(slots: &Slots) -> Credits {
+        let mut c = Credits::default();
+        slots.write_credits(&[], &mut c);
+        c
+    }
 
     fn claim(slot: u32, node: u128, generation: u32) -> BatchHeader {
         BatchHeader {
@@ -307,10 +315,11 @@ mod tests {
             slots.decide(&claim(0, 9, ASSIGN_GENERATION), EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::Taken)
         );
-        let c = slots.credits(&[0; MAX_ACTORS]);
-        assert_eq!(node_of(c.owner[0]), 5);
-        assert_eq!(node_of(c.refused[0]), 9);
-        assert_eq!(c.refusal[0], Refusal::Taken as u32);
+        let c = credits(&slots);
+        assert_eq!(c.slots.len(), 3, "one credit per slot of the run");
+        assert_eq!(node_of(c.slots[0].owner), 5);
+        assert_eq!(node_of(c.slots[0].refused), 9);
+        assert_eq!(c.slots[0].refusal, Refusal::Taken as u32);
         assert!(slots.is_owner(
             &BatchHeader {
                 kind: Kind::Data as u32,
@@ -347,7 +356,7 @@ mod tests {
             panic!("{second:?}");
         };
         assert_eq!((generation, displaced.map(|o| o.node)), (5, Some(7)));
-        assert_eq!(slots.credits(&[0; MAX_ACTORS]).steps[2], 2500);
+        assert_eq!(credits(&slots).slots[2].steps, 2500);
     }
 
     #[test]
