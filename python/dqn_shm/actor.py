@@ -101,15 +101,35 @@ class _Stop:
         self.requested = True
 
 
+SUPPORTED_SPACES = (
+    "a Box observation (any shape, integer or float values: flattened to f32) and "
+    f"Discrete(n) actions from 0, 2 <= n <= {wire.MAX_ACTIONS}"
+)
+
+
 def _check_spaces(env, vector):
+    """(observation length, number of actions) of an env this actor can feed a run
+    with; anything else is refused before a slot is claimed, naming what is supported."""
     import gymnasium as gym
 
     obs_space = env.single_observation_space if vector else env.observation_space
     act_space = env.single_action_space if vector else env.action_space
     if not isinstance(obs_space, gym.spaces.Box):
-        raise ActorError(f"the env's observation space {obs_space} is not a Box")
-    if not isinstance(act_space, gym.spaces.Discrete) or int(act_space.start) != 0:
-        raise ActorError(f"the env's action space {act_space} is not Discrete(n) from 0")
+        raise ActorError(
+            f"the env's observation space {obs_space} is not supported: this actor takes {SUPPORTED_SPACES}"
+        )
+    if not (np.issubdtype(obs_space.dtype, np.floating) or np.issubdtype(obs_space.dtype, np.integer)):
+        raise ActorError(
+            f"the env's observations are {obs_space.dtype} values: this actor takes {SUPPORTED_SPACES}"
+        )
+    if (
+        not isinstance(act_space, gym.spaces.Discrete)
+        or int(act_space.start) != 0
+        or not 2 <= int(act_space.n) <= wire.MAX_ACTIONS
+    ):
+        raise ActorError(
+            f"the env's action space {act_space} is not supported: this actor takes {SUPPORTED_SPACES}"
+        )
     obs_dim = int(np.prod(obs_space.shape))
     if not 1 <= obs_dim <= wire.MAX_OBS_DIM:
         raise ActorError(

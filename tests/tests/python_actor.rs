@@ -77,7 +77,7 @@ fn the_python_wire_types_are_the_rust_ones() {
     let out = py()
         .args([
             "-c",
-            "import json, dqn_shm.wire as w; print(json.dumps({'types': w.layout_table(), 'layout': w.LAYOUT_VERSION, 'max_actors': w.MAX_ACTORS, 'max_lanes': w.MAX_LANES, 'codes': w.BUILTIN_CODES, 'external': w.EXTERNAL_CODE, 'kinds': [w.KIND_DATA, w.KIND_CLAIM, w.KIND_LAST]}))",
+            "import json, dqn_shm.wire as w; print(json.dumps({'types': w.layout_table(), 'layout': w.LAYOUT_VERSION, 'max_actors': w.MAX_ACTORS, 'max_actions': w.MAX_ACTIONS, 'max_lanes': w.MAX_LANES, 'codes': w.BUILTIN_CODES, 'external': w.EXTERNAL_CODE, 'kinds': [w.KIND_DATA, w.KIND_CLAIM, w.KIND_LAST]}))",
         ])
         .output()
         .expect("python starts");
@@ -193,6 +193,10 @@ fn the_python_wire_types_are_the_rust_ones() {
     }
     assert_eq!(u(&v["layout"]), u64::from(dqn_wire::LAYOUT_VERSION));
     assert_eq!(u(&v["max_actors"]) as usize, dqn_wire::MAX_ACTORS);
+    assert_eq!(
+        u(&v["max_actions"]),
+        u64::from(dqn_env::MAX_EXTERNAL_ACTIONS)
+    );
     assert_eq!(u(&v["max_lanes"]), u64::from(dqn_wire::MAX_LANES));
     for env in EnvId::ALL {
         assert_eq!(
@@ -488,7 +492,7 @@ fn the_console_entry_refuses_bad_values_with_usage_errors() {
         ),
         (
             vec!["--run", "r", "--index", "0", "--env", "Pendulum-v1"],
-            "not Discrete",
+            "action space Box(-2.0, 2.0, (1,), float32) is not supported",
         ),
         (
             vec!["--run", "r", "--index", "0", "--env", "NoSuchEnv-v9"],
@@ -524,5 +528,42 @@ fn the_console_entry_refuses_bad_values_with_usage_errors() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn a_python_actor_takes_any_box_and_discrete_actions_and_refuses_the_rest_by_name() {
+    let out = py()
+        .arg(repo().join("tests/python/spaces.py"))
+        .output()
+        .expect("python starts");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: std::collections::HashMap<&str, &str> =
+        text.lines().filter_map(|l| l.split_once(": ")).collect();
+    // Any shape and dtype of Box is flattened to f32; 2 to 256 actions.
+    assert_eq!(lines.get("int-grid"), Some(&"taken 6 4"), "{text}");
+    assert_eq!(lines.get("f64-column"), Some(&"taken 5 256"), "{text}");
+    for refused in [
+        "dict",
+        "tuple",
+        "bool-box",
+        "multi-discrete",
+        "continuous",
+        "one-action",
+        "257-actions",
+        "offset-actions",
+    ] {
+        let line = lines.get(refused).copied().unwrap_or_default();
+        assert!(line.starts_with("refused: "), "{refused}: {text}");
+        assert!(
+            line.contains("this actor takes a Box observation")
+                && line.contains("Discrete(n) actions from 0, 2 <= n <= 256"),
+            "{refused} names what is supported: {line}"
+        );
     }
 }
