@@ -26,7 +26,7 @@ fn an_actor_without_a_learner_says_so() {
 fn bad_flags_exit_2() {
     for args in [
         vec!["--run", "bad id!", "--index", "0"],
-        vec!["--run", "ok", "--index", "64"],
+        vec!["--run", "ok", "--index", "256"],
         vec!["--run", "ok", "--index", "0", "--batch-size", "0"],
         vec!["--run", "ok", "--index", "0", "--schedule", "nope"],
         vec!["--run", "ok", "--index", "0", "--connect-timeout", "-1"],
