@@ -7,8 +7,8 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use dqn_nn::{NetShape, QNetwork};
 use dqn_rollout::seed::{self, Stream};
 use learner::bench::fixtures::{
-    BATCH, TdErrors, filled_buffer, random_batch, random_transition, sample_and_update,
-    trainer_config,
+    BATCH, TdErrors, cartpole_layout, filled_buffer, random_batch, random_transition,
+    sample_and_update, trainer_config,
 };
 use learner::replay::{Batch, ReplayKind};
 use learner::trainer::Trainer;
@@ -33,12 +33,12 @@ fn train_step(c: &mut Criterion) {
 fn replay(c: &mut Criterion) {
     let mut group = c.benchmark_group("replay");
     let mut rng = seed::rng(7, Stream::Replay, 0);
-    let mut out = Batch::with_capacity(BATCH);
+    let mut out = Batch::with_capacity(cartpole_layout(), BATCH);
     let mut td = TdErrors::new(&mut rng);
     for capacity in [10_000usize, 100_000, 1_000_000] {
         for kind in [ReplayKind::Uniform, ReplayKind::Per] {
             let name = format!("{kind:?}").to_lowercase();
-            let mut buf = filled_buffer(kind, capacity, &mut rng).expect("benchmark buffer");
+            let mut buf = filled_buffer(kind, capacity, 4, &mut rng).expect("benchmark buffer");
             let t = random_transition(&mut rng);
             group.throughput(Throughput::Elements(1));
             group.bench_function(BenchmarkId::new(format!("{name}/push"), capacity), |b| {

@@ -9,6 +9,7 @@
 use dqn_nn::{Activations, NetShape, QNetwork};
 use dqn_rollout::seed::{self, Stream};
 use dqn_wire::Transition;
+use learner::bench::fixtures::cartpole_layout;
 use learner::replay::{Batch, PerParams, ReplayBuffer, ReplayKind};
 use learner::trainer::Trainer;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -84,12 +85,13 @@ fn hot_paths_do_not_allocate() {
     assert_eq!(allocs, 0, "single-observation forward allocated");
 
     for kind in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
-        let mut buf = ReplayBuffer::new(kind, 1000, 64, PerParams::default()).expect("buffer");
+        let mut buf = ReplayBuffer::new(kind, 1000, cartpole_layout(), 64, PerParams::default())
+            .expect("buffer");
         for i in 0..1000 {
             buf.push(&transition(i));
         }
         let mut rng = seed::rng(0, Stream::Replay, 0);
-        let mut batch = Batch::with_capacity(64);
+        let mut batch = Batch::with_capacity(cartpole_layout(), 64);
         let td = vec![0.5f32; 64];
         buf.sample(64, &mut rng, &mut batch);
         let (allocs, _, _) = count(|| {
@@ -104,9 +106,9 @@ fn hot_paths_do_not_allocate() {
 
     let cfg = learner::bench::fixtures::trainer_config();
     let mut trainer = Trainer::new(net, cfg, 64);
-    let mut batch = Batch::with_capacity(64);
+    let mut batch = Batch::with_capacity(cartpole_layout(), 64);
     for i in 0..64 {
-        batch.transitions.push(transition(i));
+        batch.transitions.push_transition(&transition(i));
         batch.indices.push(i);
         batch.weights.push(1.0);
     }

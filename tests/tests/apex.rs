@@ -61,14 +61,14 @@ fn check_scored_leaves(dir: &str) -> f64 {
         .zip(&replay.priorities)
         .enumerate()
     {
-        let q_taken = net.q_values(&t.obs[..d], &mut acts)[t.action as usize];
-        let bootstrap = if t.terminated == 1 {
+        let q_taken = net.q_values(&t.obs()[..d], &mut acts)[t.action() as usize];
+        let bootstrap = if t.terminated() == 1 {
             0.0
         } else {
-            let next = net.q_values(&t.next_obs[..d], &mut acts);
+            let next = net.q_values(&t.next_obs()[..d], &mut acts);
             0.99 * next[argmax(next) as usize]
         };
-        let raw = (f64::from((q_taken - (t.reward + bootstrap)).abs()) + 1e-6).min(1.0);
+        let raw = (f64::from((q_taken - (t.reward() + bootstrap)).abs()) + 1e-6).min(1.0);
         let want = raw.powf(0.6);
         assert!(
             (leaf - want).abs() <= 1e-5 * (1.0 + want),

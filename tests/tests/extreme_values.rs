@@ -260,6 +260,9 @@ fn the_study_commands_refuse_every_extreme_value() {
             refused("learner", &kernels, flag, v, None);
         }
     }
+    for v in EXTREMES.iter().chain(&["0", "4097", "4,0"]) {
+        refused("learner", &kernels, "--obs-dims", v, None);
+    }
     // A refused bench prints nothing but the error: the table starts only once every
     // row is valid.
     let o = run(

@@ -16,6 +16,8 @@ fn the_kernel_report_has_every_key_and_consistent_figures() {
         "1",
         "--learner-threads",
         "2",
+        "--obs-dims",
+        "4,64",
     ]);
     integration_tests::ok(&out);
     let report: serde_json::Value =
@@ -62,7 +64,7 @@ fn the_kernel_report_has_every_key_and_consistent_figures() {
         big > small,
         "a 256-wide step costs more than a 64-wide one: {report}"
     );
-    for size in ["10000", "100000", "1000000"] {
+    for size in ["10000", "100000", "1000000", "D4", "D64"] {
         let (per, uniform) = (
             figure("per_sample_update_us", size),
             figure("uniform_sample_us", size),
@@ -71,7 +73,7 @@ fn the_kernel_report_has_every_key_and_consistent_figures() {
         assert!((ratio - per / uniform).abs() < 1e-9 * ratio, "{report}");
     }
     let detail = report["detail"].as_array().expect("detail");
-    assert_eq!(detail.len(), 12, "{report}");
+    assert_eq!(detail.len(), 16, "{report}");
     for d in detail {
         let (wall, cpu) = (&d["timing"]["wall_us"], &d["timing"]["cpu_us"]);
         for s in [wall, cpu] {

@@ -14,6 +14,7 @@ mod error;
 mod learner_link;
 pub mod liveness;
 pub mod messages;
+pub mod record;
 pub mod remote;
 pub mod services;
 mod transition;
@@ -26,6 +27,7 @@ pub use messages::{
     ASSIGN_GENERATION, BatchHeader, Credits, CreditsHeader, Kind, LAYOUT_VERSION, MAX_ACTORS,
     MAX_LANES, Refusal, SlotCredit, SlotCredits, WeightsHeader, head_code, node_of, node_words,
 };
+pub use record::{MAX_OBS_WIDTH, Record, RecordLayout, Records, WidthError};
 #[cfg(feature = "remote")]
 pub use remote::RemoteActorLink;
 pub use remote::{RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};

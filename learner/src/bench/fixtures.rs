@@ -6,7 +6,7 @@ use crate::adam::AdamParams;
 use crate::replay::{Batch, PerParams, ReplayBuffer, ReplayError, ReplayKind};
 use crate::trainer::{Loss, TrainerConfig};
 use dqn_rollout::seed::Rng;
-use dqn_wire::Transition;
+use dqn_wire::{RecordLayout, Transition, WidthError};
 use rand::RngExt;
 
 /// Batch size every replay and train-step benchmark uses (the default preset's).
@@ -36,28 +36,63 @@ pub fn random_transition(rng: &mut Rng) -> Transition {
     }
 }
 
-/// A batch of [`BATCH`] random transitions with unit weights.
+/// The record layout of CartPole's transitions (4 observation values).
+pub fn cartpole_layout() -> RecordLayout {
+    RecordLayout::new(4).unwrap_or_default()
+}
+
+/// A batch of [`BATCH`] random CartPole transitions with unit weights.
 pub fn random_batch(rng: &mut Rng) -> Batch {
-    let mut b = Batch::with_capacity(BATCH);
+    let mut b = Batch::with_capacity(cartpole_layout(), BATCH);
     for _ in 0..BATCH {
-        b.transitions.push(random_transition(rng));
+        b.transitions.push_transition(&random_transition(rng));
         b.indices.push(0);
         b.weights.push(1.0);
     }
     b
 }
 
-/// A buffer of `kind` filled to `capacity` with random transitions.
+/// Distinct random observation rows [`filled_buffer`] copies from: drawing every value
+/// of a 4096-wide buffer of 10^5 would take longer than the timing.
+const ROWS: usize = 256;
+
+/// A buffer of `kind` filled to `capacity` with random transitions of `dim` observation
+/// values (4: CartPole's; wider ones take their observations from [`ROWS`] random rows).
 pub fn filled_buffer(
     kind: ReplayKind,
     capacity: usize,
+    dim: usize,
     rng: &mut Rng,
-) -> Result<ReplayBuffer, ReplayError> {
-    let mut buf = ReplayBuffer::new(kind, capacity, BATCH, PerParams::default())?;
-    for _ in 0..capacity {
-        buf.push(&random_transition(rng));
+) -> Result<ReplayBuffer, FixtureError> {
+    let layout = RecordLayout::new(dim)?;
+    let mut buf = ReplayBuffer::new(kind, capacity, layout, BATCH, PerParams::default())?;
+    let rows: Vec<f32> = (0..ROWS * dim)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let mut one = dqn_wire::Records::with_capacity(layout, 1);
+    for i in 0..capacity {
+        let t = random_transition(rng);
+        if dim == 4 {
+            buf.push(&t);
+            continue;
+        }
+        let (a, b) = (i % ROWS, (i * 7 + 3) % ROWS);
+        one.clear_as(layout);
+        one.push_fields(&t, &rows[a * dim..][..dim], &rows[b * dim..][..dim]);
+        buf.push_record(one.get(0));
     }
     Ok(buf)
+}
+
+/// Why a benchmark buffer could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum FixtureError {
+    /// A width no transition carries.
+    #[error(transparent)]
+    Width(#[from] WidthError),
+    /// The buffer refused its sizes.
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
 }
 
 /// TD errors for the priority updates, drawn before the timing starts: drawing 64 of

@@ -4,7 +4,7 @@
 //! taken on a busy machine can be told from one taken on a quiet one.
 
 use super::fixtures::{
-    BATCH, TdErrors, filled_buffer, random_batch, sample_and_update, trainer_config,
+    BATCH, FixtureError, TdErrors, filled_buffer, random_batch, sample_and_update, trainer_config,
 };
 use crate::replay::{Batch, ReplayError, ReplayKind};
 use crate::trainer::Trainer;
@@ -13,6 +13,7 @@ use dqn_nn::{NetError, NetShape, QNetwork};
 use dqn_os::clock::{process_cpu_ns, thread_cpu_ns};
 use dqn_os::signal::termination_requested;
 use dqn_rollout::seed::{self, Stream};
+use dqn_wire::{RecordLayout, Records};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -23,8 +24,15 @@ pub const WIDTHS: [usize; 3] = [64, 128, 256];
 /// Replay capacities of the timed sample (+ update) calls.
 pub const CAPACITIES: [usize; 3] = [10_000, 100_000, 1_000_000];
 
-/// How long to measure.
-#[derive(Debug, Clone, Copy)]
+/// Capacity of the buffers timed at each observation width.
+pub const WIDTH_CAPACITY: usize = 100_000;
+
+/// Observation widths `learner bench kernels` times replay at by default: CartPole's, an
+/// Atari RAM's half, MinAtar's order, the largest a run may have.
+pub const OBS_DIMS: [usize; 4] = [4, 64, 512, 4096];
+
+/// How long to measure, and at which observation widths.
+#[derive(Debug, Clone)]
 pub struct KernelOptions {
     /// Timed blocks per kernel; the figures are over blocks.
     pub blocks: usize,
@@ -35,6 +43,8 @@ pub struct KernelOptions {
     pub seed: u64,
     /// Threads of the train steps timed beside the single-threaded ones (1: none).
     pub learner_threads: usize,
+    /// Observation widths of the replay rows at [`WIDTH_CAPACITY`] (sizes `D<width>`).
+    pub obs_dims: Vec<usize>,
 }
 
 /// Median, lowest and highest of per-call times over the blocks, in microseconds.
@@ -103,6 +113,17 @@ pub enum KernelBenchError {
     /// A benchmark buffer could not be built or updated.
     #[error("benchmark replay buffer: {0}")]
     Replay(#[from] ReplayError),
+    /// A benchmark buffer could not be filled.
+    #[error("benchmark replay buffer: {0}")]
+    Fixture(#[from] FixtureError),
+    /// A benchmark buffer would not fit in memory.
+    #[error("benchmark replay buffer of {dim} observation values: {source}")]
+    Memory {
+        /// Its observation width.
+        dim: usize,
+        /// What it needs and what there is.
+        source: dqn_os::memory::MemoryError,
+    },
     /// A termination signal stopped the measurement.
     #[error("interrupted by a termination signal")]
     Interrupted,
@@ -164,16 +185,21 @@ fn train_step(
     })
 }
 
-/// One replay call per training step at a full buffer of `capacity`: sample + priority
-/// update for PER, sample for uniform.
+/// One replay call per training step at a full buffer of `capacity` transitions of `dim`
+/// observation values: sample + priority update for PER, sample for uniform.
 fn replay(
     opts: &KernelOptions,
     kind: ReplayKind,
     capacity: usize,
+    dim: usize,
 ) -> Result<Timing, KernelBenchError> {
+    let layout = RecordLayout::new(dim).map_err(FixtureError::from)?;
+    // The ring and PER's trees (about 3 f64 per slot), before anything is allocated.
+    let needs = Records::bytes_for(layout, capacity).saturating_add(24 * capacity as u64);
+    dqn_os::memory::ensure(needs).map_err(|source| KernelBenchError::Memory { dim, source })?;
     let rng = &mut seed::rng(opts.seed, Stream::Replay, 1);
-    let mut buf = filled_buffer(kind, capacity, rng)?;
-    let mut out = Batch::with_capacity(BATCH);
+    let mut buf = filled_buffer(kind, capacity, dim, rng)?;
+    let mut out = Batch::with_capacity(layout, BATCH);
     let mut td = TdErrors::new(rng);
     let mut failed = None;
     let timing = time(opts, thread_cpu_ns, || {
@@ -220,7 +246,19 @@ pub fn measure(
             keep(Measured {
                 kernel,
                 size: capacity.to_string(),
-                timing: replay(opts, kind, capacity)?,
+                timing: replay(opts, kind, capacity, 4)?,
+            });
+        }
+    }
+    for &dim in &opts.obs_dims {
+        for (kernel, kind) in [
+            ("uniform_sample", ReplayKind::Uniform),
+            ("per_sample_update", ReplayKind::Per),
+        ] {
+            keep(Measured {
+                kernel,
+                size: format!("D{dim}"),
+                timing: replay(opts, kind, WIDTH_CAPACITY, dim)?,
             });
         }
     }
@@ -245,6 +283,7 @@ mod tests {
             block: Duration::from_millis(2),
             seed: 0,
             learner_threads: 1,
+            obs_dims: Vec::new(),
         };
         let mut calls = 0u64;
         let t = time(&opts, thread_cpu_ns, || {

@@ -26,6 +26,10 @@ pub(super) struct KernelsArgs {
     /// --learner-threads`), beside the single-threaded ones.
     #[arg(long, default_value_t = 1)]
     learner_threads: usize,
+    /// Observation widths to time replay at, at a full buffer of 100,000 (1-4096 each;
+    /// 4 is CartPole's).
+    #[arg(long, value_delimiter = ',', default_value = "4,64,512,4096")]
+    obs_dims: Vec<u64>,
 }
 
 /// The machine a figure was taken on, printed with it.
@@ -145,11 +149,22 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
             crate::trainer::MAX_THREADS
         )));
     }
+    if let Some(bad) = args
+        .obs_dims
+        .iter()
+        .find(|&&d| !(1..=dqn_wire::MAX_OBS_WIDTH as u64).contains(&d))
+    {
+        return Err(Error::Usage(format!(
+            "--obs-dims {bad} is out of range: give widths of 1 to {}",
+            dqn_wire::MAX_OBS_WIDTH
+        )));
+    }
     let opts = KernelOptions {
         blocks: args.blocks as usize,
         block: Duration::from_millis(args.block_ms),
         seed: args.seed,
         learner_threads: args.learner_threads,
+        obs_dims: args.obs_dims.iter().map(|&d| d as usize).collect(),
     };
     let machine = Machine::here();
     let header = format!(
@@ -285,8 +300,24 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
             );
         }
     }
-    for (size, ratio) in &per_over_uniform {
-        dqn_os::outln!("PER sample+update / uniform sample at {size}: {ratio:.2}x (wall medians)");
+    let capacities =
+        kernels::CAPACITIES.map(|c| (c.to_string(), format!("{c} CartPole transitions")));
+    let widths = opts.obs_dims.iter().map(|&d| {
+        let bytes = dqn_wire::RecordLayout::new(d).map_or(0, |l| l.bytes());
+        (
+            format!("D{d}"),
+            format!(
+                "{} transitions of {d} observation values ({bytes} bytes each)",
+                kernels::WIDTH_CAPACITY
+            ),
+        )
+    });
+    for (size, at) in capacities.into_iter().chain(widths) {
+        if let Some(ratio) = per_over_uniform.get(size.as_str()) {
+            dqn_os::outln!(
+                "PER sample+update / uniform sample at {at}: {ratio:.2}x (wall medians)"
+            );
+        }
     }
     Ok(())
 }

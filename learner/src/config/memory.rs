@@ -5,7 +5,7 @@
 use super::{Engine, Field, TrainConfig};
 use crate::replay::ReplayKind;
 use dqn_nn::NetShape;
-use dqn_wire::Transition;
+use dqn_wire::{RecordLayout, Records, Transition};
 
 /// One consumer of memory.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,11 +20,14 @@ pub struct Part {
     pub bytes: u64,
 }
 
-/// Bytes of one stored transition.
+/// Bytes of one transition on the wire.
 const TRANSITION: u64 = std::mem::size_of::<Transition>() as u64;
-/// Bytes per transition of a checkpoint of replay: the snapshot, its tensors and the
-/// serialised file in memory, all at once while it is written.
-const CHECKPOINT_PER_TRANSITION: u64 = TRANSITION + 2 * 42;
+/// Bytes per transition of a checkpoint of replay beside its snapshot (a copy of the
+/// ring's records): its tensors and the serialised file in memory, both at once while it
+/// is written, of 10 bytes of fields and the two observations each.
+fn checkpoint_tensors_per_transition(dim: u64) -> u64 {
+    2u64.saturating_mul(10u64.saturating_add(dim.saturating_mul(8)))
+}
 /// Bytes per leaf of PER's sum and min trees (f64, 16-ary, sharing the leaves:
 /// 8 + 2 * 8 / 15, with padding).
 const PER_TREE_PER_LEAF: u64 = 10;
@@ -38,12 +41,19 @@ pub fn estimate(cfg: &TrainConfig, shape: &NetShape) -> Vec<Part> {
     let widths: u64 = shape.sizes().iter().map(|&w| w as u64).sum();
     let per = h.replay == ReplayKind::Per;
     let buffer = h.buffer_size as u64;
+    // The ring's records at the run's width (a width no record carries is refused
+    // before this is read; the largest stands in).
+    let dim = shape.input();
+    let layout = RecordLayout::new(dim)
+        .or_else(|_| RecordLayout::new(dqn_wire::MAX_OBS_WIDTH))
+        .unwrap_or_default();
+    let record = Records::bytes_for(layout, 1);
     let mut parts = vec![
         Part {
             what: "replay",
             field: Field::BufferSize,
             value: h.buffer_size.to_string(),
-            bytes: buffer.saturating_mul(TRANSITION + if per { PER_TREE_PER_LEAF } else { 0 }),
+            bytes: buffer.saturating_mul(record + if per { PER_TREE_PER_LEAF } else { 0 }),
         },
         Part {
             what: "networks, optimiser and their checkpoint copies",
@@ -70,7 +80,11 @@ pub fn estimate(cfg: &TrainConfig, shape: &NetShape) -> Vec<Part> {
             what: "a checkpoint of replay",
             field: Field::BufferSize,
             value: h.buffer_size.to_string(),
-            bytes: buffer.saturating_mul(CHECKPOINT_PER_TRANSITION + if per { 16 } else { 0 }),
+            bytes: buffer.saturating_mul(
+                record
+                    .saturating_add(checkpoint_tensors_per_transition(dim as u64))
+                    .saturating_add(if per { 16 } else { 0 }),
+            ),
         });
     }
     if h.engine == Engine::Ipc {
@@ -129,5 +143,22 @@ mod tests {
         assert!(total(&parts) > 48_000_000_000);
         big.hyper.buffer_size = usize::MAX;
         assert_eq!(total(&estimate(&big, &shape)), u64::MAX);
+    }
+
+    #[test]
+    fn replay_is_counted_at_the_run_width() {
+        let mut c = Preset::Default.config(dqn_env::EnvId::CartPole);
+        c.hyper.buffer_size = 100_000;
+        let replay = |dim: usize| {
+            let shape = NetShape::new(dim, &[64], 2).expect("shape");
+            estimate(&c, &shape)
+                .into_iter()
+                .find(|p| p.what == "replay")
+                .expect("replay part")
+                .bytes
+        };
+        // 64 bytes a record at CartPole's 4 values, 32,832 at 4096 (whole lines).
+        assert_eq!(replay(4), 100_000 * 64);
+        assert_eq!(replay(4096), 100_000 * 32_832);
     }
 }

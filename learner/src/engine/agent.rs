@@ -8,7 +8,7 @@ use crate::replay::{Batch, ReplayBuffer, ReplayError, ReplaySnapshot};
 use crate::trainer::{Trainer, TrainerConfig, Workers, WorkersError};
 use dqn_nn::{NetError, QNetwork};
 use dqn_rollout::seed::{self, Rng, Stream};
-use dqn_wire::Transition;
+use dqn_wire::{RecordLayout, Transition};
 use std::time::Instant;
 
 /// Why an agent could not be built or restored.
@@ -23,6 +23,9 @@ pub enum AgentError {
     /// The learner's threads could not be started.
     #[error(transparent)]
     Workers(#[from] WorkersError),
+    /// The network's input is wider than a transition carries.
+    #[error(transparent)]
+    Width(#[from] dqn_wire::WidthError),
 }
 
 /// What one call of [`Agent::train_step`] did.
@@ -95,6 +98,7 @@ impl Agent {
     /// run seed.
     pub fn new(h: &Hyperparameters, threads: usize) -> Result<Self, AgentError> {
         let shape = h.net_shape()?;
+        let layout = RecordLayout::new(shape.input())?;
         let online = QNetwork::init(shape, &mut seed::rng(h.seed, Stream::NetInit, 0));
         let trainer_cfg = TrainerConfig {
             adam: AdamParams::with_lr(h.learning_rate),
@@ -103,14 +107,14 @@ impl Agent {
             double_dqn: h.double_dqn,
             max_grad_norm: h.max_grad_norm,
         };
-        let mut replay = ReplayBuffer::new(h.replay, h.buffer_size, h.batch_size, h.per)?;
+        let mut replay = ReplayBuffer::new(h.replay, h.buffer_size, layout, h.batch_size, h.per)?;
         replay.reserve_terminals(h.terminal_reserve)?;
         Ok(Self {
             replay,
             trainer: Trainer::new(online, trainer_cfg, h.batch_size)
                 .with_workers(Workers::new(threads)?),
             rng: seed::rng(h.seed, Stream::Replay, 0),
-            batch: Batch::with_capacity(h.batch_size),
+            batch: Batch::with_capacity(layout, h.batch_size),
             batch_size: h.batch_size,
             tau: h.tau,
             actor_priorities: h.scorer().is_some(),

@@ -25,10 +25,9 @@ use crate::engine::recorder::{BestEval, RecorderState};
 use crate::engine::state::EngineState;
 use crate::replay::{ReplayKind, ReplaySnapshot};
 use crate::rundir::{IoError, RunDir};
-use dqn_env::{MAX_OBS_DIM, Observation};
 use dqn_nn::{Head, NetShape, QNetwork};
 use dqn_rollout::seed::Rng;
-use dqn_wire::Transition;
+use dqn_wire::{RecordLayout, Records, Transition};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -184,56 +183,54 @@ fn net_tensors(prefix: &str, shape: &NetShape, params: &[f32], out: &mut Vec<Own
     }
 }
 
-/// The replay's tensors; observations keep the env's `dim` values, not the padding.
-fn replay_tensors(r: &ReplaySnapshot, dim: usize, prioritized: bool, out: &mut Vec<Owned>) {
+/// The replay's tensors: observations as `[n, D]`, the run's width, not the padding.
+fn replay_tensors(r: &ReplaySnapshot, prioritized: bool, out: &mut Vec<Owned>) {
     let t = &r.transitions;
-    let n = t.len();
-    let obs = |f: fn(&Transition) -> &Observation| -> Vec<u8> {
-        t.iter()
-            .flat_map(|x| f(x)[..dim].iter().flat_map(|v| v.to_le_bytes()))
-            .collect()
+    let (n, dim) = (t.len(), t.layout().dim());
+    let obs = |next: bool| -> Vec<u8> {
+        let mut bytes = Vec::with_capacity(4 * n * dim);
+        for x in t.iter() {
+            let values = if next { x.next_obs() } else { x.obs() };
+            bytes.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+        }
+        bytes
     };
-    out.push((
-        "replay.obs".into(),
-        Dtype::F32,
-        vec![n, dim],
-        obs(|x| &x.obs),
-    ));
+    out.push(("replay.obs".into(), Dtype::F32, vec![n, dim], obs(false)));
     out.push((
         "replay.next_obs".into(),
         Dtype::F32,
         vec![n, dim],
-        obs(|x| &x.next_obs),
+        obs(true),
     ));
     out.push((
         "replay.action".into(),
         Dtype::U32,
         vec![n],
-        u32_bytes(t.iter().map(|x| x.action)),
+        u32_bytes(t.iter().map(|x| x.action())),
     ));
     out.push((
         "replay.reward".into(),
         Dtype::F32,
         vec![n],
-        f32_bytes(&t.iter().map(|x| x.reward).collect::<Vec<_>>()),
+        f32_bytes(&t.iter().map(|x| x.reward()).collect::<Vec<_>>()),
     ));
     out.push((
         "replay.terminated".into(),
         Dtype::U8,
         vec![n],
-        t.iter().map(|x| x.terminated).collect(),
+        t.iter().map(|x| x.terminated()).collect(),
     ));
     out.push((
         "replay.truncated".into(),
         Dtype::U8,
         vec![n],
-        t.iter().map(|x| x.truncated).collect(),
+        t.iter().map(|x| x.truncated()).collect(),
     ));
     out.push((
         "replay.steps".into(),
         Dtype::U16,
         vec![n],
-        t.iter().flat_map(|x| x.steps.to_le_bytes()).collect(),
+        t.iter().flat_map(|x| x.steps().to_le_bytes()).collect(),
     ));
     if prioritized {
         out.push((
@@ -274,12 +271,7 @@ pub fn write(dir: &RunDir, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> 
         f32_bytes(&ck.agent.adam_v),
     ));
     if let Some(r) = &ck.agent.replay {
-        replay_tensors(
-            r,
-            ck.config.hyper.env.spec().obs_dim,
-            ck.config.hyper.replay == ReplayKind::Per,
-            &mut owned,
-        );
+        replay_tensors(r, ck.config.hyper.replay == ReplayKind::Per, &mut owned);
     }
     let state = CheckpointState {
         config: ck.config.clone(),
@@ -659,23 +651,20 @@ pub fn load(dir: &Path) -> Result<Checkpoint, CheckpointError> {
             )),
             Err(_) => None,
         };
-        let row = |v: &[f32], i: usize| -> Observation {
-            let mut o = [0.0; MAX_OBS_DIM];
-            o[..dim].copy_from_slice(&v[dim * i..dim * (i + 1)]);
-            o
-        };
-        let transitions: Vec<Transition> = (0..n)
-            .map(|i| Transition {
-                obs: row(&obs, i),
-                next_obs: row(&next, i),
+        let layout = RecordLayout::new(dim).map_err(|e| format(e.to_string()))?;
+        let mut transitions = Records::with_capacity(layout, n);
+        for i in 0..n {
+            let head = Transition {
                 action: action[i],
                 reward: reward[i],
                 terminated: term[i],
                 truncated: trunc[i],
                 steps: steps.as_ref().map_or(1, |s| s[i]),
-                priority: 0.0,
-            })
-            .collect();
+                ..Transition::default()
+            };
+            let row = dim * i..dim * (i + 1);
+            transitions.push_fields(&head, &obs[row.clone()], &next[row]);
+        }
         if let Some(i) = transitions.iter().position(|t| !t.is_valid(&env)) {
             return Err(format(format!("replay transition {i} is invalid")));
         }

@@ -16,7 +16,30 @@
 //! children (tested).
 
 use super::node::{FANOUT, Node};
-use super::prefetch::prefetch;
+use dqn_os::cache::prefetch;
+
+/// What a descent fetches into the cache as it picks a child: the child's own children,
+/// or what the caller keeps per leaf.
+pub(super) trait Fetch {
+    /// Starts loading entry `i` (nothing when there is none).
+    fn fetch(&self, i: usize);
+}
+
+impl Fetch for [Node] {
+    #[inline(always)]
+    fn fetch(&self, i: usize) {
+        if let Some(n) = self.get(i) {
+            prefetch(n);
+        }
+    }
+}
+
+impl Fetch for dqn_wire::Records {
+    #[inline(always)]
+    fn fetch(&self, i: usize) {
+        self.prefetch(i);
+    }
+}
 
 /// Descents side by side: one AVX2 vector of f64.
 const LANES: usize = 4;
@@ -29,9 +52,9 @@ type Count = ([u64; LANES], [f64; LANES]);
 /// `mass` (a node of the level below, or a leaf under the last level), and the mass
 /// becomes what is left within it; that child's entry in `below` (its own children, or
 /// what the caller keeps per leaf), where it has one, is fetched into the cache.
-pub(super) fn descend<T>(
+pub(super) fn descend<F: Fetch + ?Sized>(
     level: &[Node],
-    below: Option<&[T]>,
+    below: Option<&F>,
     masses: &mut [f64],
     nodes: &mut [usize],
 ) {
@@ -45,9 +68,9 @@ pub(super) fn descend<T>(
 }
 
 /// [`descend`] without vector instructions.
-fn descend_portable<T>(
+fn descend_portable<F: Fetch + ?Sized>(
     level: &[Node],
-    below: Option<&[T]>,
+    below: Option<&F>,
     masses: &mut [f64],
     nodes: &mut [usize],
 ) {
@@ -100,10 +123,10 @@ fn count_portable(children: [&Node; LANES], mass: [f64; LANES]) -> Count {
 
 /// Moves each descent to the child its count chose, and fetches that child's children.
 #[inline(always)]
-fn advance<T>(
+fn advance<F: Fetch + ?Sized>(
     children: [&Node; LANES],
     (passed, kept): Count,
-    below: Option<&[T]>,
+    below: Option<&F>,
     mass: &mut [f64; LANES],
     node: &mut [usize; LANES],
 ) {
@@ -114,8 +137,8 @@ fn advance<T>(
             past_the_end(&children[j].0)
         };
         (node[j], mass[j]) = (node[j] * FANOUT + c, rest);
-        if let Some(next) = below.and_then(|b| b.get(node[j])) {
-            prefetch(next);
+        if let Some(b) = below {
+            b.fetch(node[j]);
         }
     }
 }
@@ -130,8 +153,7 @@ fn past_the_end(children: &[f64; FANOUT]) -> (usize, f64) {
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{FANOUT, LANES, Node, past_the_end};
-    use crate::replay::prefetch::prefetch;
+    use super::{FANOUT, Fetch, LANES, Node, past_the_end};
     use std::arch::x86_64::{
         __m256d, __m256i, _CMP_GE_OQ, _mm256_add_epi64, _mm256_blendv_pd, _mm256_castpd_si256,
         _mm256_castsi256_pd, _mm256_cmp_pd, _mm256_cmpeq_epi64, _mm256_load_pd, _mm256_loadu_pd,
@@ -145,9 +167,9 @@ mod x86 {
 
     /// [`super::descend`] on AVX2.
     #[target_feature(enable = "avx2")]
-    pub(super) fn descend<T>(
+    pub(super) fn descend<F: Fetch + ?Sized>(
         level: &[Node],
-        below: Option<&[T]>,
+        below: Option<&F>,
         masses: &mut [f64],
         nodes: &mut [usize],
     ) {
@@ -158,9 +180,9 @@ mod x86 {
     /// chose and the mass left on vectors, the rare descent past the end fixed up after.
     #[target_feature(enable = "avx2")]
     #[inline]
-    fn step<T>(
+    fn step<F: Fetch + ?Sized>(
         level: &[Node],
-        below: Option<&[T]>,
+        below: Option<&F>,
         mass: &mut [f64; LANES],
         node: &mut [usize; LANES],
     ) {
@@ -189,9 +211,7 @@ mod x86 {
             }
         }
         if let Some(below) = below {
-            for next in node.iter().filter_map(|&n| below.get(n)) {
-                prefetch(next);
-            }
+            node.iter().for_each(|&n| below.fetch(n));
         }
     }
 
@@ -262,9 +282,9 @@ mod tests {
                     })
                     .collect();
                 let (mut m1, mut n1) = (masses.clone(), nodes.clone());
-                descend_portable::<()>(&level, None, &mut m1, &mut n1);
+                descend_portable::<[Node]>(&level, None, &mut m1, &mut n1);
                 let (mut m2, mut n2) = (masses.clone(), nodes.clone());
-                descend::<()>(&level, None, &mut m2, &mut n2);
+                descend::<[Node]>(&level, None, &mut m2, &mut n2);
                 assert_eq!(n1, n2, "len {len}, {n} descents");
                 let bits = |m: &[f64]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&m1), bits(&m2));

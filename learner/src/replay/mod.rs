@@ -6,7 +6,6 @@ mod descent;
 mod node;
 mod pages;
 mod powers;
-mod prefetch;
 mod prioritized;
 mod recent;
 mod sumtree;
@@ -18,7 +17,7 @@ pub use sumtree::SumMinTree;
 pub use uniform::Uniform;
 
 use dqn_rollout::seed::Rng;
-use dqn_wire::Transition;
+use dqn_wire::{Record, RecordLayout, Records, Transition};
 
 /// Largest share of a buffer that may be kept for terminated transitions.
 pub const MAX_TERMINAL_RESERVE: f64 = 0.5;
@@ -88,8 +87,8 @@ pub enum ReplayError {
 /// A sampled batch in caller-owned storage, reused from one batch to the next.
 #[derive(Debug, Clone, Default)]
 pub struct Batch {
-    /// The transitions, in sampling order.
-    pub transitions: Vec<Transition>,
+    /// The transitions, in sampling order, at the buffer's record layout.
+    pub transitions: Records,
     /// Buffer slot of each transition (for priority updates).
     pub indices: Vec<usize>,
     /// Importance-sampling weight of each transition (1 unless prioritized).
@@ -97,10 +96,10 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// Storage for batches of `size`.
-    pub fn with_capacity(size: usize) -> Self {
+    /// Storage for batches of `size` records of `layout`.
+    pub fn with_capacity(layout: RecordLayout, size: usize) -> Self {
         Self {
-            transitions: Vec::with_capacity(size),
+            transitions: Records::with_capacity(layout, size),
             indices: Vec::with_capacity(size),
             weights: Vec::with_capacity(size),
         }
@@ -116,21 +115,19 @@ impl Batch {
         self.transitions.is_empty()
     }
 
-    fn clear(&mut self) {
-        self.transitions.clear();
+    /// Empties the batch for records of `layout`, keeping its storage.
+    fn clear(&mut self, layout: RecordLayout) {
+        self.transitions.clear_as(layout);
         self.indices.clear();
         self.weights.clear();
     }
 }
 
-/// One ring slot: a transition on a cache line of its own (a 64-byte transition read
-/// at random then costs one miss, not two).
-#[derive(Debug, Clone, Copy)]
-#[repr(C, align(64))]
-struct Slot(Transition);
-
-// The memory estimate counts one transition per slot.
-const _: () = assert!(size_of::<Slot>() == size_of::<Transition>());
+/// Asks for huge pages under a ring's records (see [`pages::advise_huge`]).
+fn advise(records: &Records) {
+    let (start, bytes) = records.storage();
+    pages::advise_region(start, bytes);
+}
 
 /// A fixed-capacity ring of transitions, shared by every buffer kind.
 ///
@@ -140,7 +137,9 @@ const _: () = assert!(size_of::<Slot>() == size_of::<Transition>());
 /// network forgets where the episode ends and its Q-values drift up.
 #[derive(Debug, Clone)]
 struct Ring {
-    slots: Vec<Slot>,
+    /// One record per slot, each on cache lines of its own (a transition read at random
+    /// costs its lines' misses, never one more).
+    slots: Records,
     capacity: usize,
     next: usize,
     /// Most terminated transitions kept from being overwritten (always < capacity).
@@ -150,12 +149,12 @@ struct Ring {
 }
 
 impl Ring {
-    fn new(capacity: usize) -> Result<Self, ReplayError> {
+    fn new(capacity: usize, layout: RecordLayout) -> Result<Self, ReplayError> {
         if capacity == 0 {
             return Err(ReplayError::ZeroCapacity);
         }
-        let slots = Vec::with_capacity(capacity.min(1 << 20));
-        pages::advise_huge(&slots);
+        let slots = Records::with_capacity(layout, capacity.min(1 << 20));
+        advise(&slots);
         Ok(Self {
             slots,
             capacity,
@@ -177,39 +176,71 @@ impl Ring {
         Ok(())
     }
 
-    /// Starts loading slot `slot`'s transition into the cache (see [`prefetch::prefetch`]).
+    /// Starts loading slot `slot`'s transition into the cache.
     #[inline]
     fn prefetch(&self, slot: usize) {
-        prefetch::prefetch(&self.slots[slot]);
+        self.slots.prefetch(slot);
     }
 
     /// The stored slots, in slot order (slot `i` is PER's leaf `i`).
-    fn slots(&self) -> &[Slot] {
+    fn slots(&self) -> &Records {
         &self.slots
+    }
+
+    fn layout(&self) -> RecordLayout {
+        self.slots.layout()
+    }
+
+    /// The slot the next transition goes to, making room for it: a new one while the
+    /// ring fills, else the oldest not kept as a reserved terminal. Counts `terminated`
+    /// in and the overwritten slot's out.
+    fn claim(&mut self, terminated: bool) -> (usize, bool) {
+        let fresh = self.slots.len() < self.capacity;
+        let slot = if fresh {
+            self.slots.len()
+        } else {
+            // Ends: at most `reserve < capacity` slots are protected.
+            while self.terminals <= self.reserve && self.slots.get(self.next).terminated() != 0 {
+                self.next = (self.next + 1) % self.capacity;
+            }
+            self.terminals -= usize::from(self.slots.get(self.next).terminated() != 0);
+            self.next
+        };
+        self.terminals += usize::from(terminated);
+        self.next = (slot + 1) % self.capacity;
+        (slot, fresh)
+    }
+
+    /// Notes that the storage may have moved (it grew): huge pages asked for again.
+    fn grew(&mut self, capacity_before: usize) {
+        if self.slots.capacity() != capacity_before {
+            advise(&self.slots);
+        }
     }
 
     /// Stores `t` and returns the slot it went to.
     fn push(&mut self, t: &Transition) -> usize {
-        if self.slots.len() < self.capacity {
-            let slot = self.slots.len();
-            let grows = slot == self.slots.capacity();
-            self.slots.push(Slot(*t));
-            if grows {
-                pages::advise_huge(&self.slots);
-            }
-            self.terminals += usize::from(t.terminated != 0);
-            self.next = (slot + 1) % self.capacity;
-            return slot;
+        let (slot, fresh) = self.claim(t.terminated != 0);
+        if fresh {
+            let before = self.slots.capacity();
+            self.slots.push_transition(t);
+            self.grew(before);
+        } else {
+            self.slots.set_transition(slot, t);
         }
-        // Ends: at most `reserve < capacity` slots are protected.
-        while self.terminals <= self.reserve && self.slots[self.next].0.terminated != 0 {
-            self.next = (self.next + 1) % self.capacity;
+        slot
+    }
+
+    /// Stores a copy of `r` (of the ring's layout) and returns the slot it went to.
+    fn push_record(&mut self, r: Record<'_>) -> usize {
+        let (slot, fresh) = self.claim(r.terminated() != 0);
+        if fresh {
+            let before = self.slots.capacity();
+            self.slots.push(r);
+            self.grew(before);
+        } else {
+            self.slots.set(slot, r);
         }
-        let slot = self.next;
-        self.terminals -= usize::from(self.slots[slot].0.terminated != 0);
-        self.terminals += usize::from(t.terminated != 0);
-        self.slots[slot] = Slot(*t);
-        self.next = (slot + 1) % self.capacity;
         slot
     }
 
@@ -219,8 +250,8 @@ impl Ring {
 
     /// The transition in `slot` (`< len`).
     #[inline]
-    fn get(&self, slot: usize) -> &Transition {
-        &self.slots[slot].0
+    fn get(&self, slot: usize) -> Record<'_> {
+        self.slots.get(slot)
     }
 }
 
@@ -228,8 +259,8 @@ impl Ring {
 /// exactly as the original would.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ReplaySnapshot {
-    /// Stored transitions, in slot order.
-    pub transitions: Vec<Transition>,
+    /// Stored transitions, in slot order, at the buffer's record layout.
+    pub transitions: Records,
     /// Slot the next transition goes to.
     pub next: usize,
     /// Priority (`p^alpha`) of each slot (prioritized replay only, else empty).
@@ -241,7 +272,7 @@ pub struct ReplaySnapshot {
 impl Ring {
     fn snapshot(&self) -> ReplaySnapshot {
         ReplaySnapshot {
-            transitions: self.slots.iter().map(|s| s.0).collect(),
+            transitions: self.slots.clone(),
             next: self.next,
             ..ReplaySnapshot::default()
         }
@@ -261,12 +292,19 @@ impl Ring {
                 s.next, self.capacity
             )));
         }
-        self.slots.clear();
+        if s.transitions.layout() != self.layout() {
+            return Err(ReplayError::BadSnapshot(format!(
+                "transitions of {} observation values for a buffer of {}",
+                s.transitions.layout().dim(),
+                self.layout().dim()
+            )));
+        }
+        self.slots.clear_as(self.layout());
         self.slots.reserve(len);
-        pages::advise_huge(&self.slots);
-        self.slots.extend(s.transitions.iter().copied().map(Slot));
+        advise(&self.slots);
+        s.transitions.iter().for_each(|r| self.slots.push(r));
         self.next = s.next;
-        self.terminals = s.transitions.iter().filter(|t| t.terminated != 0).count();
+        self.terminals = s.transitions.iter().filter(|t| t.terminated() != 0).count();
         Ok(())
     }
 }
@@ -283,10 +321,12 @@ pub enum ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    /// A buffer of `kind` holding `capacity` transitions, checked against `batch`.
+    /// A buffer of `kind` holding `capacity` transitions of `layout`, checked against
+    /// `batch`.
     pub fn new(
         kind: ReplayKind,
         capacity: usize,
+        layout: RecordLayout,
         batch: usize,
         per: PerParams,
     ) -> Result<Self, ReplayError> {
@@ -294,10 +334,10 @@ impl ReplayBuffer {
             return Err(ReplayError::BatchTooLarge { batch, capacity });
         }
         Ok(match kind {
-            ReplayKind::None => Self::None(Recent::new(capacity)?),
-            ReplayKind::Uniform => Self::Uniform(Uniform::new(capacity)?),
+            ReplayKind::None => Self::None(Recent::new(capacity, layout)?),
+            ReplayKind::Uniform => Self::Uniform(Uniform::new(capacity, layout)?),
             ReplayKind::Per => {
-                let mut p = Prioritized::new(capacity, per)?;
+                let mut p = Prioritized::new(capacity, layout, per)?;
                 p.reserve(batch);
                 Self::Per(p)
             }
@@ -322,6 +362,29 @@ impl ReplayBuffer {
             Self::None(b) => b.push(t),
             Self::Uniform(b) => b.push(t),
             Self::Per(b) => b.push(t),
+        }
+    }
+
+    /// Stores a copy of one record (of the buffer's layout), as [`Self::push`] does.
+    #[inline]
+    pub fn push_record(&mut self, r: Record<'_>) {
+        match self {
+            Self::None(b) => {
+                b.ring.push_record(r);
+            }
+            Self::Uniform(b) => {
+                b.ring.push_record(r);
+            }
+            Self::Per(b) => b.push_record(r),
+        }
+    }
+
+    /// The layout of the records stored.
+    pub fn layout(&self) -> RecordLayout {
+        match self {
+            Self::None(b) => b.ring.layout(),
+            Self::Uniform(b) => b.ring.layout(),
+            Self::Per(b) => b.ring.layout(),
         }
     }
 
@@ -398,6 +461,21 @@ impl ReplayBuffer {
     }
 }
 
+/// The layout of the tests' transitions: six observation values, so that any
+/// [`Transition`] keeps all of them.
+#[cfg(test)]
+pub(crate) fn test_layout() -> RecordLayout {
+    RecordLayout::new(6).expect("six values fit")
+}
+
+/// `ts` as records of [`test_layout`].
+#[cfg(test)]
+pub(crate) fn records(ts: &[Transition]) -> Records {
+    let mut r = Records::with_capacity(test_layout(), ts.len());
+    ts.iter().for_each(|t| r.push_transition(t));
+    r
+}
+
 #[cfg(test)]
 pub(crate) fn transition(tag: f32) -> Transition {
     Transition {
@@ -422,13 +500,18 @@ mod tests {
     use super::*;
 
     fn tags(b: &ReplayBuffer) -> Vec<f32> {
-        b.snapshot().transitions.iter().map(|t| t.obs[0]).collect()
+        b.snapshot()
+            .transitions
+            .iter()
+            .map(|t| t.obs()[0])
+            .collect()
     }
 
     #[test]
     fn reserved_terminals_outlive_a_wrap_and_the_rest_keeps_its_order() {
         for kind in [ReplayKind::Uniform, ReplayKind::Per] {
-            let mut b = ReplayBuffer::new(kind, 10, 1, PerParams::default()).expect("buffer");
+            let mut b = ReplayBuffer::new(kind, 10, test_layout(), 1, PerParams::default())
+                .expect("buffer");
             b.reserve_terminals(0.2).expect("2 of 10 slots");
             b.push(&terminal(-1.0));
             b.push(&terminal(-2.0));
@@ -452,8 +535,14 @@ mod tests {
 
     #[test]
     fn terminals_beyond_the_reserve_age_out_like_any_other() {
-        let mut b =
-            ReplayBuffer::new(ReplayKind::Uniform, 10, 1, PerParams::default()).expect("buffer");
+        let mut b = ReplayBuffer::new(
+            ReplayKind::Uniform,
+            10,
+            test_layout(),
+            1,
+            PerParams::default(),
+        )
+        .expect("buffer");
         b.reserve_terminals(0.2).expect("2 of 10 slots");
         for i in 0..5 {
             b.push(&terminal(-(i as f32) - 1.0));
@@ -463,8 +552,14 @@ mod tests {
         }
         let terminals: Vec<f32> = tags(&b).into_iter().filter(|&t| t < 0.0).collect();
         assert_eq!(terminals.len(), 2, "{terminals:?}");
-        let mut plain =
-            ReplayBuffer::new(ReplayKind::Uniform, 10, 1, PerParams::default()).expect("buffer");
+        let mut plain = ReplayBuffer::new(
+            ReplayKind::Uniform,
+            10,
+            test_layout(),
+            1,
+            PerParams::default(),
+        )
+        .expect("buffer");
         for i in 0..5 {
             plain.push(&terminal(-(i as f32) - 1.0));
         }
@@ -479,8 +574,8 @@ mod tests {
 
     #[test]
     fn a_terminal_reserve_out_of_range_is_refused() {
-        let mut b =
-            ReplayBuffer::new(ReplayKind::Per, 10, 1, PerParams::default()).expect("buffer");
+        let mut b = ReplayBuffer::new(ReplayKind::Per, 10, test_layout(), 1, PerParams::default())
+            .expect("buffer");
         for share in [-0.1, 0.51, f64::NAN, f64::INFINITY] {
             assert!(
                 matches!(b.reserve_terminals(share), Err(ReplayError::BadParams(_))),
@@ -501,7 +596,8 @@ mod tests {
 
     #[test]
     fn prioritized_replay_prices_the_slot_a_reserved_ring_wrote() {
-        let mut b = ReplayBuffer::new(ReplayKind::Per, 4, 1, PerParams::default()).expect("buffer");
+        let mut b = ReplayBuffer::new(ReplayKind::Per, 4, test_layout(), 1, PerParams::default())
+            .expect("buffer");
         b.reserve_terminals(0.25).expect("1 of 4 slots");
         b.push(&terminal(-1.0));
         for i in 0..3 {
@@ -511,15 +607,16 @@ mod tests {
             .expect("priorities");
         b.push(&transition(7.0));
         let s = b.snapshot();
-        assert_eq!(s.transitions[0].obs[0], -1.0, "slot 0 is reserved");
-        assert_eq!(s.transitions[1].obs[0], 7.0);
+        assert_eq!(s.transitions.get(0).obs()[0], -1.0, "slot 0 is reserved");
+        assert_eq!(s.transitions.get(1).obs()[0], 7.0);
         assert!(s.priorities[1] > s.priorities[0], "{:?}", s.priorities);
     }
 
     #[test]
     fn a_restored_buffer_samples_exactly_like_the_original() {
         for kind in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
-            let mut a = ReplayBuffer::new(kind, 37, 8, PerParams::default()).expect("buffer");
+            let mut a = ReplayBuffer::new(kind, 37, test_layout(), 8, PerParams::default())
+                .expect("buffer");
             a.reserve_terminals(0.1).expect("reserve");
             for i in 0..50 {
                 a.push(&if i % 9 == 0 {
@@ -529,17 +626,21 @@ mod tests {
                 });
             }
             let mut rng = dqn_rollout::seed::rng(1, dqn_rollout::seed::Stream::Replay, 0);
-            let mut batch = Batch::with_capacity(8);
+            let mut batch = Batch::with_capacity(test_layout(), 8);
             assert!(a.sample(8, &mut rng, &mut batch));
             let td: Vec<f32> = (0..8).map(|i| i as f32 * 0.3).collect();
             a.update_priorities(&batch.indices, &td)
                 .expect("priorities");
-            let mut b = ReplayBuffer::new(kind, 37, 8, PerParams::default()).expect("buffer");
+            let mut b = ReplayBuffer::new(kind, 37, test_layout(), 8, PerParams::default())
+                .expect("buffer");
             b.reserve_terminals(0.1).expect("reserve");
             b.restore(&a.snapshot()).expect("restores");
             assert_eq!(b.snapshot(), a.snapshot(), "{kind:?}");
             let (mut ra, mut rb) = (rng.clone(), rng);
-            let (mut ba, mut bb) = (Batch::with_capacity(8), Batch::with_capacity(8));
+            let (mut ba, mut bb) = (
+                Batch::with_capacity(test_layout(), 8),
+                Batch::with_capacity(test_layout(), 8),
+            );
             for _ in 0..5 {
                 assert!(a.sample(8, &mut ra, &mut ba) && b.sample(8, &mut rb, &mut bb));
                 assert_eq!(ba.indices, bb.indices, "{kind:?}");
@@ -556,11 +657,70 @@ mod tests {
     }
 
     #[test]
+    fn every_buffer_stores_and_samples_records_of_any_width() {
+        for dim in [1, 8, 129, 4096] {
+            let layout = RecordLayout::new(dim).expect("fits");
+            let row =
+                |tag: usize| -> Vec<f32> { (0..dim).map(|i| (tag * dim + i) as f32).collect() };
+            let mut src = Records::with_capacity(layout, 20);
+            for tag in 0..20 {
+                let t = Transition {
+                    action: tag as u32 % 2,
+                    reward: tag as f32,
+                    terminated: u8::from(tag % 7 == 0),
+                    ..Transition::default()
+                };
+                src.push_fields(&t, &row(tag), &row(tag + 100));
+            }
+            for kind in [ReplayKind::None, ReplayKind::Uniform, ReplayKind::Per] {
+                let mut b =
+                    ReplayBuffer::new(kind, 16, layout, 4, PerParams::default()).expect("buffer");
+                src.iter().for_each(|r| b.push_record(r));
+                assert_eq!((b.len(), b.layout()), (16, layout));
+                let mut rng = dqn_rollout::seed::rng(3, dqn_rollout::seed::Stream::Replay, 0);
+                let mut batch = Batch::default();
+                assert!(b.sample(4, &mut rng, &mut batch), "{kind:?} D = {dim}");
+                assert_eq!(batch.transitions.layout(), layout);
+                for r in batch.transitions.iter() {
+                    // Every field of the record it came from, whole.
+                    let tag = r.reward() as usize;
+                    assert!(tag >= 4, "{kind:?}: slot of an overwritten record");
+                    assert_eq!(r, src.get(tag), "{kind:?} D = {dim}");
+                    assert_eq!(r.next_obs(), &row(tag + 100)[..]);
+                }
+                let snap = b.snapshot();
+                let mut again =
+                    ReplayBuffer::new(kind, 16, layout, 4, PerParams::default()).expect("buffer");
+                again.restore(&snap).expect("same width");
+                assert_eq!(again.snapshot(), snap);
+                let mut other = ReplayBuffer::new(
+                    kind,
+                    16,
+                    RecordLayout::new(dim % 4096 + 1).expect("fits"),
+                    4,
+                    PerParams::default(),
+                )
+                .expect("buffer");
+                assert!(
+                    matches!(other.restore(&snap), Err(ReplayError::BadSnapshot(_))),
+                    "another width is refused"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_snapshot_that_does_not_fit_is_refused() {
-        let mut small =
-            ReplayBuffer::new(ReplayKind::Uniform, 4, 1, PerParams::default()).expect("buffer");
+        let mut small = ReplayBuffer::new(
+            ReplayKind::Uniform,
+            4,
+            test_layout(),
+            1,
+            PerParams::default(),
+        )
+        .expect("buffer");
         let big = ReplaySnapshot {
-            transitions: vec![transition(0.0); 5],
+            transitions: records(&[transition(0.0); 5]),
             next: 0,
             ..ReplaySnapshot::default()
         };
@@ -568,10 +728,10 @@ mod tests {
             small.restore(&big),
             Err(ReplayError::BadSnapshot(_))
         ));
-        let mut per =
-            ReplayBuffer::new(ReplayKind::Per, 4, 1, PerParams::default()).expect("buffer");
+        let mut per = ReplayBuffer::new(ReplayKind::Per, 4, test_layout(), 1, PerParams::default())
+            .expect("buffer");
         let nan = ReplaySnapshot {
-            transitions: vec![transition(0.0); 2],
+            transitions: records(&[transition(0.0); 2]),
             next: 2,
             priorities: vec![1.0, f64::NAN],
             max_priority: 1.0,

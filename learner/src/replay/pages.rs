@@ -11,8 +11,15 @@ const HUGE_PAGE: usize = 2 << 20;
 /// before the memory is first written. Best effort: where the kernel has transparent huge
 /// pages off, or on other systems, nothing changes but speed.
 pub(super) fn advise_huge<T>(v: &Vec<T>) {
-    let bytes = v.capacity().saturating_mul(size_of::<T>());
-    let start = v.as_ptr() as usize;
+    advise_region(
+        v.as_ptr() as usize,
+        v.capacity().saturating_mul(size_of::<T>()),
+    );
+}
+
+/// [`advise_huge`] for an allocation of `bytes` at `start`, e.g. a
+/// [`dqn_wire::Records`]'s storage ([`dqn_wire::Records::storage`]).
+pub(super) fn advise_region(start: usize, bytes: usize) {
     let first = start.next_multiple_of(HUGE_PAGE);
     let end = start.saturating_add(bytes) / HUGE_PAGE * HUGE_PAGE;
     if end > first {

@@ -9,7 +9,7 @@
 use super::powers::{power, powers};
 use super::{Batch, ReplayError, ReplaySnapshot, Ring, SumMinTree};
 use dqn_rollout::seed::Rng;
-use dqn_wire::Transition;
+use dqn_wire::{Record, RecordLayout, Transition};
 use rand::RngExt;
 
 /// Where a new transition's priority comes from.
@@ -139,11 +139,15 @@ impl Prioritized {
         Ok(())
     }
 
-    /// A buffer of `capacity` transitions.
-    pub fn new(capacity: usize, params: PerParams) -> Result<Self, ReplayError> {
+    /// A buffer of `capacity` transitions of `layout`.
+    pub fn new(
+        capacity: usize,
+        layout: RecordLayout,
+        params: PerParams,
+    ) -> Result<Self, ReplayError> {
         params.validate()?;
         Ok(Self {
-            ring: Ring::new(capacity)?,
+            ring: Ring::new(capacity, layout)?,
             tree: SumMinTree::new(capacity),
             params,
             beta: params.beta0,
@@ -165,6 +169,13 @@ impl Prioritized {
     /// Stores one transition at the current maximum priority.
     pub fn push(&mut self, t: &Transition) {
         let slot = self.ring.push(t);
+        self.tree.set(slot, self.max_leaf);
+    }
+
+    /// Stores a copy of one record (of the buffer's layout) at the current maximum
+    /// priority.
+    pub fn push_record(&mut self, r: Record<'_>) {
+        let slot = self.ring.push_record(r);
         self.tree.set(slot, self.max_leaf);
     }
 
@@ -264,7 +275,7 @@ impl Prioritized {
 
     /// Draws `size` transitions by stratified proportional sampling, with their weights.
     pub fn sample(&mut self, size: usize, rng: &mut Rng, out: &mut Batch) -> bool {
-        out.clear();
+        out.clear(self.ring.layout());
         let n = self.ring.len();
         let total = self.tree.total();
         if size == 0 || size > n || total <= 0.0 {
@@ -278,7 +289,7 @@ impl Prioritized {
         // The transitions' misses overlap with the last descents and the weights'
         // arithmetic.
         self.tree
-            .find_each_fetching(&mut self.masses, &mut out.indices, self.ring.slots());
+            .find_each_fetching(&mut self.masses, &mut out.indices, Some(self.ring.slots()));
         // max_j w_j = (N * P_min)^-beta; so w_i / max_j w_j = (p_i / p_min)^-beta.
         let p_min = self.tree.min();
         let ratios = &mut self.scratch;
@@ -286,8 +297,9 @@ impl Prioritized {
         ratios.extend(out.indices.iter().map(|&slot| self.tree.get(slot) / p_min));
         powers(ratios, -self.beta);
         out.weights.extend(ratios.iter().map(|&w| w as f32));
-        out.transitions
-            .extend(out.indices.iter().map(|&slot| *self.ring.get(slot)));
+        for &slot in &out.indices {
+            out.transitions.push(self.ring.get(slot));
+        }
         true
     }
 }
@@ -295,11 +307,11 @@ impl Prioritized {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::transition;
+    use crate::replay::{test_layout, transition};
     use dqn_rollout::seed::{self, Stream};
 
     fn filled(capacity: usize, priorities: &[f64], params: PerParams) -> Prioritized {
-        let mut p = Prioritized::new(capacity, params).expect("buffer");
+        let mut p = Prioritized::new(capacity, test_layout(), params).expect("buffer");
         for (i, &pr) in priorities.iter().enumerate() {
             p.push(&transition(i as f32));
             p.set_priority(i, pr).expect("priority");
@@ -380,7 +392,7 @@ mod tests {
             alpha: 0.5,
             ..PerParams::default()
         };
-        let mut p = Prioritized::new(8, params).expect("buffer");
+        let mut p = Prioritized::new(8, test_layout(), params).expect("buffer");
         p.update_priorities(&[], &[]).expect("nothing to update");
         let scored = |priority| Transition {
             priority,
@@ -472,7 +484,7 @@ mod tests {
         assert_eq!((b.indices[0], b.weights[0]), (0, 1.0));
         one.push(&transition(7.0));
         assert!(one.sample(1, &mut rng, &mut b));
-        assert_eq!(b.transitions[0].obs[0], 7.0);
+        assert_eq!(b.transitions.get(0).obs()[0], 7.0);
 
         let pri: Vec<f64> = (1..=37).map(f64::from).collect();
         let mut odd = filled(
@@ -500,7 +512,7 @@ mod tests {
             ..PerParams::default()
         };
         assert!(matches!(
-            Prioritized::new(4, bad),
+            Prioritized::new(4, test_layout(), bad),
             Err(ReplayError::BadParams(_))
         ));
         let bad = PerParams {
@@ -508,7 +520,7 @@ mod tests {
             ..PerParams::default()
         };
         assert!(matches!(
-            Prioritized::new(4, bad),
+            Prioritized::new(4, test_layout(), bad),
             Err(ReplayError::BadParams(_))
         ));
     }

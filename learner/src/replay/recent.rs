@@ -1,7 +1,7 @@
 //! The study's "no experience replay": every update trains on the newest transitions.
 
 use super::{Batch, ReplayError, Ring};
-use dqn_wire::Transition;
+use dqn_wire::{RecordLayout, Transition};
 
 /// Keeps the newest `capacity` transitions; a batch is the newest `size` of them.
 #[derive(Debug, Clone)]
@@ -11,9 +11,9 @@ pub struct Recent {
 
 impl Recent {
     /// A buffer of `capacity` (only the newest `batch` are ever read).
-    pub fn new(capacity: usize) -> Result<Self, ReplayError> {
+    pub fn new(capacity: usize, layout: RecordLayout) -> Result<Self, ReplayError> {
         Ok(Self {
-            ring: Ring::new(capacity)?,
+            ring: Ring::new(capacity, layout)?,
         })
     }
 
@@ -34,7 +34,7 @@ impl Recent {
 
     /// The newest `size` transitions, oldest first.
     pub fn sample(&mut self, size: usize, out: &mut Batch) -> bool {
-        out.clear();
+        out.clear(self.ring.layout());
         let len = self.ring.len();
         if size == 0 || size > len {
             return false;
@@ -42,7 +42,7 @@ impl Recent {
         let cap = self.ring.capacity;
         for k in 0..size {
             let slot = (self.ring.next + cap - size + k) % cap;
-            out.transitions.push(*self.ring.get(slot));
+            out.transitions.push(self.ring.get(slot));
             out.indices.push(slot);
             out.weights.push(1.0);
         }
@@ -53,11 +53,11 @@ impl Recent {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::transition;
+    use crate::replay::{test_layout, transition};
 
     #[test]
     fn returns_the_newest_in_order_across_wrap_around() {
-        let mut r = Recent::new(5).expect("buffer");
+        let mut r = Recent::new(5, test_layout()).expect("buffer");
         let mut b = Batch::default();
         for i in 0..3 {
             r.push(&transition(i as f32));
@@ -67,7 +67,7 @@ mod tests {
             r.push(&transition(i as f32));
         }
         assert!(r.sample(3, &mut b));
-        let tags: Vec<f32> = b.transitions.iter().map(|t| t.obs[0]).collect();
+        let tags: Vec<f32> = b.transitions.iter().map(|t| t.obs()[0]).collect();
         assert_eq!(tags, vec![9.0, 10.0, 11.0]);
         assert_eq!(r.len(), 5);
     }

@@ -21,9 +21,9 @@
 //! descent's loads); each descent makes the same choices with the same arithmetic as one
 //! descent at a time, so the same leaves are drawn.
 
-use super::descent::descend;
+use super::descent::{Fetch, descend};
 use super::node::{FANOUT, Node};
-use super::prefetch::prefetch;
+use dqn_os::cache::prefetch;
 
 /// A level of `len` nodes with every child set to `value`, on huge pages where it spans
 /// any.
@@ -221,20 +221,25 @@ impl SumMinTree {
     /// up). Never a zero leaf while `total() > 0`: mass that rounding carries past the
     /// end lands on the last non-empty child.
     pub fn find_each(&self, masses: &mut [f64], leaves: &mut [usize]) {
-        self.find_each_fetching::<()>(masses, leaves, &[]);
+        self.find_each_fetching::<[Node]>(masses, leaves, None);
     }
 
     /// [`Self::find_each`], starting to load each found leaf's entry of `data` (entry `i`
     /// for leaf `i`, e.g. the stored transitions of a buffer not yet full; a leaf without
     /// one is fetched from nowhere) into the cache as soon as the leaf is known, so that
     /// the caller's reads of them overlap with the rest of the batch's descents.
-    pub fn find_each_fetching<T>(&self, masses: &mut [f64], leaves: &mut [usize], data: &[T]) {
+    pub(super) fn find_each_fetching<F: Fetch + ?Sized>(
+        &self,
+        masses: &mut [f64],
+        leaves: &mut [usize],
+        data: Option<&F>,
+    ) {
         debug_assert_eq!(masses.len(), leaves.len());
         leaves.fill(0);
         for (depth, level) in self.sum.iter().enumerate().rev() {
             match depth.checked_sub(1) {
-                Some(d) => descend(level, Some(&self.sum[d]), masses, leaves),
-                None => descend(level, (!data.is_empty()).then_some(data), masses, leaves),
+                Some(d) => descend(level, Some(&self.sum[d][..]), masses, leaves),
+                None => descend(level, data, masses, leaves),
             }
         }
     }

@@ -2,7 +2,7 @@
 
 use super::{Batch, ReplayError, Ring};
 use dqn_rollout::seed::Rng;
-use dqn_wire::Transition;
+use dqn_wire::{RecordLayout, Transition};
 use rand::RngExt;
 
 /// A ring buffer sampled uniformly with replacement.
@@ -13,9 +13,9 @@ pub struct Uniform {
 
 impl Uniform {
     /// A buffer of `capacity` transitions.
-    pub fn new(capacity: usize) -> Result<Self, ReplayError> {
+    pub fn new(capacity: usize, layout: RecordLayout) -> Result<Self, ReplayError> {
         Ok(Self {
-            ring: Ring::new(capacity)?,
+            ring: Ring::new(capacity, layout)?,
         })
     }
 
@@ -36,7 +36,7 @@ impl Uniform {
 
     /// `size` transitions drawn uniformly with replacement.
     pub fn sample(&mut self, size: usize, rng: &mut Rng, out: &mut Batch) -> bool {
-        out.clear();
+        out.clear(self.ring.layout());
         let len = self.ring.len();
         if size == 0 || size > len {
             return false;
@@ -47,8 +47,9 @@ impl Uniform {
         for &slot in &out.indices {
             self.ring.prefetch(slot);
         }
-        out.transitions
-            .extend(out.indices.iter().map(|&slot| *self.ring.get(slot)));
+        for &slot in &out.indices {
+            out.transitions.push(self.ring.get(slot));
+        }
         out.weights.resize(size, 1.0);
         true
     }
@@ -57,14 +58,14 @@ impl Uniform {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::transition;
+    use crate::replay::{test_layout, transition};
     use dqn_rollout::seed::{self, Stream};
 
     #[test]
     fn wraps_around_and_samples_only_stored_slots() {
-        let mut u = Uniform::new(4).expect("buffer");
+        let mut u = Uniform::new(4, test_layout()).expect("buffer");
         let mut rng = seed::rng(0, Stream::Replay, 0);
-        let mut b = Batch::with_capacity(64);
+        let mut b = Batch::with_capacity(test_layout(), 64);
         for i in 0..10 {
             u.push(&transition(i as f32));
         }
@@ -76,7 +77,7 @@ mod tests {
             assert!(
                 b.transitions
                     .iter()
-                    .all(|t| (6.0..10.0).contains(&t.obs[0]))
+                    .all(|t| (6.0..10.0).contains(&t.obs()[0]))
             );
             b.indices.iter().for_each(|&i| seen[i] = true);
         }
@@ -85,14 +86,17 @@ mod tests {
 
     #[test]
     fn capacity_one_holds_the_newest() {
-        let mut u = Uniform::new(1).expect("buffer");
+        let mut u = Uniform::new(1, test_layout()).expect("buffer");
         let mut rng = seed::rng(0, Stream::Replay, 0);
         let mut b = Batch::default();
         assert!(!u.sample(1, &mut rng, &mut b));
         u.push(&transition(1.0));
         u.push(&transition(2.0));
         assert!(u.sample(1, &mut rng, &mut b));
-        assert_eq!(b.transitions[0].obs[0], 2.0);
-        assert_eq!(Uniform::new(0).err(), Some(ReplayError::ZeroCapacity));
+        assert_eq!(b.transitions.get(0).obs()[0], 2.0);
+        assert_eq!(
+            Uniform::new(0, test_layout()).err(),
+            Some(ReplayError::ZeroCapacity)
+        );
     }
 }

@@ -349,15 +349,16 @@ impl RowPart<'_> {
         let cfg = nets.cfg;
         let nj = self.rows.len();
         let n = nets.batch.len() as f32;
-        let transitions = &nets.batch.transitions[self.rows.clone()];
+        let records = &nets.batch.transitions;
+        let transitions = self.rows.clone().map(|i| records.get(i));
         let weights = &nets.batch.weights[self.rows.clone()];
         let d = nets.online.shape().input();
         let double = !self.next_online.is_empty();
-        for (jj, t) in transitions.iter().enumerate() {
-            self.cur[0][jj * d..][..d].copy_from_slice(&t.obs[..d]);
-            self.next_target[0][jj * d..][..d].copy_from_slice(&t.next_obs[..d]);
+        for (jj, t) in transitions.clone().enumerate() {
+            self.cur[0][jj * d..][..d].copy_from_slice(t.obs());
+            self.next_target[0][jj * d..][..d].copy_from_slice(t.next_obs());
             if double {
-                self.next_online[0][jj * d..][..d].copy_from_slice(&t.next_obs[..d]);
+                self.next_online[0][jj * d..][..d].copy_from_slice(t.next_obs());
             }
         }
         passes::forward(nets.online, nets.online_t, &mut self.cur, nj);
@@ -372,7 +373,7 @@ impl RowPart<'_> {
         let out_delta = &mut self.deltas[last][..nj * width];
         out_delta.fill(0.0);
         let (raw, raw_next_target) = (&self.cur[last + 1], &self.next_target[last + 1]);
-        for (jj, (t, &w)) in transitions.iter().zip(weights).enumerate() {
+        for (jj, (t, &w)) in transitions.zip(weights).enumerate() {
             let row = jj * width..(jj + 1) * width;
             let next_target = &raw_next_target[row.clone()];
             let a_next = if double {
@@ -380,13 +381,13 @@ impl RowPart<'_> {
             } else {
                 head.greedy(next_target)
             } as usize;
-            let bootstrap = if t.terminated != 0 {
+            let bootstrap = if t.terminated() != 0 {
                 0.0
             } else {
-                cfg.discount(t.steps) * head.q(next_target, a_next)
+                cfg.discount(t.steps()) * head.q(next_target, a_next)
             };
-            let y = t.reward + bootstrap;
-            let a = t.action as usize;
+            let y = t.reward() + bootstrap;
+            let a = t.action() as usize;
             let delta = head.q(&raw[row.clone()], a) - y;
             self.td[jj] = delta;
             let (l, dl) = match cfg.loss {
@@ -446,7 +447,8 @@ mod tests {
     fn batch_of(env: EnvId, n: usize, seed: u64) -> Batch {
         let spec = env.spec();
         let mut rng = seed::rng(seed, Stream::Replay, 0);
-        let mut b = Batch::with_capacity(n);
+        let layout = dqn_wire::RecordLayout::new(spec.obs_dim).expect("fits");
+        let mut b = Batch::with_capacity(layout, n);
         let random_obs = |rng: &mut seed::Rng| -> Observation {
             std::array::from_fn(|i| {
                 if i < spec.obs_dim {
@@ -459,7 +461,7 @@ mod tests {
         for _ in 0..n {
             let obs = random_obs(&mut rng);
             let next_obs = random_obs(&mut rng);
-            b.transitions.push(Transition {
+            b.transitions.push_transition(&Transition {
                 obs,
                 next_obs,
                 action: rng.random_range(0..spec.num_actions as u32),
@@ -554,9 +556,9 @@ mod tests {
         let n = b.len() as f64;
         let mut total = 0.0;
         for (tr, &w) in b.transitions.iter().zip(&b.weights) {
-            let qt = forward64(shape, &target, &tr.next_obs);
+            let qt = forward64(shape, &target, tr.next_obs());
             let chooser = if t.cfg.double_dqn {
-                forward64(shape, &online, &tr.next_obs)
+                forward64(shape, &online, tr.next_obs())
             } else {
                 qt.clone()
             };
@@ -568,13 +570,13 @@ mod tests {
                         if chooser[a] > chooser[best] { a } else { best }
                     },
                 );
-            let boot = if tr.terminated != 0 {
+            let boot = if tr.terminated() != 0 {
                 0.0
             } else {
-                f64::from(t.cfg.gamma).powi(i32::from(tr.steps)) * qt[a_next]
+                f64::from(t.cfg.gamma).powi(i32::from(tr.steps())) * qt[a_next]
             };
-            let y = f64::from(tr.reward) + boot;
-            let d = forward64(shape, p, &tr.obs)[tr.action as usize] - y;
+            let y = f64::from(tr.reward()) + boot;
+            let d = forward64(shape, p, tr.obs())[tr.action() as usize] - y;
             let l = match t.cfg.loss {
                 Loss::Huber if d.abs() <= 1.0 => 0.5 * d * d,
                 Loss::Huber => d.abs() - 0.5,
@@ -649,6 +651,62 @@ mod tests {
     }
 
     #[test]
+    fn gradients_match_finite_differences_at_any_input_width() {
+        // The input layer's weights at the far end of a 4096-wide observation included:
+        // a sample of the parameters, spread over every layer.
+        for dim in [1, 7, 129, 4096] {
+            let shape = NetShape::with_head(dim, &[6], 3, Head::Q).expect("shape");
+            let online = QNetwork::init(shape, &mut seed::rng(1, Stream::NetInit, 0));
+            let mut t = Trainer::new(online, config(0.9, Loss::Huber, true, None), 8);
+            let other = QNetwork::init(
+                t.online.shape().clone(),
+                &mut seed::rng(2, Stream::NetInit, 0),
+            );
+            t.target.params_mut().copy_from_slice(other.params());
+            t.target_t.refresh(&t.target);
+            let layout = dqn_wire::RecordLayout::new(dim).expect("fits");
+            let mut rng = seed::rng(5, Stream::Replay, 0);
+            let mut b = Batch::with_capacity(layout, 8);
+            for _ in 0..8 {
+                let obs: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let next: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let head = Transition {
+                    action: rng.random_range(0..3),
+                    reward: rng.random_range(-1.0..2.0),
+                    terminated: u8::from(rng.random_bool(0.3)),
+                    ..Transition::default()
+                };
+                b.transitions.push_fields(&head, &obs, &next);
+                b.indices.push(0);
+                b.weights.push(1.0);
+            }
+            let reported = t.compute_gradients(&b);
+            let p0: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
+            assert!(
+                (f64::from(reported) - loss64(&t, &p0, &b)).abs() < 1e-4,
+                "D = {dim}"
+            );
+            let n = p0.len();
+            let sample: Vec<usize> = (0..24).map(|i| i * (n - 1) / 23).chain([dim - 1]).collect();
+            let h = 1e-5;
+            for k in sample {
+                let mut p = p0.clone();
+                p[k] += h;
+                let up = loss64(&t, &p, &b);
+                p[k] -= 2.0 * h;
+                let down = loss64(&t, &p, &b);
+                let numeric = (up - down) / (2.0 * h);
+                let analytic = f64::from(t.gradient()[k]);
+                let err = (numeric - analytic).abs() / (1e-3 + numeric.abs().max(analytic.abs()));
+                assert!(
+                    err < 1e-2,
+                    "D = {dim}, parameter {k}: {numeric} vs {analytic}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn the_batched_passes_match_the_reference_forward() {
         for hidden in [&[64, 64][..], &[256, 256], &[20, 17], &[7, 5]] {
             let t = trainer(hidden, Loss::Huber, true);
@@ -657,11 +715,11 @@ mod tests {
             let mut fast = Activations::new(&shape, 16);
             let mut reference = Activations::new(&shape, 16);
             for (j, tr) in b.transitions.iter().enumerate() {
-                fast.input_mut().column_mut(j).copy_from_slice(&tr.obs[..4]);
+                fast.input_mut().column_mut(j).copy_from_slice(tr.obs());
                 reference
                     .input_mut()
                     .column_mut(j)
-                    .copy_from_slice(&tr.obs[..4]);
+                    .copy_from_slice(tr.obs());
             }
             let mut runs: Vec<&mut [f32]> = fast
                 .layers_mut()
