@@ -24,6 +24,8 @@ pub const PREFETCH_LINES: usize = 4;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RecordLayout {
     dim: usize,
+    /// 64-byte lines per record, kept: the hot paths read it per record.
+    lines: usize,
 }
 
 /// An observation width no record carries.
@@ -37,7 +39,10 @@ impl RecordLayout {
         if !(1..=MAX_OBS_WIDTH).contains(&dim) {
             return Err(WidthError(dim));
         }
-        Ok(Self { dim })
+        Ok(Self {
+            dim,
+            lines: (HEAD_WORDS + 2 * dim).div_ceil(LINE_WORDS),
+        })
     }
 
     /// The observation width.
@@ -48,7 +53,7 @@ impl RecordLayout {
     /// f32 words per record: the head and both observations, rounded up to whole
     /// 64-byte lines.
     pub fn stride(self) -> usize {
-        (HEAD_WORDS + 2 * self.dim).next_multiple_of(LINE_WORDS)
+        self.lines * LINE_WORDS
     }
 
     /// Bytes per record.
@@ -57,14 +62,14 @@ impl RecordLayout {
     }
 
     fn lines(self) -> usize {
-        self.stride() / LINE_WORDS
+        self.lines
     }
 }
 
 impl Default for RecordLayout {
     /// One observation value (a placeholder until a buffer learns its run's width).
     fn default() -> Self {
-        Self { dim: 1 }
+        Self { dim: 1, lines: 1 }
     }
 }
 
@@ -248,10 +253,36 @@ impl Records {
     #[inline]
     pub fn prefetch(&self, i: usize) {
         let lines = self.layout.lines();
+        if lines == 1 {
+            if let Some(line) = self.lines.get(i) {
+                dqn_os::cache::prefetch(line);
+            }
+            return;
+        }
         let start = i.saturating_mul(lines);
         let end = start.saturating_add(lines.min(PREFETCH_LINES));
         if let Some(run) = self.lines.get(start..end) {
             run.iter().for_each(dqn_os::cache::prefetch);
+        }
+    }
+
+    /// Appends copies of `src`'s records at `slots` (all `< src.len()`), taking `src`'s
+    /// layout when empty: a batch's gather, whole lines at a time.
+    #[inline]
+    pub fn gather(&mut self, src: &Records, slots: &[usize]) {
+        if self.lines.is_empty() {
+            self.layout = src.layout;
+        }
+        debug_assert_eq!(self.layout, src.layout);
+        let lines = self.layout.lines();
+        self.lines.reserve(slots.len() * lines);
+        if lines == 1 {
+            self.lines.extend(slots.iter().map(|&s| src.lines[s]));
+        } else {
+            for &s in slots {
+                self.lines
+                    .extend_from_slice(&src.lines[s * lines..(s + 1) * lines]);
+            }
         }
     }
 

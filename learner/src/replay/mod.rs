@@ -247,12 +247,6 @@ impl Ring {
     fn len(&self) -> usize {
         self.slots.len()
     }
-
-    /// The transition in `slot` (`< len`).
-    #[inline]
-    fn get(&self, slot: usize) -> Record<'_> {
-        self.slots.get(slot)
-    }
 }
 
 /// Everything a buffer holds, for checkpoints: restoring it gives a buffer that samples

@@ -297,9 +297,7 @@ impl Prioritized {
         ratios.extend(out.indices.iter().map(|&slot| self.tree.get(slot) / p_min));
         powers(ratios, -self.beta);
         out.weights.extend(ratios.iter().map(|&w| w as f32));
-        for &slot in &out.indices {
-            out.transitions.push(self.ring.get(slot));
-        }
+        out.transitions.gather(self.ring.slots(), &out.indices);
         true
     }
 }

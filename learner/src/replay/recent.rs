@@ -40,12 +40,10 @@ impl Recent {
             return false;
         }
         let cap = self.ring.capacity;
-        for k in 0..size {
-            let slot = (self.ring.next + cap - size + k) % cap;
-            out.transitions.push(self.ring.get(slot));
-            out.indices.push(slot);
-            out.weights.push(1.0);
-        }
+        out.indices
+            .extend((0..size).map(|k| (self.ring.next + cap - size + k) % cap));
+        out.weights.resize(size, 1.0);
+        out.transitions.gather(self.ring.slots(), &out.indices);
         true
     }
 }

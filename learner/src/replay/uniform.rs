@@ -47,9 +47,7 @@ impl Uniform {
         for &slot in &out.indices {
             self.ring.prefetch(slot);
         }
-        for &slot in &out.indices {
-            out.transitions.push(self.ring.get(slot));
-        }
+        out.transitions.gather(self.ring.slots(), &out.indices);
         out.weights.resize(size, 1.0);
         true
     }
