@@ -30,6 +30,10 @@ pub(super) struct KernelsArgs {
     /// 4 is CartPole's).
     #[arg(long, value_delimiter = ',', default_value = "4,64,512,4096")]
     obs_dims: Vec<u64>,
+    /// Draw `kernels_per_over_uniform.png` (PER sample+update / uniform sample against
+    /// the transition's size, at each `--obs-dims` width) into this directory.
+    #[arg(long, value_name = "DIR")]
+    plot: Option<std::path::PathBuf>,
 }
 
 /// The machine a figure was taken on, printed with it.
@@ -129,6 +133,54 @@ fn row(m: &Measured) -> String {
     )
 }
 
+/// Draws PER sample+update over uniform sample at each width in `dims`: the median of the
+/// blocks' ratio, the whisker from the least favourable to the most favourable blocks.
+fn plot_width_ratios(
+    path: &std::path::Path,
+    measured: &[Measured],
+    dims: &[usize],
+) -> Result<(), Error> {
+    use crate::study::plot::{BarGroup, bar_chart};
+    let of = |kernel: &str, size: &str| {
+        measured
+            .iter()
+            .find(|m| m.kernel == kernel && m.size == size)
+            .map(|m| m.timing.wall_us)
+    };
+    let groups: Vec<BarGroup> = dims
+        .iter()
+        .filter_map(|&d| {
+            let size = format!("D{d}");
+            let (per, uniform) = (
+                of("per_sample_update", &size)?,
+                of("uniform_sample", &size)?,
+            );
+            let bytes = dqn_wire::RecordLayout::new(d).ok()?.bytes();
+            let ratio = |p: f64, u: f64| p / u.max(1e-9);
+            Some(BarGroup {
+                label: format!("D={d}, {bytes} B"),
+                bars: vec![(
+                    ratio(per.median, uniform.median),
+                    ratio(per.min, uniform.max),
+                    ratio(per.max, uniform.min),
+                )],
+            })
+        })
+        .collect();
+    bar_chart(
+        path,
+        &format!(
+            "PER sample+update / uniform sample against transition size, full buffer of {} (2-core machine)",
+            kernels::WIDTH_CAPACITY
+        ),
+        "PER / uniform, per update",
+        &["PER / uniform"],
+        &groups,
+        Some(("uniform", 1.0)),
+    )?;
+    Ok(())
+}
+
 pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
     if !(1..=10_000).contains(&args.blocks) {
         return Err(Error::Usage(format!(
@@ -158,6 +210,11 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
             "--obs-dims {bad} is out of range: give widths of 1 to {}",
             dqn_wire::MAX_OBS_WIDTH
         )));
+    }
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir).map_err(|e| {
+            Error::Usage(format!("--plot {}: cannot create it: {e}", dir.display()))
+        })?;
     }
     let opts = KernelOptions {
         blocks: args.blocks as usize,
@@ -223,6 +280,11 @@ pub(super) fn run(args: KernelsArgs) -> Result<(), Error> {
         .iter()
         .filter_map(|(size, p)| Some((*size, p / uniform.get(size)?.max(1e-9))))
         .collect();
+    if let Some(dir) = &args.plot {
+        let path = dir.join("kernels_per_over_uniform.png");
+        plot_width_ratios(&path, &measured, &opts.obs_dims)?;
+        dqn_os::errln!("wrote {}", path.display());
+    }
     if args.json {
         let report = Report {
             machine,

@@ -450,7 +450,7 @@ pub fn write(
         "PER / uniform",
         &["per 1k updates", "to solve"],
         &groups,
-        Some(TARGET_RATIO),
+        Some(("target", TARGET_RATIO)),
     )?;
     Ok(png)
 }

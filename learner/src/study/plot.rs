@@ -204,13 +204,13 @@ pub fn bar_chart(
     y_label: &str,
     series: &[&str],
     groups: &[BarGroup],
-    reference: Option<f64>,
+    reference: Option<(&str, f64)>,
 ) -> Result<(), StudyError> {
     let err = draw_err(path);
     let tallest = groups
         .iter()
         .flat_map(|g| g.bars.iter().map(|b| b.0))
-        .chain(reference)
+        .chain(reference.map(|(_, r)| r))
         .fold(0.0_f64, f64::max)
         .max(1e-9);
     let whiskers = groups
@@ -286,7 +286,7 @@ pub fn bar_chart(
                 }))
                 .map_err(&err)?;
         }
-        if let Some(r) = reference {
+        if let Some((name, r)) = reference {
             chart
                 .draw_series(DashedLineSeries::new(
                     vec![(0.0, r), (n as f64, r)],
@@ -295,7 +295,7 @@ pub fn bar_chart(
                     BLACK.stroke_width(1),
                 ))
                 .map_err(&err)?
-                .label(format!("target {r}"))
+                .label(format!("{name} {r}"))
                 .legend(|(x, y)| {
                     EmptyElement::at((x, y))
                         + PathElement::new(vec![(0, 0), (8, 0)], BLACK)
