@@ -218,30 +218,41 @@ impl Ring {
         }
     }
 
-    /// Stores `t` and returns the slot it went to.
-    fn push(&mut self, t: &Transition) -> usize {
-        let (slot, fresh) = self.claim(t.terminated != 0);
+    /// Puts one transition in the next slot: `append` writes it at the end while the
+    /// ring fills, `overwrite` into the slot it takes after; returns the slot.
+    fn store(
+        &mut self,
+        terminated: bool,
+        append: impl FnOnce(&mut Records),
+        overwrite: impl FnOnce(&mut Records, usize),
+    ) -> usize {
+        let (slot, fresh) = self.claim(terminated);
         if fresh {
             let before = self.slots.capacity();
-            self.slots.push_transition(t);
+            append(&mut self.slots);
             self.grew(before);
         } else {
-            self.slots.set_transition(slot, t);
+            overwrite(&mut self.slots, slot);
         }
         slot
     }
 
+    /// Stores `t` and returns the slot it went to.
+    fn push(&mut self, t: &Transition) -> usize {
+        self.store(
+            t.terminated != 0,
+            |r| r.push_transition(t),
+            |r, slot| r.set_transition(slot, t),
+        )
+    }
+
     /// Stores a copy of `r` (of the ring's layout) and returns the slot it went to.
-    fn push_record(&mut self, r: Record<'_>) -> usize {
-        let (slot, fresh) = self.claim(r.terminated() != 0);
-        if fresh {
-            let before = self.slots.capacity();
-            self.slots.push(r);
-            self.grew(before);
-        } else {
-            self.slots.set(slot, r);
-        }
-        slot
+    fn push_record(&mut self, rec: Record<'_>) -> usize {
+        self.store(
+            rec.terminated() != 0,
+            |r| r.push(rec),
+            |r, slot| r.set(slot, rec),
+        )
     }
 
     fn len(&self) -> usize {

@@ -604,6 +604,20 @@ mod tests {
         }
     }
 
+    /// Relative error of the trainer's gradient for parameter `k` against a central
+    /// finite difference of the f64 loss at `p0`.
+    fn gradient_error(t: &Trainer, p0: &[f64], b: &Batch, k: usize) -> f64 {
+        let h = 1e-5;
+        let mut p = p0.to_vec();
+        p[k] += h;
+        let up = loss64(t, &p, b);
+        p[k] -= 2.0 * h;
+        let down = loss64(t, &p, b);
+        let numeric = (up - down) / (2.0 * h);
+        let analytic = f64::from(t.gradient()[k]);
+        (numeric - analytic).abs() / (1e-3 + numeric.abs().max(analytic.abs()))
+    }
+
     #[test]
     fn gradients_match_finite_differences() {
         // Narrow layers only (scalar tails, dot products), and wide hidden layers beside
@@ -630,19 +644,9 @@ mod tests {
             let reported = t.compute_gradients(&b);
             let p0: Vec<f64> = t.online.params().iter().map(|v| f64::from(*v)).collect();
             assert!((f64::from(reported) - loss64(&t, &p0, &b)).abs() < 1e-4);
-            let h = 1e-5;
-            let mut worst = 0.0f64;
-            for k in 0..p0.len() {
-                let mut p = p0.clone();
-                p[k] += h;
-                let up = loss64(&t, &p, &b);
-                p[k] -= 2.0 * h;
-                let down = loss64(&t, &p, &b);
-                let numeric = (up - down) / (2.0 * h);
-                let analytic = f64::from(t.gradient()[k]);
-                let err = (numeric - analytic).abs() / (1e-3 + numeric.abs().max(analytic.abs()));
-                worst = worst.max(err);
-            }
+            let worst = (0..p0.len())
+                .map(|k| gradient_error(&t, &p0, &b, k))
+                .fold(0.0f64, f64::max);
             assert!(
                 worst < 1e-2,
                 "{env} {head:?} {loss:?} double={double} {hidden:?}: worst relative error {worst}"
@@ -688,20 +692,9 @@ mod tests {
             );
             let n = p0.len();
             let sample: Vec<usize> = (0..24).map(|i| i * (n - 1) / 23).chain([dim - 1]).collect();
-            let h = 1e-5;
             for k in sample {
-                let mut p = p0.clone();
-                p[k] += h;
-                let up = loss64(&t, &p, &b);
-                p[k] -= 2.0 * h;
-                let down = loss64(&t, &p, &b);
-                let numeric = (up - down) / (2.0 * h);
-                let analytic = f64::from(t.gradient()[k]);
-                let err = (numeric - analytic).abs() / (1e-3 + numeric.abs().max(analytic.abs()));
-                assert!(
-                    err < 1e-2,
-                    "D = {dim}, parameter {k}: {numeric} vs {analytic}"
-                );
+                let err = gradient_error(&t, &p0, &b, k);
+                assert!(err < 1e-2, "D = {dim}, parameter {k}: relative error {err}");
             }
         }
     }

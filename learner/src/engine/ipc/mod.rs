@@ -291,15 +291,13 @@ impl Runner<'_> {
     /// Publishes the credits and slot ownership on both transports, and wakes the local
     /// actors of the slots that changed; the grants' times are kept for round trips.
     fn publish_credits(&mut self) -> Result<(), RunError> {
+        self.write_credits(false);
         let Peers {
-            slots,
             ledger,
             flow,
             credits,
             ..
         } = &mut self.peers;
-        slots.write_credits(flow.granted(), credits);
-        credits.header.stop = 0;
         ledger.work.credits_published += 1;
         let now = monotonic_ns();
         let changed = flow.take_changed().inspect(|&s| {
@@ -344,7 +342,7 @@ impl Runner<'_> {
     /// Tells every actor to finish: the stop order in the credits (which wakes them all)
     /// and in the weights.
     fn stop_actors(&mut self, session: &Session<'_>) -> Result<u64, RunError> {
-        self.write_stop_credits();
+        self.write_credits(true);
         self.link.grant(&self.peers.credits, [])?;
         if let Some(remote) = &mut self.remote {
             remote.grant(&self.peers.credits)?;
@@ -352,8 +350,9 @@ impl Runner<'_> {
         self.broadcast(session, true)
     }
 
-    /// Writes the stop order, with the slots' owners as they are now.
-    pub(super) fn write_stop_credits(&mut self) {
+    /// Writes the credits as they are now into the peers' buffer, with the stop order
+    /// when `stop`.
+    pub(super) fn write_credits(&mut self, stop: bool) {
         let Peers {
             slots,
             flow,
@@ -361,7 +360,7 @@ impl Runner<'_> {
             ..
         } = &mut self.peers;
         slots.write_credits(flow.granted(), credits);
-        credits.header.stop = 1;
+        credits.header.stop = u32::from(stop);
     }
 
     /// Receives, stores and trains until a budget, a solve (with `until_solved`), the

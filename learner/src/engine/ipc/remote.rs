@@ -120,7 +120,7 @@ impl Runner<'_> {
     /// session (closing a QUIC link drops what it has not delivered). Credits lost under
     /// congestion go again with the next refresh.
     pub(super) fn confirm_last_message(&mut self) {
-        self.write_stop_credits();
+        self.write_credits(true);
         if let Some(remote) = &mut self.remote {
             let _ = remote.grant(&self.peers.credits);
         }
