@@ -153,7 +153,10 @@ impl Ring {
         if capacity == 0 {
             return Err(ReplayError::ZeroCapacity);
         }
-        let slots = Records::with_capacity(layout, capacity.min(1 << 20));
+        // Room for up to 64 MiB of records at once (2^20 CartPole transitions); a
+        // larger ring grows as it fills, so a buffer is never reserved whole up front.
+        let upfront = ((64 << 20) / layout.bytes()).max(1);
+        let slots = Records::with_capacity(layout, capacity.min(upfront));
         advise(&slots);
         Ok(Self {
             slots,
