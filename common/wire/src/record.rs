@@ -211,6 +211,12 @@ impl Records {
         self.lines.reserve(more.saturating_mul(self.layout.lines()));
     }
 
+    /// Room for exactly `more` records beyond those held (no rounding up).
+    pub fn reserve_exact(&mut self, more: usize) {
+        self.lines
+            .reserve_exact(more.saturating_mul(self.layout.lines()));
+    }
+
     fn words(&self) -> &[f32] {
         // SAFETY: a `Line` is `#[repr(C)]` of 16 f32 and nothing else (size 64, no
         // padding), so the lines are a contiguous run of f32 words.

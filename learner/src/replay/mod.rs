@@ -154,7 +154,8 @@ impl Ring {
             return Err(ReplayError::ZeroCapacity);
         }
         // Room for up to 64 MiB of records at once (2^20 CartPole transitions); a
-        // larger ring grows as it fills, so a buffer is never reserved whole up front.
+        // larger ring doubles as it fills, up to its capacity and no further, so a buffer
+        // is never reserved whole up front.
         let upfront = ((64 << 20) / layout.bytes()).max(1);
         let slots = Records::with_capacity(layout, capacity.min(upfront));
         advise(&slots);
@@ -232,6 +233,12 @@ impl Ring {
         let (slot, fresh) = self.claim(terminated);
         if fresh {
             let before = self.slots.capacity();
+            let len = self.slots.len();
+            if len == before {
+                // Doubling, but never past the ring's capacity.
+                self.slots
+                    .reserve_exact(len.max(1).min(self.capacity - len));
+            }
             append(&mut self.slots);
             self.grew(before);
         } else {
@@ -715,6 +722,18 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_wide_ring_reserves_64_mib_then_grows_to_its_capacity_and_no_further() {
+        // 32,832-byte records: 2,044 fit in 64 MiB.
+        let layout = RecordLayout::new(4096).expect("fits");
+        let mut u = Uniform::new(3000, layout).expect("buffer");
+        assert_eq!(u.ring.slots.capacity(), 2044);
+        for i in 0..3500 {
+            u.push(&transition(i as f32));
+        }
+        assert_eq!((u.len(), u.ring.slots.capacity()), (3000, 3000));
     }
 
     #[test]
