@@ -133,17 +133,21 @@ impl<'a> Record<'a> {
     /// 0/1 flags, 1 to [`crate::MAX_N_STEP`] steps, a finite priority >= 0 (the rules
     /// of [`Transition::is_valid`]).
     pub fn is_valid(&self, env: &EnvSpec) -> bool {
+        let fields = Transition {
+            action: self.action(),
+            reward: self.reward(),
+            terminated: self.terminated(),
+            truncated: self.truncated(),
+            steps: self.steps(),
+            priority: self.priority(),
+            ..Transition::default()
+        };
         self.obs()
             .iter()
             .chain(self.next_obs())
             .all(|v| v.is_finite())
             && self.reward().is_finite()
-            && (self.action() as usize) < env.num_actions
-            && self.terminated() <= 1
-            && self.truncated() <= 1
-            && (1..=crate::MAX_N_STEP).contains(&self.steps())
-            && self.priority().is_finite()
-            && self.priority() >= 0.0
+            && fields.fields_valid(env)
     }
 }
 

@@ -67,17 +67,24 @@ impl Transition {
         self.obs.iter().chain(&self.next_obs).all(|v| v.is_finite()) && self.reward.is_finite()
     }
 
-    /// True when the transition may be stored in a run on `env`: finite, one of its
-    /// actions, 0/1 flags, 1 to [`MAX_N_STEP`] steps, a finite priority >= 0, and 0 in
-    /// the observation slots the env does not use.
-    pub fn is_valid(&self, env: &EnvSpec) -> bool {
-        self.is_finite()
-            && (self.action as usize) < env.num_actions
+    /// True when the fields beside the observations fit a run on `env`: one of its
+    /// actions, 0/1 flags, 1 to [`MAX_N_STEP`] steps, a finite priority >= 0 (the reward's
+    /// finiteness is [`Self::is_finite`]'s). A [`crate::Record`] is held to the same.
+    pub(crate) fn fields_valid(&self, env: &EnvSpec) -> bool {
+        (self.action as usize) < env.num_actions
             && self.terminated <= 1
             && self.truncated <= 1
             && (1..=MAX_N_STEP).contains(&self.steps)
             && self.priority.is_finite()
             && self.priority >= 0.0
+    }
+
+    /// True when the transition may be stored in a run on `env`: finite, one of its
+    /// actions, 0/1 flags, 1 to [`MAX_N_STEP`] steps, a finite priority >= 0, and 0 in
+    /// the observation slots the env does not use.
+    pub fn is_valid(&self, env: &EnvSpec) -> bool {
+        self.is_finite()
+            && self.fields_valid(env)
             && self.obs[env.obs_dim..]
                 .iter()
                 .chain(&self.next_obs[env.obs_dim..])
