@@ -10,8 +10,8 @@ use dqn_os::clock::monotonic_ns;
 use dqn_rollout::launch::ActorArgs;
 use dqn_rollout::seed::{self, Stream};
 use dqn_rollout::stepper::actor_stream;
-use dqn_rollout::{MAX_ENVS_PER_ACTOR, VecStepper};
-use dqn_wire::Transition;
+use dqn_rollout::{MAX_ENVS_PER_ACTOR, SyntheticStepper, VecStepper};
+use dqn_wire::record::{self, RecordLayout, WidthError};
 #[cfg(feature = "remote")]
 use dqn_wire::remote::{RemoteActorConfig, check_endpoint, check_lease, check_security};
 use dqn_wire::{
@@ -81,6 +81,9 @@ pub enum ConfigError {
         "this actor steps cartpole, acrobot or mountaincar; an external env's actors bring their own env (see python/)"
     )]
     External,
+    /// The env's observations do not fit a record.
+    #[error(transparent)]
+    Width(#[from] WidthError),
     /// The learner's endpoint is not `tcp/HOST:PORT` or `quic/HOST:PORT`.
     #[error("{0}")]
     Endpoint(String),
@@ -150,6 +153,7 @@ impl ActorConfig {
         if a.env.is_external() {
             return Err(ConfigError::External);
         }
+        RecordLayout::of_env(a.env)?;
         #[cfg(feature = "remote")]
         if let Some(r) = &self.remote {
             check_endpoint(&r.endpoint, false).map_err(ConfigError::Endpoint)?;
@@ -167,31 +171,93 @@ impl ActorConfig {
     }
 }
 
+/// The envs an actor steps: Gymnasium's built-in ones (their steps made into records of
+/// their width), or synthetic ones (which write their records themselves).
+enum Rollout {
+    Gym(VecStepper, RecordLayout),
+    Synthetic(SyntheticStepper),
+}
+
+impl Rollout {
+    fn steps(&self) -> u64 {
+        match self {
+            Self::Gym(s, _) => s.steps(),
+            Self::Synthetic(s) => s.steps(),
+        }
+    }
+
+    /// Transitions refused for non-finite values (a synthetic env makes none).
+    fn rejected(&self) -> u64 {
+        match self {
+            Self::Gym(s, _) => s.rejected(),
+            Self::Synthetic(_) => 0,
+        }
+    }
+
+    fn lanes(&self) -> usize {
+        match self {
+            Self::Gym(s, _) => s.len(),
+            Self::Synthetic(s) => s.len(),
+        }
+    }
+
+    fn scores(&self) -> bool {
+        match self {
+            Self::Gym(s, _) => s.scores(),
+            Self::Synthetic(s) => s.scores(),
+        }
+    }
+
+    fn epsilon(&self) -> f64 {
+        match self {
+            Self::Gym(s, _) => s.epsilon(),
+            Self::Synthetic(s) => s.epsilon(),
+        }
+    }
+
+    /// Takes the next step and writes its record into `out`.
+    fn step_into(
+        &mut self,
+        out: &mut [f32],
+        net: &QNetwork,
+        acts: &mut Activations,
+    ) -> Result<(), EnvError> {
+        match self {
+            Self::Gym(s, layout) => {
+                let step = s.step(net, acts)?;
+                record::write_transition(out, *layout, &step.transition);
+                Ok(())
+            }
+            Self::Synthetic(s) => s.step_into(out, net, acts),
+        }
+    }
+}
+
 /// Acting in the env as the source of a batch.
 struct Acting<'a> {
-    stepper: &'a mut VecStepper,
+    rollout: &'a mut Rollout,
     net: &'a QNetwork,
     acts: &'a mut Activations,
     failure: Option<EnvError>,
 }
 
 impl BatchSource for Acting<'_> {
-    fn next(&mut self) -> Transition {
-        match self.stepper.step(self.net, self.acts) {
-            Ok(step) => step.transition,
-            Err(e) => {
-                self.failure.get_or_insert(e);
-                Transition::default()
-            }
+    fn next(&mut self, out: &mut [f32]) {
+        if self.failure.is_some() {
+            return out.fill(0.0);
+        }
+        if let Err(e) = self.rollout.step_into(out, self.net, self.acts) {
+            self.failure = Some(e);
+            out.fill(0.0);
         }
     }
 
     fn finish(&mut self, header: &mut BatchHeader) {
-        header.env_steps = self.stepper.steps();
-        header.lanes = self.stepper.len() as u32;
-        header.scored = u32::from(self.stepper.scores());
-        header.rejected = self.stepper.rejected();
-        header.epsilon = self.stepper.epsilon();
+        header.env_steps = self.rollout.steps();
+        header.lanes = self.rollout.lanes() as u32;
+        header.scored = u32::from(self.rollout.scores());
+        header.rejected = self.rollout.rejected();
+        header.epsilon = self.rollout.epsilon();
         header.send_time_ns = monotonic_ns();
     }
 }
@@ -232,6 +298,7 @@ fn drive(
     shape: NetShape,
     on_claimed: impl FnOnce(&Claimed),
 ) -> Result<ActorReport, ActorError> {
+    let layout = RecordLayout::of_env(a.env).map_err(ConfigError::Width)?;
     let mut net = QNetwork::init(shape.clone(), &mut seed::rng(a.seed, Stream::NetInit, 0));
     let mut acts = Activations::new(&shape, 1);
     let mut report = ActorReport::default();
@@ -243,9 +310,17 @@ fn drive(
     on_claimed(&claimed);
     report.generation = claimed.generation;
     let stream = actor_stream(a.index, claimed.generation);
-    let mut stepper = VecStepper::new(a.env, a.schedule, a.seed, stream, a.envs, &net)?
-        .continuing_at(claimed.steps)
-        .scored(a.scorer);
+    let mut rollout = if a.env.is_builtin() {
+        let stepper = VecStepper::new(a.env, a.schedule, a.seed, stream, a.envs, &net)?
+            .continuing_at(claimed.steps)
+            .scored(a.scorer);
+        Rollout::Gym(stepper, layout)
+    } else {
+        let stepper = SyntheticStepper::new(layout, a.schedule, a.seed, stream, a.envs)
+            .continuing_at(claimed.steps)
+            .scored(a.scorer);
+        Rollout::Synthetic(stepper)
+    };
     loop {
         let credit = match link
             .check_learner()
@@ -284,7 +359,7 @@ fn drive(
             ..BatchHeader::default()
         };
         let mut source = Acting {
-            stepper: &mut stepper,
+            rollout: &mut rollout,
             net: &net,
             acts: &mut acts,
             failure: None,
@@ -294,8 +369,8 @@ fn drive(
             return Err(e.into());
         }
         report.batches_sent += 1;
-        report.env_steps = stepper.steps();
-        report.rejected = stepper.rejected();
+        report.env_steps = rollout.steps();
+        report.rejected = rollout.rejected();
         if !delivered {
             report.batches_undelivered += 1;
         }
@@ -309,8 +384,8 @@ fn drive(
         actor: a.index,
         generation: claimed.generation,
         seq: report.batches_sent,
-        env_steps: stepper.steps(),
-        rejected: stepper.rejected(),
+        env_steps: rollout.steps(),
+        rejected: rollout.rejected(),
         ..BatchHeader::default()
     })?;
     Ok(report)

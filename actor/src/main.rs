@@ -33,7 +33,8 @@ struct Args {
     /// and the learner assigns one).
     #[arg(long)]
     generation: Option<u32>,
-    /// Environment to step: cartpole, acrobot or mountaincar; must match the learner's.
+    /// Environment to step: cartpole, acrobot, mountaincar or synthetic:D (D observation
+    /// values, 1 to 4096); must match the learner's.
     #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole)]
     env: EnvId,
     /// Epsilon schedule over this actor's env steps.
@@ -141,7 +142,7 @@ impl Args {
             ConfigError::BatchOfRounds { .. } => format!("--batch-size, --envs-per-actor: {e}"),
             ConfigError::Shape(e) => format!("--hidden: {e}"),
             ConfigError::Gamma(_) => format!("--priority-gamma: {e}"),
-            ConfigError::External => format!("--env: {e}"),
+            ConfigError::External | ConfigError::Width(_) => format!("--env: {e}"),
             ConfigError::Endpoint(_) => format!("--connect: {e}"),
             ConfigError::Lease(_) => format!("--lease: {e}"),
             ConfigError::Tls(_) => e.to_string(),

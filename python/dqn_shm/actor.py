@@ -25,19 +25,8 @@ IDLE_WAIT_MS = 200
 # Transitions in a row with non-finite values after which the env is deemed broken.
 MAX_CONSECUTIVE_REJECTS = 100
 
-TRANSITION_DTYPE = np.dtype(
-    [
-        ("obs", "<f4", (wire.MAX_OBS_DIM,)),
-        ("next_obs", "<f4", (wire.MAX_OBS_DIM,)),
-        ("action", "<u4"),
-        ("reward", "<f4"),
-        ("terminated", "u1"),
-        ("truncated", "u1"),
-        ("steps", "<u2"),
-        ("priority", "<f4"),
-    ]
-)
-assert TRANSITION_DTYPE.itemsize == ctypes.sizeof(wire.Transition) == 64
+# The record fields `_step_batch` returns, in its order.
+RECORD_COLUMNS = ("obs", "next_obs", "action", "reward", "terminated", "truncated", "steps", "priority")
 
 
 class ActorError(Exception):
@@ -131,9 +120,9 @@ def _check_spaces(env, vector):
             f"the env's action space {act_space} is not supported: this actor takes {SUPPORTED_SPACES}"
         )
     obs_dim = int(np.prod(obs_space.shape))
-    if not 1 <= obs_dim <= wire.MAX_OBS_DIM:
+    if not 1 <= obs_dim <= wire.MAX_OBS_WIDTH:
         raise ActorError(
-            f"the env's observations have {obs_dim} values; a transition carries 1 to {wire.MAX_OBS_DIM}"
+            f"the env's observations have {obs_dim} values; a transition carries 1 to {wire.MAX_OBS_WIDTH}"
         )
     return obs_dim, int(act_space.n)
 
@@ -223,6 +212,9 @@ class Actor:
         self.env = env
         self.lanes = env.num_envs if self.vector else 1
         self.obs_dim, self.num_actions = _check_spaces(env, self.vector)
+        # Batches are records of the env's width (the run's, checked against its weights).
+        self._record = wire.record_dtype(self.obs_dim)
+        self._stride = wire.record_stride(self.obs_dim)
         self.gym_id = _env_id(env) or type(env).__name__
 
     def _reset(self, generation):
@@ -274,7 +266,7 @@ class Actor:
 
         t_service = self._open_until(
             "transitions service",
-            lambda: pubsub("transitions", iox2.Slice[wire.Transition], wire.BatchHeader),
+            lambda: pubsub("transitions", iox2.Slice[ctypes.c_float], wire.BatchHeader),
             start,
         )
         w_service = self._open_until(
@@ -297,7 +289,7 @@ class Actor:
         try:
             self._batches = (
                 t_service.publisher_builder()
-                .initial_max_slice_len(self.batch_size)
+                .initial_max_slice_len(self.batch_size * self._stride)
                 .backpressure_strategy(iox2.BackpressureStrategy.DiscardData)
                 .create()
             )
@@ -411,7 +403,7 @@ class Actor:
         if not same_sizes or (h.env != wire.EXTERNAL_CODE and h.env != own):
             raise ActorError(
                 f"incompatible learner: run '{self.run_id}' learns {run_env} with {h.obs_dim} "
-                f"observations and {h.num_actions} actions; this actor steps {self.gym_id} "
+                f"observation values and {h.num_actions} actions; this actor steps {self.gym_id} "
                 f"with {self.obs_dim} and {self.num_actions}"
             )
         self._run_env_code = h.env
@@ -428,11 +420,11 @@ class Actor:
         )
 
     def _send(self, header, count, fill=None):
-        sample = self._batches.loan_slice_uninit(count)
+        sample = self._batches.loan_slice_uninit(count * self._stride)
         if fill is not None and count:
             view = np.ctypeslib.as_array(
-                (ctypes.c_uint8 * (count * TRANSITION_DTYPE.itemsize)).from_address(sample.payload_ptr)
-            ).view(TRANSITION_DTYPE)
+                (ctypes.c_uint8 * (count * self._record.itemsize)).from_address(sample.payload_ptr)
+            ).view(self._record)
             fill(view)
         header.node[0], header.node[1] = self._me
         header.send_time_ns = monotonic_ns()
@@ -511,8 +503,8 @@ class Actor:
     def _step_batch(self, slot_steps):
         """Steps the env for one batch; returns its columns and the epsilon at its end."""
         b, k, d = self.batch_size, self.lanes, self.obs_dim
-        obs = np.zeros((b, wire.MAX_OBS_DIM), np.float32)
-        nxt = np.zeros((b, wire.MAX_OBS_DIM), np.float32)
+        obs = np.zeros((b, d), np.float32)
+        nxt = np.zeros((b, d), np.float32)
         act = np.zeros(b, np.uint32)
         rew = np.zeros(b, np.float32)
         term = np.zeros(b, np.uint8)
@@ -555,8 +547,8 @@ class Actor:
                 continue
             rejects = 0
             rows = slice(filled, filled + k)
-            obs[rows, :d] = self._obs
-            nxt[rows, :d] = final
+            obs[rows] = self._obs
+            nxt[rows] = final
             act[rows] = actions
             rew[rows] = r
             term[rows] = np.asarray(te, bool)
@@ -623,8 +615,10 @@ class Actor:
             )
 
             def fill(view, cols=cols):
-                for name, col in zip(TRANSITION_DTYPE.names, cols):
+                for name, col in zip(RECORD_COLUMNS, cols):
                     view[name] = col
+                if "pad" in view.dtype.names:
+                    view["pad"] = 0.0
 
             self._send(header, self.batch_size, fill)
             report.batches_sent += 1

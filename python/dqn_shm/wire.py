@@ -1,16 +1,20 @@
-"""The wire types and constants of docs/wire.md, as ctypes structures.
+"""The wire types and constants of docs/wire.md, as ctypes structures, and the records
+transitions travel as.
 
 iceoryx2 matches a service's types by name, size and alignment: each structure's
 `type_name()` is the name the Rust side gives the same type (`#[type_name(...)]` in
-common/wire/src/messages.rs and common/wire/src/transition.rs). `LAYOUT_VERSION` guards
-what iceoryx2 does not compare (the meaning of the fields).
+common/wire/src/messages.rs). `LAYOUT_VERSION` guards what iceoryx2 does not compare
+(the meaning of the fields). A batch's payload is f32 words: records of the run's
+observation width D (common/wire/src/record.rs), each `record_stride(D)` words.
 """
 
 import ctypes
 
-LAYOUT_VERSION = 10
+import numpy as np
+
+LAYOUT_VERSION = 11
 MAX_ACTORS = 256
-MAX_OBS_DIM = 6
+MAX_OBS_WIDTH = 4096
 MAX_ACTIONS = 256
 MAX_LANES = 1024
 ASSIGN_GENERATION = 0xFFFF_FFFF
@@ -40,25 +44,32 @@ HEAD_DUELING = 1
 ENV_NAMES = {1: "CartPole-v1", 2: "Acrobot-v1", 3: "MountainCar-v0", 100: "an external env"}
 
 
-class Transition(ctypes.Structure):
-    """(s, a, r, s', terminated, truncated) over `steps` env steps (1 from an actor);
-    64 bytes."""
+# A record: a 4-word head (action u32, reward f32, terminated u8, truncated u8, steps u16,
+# priority f32), then obs (D f32), next_obs (D f32), then zeros to a multiple of 16 words.
+RECORD_HEAD_WORDS = 4
+RECORD_LINE_WORDS = 16
+RECORD_HEAD = {"action": 0, "reward": 4, "terminated": 8, "truncated": 9, "steps": 10, "priority": 12}
 
-    _fields_ = [
-        ("obs", ctypes.c_float * MAX_OBS_DIM),
-        ("next_obs", ctypes.c_float * MAX_OBS_DIM),
-        ("action", ctypes.c_uint32),
-        ("reward", ctypes.c_float),
-        ("terminated", ctypes.c_uint8),
-        ("truncated", ctypes.c_uint8),
-        ("steps", ctypes.c_uint16),
-        # |TD error| under the actor's network; 0 from an actor that scores none (this one).
-        ("priority", ctypes.c_float),
-    ]
 
-    @staticmethod
-    def type_name():
-        return "dqn::Transition"
+def record_stride(dim):
+    """f32 words per record of `dim` observation values: whole 64-byte lines."""
+    words = RECORD_HEAD_WORDS + 2 * dim
+    return -(-words // RECORD_LINE_WORDS) * RECORD_LINE_WORDS
+
+
+def record_dtype(dim):
+    """A numpy structured dtype of one record of `dim` values (its padding a field, so
+    that it can be zeroed)."""
+    stride = record_stride(dim)
+    names = ["action", "reward", "terminated", "truncated", "steps", "priority", "obs", "next_obs"]
+    formats = ["<u4", "<f4", "u1", "u1", "<u2", "<f4", ("<f4", (dim,)), ("<f4", (dim,))]
+    offsets = [*RECORD_HEAD.values(), 4 * RECORD_HEAD_WORDS, 4 * (RECORD_HEAD_WORDS + dim)]
+    pad = stride - RECORD_HEAD_WORDS - 2 * dim
+    if pad:
+        names.append("pad")
+        formats.append(("<f4", (pad,)))
+        offsets.append(4 * (RECORD_HEAD_WORDS + 2 * dim))
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": 4 * stride})
 
 
 class BatchHeader(ctypes.Structure):
@@ -166,7 +177,7 @@ def layout_table():
     """Name, size and alignment of every wire type, and each field's offset: what the
     Rust side must agree with (tests/tests/python_actor.rs compares them)."""
     table = {}
-    for t in (Transition, BatchHeader, WeightsHeader, CreditsHeader, SlotCredit):
+    for t in (BatchHeader, WeightsHeader, CreditsHeader, SlotCredit):
         fields = {name: getattr(t, name).offset for name, _ in t._fields_}
         table[t.type_name()] = {
             "size": ctypes.sizeof(t),
@@ -174,3 +185,14 @@ def layout_table():
             "fields": fields,
         }
     return table
+
+
+def record_table(dims=(1, 4, 6, 7, 8, 128, 4096)):
+    """The record layout: head offsets, where obs starts, and the stride in bytes at each
+    of `dims` (tests/tests/python_actor.rs compares them with the Rust side's)."""
+    return {
+        "head": RECORD_HEAD,
+        "obs": 4 * RECORD_HEAD_WORDS,
+        "max_width": MAX_OBS_WIDTH,
+        "strides": {str(d): record_dtype(d).itemsize for d in dims},
+    }

@@ -25,6 +25,9 @@ CASES = {
     "one-action": Spaces(box, gym.spaces.Discrete(1)),
     "257-actions": Spaces(box, gym.spaces.Discrete(257)),
     "offset-actions": Spaces(box, gym.spaces.Discrete(3, start=1)),
+    "widest": Spaces(gym.spaces.Box(-1.0, 1.0, (64, 64), np.float32), gym.spaces.Discrete(2)),
+    "too-wide": Spaces(gym.spaces.Box(-1.0, 1.0, (4097,), np.float32), gym.spaces.Discrete(2)),
+    "empty": Spaces(gym.spaces.Box(-1.0, 1.0, (0,), np.float32), gym.spaces.Discrete(2)),
 }
 
 for name, env in CASES.items():

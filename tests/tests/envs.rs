@@ -101,7 +101,7 @@ fn acrobot_and_mountaincar_train_and_resume_bit_for_bit() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(
         String::from_utf8_lossy(&bad.stderr)
-            .contains("expected cartpole, acrobot, mountaincar or external")
+            .contains("expected cartpole, acrobot, mountaincar, external or synthetic:D")
     );
 }
 
@@ -156,8 +156,23 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
             "are for --env external",
         ),
         (
-            vec!["--env", "external", "--obs-dim", "7", "--actions", "3"],
-            "1 to 6 observations",
+            vec!["--env", "external", "--obs-dim", "4097", "--actions", "3"],
+            "1 to 4096 observation values",
+        ),
+        (
+            vec!["--env", "external", "--obs-dim", "0", "--actions", "3"],
+            "1 to 4096 observation values",
+        ),
+        (
+            vec![
+                "--env",
+                "external",
+                "--obs-dim",
+                "4294967295",
+                "--actions",
+                "3",
+            ],
+            "1 to 4096 observation values",
         ),
         (
             vec!["--env", "external", "--obs-dim", "6", "--actions", "1"],
@@ -175,18 +190,67 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
         assert!(err.contains(says), "{args:?}: {err}");
         assert!(!tmp.path().join("run").exists(), "{args:?} made a run");
     }
-    // The study and bench commands step their envs themselves.
-    for cmd in [
-        vec!["sweep", "--out", &out_dir],
-        vec!["compare-replay", "--out", &out_dir],
-        vec!["bench", "pipeline"],
+    // The study commands step their envs themselves; the bench's actors step built-in
+    // and synthetic envs, not external ones.
+    for (cmd, env, says) in [
+        (
+            vec!["sweep", "--out", &out_dir],
+            "external",
+            "steps its envs itself",
+        ),
+        (
+            vec!["sweep", "--out", &out_dir],
+            "synthetic:8",
+            "steps its envs itself",
+        ),
+        (
+            vec!["compare-replay", "--out", &out_dir],
+            "external",
+            "steps its envs itself",
+        ),
+        (
+            vec!["compare-replay", "--out", &out_dir],
+            "synthetic:8",
+            "steps its envs itself",
+        ),
+        (
+            vec!["bench", "pipeline"],
+            "external",
+            "the bench's actors step",
+        ),
     ] {
         let mut all = cmd.clone();
-        all.extend(["--env", "external"]);
+        all.extend(["--env", env]);
         let out = learner(&all);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{cmd:?}: {err}");
-        assert!(err.contains("steps its envs itself"), "{cmd:?}: {err}");
+        assert_eq!(out.status.code(), Some(2), "{cmd:?} {env}: {err}");
+        assert!(err.contains(says), "{cmd:?} {env}: {err}");
+    }
+    // A synthetic env is stepped by the run's Rust actors: the ipc engine, a width that
+    // fits, no stop on solving.
+    let syn = ["--env", "synthetic:8"];
+    let with_syn =
+        |more: &[&'static str]| -> Vec<&'static str> { syn.iter().chain(more).copied().collect() };
+    for (args, says) in [
+        (
+            vec!["--env", "synthetic:0"],
+            "synthetic:D (D observation values, 1 to 4096)",
+        ),
+        (
+            vec!["--env", "synthetic:4097"],
+            "synthetic:D (D observation values, 1 to 4096)",
+        ),
+        (with_syn(&["--obs-dim", "8"]), "are for --env external"),
+        (with_syn(&["--engine", "sync"]), "use the ipc engine"),
+        (with_syn(&["--until-solved"]), "no return counts as solved"),
+    ] {
+        let mut all = vec!["train", "--out", &out_dir];
+        all.extend(&args);
+        let out = learner(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!tmp.path().join("run").exists(), "{args:?} made a run");
     }
     // The Rust actor cannot step an external env: a usage error before it connects.
     let out = std::process::Command::new(integration_tests::bin("actor"))

@@ -6,8 +6,8 @@
 //! package is imported from `python/` itself, so the code under test is this checkout's.
 
 use dqn_env::EnvId;
-use dqn_wire::Transition;
 use dqn_wire::{BatchHeader, CreditsHeader, SlotCredit, WeightsHeader};
+use dqn_wire::{RecordLayout, Records, Transition};
 use iceoryx2::prelude::ZeroCopySend;
 use integration_tests::{
     KillOnDrop, Scratch, actor_stats, metrics, python, repo, serial, signal, spawn, stderr_of, u,
@@ -37,6 +37,23 @@ fn python_actor(args: &[&str], log: &str) -> KillOnDrop {
     let log = std::fs::File::create(log).expect("create the actor's log");
     KillOnDrop(
         py().args(["-m", "dqn_shm.cli"])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("python starts"),
+    )
+}
+
+/// Starts `dqn-shm-actor` with `args` and `tests/python` on its path too (for the test
+/// envs there, e.g. `--env wide_env:Wide8-v0`), its stderr written to `log`.
+fn python_actor_with_test_envs(args: &[&str], log: &str) -> KillOnDrop {
+    let log = std::fs::File::create(log).expect("create the actor's log");
+    let path = std::env::join_paths([repo().join("python"), repo().join("tests/python")])
+        .expect("paths join");
+    KillOnDrop(
+        py().env("PYTHONPATH", path)
+            .args(["-m", "dqn_shm.cli"])
             .args(args)
             .stdout(Stdio::null())
             .stderr(log)
@@ -77,7 +94,7 @@ fn the_python_wire_types_are_the_rust_ones() {
     let out = py()
         .args([
             "-c",
-            "import json, dqn_shm.wire as w; print(json.dumps({'types': w.layout_table(), 'layout': w.LAYOUT_VERSION, 'max_actors': w.MAX_ACTORS, 'max_actions': w.MAX_ACTIONS, 'max_lanes': w.MAX_LANES, 'codes': w.BUILTIN_CODES, 'external': w.EXTERNAL_CODE, 'kinds': [w.KIND_DATA, w.KIND_CLAIM, w.KIND_LAST]}))",
+            "import json, dqn_shm.wire as w; print(json.dumps({'types': w.layout_table(), 'layout': w.LAYOUT_VERSION, 'max_actors': w.MAX_ACTORS, 'max_actions': w.MAX_ACTIONS, 'max_lanes': w.MAX_LANES, 'codes': w.BUILTIN_CODES, 'external': w.EXTERNAL_CODE, 'kinds': [w.KIND_DATA, w.KIND_CLAIM, w.KIND_LAST], 'records': w.record_table()}))",
         ])
         .output()
         .expect("python starts");
@@ -89,19 +106,6 @@ fn the_python_wire_types_are_the_rust_ones() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     use std::mem::offset_of;
     let types = [
-        (
-            rust_type::<Transition>(),
-            vec![
-                ("obs", offset_of!(Transition, obs)),
-                ("next_obs", offset_of!(Transition, next_obs)),
-                ("action", offset_of!(Transition, action)),
-                ("reward", offset_of!(Transition, reward)),
-                ("terminated", offset_of!(Transition, terminated)),
-                ("truncated", offset_of!(Transition, truncated)),
-                ("steps", offset_of!(Transition, steps)),
-                ("priority", offset_of!(Transition, priority)),
-            ],
-        ),
         (
             rust_type::<BatchHeader>(),
             vec![
@@ -213,6 +217,57 @@ fn the_python_wire_types_are_the_rust_ones() {
         .map(|k| *k as u64)
         .collect();
     assert_eq!(v["kinds"], serde_json::json!(kinds));
+    python_records_are_the_rust_ones(&v["records"]);
+}
+
+/// The Python side's record layout (`wire.record_table()`) against the Rust records: the
+/// stride at each width, and each head field read at Python's offset from the bytes of a
+/// record Rust wrote.
+fn python_records_are_the_rust_ones(py: &serde_json::Value) {
+    assert_eq!(u(&py["max_width"]) as usize, dqn_wire::MAX_OBS_WIDTH);
+    let strides = py["strides"].as_object().expect("strides");
+    assert!(strides.len() >= 5, "{strides:?}");
+    for (dim, bytes) in strides {
+        let layout = RecordLayout::new(dim.parse().expect("a width")).expect("fits");
+        assert_eq!(u(bytes) as usize, layout.bytes(), "stride at D = {dim}");
+    }
+    let layout = RecordLayout::new(3).expect("fits");
+    let mut r = Records::with_capacity(layout, 1);
+    let t = Transition {
+        action: 0x0102_0304,
+        reward: -2.5,
+        terminated: 1,
+        truncated: 7,
+        steps: 0x0a0b,
+        priority: 0.75,
+        ..Transition::default()
+    };
+    r.push_fields(&t, &[11.0, 12.0, 13.0], &[21.0, 22.0, 23.0]);
+    let bytes: Vec<u8> = r
+        .get(0)
+        .words()
+        .iter()
+        .flat_map(|w| w.to_le_bytes())
+        .collect();
+    let at = |field: &str| u(&py["head"][field]) as usize;
+    let word = |o: usize| [bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]];
+    assert_eq!(u32::from_le_bytes(word(at("action"))), t.action);
+    assert_eq!(f32::from_le_bytes(word(at("reward"))), t.reward);
+    assert_eq!(bytes[at("terminated")], t.terminated);
+    assert_eq!(bytes[at("truncated")], t.truncated);
+    let steps = at("steps");
+    assert_eq!(
+        u16::from_le_bytes([bytes[steps], bytes[steps + 1]]),
+        t.steps
+    );
+    assert_eq!(f32::from_le_bytes(word(at("priority"))), t.priority);
+    let obs = u(&py["obs"]) as usize;
+    assert_eq!(f32::from_le_bytes(word(obs)), 11.0);
+    assert_eq!(
+        f32::from_le_bytes(word(obs + 3 * 4)),
+        21.0,
+        "next_obs follows obs"
+    );
 }
 
 /// The last whole row's env step in `dir/episodes.csv` (0 before the first).
@@ -424,6 +479,133 @@ fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes
 }
 
 #[test]
+fn observations_of_8_128_and_4096_values_travel_from_python_actors_whole() {
+    let _s = serial();
+    let tmp = Scratch::new("py-wide");
+    for dim in ["8", "128", "4096"] {
+        let dir = tmp.join(&format!("d{dim}"));
+        let run = unique_run_id("pywide");
+        let mut learner = start_learner(
+            &run,
+            &dir,
+            &[
+                "--env",
+                "external",
+                "--obs-dim",
+                dim,
+                "--actions",
+                "2",
+                "--hidden",
+                "32",
+                "--n-step",
+                "3",
+                "--buffer-size",
+                "8192",
+                "--max-env-steps",
+                "4096",
+            ],
+        );
+        let log = tmp.join(&format!("d{dim}.log"));
+        let env = format!("wide_env:Wide{dim}-v0");
+        let mut actor = python_actor_with_test_envs(
+            &[
+                "--run",
+                &run,
+                "--index",
+                "0",
+                "--env",
+                &env,
+                "--num-envs",
+                "2",
+                "--hidden",
+                "32",
+            ],
+            &log,
+        );
+        assert!(
+            wait_exit(&mut learner, LONG).success(),
+            "D = {dim}: {}",
+            stderr_of(&mut learner)
+        );
+        let status = wait_exit(&mut actor, LONG);
+        assert!(
+            status.success(),
+            "D = {dim}: {}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        let m = metrics(&dir);
+        assert_eq!(m["transitions_dropped"], 0, "D = {dim}: {m}");
+        assert_eq!(m["batches_bad_header"], 0, "D = {dim}: {m}");
+        let a = &actor_stats(&m, 0)[0];
+        assert_eq!(a["batches_sent"], a["batches_received"], "D = {dim}: {a}");
+        assert_eq!(a["transitions_rejected_by_learner"], 0, "D = {dim}: {a}");
+        // Every record's head came through at the run's stride: each lane's episodes
+        // are the env's 32 steps, every step earning 0 or 1.
+        let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes");
+        let episodes: Vec<(f64, f64)> = text
+            .lines()
+            .skip(1)
+            .map(|line| {
+                let f: Vec<&str> = line.split(',').collect();
+                (f[2].parse().expect("return"), f[3].parse().expect("length"))
+            })
+            .collect();
+        assert!(
+            episodes.len() >= 100,
+            "D = {dim}: {} episodes",
+            episodes.len()
+        );
+        for (ret, length) in episodes {
+            assert_eq!(length, 32.0, "D = {dim}");
+            assert!(
+                (0.0..=32.0).contains(&ret) && ret.fract() == 0.0,
+                "D = {dim}: {ret}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_python_actor_of_another_width_is_refused_naming_both_widths() {
+    let _s = serial();
+    let tmp = Scratch::new("py-width");
+    let dir = tmp.join("run");
+    let run = unique_run_id("pywidth");
+    let mut learner = start_learner(
+        &run,
+        &dir,
+        &[
+            "--env",
+            "external",
+            "--obs-dim",
+            "8",
+            "--actions",
+            "2",
+            "--max-env-steps",
+            "100000000",
+        ],
+    );
+    let log = tmp.join("nine.log");
+    let mut nine = python_actor_with_test_envs(
+        &["--run", &run, "--index", "0", "--env", "wide_env:Wide9-v0"],
+        &log,
+    );
+    let status = wait_exit(&mut nine, LONG);
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(!status.success(), "{text}");
+    assert!(
+        text.contains("with 8 observation values and 2 actions")
+            && text.contains("Wide9-v0 with 9 and 2"),
+        "{text}"
+    );
+    signal(learner.0.id(), libc::SIGTERM);
+    assert_eq!(wait_exit(&mut learner, LONG).code(), Some(130));
+    let m = metrics(&dir);
+    assert_eq!(m["batches_bad_header"], 0, "nothing of it was sent: {m}");
+    assert_eq!(m["claims_refused"], 0, "it never claimed: {m}");
+}
+
+#[test]
 fn python_actors_die_interrupted_or_killed_and_a_killed_learner_stops_them_within_2_s() {
     let _s = serial();
     let tmp = Scratch::new("py-crash");
@@ -548,6 +730,14 @@ fn a_python_actor_takes_any_box_and_discrete_actions_and_refuses_the_rest_by_nam
     // Any shape and dtype of Box is flattened to f32; 2 to 256 actions.
     assert_eq!(lines.get("int-grid"), Some(&"taken 6 4"), "{text}");
     assert_eq!(lines.get("f64-column"), Some(&"taken 5 256"), "{text}");
+    assert_eq!(lines.get("widest"), Some(&"taken 4096 2"), "{text}");
+    for (case, values) in [("too-wide", 4097), ("empty", 0)] {
+        assert_eq!(
+            lines.get(case).copied(),
+            Some(format!("refused: the env's observations have {values} values; a transition carries 1 to 4096").as_str()),
+            "{text}"
+        );
+    }
     for refused in [
         "dict",
         "tuple",

@@ -135,6 +135,87 @@ fn a_local_and_a_remote_actor_solve_cartpole_together_and_nothing_is_lost() {
 }
 
 #[test]
+fn synthetic_transitions_of_8_128_and_4096_values_cross_both_transports_whole() {
+    let _s = serial();
+    let tmp = Scratch::new("remote-wide");
+    let creds = Credentials::make(&tmp.join("creds"));
+    for dim in ["8", "128", "4096"] {
+        let env = format!("synthetic:{dim}");
+        let dir = tmp.join(&format!("d{dim}"));
+        let run = unique_run_id("rwide");
+        let endpoint = free_endpoint("tcp");
+        // Slot 0 remote (Zenoh), slot 1 joined by hand over iceoryx2: the remote actor
+        // claims first, so that both feed the run before its budget is spent.
+        let mut l = start_learner(
+            &run,
+            &dir,
+            &endpoint,
+            &creds,
+            &[
+                "--env",
+                &env,
+                "--hidden",
+                "32",
+                "--actors",
+                "0",
+                "--remote-actors",
+                "1",
+                "--join-slots",
+                "1",
+                "--buffer-size",
+                "8192",
+                "--max-env-steps",
+                "12000",
+            ],
+        );
+        wait_for_line(&mut l, "listening on", LONG);
+        let actor_args = ["--env", env.as_str(), "--hidden", "32"];
+        let mut remote = remote_actor(&run, &endpoint, 0, &creds, &actor_args);
+        wait_for_line(&mut remote, "claimed slot 0", LONG);
+        let mut local = spawn(
+            "actor",
+            &[&["--run", run.as_str(), "--index", "1"][..], &actor_args].concat(),
+        );
+        assert!(wait_exit(&mut l, LONG).success(), "D = {dim}");
+        for (a, via) in [(&mut remote, "remote"), (&mut local, "local")] {
+            let status = wait_exit(a, LONG);
+            assert!(status.success(), "D = {dim}: the {via} actor: {status:?}");
+        }
+        let m = metrics(&dir);
+        assert_eq!(m["evaluation"], "actor_episodes", "D = {dim}: {m}");
+        for (index, via) in [(0, "zenoh"), (1, "iceoryx2")] {
+            let a = &actor_stats(&m, index)[0];
+            assert_eq!(a["transport"], via, "D = {dim}");
+            assert!(
+                u(&a["batches_received"]) > 0,
+                "D = {dim}: {via} sent nothing: {a}"
+            );
+            assert_eq!(a["batches_sent"], a["batches_received"], "D = {dim}: {a}");
+            assert_eq!(a["transitions_rejected_by_learner"], 0, "D = {dim}: {a}");
+        }
+        assert_eq!(m["transitions_dropped"], 0, "D = {dim}: {m}");
+        assert_eq!(
+            m["transitions_sent"], m["transitions_received"],
+            "D = {dim}"
+        );
+        assert_eq!(m["batches_bad_header"], 0, "D = {dim}: {m}");
+        // Every record's head came through: each episode is the env's 100 steps, 0 or
+        // 1 a step.
+        let text = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes");
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            let (ret, length): (f64, f64) =
+                (f[2].parse().expect("return"), f[3].parse().expect("length"));
+            assert_eq!(length, 100.0, "D = {dim}: {line}");
+            assert!(
+                (0.0..=100.0).contains(&ret) && ret.fract() == 0.0,
+                "D = {dim}: {line}"
+            );
+        }
+    }
+}
+
+#[test]
 fn a_killed_remote_actor_is_counted_lost_and_a_new_one_rejoins_its_slot() {
     let _s = serial();
     let tmp = Scratch::new("remote-kill");

@@ -9,9 +9,9 @@
 
 use dqn_env::EnvId;
 use dqn_nn::NetShape;
-use dqn_wire::Transition;
 use dqn_wire::remote::{RunSecret, codec};
 use dqn_wire::{ASSIGN_GENERATION, BatchHeader, Kind, LAYOUT_VERSION, node_words};
+use dqn_wire::{RecordLayout, Records, Transition};
 use integration_tests::{
     Credentials, KillOnDrop, Scratch, actor_stats, free_endpoint, metrics, serial, signal, spawn,
     stderr_of, u, unique_run_id, wait_exit,
@@ -279,8 +279,14 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
         .expect("shape")
         .num_params();
     let node = node_words(0xf100d);
-    let put = |header: &BatchHeader, transitions: &[Transition], seal: bool| {
-        let mut bytes = codec::encode_batch(header, transitions);
+    let layout = RecordLayout::of_env(EnvId::CartPole).expect("fits");
+    let steps = |n| {
+        let mut r = Records::with_capacity(layout, n);
+        (0..n).for_each(|_| r.push_transition(&Transition::default()));
+        r
+    };
+    let put = |header: &BatchHeader, records: &Records, seal: bool| {
+        let mut bytes = codec::encode_batch(header, records.as_slice());
         if seal {
             run_secret.seal(&mut bytes);
         }
@@ -317,7 +323,7 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    put(&claim, &[], true);
+    put(&claim, &steps(0), true);
     // The generation the learner gave the claim, and its first credit, from its credits.
     let (generation, first_grant) = loop {
         let sample = credits
@@ -330,7 +336,7 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
             break (slot.generation, slot.granted);
         }
     };
-    let batch = vec![Transition::default(); 64];
+    let batch = steps(64);
     let data = |seq: u64| BatchHeader {
         layout: LAYOUT_VERSION,
         kind: Kind::Data as u32,
@@ -371,8 +377,8 @@ fn peers_without_an_invitation_are_refused_counted_and_store_nothing() {
         seq: FLOOD + 1,
         ..claim
     };
-    put(&big, &vec![Transition::default(); 65], true);
-    put(&big, &vec![Transition::default(); 4096], false);
+    put(&big, &steps(65), true);
+    put(&big, &steps(4096), false);
     std::thread::sleep(Duration::from_millis(500));
     drop(publisher);
     drop(credits);

@@ -7,10 +7,13 @@
 //! refusing a step after the end), and [`AnyEnv`] picks one of them at run time without
 //! dynamic dispatch on the hot path. [`EnvId::External`] names an env only actors step
 //! (e.g. a Python actor's Gymnasium env): the learner knows its sizes, not its physics.
+//! [`EnvId::Synthetic`] is this crate's env of any observation width ([`synthetic`]),
+//! for throughput work: Rust actors step it, the learner does not.
 
 pub mod acrobot;
 pub mod cartpole;
 pub mod mountaincar;
+pub mod synthetic;
 
 use std::fmt;
 use std::str::FromStr;
@@ -22,6 +25,11 @@ pub const MAX_OBS_DIM: usize = 6;
 
 /// The observation the agent sees, rounded to f32 as Gymnasium does, zero-padded.
 pub type Observation = [f32; MAX_OBS_DIM];
+
+/// Most observation values a run's transitions may carry: an external env (a Python
+/// actor's Gymnasium env) may be this wide; the built-in envs use at most
+/// [`MAX_OBS_DIM`].
+pub const MAX_OBS_WIDTH: usize = 4096;
 
 /// The environments this crate implements.
 #[derive(
@@ -39,10 +47,16 @@ pub enum EnvId {
     /// An env this crate cannot step, of the given sizes: only actors that bring their own
     /// env (Python actors) feed such a run, and no return counts as solved.
     External {
-        /// Length of the observation (1 to [`MAX_OBS_DIM`]).
+        /// Length of the observation (1 to [`MAX_OBS_WIDTH`]).
         obs_dim: u32,
         /// Number of discrete actions (2 to [`MAX_EXTERNAL_ACTIONS`]).
         num_actions: u32,
+    },
+    /// [`synthetic::Synthetic`]: cheap dynamics, `obs_dim` observation values, 2
+    /// actions; Rust actors step it, and no return counts as solved.
+    Synthetic {
+        /// Length of the observation (1 to [`MAX_OBS_WIDTH`]).
+        obs_dim: u32,
     },
 }
 
@@ -51,6 +65,8 @@ pub const MAX_EXTERNAL_ACTIONS: u32 = 256;
 
 /// The wire code of [`EnvId::External`].
 const EXTERNAL_CODE: u32 = 100;
+/// The wire code of [`EnvId::Synthetic`].
+const SYNTHETIC_CODE: u32 = 101;
 
 impl EnvId {
     /// Every environment this crate steps, in the order of their wire codes.
@@ -59,7 +75,7 @@ impl EnvId {
     /// An external env of `obs_dim` observations and `num_actions` actions, if those fit
     /// a transition and a network head.
     pub fn external(obs_dim: u32, num_actions: u32) -> Result<Self, ExternalSizeError> {
-        if !(1..=MAX_OBS_DIM as u32).contains(&obs_dim)
+        if !(1..=MAX_OBS_WIDTH as u32).contains(&obs_dim)
             || !(2..=MAX_EXTERNAL_ACTIONS).contains(&num_actions)
         {
             return Err(ExternalSizeError {
@@ -73,9 +89,23 @@ impl EnvId {
         })
     }
 
+    /// A synthetic env of `obs_dim` observation values, if that fits a transition.
+    pub fn synthetic(obs_dim: u32) -> Result<Self, SyntheticWidthError> {
+        if !(1..=MAX_OBS_WIDTH as u32).contains(&obs_dim) {
+            return Err(SyntheticWidthError(obs_dim));
+        }
+        Ok(Self::Synthetic { obs_dim })
+    }
+
     /// True for an env only actors step.
     pub fn is_external(self) -> bool {
         matches!(self, EnvId::External { .. })
+    }
+
+    /// True for one of [`EnvId::ALL`]: an env the learner steps itself (to evaluate, in
+    /// the sync engine), Gymnasium's physics bit for bit.
+    pub fn is_builtin(self) -> bool {
+        Self::ALL.contains(&self)
     }
 
     /// What the environment is and its limits.
@@ -95,6 +125,14 @@ impl EnvId {
                 reward_threshold: f64::INFINITY,
                 max_episode_steps: u32::MAX,
             },
+            EnvId::Synthetic { obs_dim } => EnvSpec {
+                id: self,
+                gym_id: "synthetic",
+                obs_dim: obs_dim as usize,
+                num_actions: synthetic::ACTIONS as usize,
+                reward_threshold: f64::INFINITY,
+                max_episode_steps: synthetic::EPISODE_STEPS,
+            },
         }
     }
 
@@ -105,6 +143,7 @@ impl EnvId {
             EnvId::Acrobot => "acrobot",
             EnvId::MountainCar => "mountaincar",
             EnvId::External { .. } => "external",
+            EnvId::Synthetic { .. } => "synthetic",
         }
     }
 
@@ -115,6 +154,7 @@ impl EnvId {
             EnvId::Acrobot => 2,
             EnvId::MountainCar => 3,
             EnvId::External { .. } => EXTERNAL_CODE,
+            EnvId::Synthetic { .. } => SYNTHETIC_CODE,
         }
     }
 
@@ -123,6 +163,8 @@ impl EnvId {
     pub fn of_wire(code: u32, obs_dim: u32, num_actions: u32) -> Option<Self> {
         let env = if code == EXTERNAL_CODE {
             Self::external(obs_dim, num_actions).ok()?
+        } else if code == SYNTHETIC_CODE {
+            Self::synthetic(obs_dim).ok()?
         } else {
             Self::ALL.into_iter().find(|e| e.code() == code)?
         };
@@ -146,20 +188,26 @@ impl EnvId {
 }
 
 impl fmt::Display for EnvId {
+    /// The name, and a synthetic env's width (`synthetic:64`): what `--env` parses.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+        match self {
+            EnvId::Synthetic { obs_dim } => write!(f, "synthetic:{obs_dim}"),
+            other => f.write_str(other.name()),
+        }
     }
 }
 
-/// A name that is not one of [`EnvId::ALL`] (nor `external`).
+/// A name that is not one of [`EnvId::ALL`] (nor `external`, nor `synthetic:D`).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown environment {0:?}: expected cartpole, acrobot, mountaincar or external")]
+#[error(
+    "unknown environment {0:?}: expected cartpole, acrobot, mountaincar, external or synthetic:D (D observation values, 1 to {MAX_OBS_WIDTH})"
+)]
 pub struct UnknownEnv(pub String);
 
 /// External env sizes that do not fit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error(
-    "an external env needs 1 to {MAX_OBS_DIM} observations and 2 to {MAX_EXTERNAL_ACTIONS} actions, got {obs_dim} and {num_actions}"
+    "an external env needs 1 to {MAX_OBS_WIDTH} observation values and 2 to {MAX_EXTERNAL_ACTIONS} actions, got {obs_dim} and {num_actions}"
 )]
 pub struct ExternalSizeError {
     /// The observation length given.
@@ -168,12 +216,25 @@ pub struct ExternalSizeError {
     pub num_actions: u32,
 }
 
+/// A synthetic env's width that does not fit a transition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("a synthetic env has 1 to {MAX_OBS_WIDTH} observation values, got {0}")]
+pub struct SyntheticWidthError(pub u32);
+
 impl FromStr for EnvId {
     type Err = UnknownEnv;
 
-    /// A built-in env by name; `external` parses to an external env with no sizes yet
-    /// (0 and 0), which [`EnvId::external`] must complete.
+    /// A built-in env by name; `synthetic:D` to a synthetic env of width D; `external`
+    /// to an external env with no sizes yet (0 and 0), which [`EnvId::external`] must
+    /// complete.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Some(dim) = s.strip_prefix("synthetic:") {
+            return dim
+                .parse()
+                .ok()
+                .and_then(|d| Self::synthetic(d).ok())
+                .ok_or_else(|| UnknownEnv(s.to_string()));
+        }
         if s == "external" {
             return Ok(Self::External {
                 obs_dim: 0,
@@ -194,7 +255,8 @@ pub struct EnvSpec {
     pub id: EnvId,
     /// Gymnasium's id, e.g. `CartPole-v1`.
     pub gym_id: &'static str,
-    /// Length of the observation (at most [`MAX_OBS_DIM`]).
+    /// Length of the observation (at most [`MAX_OBS_DIM`] for a built-in env, at most
+    /// [`MAX_OBS_WIDTH`] for an external one).
     pub obs_dim: usize,
     /// Number of discrete actions.
     pub num_actions: usize,
@@ -249,8 +311,11 @@ pub enum EnvError {
     /// Steps kept producing NaN or infinite values, even from fresh resets.
     #[error("{0} transitions in a row had non-finite values")]
     NonFinite(u32),
-    /// The env is external: only actors that bring it can step it.
-    #[error("an external env is stepped by the actors that bring it, not by this program")]
+    /// The env is external (only actors that bring it can step it) or synthetic (only
+    /// Rust actors step it, not the learner).
+    #[error(
+        "an external env is stepped by the actors that bring it, and a synthetic env by Rust actors, not by the learner"
+    )]
     External,
 }
 
@@ -456,7 +521,7 @@ impl AnyEnv {
             EnvId::CartPole => Self::CartPole(CartPole::new()),
             EnvId::Acrobot => Self::Acrobot(Acrobot::new()),
             EnvId::MountainCar => Self::MountainCar(MountainCar::new()),
-            EnvId::External { .. } => return Err(EnvError::External),
+            EnvId::External { .. } | EnvId::Synthetic { .. } => return Err(EnvError::External),
         })
     }
 }
@@ -562,7 +627,9 @@ mod tests {
         assert_eq!(EnvId::of_wire(ext.code(), 6, 3), Some(ext));
         assert!(ext.is_external() && !EnvId::CartPole.is_external());
         assert!(matches!(AnyEnv::new(ext), Err(EnvError::External)));
-        for (d, a) in [(0, 2), (7, 2), (4, 1), (4, 257), (u32::MAX, u32::MAX)] {
+        let widest = EnvId::external(MAX_OBS_WIDTH as u32, 4).expect("fits");
+        assert_eq!(widest.spec().obs_dim, MAX_OBS_WIDTH);
+        for (d, a) in [(0, 2), (4097, 2), (4, 1), (4, 257), (u32::MAX, u32::MAX)] {
             assert!(EnvId::external(d, a).is_err(), "{d} {a}");
             assert_eq!(EnvId::of_wire(ext.code(), d, a), None);
         }
@@ -570,6 +637,33 @@ mod tests {
             "external".parse::<EnvId>(),
             Ok(EnvId::External { .. })
         ));
+    }
+
+    #[test]
+    fn synthetic_envs_parse_with_their_width_and_round_trip_through_name_and_wire() {
+        for d in [1, 8, 128, MAX_OBS_WIDTH as u32] {
+            let env: EnvId = format!("synthetic:{d}").parse().expect("fits");
+            assert_eq!(env, EnvId::Synthetic { obs_dim: d });
+            assert_eq!(env.to_string().parse::<EnvId>(), Ok(env));
+            let spec = env.spec();
+            assert_eq!((spec.obs_dim, spec.num_actions), (d as usize, 2));
+            assert_eq!(EnvId::of_wire(env.code(), d, 2), Some(env));
+            assert_eq!(EnvId::of_wire(env.code(), d, 3), None);
+            assert!(env.admits(env) && !env.is_builtin() && !env.is_external());
+            assert!(!env.admits(EnvId::synthetic(d % 4096 + 1).expect("fits")));
+            assert!(matches!(AnyEnv::new(env), Err(EnvError::External)));
+        }
+        for bad in [
+            "synthetic:0",
+            "synthetic:4097",
+            "synthetic:",
+            "synthetic:x",
+            "synthetic:-1",
+        ] {
+            let err = bad.parse::<EnvId>().expect_err(bad);
+            assert!(err.to_string().contains("synthetic:D"), "{err}");
+        }
+        assert!(EnvId::ALL.iter().all(|e| e.is_builtin()));
     }
 
     #[test]

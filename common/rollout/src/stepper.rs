@@ -19,6 +19,13 @@ pub fn actor_stream(index: u32, generation: u32) -> u64 {
     u64::from(generation) * dqn_wire::MAX_ACTORS as u64 + u64::from(index) + 1
 }
 
+/// The exploration half of an epsilon-greedy choice at `epsilon` among `actions`, drawn
+/// from `rng` exactly as [`QNetwork::epsilon_greedy`] draws it: a random action, or None
+/// when the greedy one is to be taken.
+pub(crate) fn explore(rng: &mut Rng, epsilon: f64, actions: u32) -> Option<u32> {
+    (rng.random::<f64>() < epsilon).then(|| rng.random_range(0..actions))
+}
+
 /// An episode that a step ended (or, by default, one not begun).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Episode {
@@ -187,8 +194,7 @@ impl Stepper {
     /// stepper's stream exactly as [`QNetwork::epsilon_greedy`] draws it: a random
     /// action, or None when the greedy one is to be taken.
     pub(crate) fn explore(&mut self, epsilon: f64, actions: u32) -> Option<u32> {
-        (self.explore_rng.random::<f64>() < epsilon)
-            .then(|| self.explore_rng.random_range(0..actions))
+        explore(&mut self.explore_rng, epsilon, actions)
     }
 
     /// The observation the next action is chosen in.

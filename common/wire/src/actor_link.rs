@@ -9,6 +9,7 @@ use super::transport::{
     self, ActorTransport, BatchSource, Claimed, Credit, Farewell, LinkConfig, LinkError, SlotView,
     WeightsPoll,
 };
+use crate::RecordLayout;
 use dqn_nn::QNetwork;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -30,6 +31,10 @@ pub struct ActorLink {
     credits: credits::Receiver,
     credits_ready: Listener<Ipc>,
     slot: Cell<SlotView>,
+    /// The records this actor's env makes.
+    layout: RecordLayout,
+    /// One record, written by the batch's source and copied into the loaned sample.
+    record: std::cell::RefCell<Vec<f32>>,
     index: usize,
     run: String,
     env: dqn_env::EnvId,
@@ -123,9 +128,16 @@ impl ActorLink {
             let p = pid.load(Ordering::Relaxed);
             (p == 0 || watch.alive_now(p)) && !dqn_os::signal::termination_requested()
         };
-        let batches =
-            transitions::publisher(&t_service, cfg.batch_size, cfg.send_timeout, learner_alive)
-                .map_err(full)?;
+        let layout = RecordLayout::of_env(cfg.env)
+            .map_err(|e| LinkError::Incompatible(format!("this actor's env: {e}")))?;
+        let batches = transitions::publisher(
+            &t_service,
+            cfg.batch_size,
+            layout,
+            cfg.send_timeout,
+            learner_alive,
+        )
+        .map_err(full)?;
         let weights = weights::subscriber(&w_service).map_err(full)?;
         let credits = credits::subscriber(&c_service).map_err(full)?;
         let link = Self {
@@ -135,6 +147,8 @@ impl ActorLink {
             credits,
             credits_ready: events::listener(&c_ready, "credits-ready").map_err(full)?,
             slot: Cell::new(SlotView::default()),
+            layout,
+            record: std::cell::RefCell::new(vec![0.0; layout.stride()]),
             index: cfg.index as usize,
             run: cfg.run.clone(),
             env: cfg.env,
@@ -304,20 +318,31 @@ impl ActorTransport for ActorLink {
         transport::apply_weights(&h, sample.payload(), net, current)
     }
 
-    /// Loans a batch, writes `count` transitions from `source` straight into shared
-    /// memory, lets the source complete the header, stamps it with this actor's node id,
-    /// sends it and wakes the learner.
+    /// Loans a batch, writes `count` records from `source` into shared memory (each
+    /// through one record's buffer, which stays in the L1 cache), lets the source
+    /// complete the header, stamps it with this actor's node id, sends it and wakes the
+    /// learner.
     fn send_batch(
         &self,
         count: usize,
         header: &mut BatchHeader,
         source: &mut dyn BatchSource,
     ) -> Result<bool, LinkError> {
-        let sample = self
+        let stride = self.layout.stride();
+        let mut sample = self
             .batches
-            .loan_slice_uninit(count)
+            .loan_slice_uninit(count.saturating_mul(stride))
             .map_err(io("transitions", "loaning"))?;
-        let mut sample = sample.write_from_fn(|_| source.next());
+        let mut record = self.record.borrow_mut();
+        for slot in sample.payload_mut().chunks_exact_mut(stride) {
+            source.next(&mut record);
+            for (word, &value) in slot.iter_mut().zip(record.iter()) {
+                word.write(value);
+            }
+        }
+        // SAFETY: the chunks above cover the payload (its length is `count * stride`)
+        // and each was written in full.
+        let mut sample = unsafe { sample.assume_init() };
         source.finish(header);
         header.node = node_words(self.node_id);
         *sample.user_header_mut() = *header;

@@ -5,7 +5,6 @@ use super::error::{WireError, io};
 use super::messages::{BatchHeader, Credits, CreditsHeader, LAYOUT_VERSION, WeightsHeader};
 use super::services::{Ipc, Settings, credits, events, transitions, weights};
 use super::transport::Incoming;
-use crate::Transition;
 use dqn_os::clock::monotonic_ns;
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -17,14 +16,14 @@ use std::collections::HashSet;
 use std::time::Duration;
 
 /// One received batch, still in shared memory.
-pub type BatchSample = Sample<Ipc, [Transition], BatchHeader>;
+pub type BatchSample = Sample<Ipc, [f32], BatchHeader>;
 
 impl Incoming for BatchSample {
     fn header(&self) -> &BatchHeader {
         self.user_header()
     }
 
-    fn transitions(&self) -> &[Transition] {
+    fn words(&self) -> &[f32] {
         self.payload()
     }
 }

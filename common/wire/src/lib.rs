@@ -27,7 +27,7 @@ pub use messages::{
     ASSIGN_GENERATION, BatchHeader, Credits, CreditsHeader, Kind, LAYOUT_VERSION, MAX_ACTORS,
     MAX_LANES, Refusal, SlotCredit, SlotCredits, WeightsHeader, head_code, node_of, node_words,
 };
-pub use record::{MAX_OBS_WIDTH, Record, RecordLayout, Records, WidthError};
+pub use record::{MAX_OBS_WIDTH, Record, RecordLayout, RecordSlice, Records, WidthError};
 #[cfg(feature = "remote")]
 pub use remote::RemoteActorLink;
 pub use remote::{RemoteBatch, RemoteConfig, RemoteLearnerLink, RemoteMessage};

@@ -1,6 +1,8 @@
 //! The `#[repr(C)]` zero-copy messages between actor and learner processes.
 //!
-//! Transitions travel as a slice `[Transition]` with a [`BatchHeader`]; weights as a slice
+//! Transitions travel as records ([`crate::record`]) of the run's observation width, a
+//! slice `[f32]` of `count` records at the run's stride, with a [`BatchHeader`]; the
+//! width is the claim's and the weights' `obs_dim`. Weights travel as a slice
 //! `[f32]` (the flat layout of [`dqn_nn::qnet`]) with a [`WeightsHeader`]; credits and slot
 //! ownership as a slice `[SlotCredit]`, one per slot of the run, with a
 //! [`CreditsHeader`]. Every message carries [`LAYOUT_VERSION`] so that a peer built with
@@ -21,7 +23,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Changes whenever a message layout changes.
-pub const LAYOUT_VERSION: u32 = 10;
+pub const LAYOUT_VERSION: u32 = 11;
 
 /// Most actor slots one run can have (local, remote and joined by hand together). The
 /// credits carry one [`SlotCredit`] per slot of the run, not per possible slot, so a
@@ -134,7 +136,8 @@ pub struct BatchHeader {
     pub env_steps: u64,
     /// Epsilon at the batch's last step.
     pub epsilon: f64,
-    /// Transitions in the payload.
+    /// Transitions in the payload: records of the run's width, so the payload is
+    /// `count` times the run's stride f32 words.
     pub count: u32,
     /// Claim only: transitions per batch the actor will send.
     pub batch_size: u32,
@@ -142,7 +145,8 @@ pub struct BatchHeader {
     pub num_params: u64,
     /// Claim only: the actor's environment ([`dqn_env::EnvId::code`]).
     pub env: u32,
-    /// Claim only: its observation length.
+    /// Claim only: its observation length (the width of its records, 1 to
+    /// [`crate::MAX_OBS_WIDTH`]).
     pub obs_dim: u32,
     /// Claim only: its number of actions.
     pub num_actions: u32,
@@ -181,7 +185,7 @@ pub struct WeightsHeader {
     pub learner_pid: u32,
     /// The run's environment ([`dqn_env::EnvId::code`]): an actor of another refuses it.
     pub env: u32,
-    /// The run's observation length.
+    /// The run's observation length: the width of its records.
     pub obs_dim: u32,
     /// The run's number of actions.
     pub num_actions: u32,

@@ -10,8 +10,7 @@
 use crate::Transition;
 use dqn_env::EnvSpec;
 
-/// Most observation values a run's transitions may carry.
-pub const MAX_OBS_WIDTH: usize = 4096;
+pub use dqn_env::MAX_OBS_WIDTH;
 
 /// Words of a record's head.
 const HEAD_WORDS: usize = 4;
@@ -43,6 +42,11 @@ impl RecordLayout {
             dim,
             lines: (HEAD_WORDS + 2 * dim).div_ceil(LINE_WORDS),
         })
+    }
+
+    /// The records of a run on `env`: its observation width.
+    pub fn of_env(env: dqn_env::EnvId) -> Result<Self, WidthError> {
+        Self::new(env.spec().obs_dim)
     }
 
     /// The observation width.
@@ -129,6 +133,35 @@ impl<'a> Record<'a> {
         &self.words[HEAD_WORDS + self.dim..HEAD_WORDS + 2 * self.dim]
     }
 
+    /// True when this step ended its episode, either way.
+    #[inline]
+    pub fn episode_end(&self) -> bool {
+        self.terminated() != 0 || self.truncated() != 0
+    }
+
+    /// The record's words: head, observations and padding.
+    #[inline]
+    pub fn words(&self) -> &'a [f32] {
+        self.words
+    }
+
+    /// The record as a [`Transition`] when its observations fit one (a built-in env's
+    /// width, at most [`dqn_env::MAX_OBS_DIM`]), for the sync engine's checkpoints.
+    pub fn to_transition(&self) -> Option<Transition> {
+        let mut t = Transition {
+            action: self.action(),
+            reward: self.reward(),
+            terminated: self.terminated(),
+            truncated: self.truncated(),
+            steps: self.steps(),
+            priority: self.priority(),
+            ..Transition::default()
+        };
+        t.obs.get_mut(..self.dim)?.copy_from_slice(self.obs());
+        t.next_obs[..self.dim].copy_from_slice(self.next_obs());
+        Some(t)
+    }
+
     /// True when the record may be stored in a run on `env`: finite, one of its actions,
     /// 0/1 flags, 1 to [`crate::MAX_N_STEP`] steps, a finite priority >= 0 (the rules
     /// of [`Transition::is_valid`]).
@@ -142,12 +175,111 @@ impl<'a> Record<'a> {
             priority: self.priority(),
             ..Transition::default()
         };
-        self.obs()
-            .iter()
-            .chain(self.next_obs())
-            .all(|v| v.is_finite())
+        all_finite(&self.words[HEAD_WORDS..HEAD_WORDS + 2 * self.dim])
             && self.reward().is_finite()
             && fields.fields_valid(env)
+    }
+}
+
+/// True when no value of `values` is NaN or infinite: no short cut on the first bad one,
+/// so that the loop runs as wide as the CPU's vectors (a wide record is checked at the
+/// speed it is copied).
+#[inline]
+fn all_finite(values: &[f32]) -> bool {
+    const EXPONENT: u32 = 0x7f80_0000;
+    let widest = values
+        .iter()
+        .fold(0, |m: u32, v| m.max(v.to_bits() & EXPONENT));
+    widest != EXPONENT
+}
+
+/// Writes the record of `t` (its first `layout.dim()` observation values, 0 beyond its
+/// slots) into `out`, one record's words: what an actor stepping a built-in env puts on
+/// the wire.
+#[inline]
+pub fn write_transition(out: &mut [f32], layout: RecordLayout, t: &Transition) {
+    let dim = layout.dim;
+    out.fill(0.0);
+    out[..HEAD_WORDS].copy_from_slice(&head(t));
+    let n = dim.min(t.obs.len());
+    out[HEAD_WORDS..HEAD_WORDS + n].copy_from_slice(&t.obs[..n]);
+    out[HEAD_WORDS + dim..HEAD_WORDS + dim + n].copy_from_slice(&t.next_obs[..n]);
+}
+
+/// Writes the record of `t`'s fields beside the observations and `obs`, `next_obs` (of
+/// `layout.dim()` values each) into `out`, one record's words, its padding 0.
+#[inline]
+pub fn write_fields(
+    out: &mut [f32],
+    layout: RecordLayout,
+    t: &Transition,
+    obs: &[f32],
+    next_obs: &[f32],
+) {
+    let dim = layout.dim;
+    debug_assert!(obs.len() == dim && next_obs.len() == dim && out.len() == layout.stride());
+    out[..HEAD_WORDS].copy_from_slice(&head(t));
+    out[HEAD_WORDS..HEAD_WORDS + dim].copy_from_slice(obs);
+    out[HEAD_WORDS + dim..HEAD_WORDS + 2 * dim].copy_from_slice(next_obs);
+    out[HEAD_WORDS + 2 * dim..].fill(0.0);
+}
+
+/// Records of one layout in borrowed words (a received batch, in shared memory or
+/// decoded): a whole number of records, checked when the view is made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecordSlice<'a> {
+    words: &'a [f32],
+    layout: RecordLayout,
+}
+
+impl<'a> RecordSlice<'a> {
+    /// The records of `layout` in `words`; None unless `words` holds a whole number of
+    /// them.
+    pub fn new(words: &'a [f32], layout: RecordLayout) -> Option<Self> {
+        words
+            .len()
+            .is_multiple_of(layout.stride())
+            .then_some(Self { words, layout })
+    }
+
+    /// Records held.
+    pub fn len(&self) -> usize {
+        self.words.len() / self.layout.stride()
+    }
+
+    /// True when no record is held.
+    pub fn is_empty(&self) -> bool {
+        self.words.is_empty()
+    }
+
+    /// The records' words.
+    pub fn words(&self) -> &'a [f32] {
+        self.words
+    }
+
+    /// Record `i` (`< len`).
+    #[inline]
+    pub fn get(&self, i: usize) -> Record<'a> {
+        let stride = self.layout.stride();
+        Record {
+            words: &self.words[i * stride..(i + 1) * stride],
+            dim: self.layout.dim,
+        }
+    }
+
+    /// The `count` records from record `start` on (all within `len`).
+    pub fn range(&self, start: usize, count: usize) -> Self {
+        let stride = self.layout.stride();
+        Self {
+            words: &self.words[start * stride..(start + count) * stride],
+            layout: self.layout,
+        }
+    }
+
+    /// The records in order.
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = Record<'a>> + 'a {
+        let this = *self;
+        (0..this.len()).map(move |i| this.get(i))
     }
 }
 
@@ -330,27 +462,68 @@ impl Records {
     /// Overwrites record `i` (`< len`) with `t`.
     #[inline]
     pub fn set_transition(&mut self, i: usize, t: &Transition) {
-        let (stride, dim) = (self.layout.stride(), self.layout.dim);
-        let w = &mut self.words_mut()[i * stride..(i + 1) * stride];
-        // Values beyond the transition's slots and the padding stay 0, whatever the slot
+        let (layout, stride) = (self.layout, self.layout.stride());
+        // Values beyond the transition's slots and the padding are 0, whatever the slot
         // held before.
-        w.fill(0.0);
-        w[..HEAD_WORDS].copy_from_slice(&head(t));
-        let n = dim.min(t.obs.len());
-        w[HEAD_WORDS..HEAD_WORDS + n].copy_from_slice(&t.obs[..n]);
-        w[HEAD_WORDS + dim..HEAD_WORDS + dim + n].copy_from_slice(&t.next_obs[..n]);
+        write_transition(
+            &mut self.words_mut()[i * stride..(i + 1) * stride],
+            layout,
+            t,
+        );
     }
 
     /// Appends a record of the given fields (observations of this layout's width).
     pub fn push_fields(&mut self, t: &Transition, obs: &[f32], next_obs: &[f32]) {
-        let (stride, dim) = (self.layout.stride(), self.layout.dim);
-        debug_assert!(obs.len() == dim && next_obs.len() == dim);
         let i = self.len();
         self.grow();
-        let w = &mut self.words_mut()[i * stride..(i + 1) * stride];
-        w[..HEAD_WORDS].copy_from_slice(&head(t));
-        w[HEAD_WORDS..HEAD_WORDS + dim].copy_from_slice(obs);
-        w[HEAD_WORDS + dim..HEAD_WORDS + 2 * dim].copy_from_slice(next_obs);
+        self.set_fields(i, t, obs, next_obs);
+    }
+
+    /// Overwrites record `i` (`< len`) with `t`'s fields beside the observations and
+    /// `obs`, `next_obs` (of this layout's width).
+    #[inline]
+    pub fn set_fields(&mut self, i: usize, t: &Transition, obs: &[f32], next_obs: &[f32]) {
+        let (layout, stride) = (self.layout, self.layout.stride());
+        write_fields(
+            &mut self.words_mut()[i * stride..(i + 1) * stride],
+            layout,
+            t,
+            obs,
+            next_obs,
+        );
+    }
+
+    /// Replaces the records with `count` new ones, each written in place by `write`
+    /// (given one record's words, zeroed).
+    pub fn fill_with(&mut self, count: usize, mut write: impl FnMut(&mut [f32])) {
+        let stride = self.layout.stride();
+        self.lines.clear();
+        self.lines.resize(
+            count.saturating_mul(self.layout.lines()),
+            Line([0.0; LINE_WORDS]),
+        );
+        self.words_mut()
+            .chunks_exact_mut(stride)
+            .for_each(&mut write);
+    }
+
+    /// Appends copies of every record of `src` (of this layout).
+    pub fn extend_from_slice(&mut self, src: RecordSlice<'_>) {
+        debug_assert_eq!(src.layout, self.layout);
+        let start = self.lines.len() * LINE_WORDS;
+        self.lines.resize(
+            self.lines.len() + src.len() * self.layout.lines(),
+            Line([0.0; LINE_WORDS]),
+        );
+        self.words_mut()[start..].copy_from_slice(src.words);
+    }
+
+    /// The records as a borrowed view.
+    pub fn as_slice(&self) -> RecordSlice<'_> {
+        RecordSlice {
+            words: self.words(),
+            layout: self.layout,
+        }
     }
 
     /// Where the storage lies: its address and the bytes allocated (for advice to the
@@ -422,6 +595,56 @@ mod tests {
                 "records start on a cache line"
             );
         }
+    }
+
+    #[test]
+    fn a_wide_record_with_any_non_finite_value_is_invalid_wherever_it_is() {
+        let env = EnvId::external(4096, 2).expect("fits").spec();
+        let layout = RecordLayout::new(4096).expect("fits");
+        let edge = [f32::MAX, f32::MIN, -0.0, f32::MIN_POSITIVE, 1e-45, -1e-45];
+        let obs: Vec<f32> = (0..4096).map(|k| edge[k % edge.len()]).collect();
+        let mut r = Records::with_capacity(layout, 1);
+        r.push_fields(&Transition::default(), &obs, &obs);
+        assert!(r.get(0).is_valid(&env), "finite extremes are valid");
+        for at in [0, 1, 4095, 4096, 4097, 8191] {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -f32::NAN] {
+                let mut words = r.get(0).words().to_vec();
+                words[HEAD_WORDS + at] = bad;
+                let slice = RecordSlice::new(&words, layout).expect("one record");
+                assert!(!slice.get(0).is_valid(&env), "{bad} at {at}");
+            }
+        }
+    }
+
+    #[test]
+    fn record_slices_are_whole_records_and_read_as_the_records_they_copy() {
+        let layout = RecordLayout::new(8).expect("fits");
+        let mut r = Records::with_capacity(layout, 3);
+        r.fill_with(3, |out| {
+            let t = Transition::default();
+            write_fields(out, layout, &t, &[1.0; 8], &[2.0; 8]);
+        });
+        let words = r.as_slice().words();
+        assert_eq!(words.len(), 3 * layout.stride());
+        assert!(RecordSlice::new(&words[1..], layout).is_none());
+        assert!(RecordSlice::new(&words[..layout.stride() + 1], layout).is_none());
+        let all = RecordSlice::new(words, layout).expect("whole");
+        assert_eq!((all.len(), all.range(1, 2).len()), (3, 2));
+        assert_eq!(all.get(2), r.get(2));
+        let mut copy = Records::with_capacity(layout, 0);
+        copy.extend_from_slice(all.range(1, 2));
+        assert_eq!(copy.get(1), r.get(2));
+        assert!(copy.iter().all(|rec| rec.next_obs() == [2.0; 8]));
+        // Padding is zeroed whatever the words held.
+        let mut dirty = vec![7.0; layout.stride()];
+        write_fields(
+            &mut dirty,
+            layout,
+            &Transition::default(),
+            &[1.0; 8],
+            &[2.0; 8],
+        );
+        assert!(dirty[HEAD_WORDS + 16..].iter().all(|&v| v == 0.0));
     }
 
     #[test]

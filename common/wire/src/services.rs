@@ -5,7 +5,7 @@
 //!
 //! | service | pattern | direction | settings |
 //! |---|---|---|---|
-//! | `dqn/<run>/transitions` | publish-subscribe `[Transition]` + [`BatchHeader`] | actors -> learner | 1 subscriber, one publisher per actor slot, queue of `queue_depth` batches, no history, no overflow (a full queue makes the sender wait) |
+//! | `dqn/<run>/transitions` | publish-subscribe `[f32]` (records of the run's width, payload aligned to 64 bytes) + [`BatchHeader`] | actors -> learner | 1 subscriber, one publisher per actor slot, queue of `queue_depth` batches, no history, no overflow (a full queue makes the sender wait) |
 //! | `dqn/<run>/weights` | publish-subscribe `[f32]` + [`WeightsHeader`] | learner -> actors | 1 publisher, history 1 and overflow: latest value wins, late joiners get it |
 //! | `dqn/<run>/credits` | publish-subscribe [`Credits`] | learner -> actors | like weights |
 //! | `dqn/<run>/data-ready` | event | actors -> learner | wakes the learner after a send |
@@ -13,7 +13,7 @@
 
 use super::error::{WireError, io, port};
 use super::messages::{BatchHeader, CreditsHeader, SlotCredit, WeightsHeader};
-use crate::Transition;
+use crate::RecordLayout;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -38,6 +38,8 @@ pub struct Settings {
     pub num_params: usize,
     /// The run's environment, announced with every weights broadcast.
     pub env: dqn_env::EnvId,
+    /// The run's records (its env's observation width): what a batch's payload holds.
+    pub layout: RecordLayout,
 }
 
 impl Settings {
@@ -88,7 +90,7 @@ fn data_segment(subscribers: usize, buffer: usize, history: usize, sample: usize
 }
 
 impl Settings {
-    /// What the run's services take in shared memory with batches of `batch` transitions
+    /// What the run's services take in shared memory with batches of `batch` records
     /// (an estimate from iceoryx2's sizing rules, on the high side).
     pub fn shared_memory(&self, batch: usize) -> SharedMemory {
         let weights = data_segment(
@@ -111,7 +113,8 @@ impl Settings {
                 1,
                 self.queue_depth,
                 0,
-                std::mem::size_of::<BatchHeader>() + batch * std::mem::size_of::<Transition>(),
+                (std::mem::size_of::<BatchHeader>() + RECORD_ALIGN.value())
+                    .saturating_add(batch.saturating_mul(self.layout.bytes())),
             ),
         }
     }
@@ -149,23 +152,28 @@ fn created<E: std::error::Error + Send + Sync + 'static>(
     }
 }
 
-/// Transition batches, actors -> learner.
+/// Bytes a batch's records are aligned to in shared memory (the service's payload
+/// alignment): whole cache lines, as replay holds them.
+const RECORD_ALIGN: Alignment = Alignment::ALIGN_64;
+
+/// Transition batches, actors -> learner: records of the run's width.
 pub mod transitions {
     use super::*;
 
     const SERVICE: &str = "transitions";
 
     /// The service handle.
-    pub type Service = publish_subscribe::PortFactory<Ipc, [Transition], BatchHeader>;
+    pub type Service = publish_subscribe::PortFactory<Ipc, [f32], BatchHeader>;
     /// The actor's end.
-    pub type Sender = Publisher<Ipc, [Transition], BatchHeader>;
+    pub type Sender = Publisher<Ipc, [f32], BatchHeader>;
     /// The learner's end.
-    pub type Receiver = Subscriber<Ipc, [Transition], BatchHeader>;
+    pub type Receiver = Subscriber<Ipc, [f32], BatchHeader>;
 
     /// Creates the service of run `run` (the learner does, once).
     pub fn create(node: &Node<Ipc>, run: &str, s: &Settings) -> Result<Service, WireError> {
         node.service_builder(&name(SERVICE, run, "transitions")?)
-            .publish_subscribe::<[Transition]>()
+            .publish_subscribe::<[f32]>()
+            .payload_alignment(RECORD_ALIGN)
             .user_header::<BatchHeader>()
             .max_publishers(s.max_actors)
             .max_subscribers(1)
@@ -180,25 +188,26 @@ pub mod transitions {
     /// Opens the existing service of run `run` (an actor does).
     pub fn open(node: &Node<Ipc>, run: &str) -> Result<Service, WireError> {
         node.service_builder(&name(SERVICE, run, "transitions")?)
-            .publish_subscribe::<[Transition]>()
+            .publish_subscribe::<[f32]>()
             .user_header::<BatchHeader>()
             .open()
             .map_err(io(SERVICE, "opening"))
     }
 
-    /// An actor's publisher of batches of up to `batch` transitions. A full learner queue
+    /// An actor's publisher of batches of up to `batch` records of `layout`. A full learner queue
     /// makes a send retry (yielding, then sleeping briefly: on 2 cores a spinning sender
     /// starves the learner it waits for); after `timeout` it fails once `go_on` says the
     /// learner is gone (or the actor must stop), and retries on while it lives.
     pub fn publisher(
         service: &Service,
         batch: usize,
+        layout: RecordLayout,
         timeout: Duration,
         go_on: impl Fn() -> bool + Send + 'static,
     ) -> Result<Sender, WireError> {
         service
             .publisher_builder()
-            .initial_max_slice_len(batch)
+            .initial_max_slice_len(batch.saturating_mul(layout.stride()))
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .set_backpressure_handler(move |info: &BackpressureInfo| {
                 if info.elapsed_time >= timeout

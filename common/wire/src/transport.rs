@@ -8,7 +8,6 @@ use super::messages::{
     BatchHeader, CreditsHeader, LAYOUT_VERSION, MAX_ACTORS, Refusal, SlotCredits, WeightsHeader,
     node_words,
 };
-use crate::Transition;
 use dqn_env::EnvId;
 use dqn_nn::QNetwork;
 use std::time::Duration;
@@ -123,8 +122,9 @@ pub struct Claimed {
 
 /// Produces the transitions of one batch, then completes its header once they are written.
 pub trait BatchSource {
-    /// The next transition of the batch.
-    fn next(&mut self) -> Transition;
+    /// Writes the next transition of the batch into `out`: one record's words at the
+    /// run's stride ([`crate::record::write_transition`], [`crate::record::write_fields`]).
+    fn next(&mut self, out: &mut [f32]);
     /// Fills the header fields known only after the batch (env steps, epsilon, send time).
     fn finish(&mut self, header: &mut BatchHeader);
 }
@@ -133,8 +133,8 @@ pub trait BatchSource {
 pub(crate) struct Farewell;
 
 impl BatchSource for Farewell {
-    fn next(&mut self) -> Transition {
-        Transition::default()
+    fn next(&mut self, out: &mut [f32]) {
+        out.fill(0.0);
     }
 
     fn finish(&mut self, header: &mut BatchHeader) {
@@ -171,7 +171,8 @@ pub trait ActorTransport {
     fn wait_for_credit(&self, seq: u64) -> Result<Credit, LinkError>;
     /// Loads the newest weights into `net` if they are newer than `current`.
     fn poll_weights(&self, net: &mut QNetwork, current: u64) -> Result<WeightsPoll, LinkError>;
-    /// Sends a batch of `count` transitions from `source`; false when nobody received it.
+    /// Sends a batch of `count` transitions from `source`, records of the actor's env's
+    /// width; false when nobody received it.
     fn send_batch(
         &self,
         count: usize,
@@ -186,8 +187,9 @@ pub trait ActorTransport {
 pub trait Incoming {
     /// Its header (checked by the learner before use).
     fn header(&self) -> &BatchHeader;
-    /// Its transitions.
-    fn transitions(&self) -> &[Transition];
+    /// Its payload's words: records of the run's width, once the learner has checked
+    /// that they are a whole number of them ([`crate::RecordSlice::new`]).
+    fn words(&self) -> &[f32];
 }
 
 /// The claim message of `who`.

@@ -61,9 +61,9 @@ struct PipelineArgs {
     /// Environments each actor steps together (one batched forward pass acts for all).
     #[arg(long, default_value_t = 1)]
     envs_per_actor: usize,
-    /// Environment the actors step (cartpole, acrobot, mountaincar), with its default
-    /// preset.
-    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole, value_parser = super::builtin_env)]
+    /// Environment the actors step (cartpole, acrobot, mountaincar, or synthetic:D: D
+    /// observation values, cheap dynamics), with its default preset.
+    #[arg(long, value_name = "ENV", default_value_t = EnvId::CartPole, value_parser = super::actor_env)]
     env: EnvId,
     /// Draws the scaling figures (updates/s and env steps/s, transit p99, against
     /// actors; median and range over repeated counts) into this directory.
@@ -79,6 +79,12 @@ struct PipelineArgs {
     /// whichever scheme is given.
     #[arg(long, value_name = "tcp/HOST:PORT")]
     listen: Option<String>,
+    /// Measures what a transition's width costs instead, e.g. 4,64,512,4096: one
+    /// ingest-only row per width D and actor count, the actors stepping synthetic:D and
+    /// exploring only, with transitions/s and bytes/s into replay beside this machine's
+    /// memory-copy rate measured in the same run.
+    #[arg(long, value_delimiter = ',', value_name = "D,...", conflicts_with_all = ["remote_actors", "listen", "plot"])]
+    obs_dims: Vec<u64>,
 }
 
 /// The figures of one measured row that the summary and the figures use.
@@ -494,9 +500,24 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
         }
         None => free_address()?,
     };
-    let sets = sets(&p);
     let scratch =
         Scratch(std::env::temp_dir().join(format!("dqn-bench-pipeline-{}", std::process::id())));
+    if !p.obs_dims.is_empty() {
+        if p.load != Load::Ingest {
+            return Err(Error::Usage(
+                "--obs-dims measures ingest only: give --load ingest".into(),
+            ));
+        }
+        let widths = super::widths::Widths {
+            dims: &p.obs_dims,
+            actors: &p.actors,
+            seconds: p.seconds,
+            actor_batch: p.actor_batch,
+            envs_per_actor: p.envs_per_actor,
+        };
+        return super::widths::run(&widths, &scratch.0);
+    }
+    let sets = sets(&p);
     let creds = scratch.0.join("credentials");
     if !p.remote_actors.is_empty() {
         let host = address

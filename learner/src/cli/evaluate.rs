@@ -148,10 +148,11 @@ fn env_for(given: Option<EnvId>, loaded: &Loaded) -> Result<EnvId, Error> {
     let fits = |e: EnvId| e.spec().obs_dim == input && e.spec().num_actions == output;
     let env = match (given, &loaded.config) {
         (Some(e), _) => e,
-        (None, Some(c)) if c.hyper.env.is_external() => {
+        (None, Some(c)) if !c.hyper.env.is_builtin() => {
             return Err(Error::Usage(format!(
-                "{} comes from a run of an external env, which the learner cannot step; give --env if it is a built-in one of {input} observations and {output} actions",
-                loaded.file.display()
+                "{} comes from a run of --env {}, which the learner cannot step; give --env if it is a built-in one of {input} observations and {output} actions",
+                loaded.file.display(),
+                c.hyper.env
             )));
         }
         (None, Some(c)) => c.hyper.env,

@@ -12,15 +12,29 @@ mod qlearn;
 mod report;
 mod sweep;
 mod train;
+mod widths;
 
 pub use error::Error;
 
-/// An env this program steps itself (`--env` of the study and bench commands): external
-/// envs are for `learner train`, fed by actors that bring them.
+/// An env this program steps itself (`--env` of the study commands and `evaluate`):
+/// external and synthetic envs are for `learner train`, fed by the actors that step them.
 fn builtin_env(name: &str) -> Result<dqn_env::EnvId, String> {
     match name.parse::<dqn_env::EnvId>() {
-        Ok(dqn_env::EnvId::External { .. }) => Err(
-            "external envs are for `learner train --env external`, fed by Python actors; this command steps its envs itself: cartpole, acrobot or mountaincar".into(),
+        Ok(env) if env.is_builtin() => Ok(env),
+        Ok(env) => Err(format!(
+            "{} envs are for `learner train`, fed by the actors that step them; this command steps its envs itself: cartpole, acrobot or mountaincar",
+            env.name()
+        )),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// An env the run's own Rust actors step (`bench pipeline --env`): a built-in one or a
+/// synthetic one (`synthetic:D`); an external env has no actor of ours.
+fn actor_env(name: &str) -> Result<dqn_env::EnvId, String> {
+    match name.parse::<dqn_env::EnvId>() {
+        Ok(env) if env.is_external() => Err(
+            "external envs are for `learner train --env external`, fed by Python actors; the bench's actors step cartpole, acrobot, mountaincar or synthetic:D".into(),
         ),
         Ok(env) => Ok(env),
         Err(e) => Err(e.to_string()),

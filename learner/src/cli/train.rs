@@ -19,12 +19,13 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     preset: Option<Preset>,
     /// Environment: cartpole (CartPole-v1), acrobot (Acrobot-v1), mountaincar
-    /// (MountainCar-v0), or external (an env only actors joined by hand step, e.g. Python
-    /// actors: ipc engine, --actors 0, with --obs-dim and --actions); the preset's values
-    /// are that env's.
+    /// (MountainCar-v0), external (an env only actors joined by hand step, e.g. Python
+    /// actors: ipc engine, --actors 0, with --obs-dim and --actions), or synthetic:D (D
+    /// observation values, 1 to 4096, cheap dynamics, stepped by the run's Rust actors:
+    /// ipc engine); the preset's values are that env's.
     #[arg(long, value_name = "ENV", conflicts_with = "resume")]
     env: Option<EnvId>,
-    /// External env only: its observation length (1 to 6).
+    /// External env only: its observation length (1 to 4096).
     #[arg(long, value_name = "D", conflicts_with = "resume")]
     obs_dim: Option<u32>,
     /// External env only: its number of discrete actions (2 to 256).
@@ -122,7 +123,7 @@ fn env_of(env: Option<EnvId>, obs_dim: Option<u32>, actions: Option<u32>) -> Res
         )),
         (builtin, None, None) => Ok(builtin),
         (builtin, _, _) => Err(Error::Usage(format!(
-            "--obs-dim and --actions are for --env external; {builtin} has its own sizes"
+            "--obs-dim and --actions are for --env external; {builtin} has its own sizes (synthetic:D names its width)"
         ))),
     }
 }

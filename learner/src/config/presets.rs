@@ -43,14 +43,17 @@ impl Preset {
     pub const ALL: [Preset; 3] = [Preset::Default, Preset::Paper, Preset::Zoo];
 
     /// The file that holds this preset's values for `env`: the zoo has no settings for an
-    /// external env, which starts from the default preset's.
+    /// external or synthetic env, which start from the default preset's for an external
+    /// env.
     pub fn file(self, env: EnvId) -> PresetFile {
         let name = match (self, env) {
             (Self::Paper, _) => "paper",
             (Self::Default, EnvId::CartPole) => "default-cartpole",
             (Self::Default, EnvId::Acrobot) => "default-acrobot",
             (Self::Default, EnvId::MountainCar) => "default-mountaincar",
-            (Self::Default | Self::Zoo, EnvId::External { .. }) => "default-external",
+            (Self::Default | Self::Zoo, EnvId::External { .. } | EnvId::Synthetic { .. }) => {
+                "default-external"
+            }
             (Self::Zoo, EnvId::CartPole) => "zoo-cartpole",
             (Self::Zoo, EnvId::Acrobot) => "zoo-acrobot",
             (Self::Zoo, EnvId::MountainCar) => "zoo-mountaincar",

@@ -172,6 +172,7 @@ impl TrainConfig {
             ));
         }
         self.check_external()?;
+        self.check_synthetic()?;
         between(
             Field::ActorBatch,
             ipc.actor_batch as u64,
@@ -392,6 +393,38 @@ impl TrainConfig {
                 Rule::Other(format!(
                     "{why}; the learner cannot evaluate it, so no return counts as solved"
                 )),
+            ));
+        }
+        Ok(())
+    }
+
+    /// A synthetic env is stepped by the run's Rust actors, not by the learner: the ipc
+    /// engine, no stop on solving (its width was checked where it was named).
+    fn check_synthetic(&self) -> Result<(), ConfigError> {
+        let h = &self.hyper;
+        let EnvId::Synthetic { obs_dim } = h.env else {
+            return Ok(());
+        };
+        if let Err(e) = EnvId::synthetic(obs_dim) {
+            return Err(ConfigError::new(
+                Field::Engine,
+                h.engine.name(),
+                Rule::Other(e.to_string()),
+            ));
+        }
+        let why = "a synthetic env is stepped by the run's Rust actors, not by the learner";
+        if h.engine != Engine::Ipc {
+            return Err(ConfigError::new(
+                Field::Engine,
+                h.engine.name(),
+                Rule::Other(format!("{why}: use the ipc engine")),
+            ));
+        }
+        if self.budget.until_solved {
+            return Err(ConfigError::new(
+                Field::UntilSolved,
+                true,
+                Rule::Other(format!("{why}; no return counts as solved")),
             ));
         }
         Ok(())

@@ -8,7 +8,7 @@ use crate::replay::{Batch, ReplayBuffer, ReplayError, ReplaySnapshot};
 use crate::trainer::{Trainer, TrainerConfig, Workers, WorkersError};
 use dqn_nn::{NetError, QNetwork};
 use dqn_rollout::seed::{self, Rng, Stream};
-use dqn_wire::{RecordLayout, Transition};
+use dqn_wire::{Record, RecordLayout};
 use std::time::Instant;
 
 /// Why an agent could not be built or restored.
@@ -128,13 +128,18 @@ impl Agent {
     /// Stores one transition, at the priority its actor scored if `scored` and the run
     /// takes actors' priorities, else at the largest.
     #[inline]
-    pub fn insert(&mut self, t: &Transition, scored: bool) {
+    pub fn insert(&mut self, r: Record<'_>, scored: bool) {
         if scored && self.actor_priorities {
-            self.replay.push_scored(t);
+            self.replay.push_scored(r);
         } else {
-            self.replay.push(t);
+            self.replay.push_record(r);
         }
         self.inserted += 1;
+    }
+
+    /// The records the run stores: its observation width.
+    pub fn layout(&self) -> RecordLayout {
+        self.replay.layout()
     }
 
     /// Transitions inserted so far.

@@ -7,8 +7,7 @@
 //! remote) gets n-step returns with no code of its own, and the wire carries what an env
 //! did rather than a hyperparameter's product.
 
-use dqn_wire::Transition;
-use std::collections::VecDeque;
+use dqn_wire::{Record, RecordLayout, Records, Transition};
 
 /// The pending steps of one stream, folded into n-step transitions as they complete.
 ///
@@ -22,22 +21,39 @@ use std::collections::VecDeque;
 /// episode the actor abandoned, a lost batch) first cuts what is pending the same way,
 /// bootstrapping from the last observation reached. With `n == 1` every step leaves as
 /// it came.
+///
+/// Steps are records of the run's width, kept in a ring of `n` of them: a step is
+/// copied once on its way in, and a completed transition once on its way out.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NStep {
     n: usize,
     gamma: f64,
-    pending: VecDeque<Transition>,
+    /// The pending steps: `len` of them from slot `head` on, oldest first.
+    ring: Records,
+    head: usize,
+    len: usize,
+    /// The completed transition handed out.
+    out: Records,
 }
 
 impl NStep {
     /// A window of `n` steps (1..=[`dqn_wire::MAX_N_STEP`], validated with the config)
-    /// discounting by `gamma`.
-    pub fn new(n: u64, gamma: f32) -> Self {
+    /// of records of `layout`, discounting by `gamma`.
+    pub fn new(n: u64, gamma: f32, layout: RecordLayout) -> Self {
         let n = n.clamp(1, u64::from(dqn_wire::MAX_N_STEP)) as usize;
+        let mut ring = Records::with_capacity(layout, 0);
+        let mut out = Records::with_capacity(layout, 0);
+        if n > 1 {
+            ring.fill_with(n, |_| {});
+            out.fill_with(1, |_| {});
+        }
         Self {
             n,
             gamma: f64::from(gamma),
-            pending: VecDeque::with_capacity(n),
+            ring,
+            head: 0,
+            len: 0,
+            out,
         }
     }
 
@@ -47,80 +63,94 @@ impl NStep {
         if pending.len() >= self.n || pending.iter().any(|t| t.steps != 1) {
             return None;
         }
-        self.pending.extend(pending.iter().copied());
+        for (i, t) in pending.iter().enumerate() {
+            self.ring.set_transition(i, t);
+        }
+        self.len = pending.len();
         Some(self)
     }
 
-    /// The steps still waiting for later ones, oldest first (for checkpoints).
+    /// The steps still waiting for later ones, oldest first (for the sync engine's
+    /// checkpoints: it steps built-in envs, whose steps fit a [`Transition`]).
     pub fn pending(&self) -> Vec<Transition> {
-        self.pending.iter().copied().collect()
+        (0..self.len)
+            .filter_map(|k| self.step(k).to_transition())
+            .collect()
     }
 
     /// Steps waiting for later ones.
     pub fn len(&self) -> usize {
-        self.pending.len()
+        self.len
     }
 
     /// True when no step is waiting.
     pub fn is_empty(&self) -> bool {
-        self.pending.is_empty()
+        self.len == 0
     }
 
-    /// Takes single step `t` and hands every transition it completes to `store`, oldest
+    /// Pending step `k` (0 the oldest).
+    fn step(&self, k: usize) -> Record<'_> {
+        pending_step(&self.ring, self.head, self.n, k)
+    }
+
+    /// Takes single step `r` and hands every transition it completes to `store`, oldest
     /// first.
     #[inline]
-    pub fn push(&mut self, t: &Transition, mut store: impl FnMut(&Transition)) {
+    pub fn push(&mut self, r: Record<'_>, mut store: impl FnMut(Record<'_>)) {
         if self.n == 1 {
-            return store(t);
+            return store(r);
         }
-        if self
-            .pending
-            .back()
-            .is_some_and(|last| last.next_obs != t.obs)
-        {
+        if self.len > 0 && self.step(self.len - 1).next_obs() != r.obs() {
             self.cut(&mut store);
         }
-        self.pending.push_back(*t);
-        if t.episode_end() {
+        let slot = (self.head + self.len) % self.n;
+        self.ring.set(slot, r);
+        self.len += 1;
+        if r.episode_end() {
             self.cut(&mut store);
-        } else if self.pending.len() == self.n {
-            store(&self.oldest());
-            self.pending.pop_front();
+        } else if self.len == self.n {
+            self.emit_oldest(&mut store);
         }
     }
 
     /// Hands every pending step to `store` as a transition up to the last one.
-    fn cut(&mut self, store: &mut impl FnMut(&Transition)) {
-        while !self.pending.is_empty() {
-            store(&self.oldest());
-            self.pending.pop_front();
+    fn cut(&mut self, store: &mut impl FnMut(Record<'_>)) {
+        while self.len > 0 {
+            self.emit_oldest(store);
         }
     }
 
-    /// The transition from the oldest pending step to the newest.
-    fn oldest(&self) -> Transition {
-        let (first, last) = match (self.pending.front(), self.pending.back()) {
-            (Some(f), Some(l)) => (f, l),
-            _ => unreachable!("called with steps pending"),
-        };
+    /// Hands `store` the transition from the oldest pending step to the newest, and
+    /// drops the oldest.
+    fn emit_oldest(&mut self, store: &mut impl FnMut(Record<'_>)) {
+        let step = |k| pending_step(&self.ring, self.head, self.n, k);
+        let (first, last) = (step(0), step(self.len - 1));
         // The first reward as it came (a single step stays bit for bit what it was).
-        let mut reward = f64::from(first.reward);
+        let mut reward = f64::from(first.reward());
         let mut discount = 1.0;
-        for s in self.pending.iter().skip(1) {
+        for k in 1..self.len {
             discount *= self.gamma;
-            reward += discount * f64::from(s.reward);
+            reward += discount * f64::from(step(k).reward());
         }
-        Transition {
-            obs: first.obs,
-            action: first.action,
+        let head = Transition {
+            action: first.action(),
             reward: reward as f32,
-            next_obs: last.next_obs,
-            terminated: last.terminated,
-            truncated: last.truncated,
-            steps: self.pending.len() as u16,
-            priority: first.priority,
-        }
+            terminated: last.terminated(),
+            truncated: last.truncated(),
+            steps: self.len as u16,
+            priority: first.priority(),
+            ..Transition::default()
+        };
+        self.out.set_fields(0, &head, first.obs(), last.next_obs());
+        store(self.out.get(0));
+        self.head = (self.head + 1) % self.n;
+        self.len -= 1;
     }
+}
+
+/// Pending step `k` (0 the oldest) of a ring of `n` records whose oldest is at `head`.
+fn pending_step(ring: &Records, head: usize, n: usize, k: usize) -> Record<'_> {
+    ring.get((head + k) % n)
 }
 
 #[cfg(test)]
@@ -139,17 +169,28 @@ mod tests {
         t
     }
 
+    fn layout() -> RecordLayout {
+        RecordLayout::new(4).expect("fits")
+    }
+
+    fn window(n: u64, gamma: f32) -> NStep {
+        NStep::new(n, gamma, layout())
+    }
+
     fn run(w: &mut NStep, steps: &[Transition]) -> Vec<Transition> {
+        let mut one = Records::with_capacity(layout(), 1);
         let mut out = Vec::new();
         for t in steps {
-            w.push(t, |s| out.push(*s));
+            one.clear_as(layout());
+            one.push_transition(t);
+            w.push(one.get(0), |s| out.push(s.to_transition().expect("fits")));
         }
         out
     }
 
     #[test]
     fn a_full_window_sums_n_discounted_rewards_and_bootstraps_from_the_nth() {
-        let mut w = NStep::new(3, 0.5);
+        let mut w = window(3, 0.5);
         let out = run(
             &mut w,
             &[step(0, 1.0), step(1, 2.0), step(2, 4.0), step(3, 8.0)],
@@ -171,7 +212,7 @@ mod tests {
 
     #[test]
     fn a_terminated_episode_cuts_every_sum_at_its_end_without_bootstrap() {
-        let mut w = NStep::new(3, 0.5);
+        let mut w = window(3, 0.5);
         let mut end = step(2, 4.0);
         end.terminated = 1;
         let out = run(&mut w, &[step(0, 1.0), step(1, 2.0), end, step(10, 1.0)]);
@@ -188,7 +229,7 @@ mod tests {
 
     #[test]
     fn a_truncated_episode_bootstraps_each_tail_from_its_last_observation() {
-        let mut w = NStep::new(4, 0.5);
+        let mut w = window(4, 0.5);
         let mut end = step(1, 2.0);
         end.truncated = 1;
         let out = run(&mut w, &[step(0, 1.0), end]);
@@ -203,7 +244,7 @@ mod tests {
 
     #[test]
     fn a_step_that_does_not_continue_the_last_cuts_the_window_first() {
-        let mut w = NStep::new(3, 0.5);
+        let mut w = window(3, 0.5);
         // Step 5 does not start where step 1 ended (a lost batch, an abandoned episode).
         let out = run(&mut w, &[step(0, 1.0), step(1, 2.0), step(5, 7.0)]);
         let got: Vec<_> = out.iter().map(|t| (t.obs[0], t.reward, t.steps)).collect();
@@ -214,7 +255,7 @@ mod tests {
 
     #[test]
     fn one_step_passes_every_step_through_unchanged() {
-        let mut w = NStep::new(1, 0.99);
+        let mut w = window(1, 0.99);
         let mut steps: Vec<_> = (0..6).map(|i| step(i, -0.0 - i as f32)).collect();
         steps[3].terminated = 1;
         steps[4] = step(9, 0.25);
@@ -231,13 +272,13 @@ mod tests {
     #[test]
     fn a_restored_window_continues_as_the_original() {
         let steps: Vec<_> = (0..7).map(|i| step(i, i as f32)).collect();
-        let mut a = NStep::new(3, 0.9);
+        let mut a = window(3, 0.9);
         run(&mut a, &steps[..4]);
-        let mut b = NStep::new(3, 0.9).restored(&a.pending()).expect("fits");
+        let mut b = window(3, 0.9).restored(&a.pending()).expect("fits");
         assert_eq!(run(&mut a, &steps[4..]), run(&mut b, &steps[4..]));
-        assert!(NStep::new(2, 0.9).restored(&steps[..2]).is_none());
+        assert!(window(2, 0.9).restored(&steps[..2]).is_none());
         let mut long = step(0, 1.0);
         long.steps = 2;
-        assert!(NStep::new(3, 0.9).restored(&[long]).is_none());
+        assert!(window(3, 0.9).restored(&[long]).is_none());
     }
 }

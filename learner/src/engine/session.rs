@@ -20,7 +20,7 @@ use crate::engine::checkpoint::{self, Checkpoint};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
 use dqn_rollout::Episode;
-use dqn_wire::Transition;
+use dqn_wire::Record;
 use std::time::{Duration, Instant};
 
 /// How often the progress bar is redrawn (and a progress line considered).
@@ -134,8 +134,9 @@ impl<'a> Session<'a> {
             announce: opts.announce,
             owed,
             next_target: next_multiple(at, h.learning_starts, h.target_update),
-            // The learner cannot step an external env: its actors' episodes stand in.
-            next_eval: if h.env.is_external() {
+            // The learner steps only built-in envs: for the others, its actors' episodes
+            // stand in.
+            next_eval: if !h.env.is_builtin() {
                 u64::MAX
             } else {
                 next_multiple(at, 0, h.eval_every)
@@ -190,8 +191,8 @@ impl<'a> Session<'a> {
 
     /// Stores one transition (at its actor's priority if `scored` and the run takes
     /// them); a training round may come due.
-    pub fn insert(&mut self, t: &Transition, scored: bool) {
-        self.agent.insert(t, scored);
+    pub fn insert(&mut self, r: Record<'_>, scored: bool) {
+        self.agent.insert(r, scored);
         let (h, n) = (&self.cfg.hyper, self.agent.inserted());
         if self.learn
             && n > h.learning_starts
@@ -410,7 +411,7 @@ impl<'a> Session<'a> {
         };
         let stop = dqn_os::signal::termination_requested;
         // (where the returns come from, their mean, episodes, cut short by a signal)
-        let (evaluation, final_mean, final_episodes, interrupted) = if h.env.is_external() {
+        let (evaluation, final_mean, final_episodes, interrupted) = if !h.env.is_builtin() {
             let (mean, n) = self.rec.recent_mean();
             (Evaluation::ActorEpisodes, mean, n, false)
         } else {

@@ -9,12 +9,14 @@ use super::session::Session;
 use super::state::{EngineState, SyncState};
 use dqn_nn::Activations;
 use dqn_rollout::Stepper;
+use dqn_wire::Records;
 
 /// Runs `session` to its end; `resumed` is the engine state of the checkpoint it
 /// continues, if any.
 pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<RunMetrics, RunError> {
     let h = &session.config().hyper;
-    let window = NStep::new(h.n_step, h.gamma);
+    let layout = session.agent().layout();
+    let window = NStep::new(h.n_step, h.gamma, layout);
     let scorer = h.scorer();
     let (stepper, mut window) = match resumed {
         Some(EngineState::Sync(s)) => (
@@ -40,12 +42,15 @@ pub fn run(mut session: Session<'_>, resumed: Option<EngineState>) -> Result<Run
         })
     };
     let mut acts = Activations::new(session.agent().online().shape(), 1);
+    let mut step_record = Records::with_capacity(layout, 1);
     let reason = loop {
         if let Some(reason) = session.exhausted() {
             break reason;
         }
         let step = stepper.step(session.agent().online(), &mut acts)?;
-        window.push(&step.transition, |t| session.insert(t, scorer.is_some()));
+        step_record.clear_as(layout);
+        step_record.push_transition(&step.transition);
+        window.push(step_record.get(0), |r| session.insert(r, scorer.is_some()));
         if let Some(episode) = step.episode {
             session.episode(episode, step.epsilon)?;
         }

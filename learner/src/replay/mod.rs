@@ -404,12 +404,13 @@ impl ReplayBuffer {
     }
 
     /// Stores one transition that its actor scored: prioritized replay starts it at its
-    /// score ([`Prioritized::push_scored`]); the others store it as [`Self::push`] does.
+    /// score ([`Prioritized::push_scored`]); the others store it as [`Self::push_record`]
+    /// does.
     #[inline]
-    pub fn push_scored(&mut self, t: &Transition) {
+    pub fn push_scored(&mut self, r: Record<'_>) {
         match self {
-            Self::Per(b) => b.push_scored(t),
-            _ => self.push(t),
+            Self::Per(b) => b.push_scored(r),
+            _ => self.push_record(r),
         }
     }
 

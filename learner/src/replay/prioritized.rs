@@ -183,9 +183,9 @@ impl Prioritized {
     /// most the current maximum: an actor can lower where its transitions start, never
     /// raise them above what the learner's own TD errors have reached. The score was
     /// validated (finite, >= 0) when it was received.
-    pub fn push_scored(&mut self, t: &Transition) {
-        let slot = self.ring.push(t);
-        let raw = (f64::from(t.priority) + self.params.eps).min(self.max_priority);
+    pub fn push_scored(&mut self, r: Record<'_>) {
+        let slot = self.ring.push_record(r);
+        let raw = (f64::from(r.priority()) + self.params.eps).min(self.max_priority);
         let leaf = if raw < self.max_priority {
             power(raw, self.params.alpha)
         } else {
@@ -307,6 +307,7 @@ mod tests {
     use super::*;
     use crate::replay::{test_layout, transition};
     use dqn_rollout::seed::{self, Stream};
+    use dqn_wire::Records;
 
     fn filled(capacity: usize, priorities: &[f64], params: PerParams) -> Prioritized {
         let mut p = Prioritized::new(capacity, test_layout(), params).expect("buffer");
@@ -392,14 +393,18 @@ mod tests {
         };
         let mut p = Prioritized::new(8, test_layout(), params).expect("buffer");
         p.update_priorities(&[], &[]).expect("nothing to update");
-        let scored = |priority| Transition {
-            priority,
-            ..transition(0.0)
+        let scored = |priority| {
+            let mut one = Records::with_capacity(test_layout(), 1);
+            one.push_transition(&Transition {
+                priority,
+                ..transition(0.0)
+            });
+            one
         };
         p.push(&transition(0.0));
-        p.push_scored(&scored(0.25));
-        p.push_scored(&scored(9.0));
-        p.push_scored(&scored(0.0));
+        p.push_scored(scored(0.25).get(0));
+        p.push_scored(scored(9.0).get(0));
+        p.push_scored(scored(0.0).get(0));
         let leaf = |p: &Prioritized, i| p.tree.get(i);
         let p = &mut p;
         assert_eq!(
@@ -414,7 +419,7 @@ mod tests {
             "eps keeps it drawable"
         );
         p.update_priorities(&[0], &[3.0]).expect("finite");
-        p.push_scored(&scored(9.0));
+        p.push_scored(scored(9.0).get(0));
         assert!(
             (leaf(p, 4) - (3.0f64 + 1e-6).sqrt()).abs() < 1e-9,
             "the new largest"

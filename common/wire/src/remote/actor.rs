@@ -10,7 +10,7 @@ use super::super::transport::{
 };
 use super::session::{keys, node_id, open_session};
 use super::{RemoteConfig, RunSecret, codec, tls};
-use crate::Transition;
+use crate::{RecordLayout, Records};
 use dqn_nn::QNetwork;
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -109,6 +109,8 @@ pub struct RemoteActorLink {
     batches: Publisher<'static>,
     matched: Arc<AtomicBool>,
     slot: Cell<SlotView>,
+    /// One batch's records, reused from batch to batch.
+    records: std::cell::RefCell<Records>,
     index: usize,
     run: String,
     env: dqn_env::EnvId,
@@ -254,11 +256,14 @@ impl RemoteActorLink {
             .declare_token(&key)
             .wait()
             .map_err(remote("declaring the liveliness token", key))?;
+        let layout = RecordLayout::of_env(link.env)
+            .map_err(|e| LinkError::Incompatible(format!("this actor's env: {e}")))?;
         let this = Self {
             shared,
             batches,
             matched,
             slot: Cell::new(SlotView::default()),
+            records: std::cell::RefCell::new(Records::with_capacity(layout, link.batch_size)),
             index: link.index as usize,
             run: link.run.clone(),
             env: link.env,
@@ -450,8 +455,8 @@ impl ActorTransport for RemoteActorLink {
         transport::apply_weights(&h, &params, net, current)
     }
 
-    /// Collects `count` transitions from `source`, completes and stamps the header, and
-    /// publishes header and transitions as one message (reliable, blocking under
+    /// Collects `count` records from `source`, completes and stamps the header, and
+    /// publishes header and records as one message (reliable, blocking under
     /// congestion: a batch is never dropped on the way).
     fn send_batch(
         &self,
@@ -459,10 +464,11 @@ impl ActorTransport for RemoteActorLink {
         header: &mut BatchHeader,
         source: &mut dyn BatchSource,
     ) -> Result<bool, LinkError> {
-        let transitions: Vec<Transition> = (0..count).map(|_| source.next()).collect();
+        let mut records = self.records.borrow_mut();
+        records.fill_with(count, |out| source.next(out));
         source.finish(header);
         header.node = node_words(self.node_id);
-        let mut bytes = codec::encode_batch(header, &transitions);
+        let mut bytes = codec::encode_batch(header, records.as_slice());
         self.secret.seal(&mut bytes);
         if let Err(e) = self.batches.put(bytes).wait() {
             self.check_alive()?;

@@ -6,7 +6,7 @@
 use super::super::messages::{
     BatchHeader, Credits, CreditsHeader, LAYOUT_VERSION, MAX_ACTORS, SlotCredit, WeightsHeader,
 };
-use crate::Transition;
+use crate::{RecordLayout, RecordSlice};
 use std::mem::size_of;
 
 #[cfg(not(target_endian = "little"))]
@@ -63,8 +63,6 @@ unsafe impl Pod for WeightsHeader {}
 unsafe impl Pod for CreditsHeader {}
 // SAFETY: as above.
 unsafe impl Pod for SlotCredit {}
-// SAFETY: as above.
-unsafe impl Pod for Transition {}
 // SAFETY: a float.
 unsafe impl Pod for f32 {}
 // SAFETY: a byte.
@@ -122,10 +120,10 @@ fn check_layout(bytes: &[u8], need: usize) -> Result<(), DecodeError> {
     Ok(())
 }
 
-/// The payload after a header of `need` bytes, which must be `count` items of `T`.
-fn payload<T: Pod>(bytes: &[u8], need: usize, count: u64) -> Result<&[u8], DecodeError> {
+/// The payload after a header of `need` bytes, which must be `count` items of `item`
+/// bytes.
+fn payload(bytes: &[u8], need: usize, count: u64, item: usize) -> Result<&[u8], DecodeError> {
     let rest = &bytes[need..];
-    let item = size_of::<T>();
     if (rest.len() / item) as u64 != count || !rest.len().is_multiple_of(item) {
         return Err(DecodeError::Length {
             len: rest.len(),
@@ -136,24 +134,28 @@ fn payload<T: Pod>(bytes: &[u8], need: usize, count: u64) -> Result<&[u8], Decod
     Ok(rest)
 }
 
-/// Bytes of a batch: its header, then its transitions.
-pub fn encode_batch(header: &BatchHeader, transitions: &[Transition]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(size_of::<BatchHeader>() + std::mem::size_of_val(transitions));
+/// Bytes of a batch: its header, then its records' words.
+pub fn encode_batch(header: &BatchHeader, records: RecordSlice<'_>) -> Vec<u8> {
+    let words = records.words();
+    let mut out = Vec::with_capacity(size_of::<BatchHeader>() + std::mem::size_of_val(words));
     out.extend_from_slice(bytes_of(std::slice::from_ref(header)));
-    out.extend_from_slice(bytes_of(transitions));
+    out.extend_from_slice(bytes_of(words));
     out
 }
 
-/// A batch's header, and its transitions read into `transitions`.
+/// A batch's header, and its records' words read into `words`: the header's `count`
+/// records of the run's `layout`, or a [`DecodeError::Length`] (a peer of another
+/// width sends records of another stride).
 pub fn decode_batch(
     bytes: &[u8],
-    transitions: &mut Vec<Transition>,
+    layout: RecordLayout,
+    words: &mut Vec<f32>,
 ) -> Result<BatchHeader, DecodeError> {
     let need = size_of::<BatchHeader>();
     check_layout(bytes, need)?;
     let header: BatchHeader = read(bytes);
-    let rest = payload::<Transition>(bytes, need, u64::from(header.count))?;
-    read_all(rest, transitions);
+    let rest = payload(bytes, need, u64::from(header.count), layout.bytes())?;
+    read_all(rest, words);
     Ok(header)
 }
 
@@ -173,7 +175,7 @@ pub fn decode_weights(bytes: &[u8], params: &mut Vec<f32>) -> Result<WeightsHead
     let header: WeightsHeader = read(bytes);
     let rest = &bytes[need..];
     let count = (rest.len() / size_of::<f32>()) as u64;
-    read_all(payload::<f32>(bytes, need, count)?, params);
+    read_all(payload(bytes, need, count, size_of::<f32>())?, params);
     Ok(header)
 }
 
@@ -203,7 +205,12 @@ pub fn decode_credits(bytes: &[u8]) -> Result<Credits, DecodeError> {
     }
     let mut slots = Vec::new();
     read_all(
-        payload::<SlotCredit>(bytes, need, u64::from(header.slots))?,
+        payload(
+            bytes,
+            need,
+            u64::from(header.slots),
+            size_of::<SlotCredit>(),
+        )?,
         &mut slots,
     );
     Ok(Credits { header, slots })
@@ -213,18 +220,25 @@ pub fn decode_credits(bytes: &[u8]) -> Result<Credits, DecodeError> {
 mod tests {
     use super::*;
     use crate::messages::Kind;
+    use crate::{Records, Transition};
 
-    fn batch() -> (BatchHeader, Vec<Transition>) {
-        let transitions: Vec<Transition> = (0..5)
-            .map(|i| Transition {
-                obs: [i as f32, -1.5, 0.25, 3.0, 0.0, 0.0],
-                next_obs: [f32::MIN_POSITIVE, 2.0, -0.0, 1e30, 0.0, 0.0],
+    /// Five records of `dim` values each, with edge values among them.
+    fn batch_of(dim: usize) -> (BatchHeader, Records) {
+        let layout = RecordLayout::new(dim).expect("fits");
+        let mut records = Records::with_capacity(layout, 5);
+        for i in 0..5u32 {
+            let obs: Vec<f32> = (0..dim).map(|k| i as f32 - k as f32 * 1.5).collect();
+            let next: Vec<f32> = (0..dim)
+                .map(|k| [f32::MIN_POSITIVE, 2.0, -0.0, 1e30][k % 4])
+                .collect();
+            let t = Transition {
                 action: i % 2,
                 reward: 1.0,
                 terminated: u8::from(i == 4),
                 ..Transition::default()
-            })
-            .collect();
+            };
+            records.push_fields(&t, &obs, &next);
+        }
         let header = BatchHeader {
             layout: LAYOUT_VERSION,
             kind: Kind::Data as u32,
@@ -233,15 +247,18 @@ mod tests {
             node: [u64::MAX, 7],
             seq: 41,
             epsilon: 0.125,
-            count: transitions.len() as u32,
+            count: records.len() as u32,
             ..BatchHeader::default()
         };
-        (header, transitions)
+        (header, records)
+    }
+
+    fn batch() -> (BatchHeader, Records) {
+        batch_of(4)
     }
 
     #[test]
     fn the_messages_have_no_padding() {
-        assert_eq!(size_of::<Transition>(), 12 * 4 + 4 * 4);
         assert_eq!(
             size_of::<BatchHeader>(),
             4 * 4 + 16 + 6 * 8 + 8 + 2 * 4 + 8 + 6 * 4
@@ -252,16 +269,34 @@ mod tests {
     }
 
     #[test]
-    fn a_batch_survives_the_round_trip_bit_for_bit() {
-        let (header, transitions) = batch();
-        let bytes = encode_batch(&header, &transitions);
-        assert_eq!(
-            bytes.len(),
-            size_of::<BatchHeader>() + 5 * size_of::<Transition>()
-        );
-        let mut out = Vec::new();
-        assert_eq!(decode_batch(&bytes, &mut out), Ok(header));
-        assert_eq!(out, transitions);
+    fn a_batch_survives_the_round_trip_bit_for_bit_at_any_width() {
+        for dim in [1, 4, 8, 128, 4096] {
+            let (header, records) = batch_of(dim);
+            let bytes = encode_batch(&header, records.as_slice());
+            assert_eq!(
+                bytes.len(),
+                size_of::<BatchHeader>() + 5 * records.layout().bytes()
+            );
+            let mut out = Vec::new();
+            assert_eq!(decode_batch(&bytes, records.layout(), &mut out), Ok(header));
+            let bits = |w: &[f32]| w.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&out), bits(records.as_slice().words()), "D = {dim}");
+        }
+    }
+
+    #[test]
+    fn a_batch_of_another_stride_is_refused_as_a_wrong_length() {
+        // (Widths of one stride, 8 and 9 say, have batches of one length: what tells
+        // them apart is the width the claim carries, which the learner checks.)
+        let (header, records) = batch_of(8);
+        let bytes = encode_batch(&header, records.as_slice());
+        for run in [4, 6, 15, 128] {
+            let layout = RecordLayout::new(run).expect("fits");
+            assert!(matches!(
+                decode_batch(&bytes, layout, &mut Vec::new()),
+                Err(DecodeError::Length { count: 5, .. })
+            ));
+        }
     }
 
     #[test]
@@ -294,34 +329,35 @@ mod tests {
 
     #[test]
     fn short_misaligned_or_miscounted_bytes_and_other_layouts_are_refused() {
-        let (header, transitions) = batch();
-        let bytes = encode_batch(&header, &transitions);
+        let (header, records) = batch();
+        let (layout, transitions) = (records.layout(), records.as_slice());
+        let bytes = encode_batch(&header, transitions);
         let mut out = Vec::new();
         for cut in [0, 3, 4, size_of::<BatchHeader>() - 1] {
             assert!(
                 matches!(
-                    decode_batch(&bytes[..cut], &mut out),
+                    decode_batch(&bytes[..cut], layout, &mut out),
                     Err(DecodeError::Short { .. })
                 ),
                 "cut at {cut}"
             );
         }
-        for cut in [bytes.len() - 1, bytes.len() - size_of::<Transition>()] {
+        for cut in [bytes.len() - 1, bytes.len() - layout.bytes()] {
             assert!(matches!(
-                decode_batch(&bytes[..cut], &mut out),
+                decode_batch(&bytes[..cut], layout, &mut out),
                 Err(DecodeError::Length { .. })
             ));
         }
         let mut lying = header;
         lying.count = u32::MAX;
         assert!(matches!(
-            decode_batch(&encode_batch(&lying, &transitions), &mut out),
+            decode_batch(&encode_batch(&lying, transitions), layout, &mut out),
             Err(DecodeError::Length { .. })
         ));
         let mut other = header;
         other.layout = LAYOUT_VERSION + 1;
         assert_eq!(
-            decode_batch(&encode_batch(&other, &transitions), &mut out),
+            decode_batch(&encode_batch(&other, transitions), layout, &mut out),
             Err(DecodeError::Layout {
                 found: LAYOUT_VERSION + 1
             })

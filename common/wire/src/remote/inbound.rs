@@ -4,7 +4,7 @@
 
 use super::codec::DecodeError;
 use super::secret::TAG_LEN;
-use crate::Transition;
+use crate::RecordLayout;
 use crate::messages::BatchHeader;
 use crate::transport::Incoming;
 use std::mem::size_of;
@@ -14,7 +14,8 @@ use std::mem::size_of;
 #[derive(Debug, Clone, PartialEq)]
 pub struct RemoteBatch {
     pub(crate) header: BatchHeader,
-    pub(crate) transitions: Vec<Transition>,
+    /// Its records' words, of the run's width (the decoder checked their length).
+    pub(crate) words: Vec<f32>,
 }
 
 impl Incoming for RemoteBatch {
@@ -22,8 +23,8 @@ impl Incoming for RemoteBatch {
         &self.header
     }
 
-    fn transitions(&self) -> &[Transition] {
-        &self.transitions
+    fn words(&self) -> &[f32] {
+        &self.words
     }
 }
 
@@ -47,6 +48,8 @@ pub enum RemoteMessage {
 pub struct ListenLimits {
     /// Transitions in a batch (the run's actor batch size).
     pub batch_size: usize,
+    /// The run's records (their width decides a batch's bytes).
+    pub layout: RecordLayout,
     /// Messages of one slot waiting in the queue (its credit window, its claim and its
     /// last message).
     pub per_slot: usize,
@@ -56,7 +59,7 @@ impl ListenLimits {
     /// Bytes of the largest message a remote actor may send.
     pub fn max_message(&self) -> usize {
         size_of::<BatchHeader>()
-            .saturating_add(self.batch_size.saturating_mul(size_of::<Transition>()))
+            .saturating_add(self.batch_size.saturating_mul(self.layout.bytes()))
             .saturating_add(TAG_LEN)
     }
 }

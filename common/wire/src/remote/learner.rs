@@ -70,8 +70,8 @@ impl Gate {
             self.answer_unauthenticated(sealed);
             return;
         };
-        let mut transitions = Vec::new();
-        let message = match codec::decode_batch(bytes, &mut transitions) {
+        let mut words = Vec::new();
+        let message = match codec::decode_batch(bytes, self.limits.layout, &mut words) {
             Ok(header) => {
                 let slot = header.actor as usize;
                 let bound = u32::try_from(self.limits.per_slot).unwrap_or(u32::MAX);
@@ -79,10 +79,7 @@ impl Gate {
                     c.flooded.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
-                RemoteMessage::Batch(RemoteBatch {
-                    header,
-                    transitions,
-                })
+                RemoteMessage::Batch(RemoteBatch { header, words })
             }
             Err(e) => RemoteMessage::Malformed(e),
         };
@@ -94,7 +91,7 @@ impl Gate {
         let c = &self.counts;
         let mut none = Vec::new();
         let unsealed = &sealed[..sealed.len().saturating_sub(TAG_LEN)];
-        if let Ok(h) = codec::decode_batch(unsealed, &mut none)
+        if let Ok(h) = codec::decode_batch(unsealed, self.limits.layout, &mut none)
             && h.kind() == Some(Kind::Claim)
             && take_place(&c.unauthenticated_queued, UNAUTHENTICATED_IN_QUEUE)
         {

@@ -12,7 +12,16 @@ use super::supervise::gone_how;
 use crate::engine::error::RunError;
 use crate::engine::session::Session;
 use dqn_os::clock::monotonic_ns;
-use dqn_wire::{BatchHeader, Incoming, Kind, Refusal, RemoteLearnerLink, RemoteMessage};
+use dqn_wire::{
+    BatchHeader, Incoming, Kind, RecordSlice, Refusal, RemoteLearnerLink, RemoteMessage,
+};
+
+/// The records a payload holds, for the header's count to be checked against; a payload
+/// that is no whole number of the run's records (a peer of another width) gets a count
+/// no header can carry, so that the book drops it as a wrong length.
+fn payload_records(records: Option<RecordSlice<'_>>) -> usize {
+    records.map_or(usize::MAX, |r| r.len())
+}
 
 /// What a message asks of the learner once the book has taken it in.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -217,25 +226,26 @@ impl Runner<'_> {
                 .get_or_insert_with(|| link.live_nodes().unwrap_or_default())
                 .contains(&node),
         };
+        let records = RecordSlice::new(batch.words(), self.layout);
         let verdict = self.peers.take(
             &h,
-            batch.transitions().len(),
+            payload_records(records),
             via,
             self.link.version(),
             &mut alive,
         );
-        match &verdict {
-            Verdict::Data => {
+        match (&verdict, records) {
+            (Verdict::Data, Some(records)) => {
                 if via == Transport::Zenoh {
                     self.remote_acted_with(h.policy_version)?;
                 }
                 match session {
-                    Some(session) => self.insert(session, &h, batch.transitions())?,
-                    None => self.stage.push(&h, batch.transitions()),
+                    Some(session) => self.insert(session, &h, records)?,
+                    None => self.stage.push(&h, records),
                 }
             }
-            Verdict::Refused(line) => tracing::warn!("{line}"),
-            Verdict::Dropped | Verdict::Claimed | Verdict::Freed => {}
+            (Verdict::Refused(line), _) => tracing::warn!("{line}"),
+            _ => {}
         }
         if verdict.changes_credits() {
             self.publish_credits()?;
@@ -250,38 +260,39 @@ impl Runner<'_> {
         &mut self,
         session: &mut Session<'_>,
         h: &BatchHeader,
-        transitions: &[dqn_wire::Transition],
+        records: RecordSlice<'_>,
     ) -> Result<(), RunError> {
         let env = self.cfg.hyper.env.spec();
         let ledger = &mut self.peers.ledger;
         let stats = ledger.actor(h.actor, h.generation);
         let lanes = h.lane_count() as usize;
         let hyper = &self.cfg.hyper;
+        let layout = self.layout;
         if stats.running.len() < lanes {
             stats
                 .running
-                .resize_with(lanes, || Lane::new(hyper.n_step, hyper.gamma));
+                .resize_with(lanes, || Lane::new(hyper.n_step, hyper.gamma, layout));
         }
-        for (i, t) in transitions.iter().enumerate() {
+        for (i, r) in records.iter().enumerate() {
             if session.exhausted().is_some() || session.interruption().is_some() {
                 stats.transitions_discarded += 1;
                 continue;
             }
             // Actors send single steps; the learner makes the n-step sums.
-            if !t.is_valid(&env) || t.steps != 1 {
+            if !r.is_valid(&env) || r.steps() != 1 {
                 stats.transitions_rejected_by_learner += 1;
                 continue;
             }
             let lane = &mut stats.running[i % lanes];
             let mut stored = 0;
-            lane.window.push(t, |s| {
+            lane.window.push(r, |s| {
                 session.insert(s, h.scored == 1);
                 stored += 1;
             });
             stats.transitions_stored += stored;
-            lane.episode.ret += f64::from(t.reward);
+            lane.episode.ret += f64::from(r.reward());
             lane.episode.length += 1;
-            if t.episode_end() {
+            if r.episode_end() {
                 session.episode(std::mem::take(&mut lane.episode), h.epsilon)?;
             }
         }
@@ -322,9 +333,10 @@ impl Runner<'_> {
     /// Accounts for one message after the stop order.
     fn drain_one(&mut self, batch: &impl Incoming, via: Transport) {
         let version = self.link.version();
+        let records = RecordSlice::new(batch.words(), self.layout);
         if self
             .peers
-            .take_after_stop(batch.header(), batch.transitions().len(), via, version)
+            .take_after_stop(batch.header(), payload_records(records), via, version)
         {
             self.confirm_last_message();
         }

@@ -6,7 +6,7 @@ use crate::engine::nstep::NStep;
 use crate::metrics::{Counts, Latency, Percentiles};
 use dqn_rollout::Episode;
 use dqn_wire::remote::RemoteRefusals;
-use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_LANES};
+use dqn_wire::{BatchHeader, Kind, LAYOUT_VERSION, MAX_LANES, RecordLayout};
 
 /// Which transport carried an actor's messages.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -105,11 +105,12 @@ pub(crate) struct Lane {
 }
 
 impl Lane {
-    /// A lane before its first step, summing `n_step` rewards discounted by `gamma`.
-    pub(crate) fn new(n_step: u64, gamma: f32) -> Self {
+    /// A lane before its first step, summing `n_step` rewards discounted by `gamma`
+    /// over records of `layout`.
+    pub(crate) fn new(n_step: u64, gamma: f32, layout: RecordLayout) -> Self {
         Self {
             episode: Episode::default(),
-            window: NStep::new(n_step, gamma),
+            window: NStep::new(n_step, gamma, layout),
         }
     }
 }

@@ -53,7 +53,7 @@ use super::state::{EngineState, IpcState};
 use crate::config::TrainConfig;
 use crate::rundir::RunDir;
 use dqn_os::clock::monotonic_ns;
-use dqn_wire::{LearnerLink, RemoteLearnerLink};
+use dqn_wire::{LearnerLink, RecordLayout, RemoteLearnerLink};
 use launcher::Actors;
 use peers::Peers;
 use remote::RemotePacing;
@@ -181,6 +181,8 @@ struct Runner<'a> {
     producers: usize,
     /// Batches admitted and not yet inserted.
     stage: Stage,
+    /// The run's records: what every batch's payload must be.
+    layout: RecordLayout,
 }
 
 impl<'a> Runner<'a> {
@@ -248,7 +250,8 @@ impl<'a> Runner<'a> {
             starved_since: None,
             waiting: None,
             producers: std::thread::available_parallelism().map_or(1, |n| n.get()) * 2,
-            stage: Stage::default(),
+            stage: Stage::new(settings.layout),
+            layout: settings.layout,
             link,
             remote,
             cfg,

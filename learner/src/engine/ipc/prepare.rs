@@ -9,7 +9,7 @@ use crate::engine::error::RunError;
 use crate::engine::ipc::launcher::actor_binary;
 use crate::rundir::RunDir;
 use dqn_wire::remote::{ListenLimits, RunSecret};
-use dqn_wire::{LearnerLink, RemoteLearnerLink, Settings, StaleCleanup};
+use dqn_wire::{LearnerLink, RecordLayout, RemoteLearnerLink, Settings, StaleCleanup};
 use std::ops::Range;
 use std::path::PathBuf;
 
@@ -92,6 +92,8 @@ impl Prepared {
             queue_depth: cfg.ipc.queue_depth,
             num_params: shape.num_params(),
             env: cfg.hyper.env,
+            layout: RecordLayout::new(shape.input())
+                .map_err(crate::engine::agent::AgentError::from)?,
         };
         let (link, stale) = LearnerLink::create(&run_id, &settings)?;
         // After the stale segments of crashed runs are cleaned, before a sample is
@@ -111,6 +113,7 @@ impl Prepared {
                 let per_slot = cfg.ipc.queue_depth + 2;
                 let limits = ListenLimits {
                     batch_size: cfg.ipc.actor_batch,
+                    layout: settings.layout,
                     per_slot,
                 };
                 Some(RemoteLearnerLink::listen(

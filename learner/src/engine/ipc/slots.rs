@@ -393,6 +393,22 @@ mod tests {
                 "{env} {obs_dim} {num_actions}"
             );
         }
+        // An external run of width 4096 takes claims of that width only: one value more
+        // or less, none at all, or more than a record carries, is refused.
+        let wide = Expected {
+            env: dqn_env::EnvId::external(4096, 2).expect("fits"),
+            ..EXPECTED
+        };
+        let external = wide.env.code();
+        for obs_dim in [4095, 4097, 0, u32::MAX] {
+            let mut h = claim(1, 3, ASSIGN_GENERATION);
+            (h.env, h.obs_dim, h.num_actions) = (external, obs_dim, 2);
+            assert_eq!(
+                slots.decide(&h, wide, false, &mut alive),
+                Decision::Refuse(Refusal::Env),
+                "width {obs_dim}"
+            );
+        }
         assert_eq!(
             slots.decide(&claim(2, 3, ASSIGN_GENERATION), EXPECTED, false, &mut alive),
             Decision::Refuse(Refusal::NoSuchSlot)
