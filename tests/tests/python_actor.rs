@@ -566,6 +566,78 @@ fn observations_of_8_128_and_4096_values_travel_from_python_actors_whole() {
 }
 
 #[test]
+fn lunarlander_v3_runs_its_config_through_python_actors_and_loses_nothing() {
+    let _s = serial();
+    let tmp = Scratch::new("py-lunar");
+    let dir = tmp.join("run");
+    let run = unique_run_id("pylunar");
+    let config = repo().join("configs/lunarlander-v3.toml");
+    let config = config.to_str().expect("a UTF-8 path");
+    // The config's own values, a short budget: a smoke test, not a learning test.
+    let mut learner = start_learner(
+        &run,
+        &dir,
+        &[
+            "--config",
+            config,
+            "--max-env-steps",
+            "4000",
+            "--learning-starts",
+            "500",
+        ],
+    );
+    let log = tmp.join("lunar.log");
+    let mut actor = python_actor(
+        &[
+            "--run",
+            &run,
+            "--index",
+            "0",
+            "--env",
+            "LunarLander-v3",
+            "--num-envs",
+            "4",
+            "--hidden",
+            "256,256",
+            "--schedule",
+            "linear:12000,end=0.1",
+        ],
+        &log,
+    );
+    // The actor first: one that cannot make the env exits at once, and the learner
+    // would wait for it.
+    let status = wait_exit(&mut actor, LONG);
+    assert!(
+        status.success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+    assert!(
+        wait_exit(&mut learner, LONG).success(),
+        "{}",
+        stderr_of(&mut learner)
+    );
+    let m = metrics(&dir);
+    assert_eq!(m["transitions_dropped"], 0, "{m}");
+    assert_eq!(m["batches_bad_header"], 0, "{m}");
+    assert!(u(&m["updates"]) > 0, "it trained: {m}");
+    let a = &actor_stats(&m, 0)[0];
+    assert_eq!(a["batches_sent"], a["batches_received"], "{a}");
+    assert_eq!(a["transitions_rejected_by_learner"], 0, "{a}");
+    let cfg: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{dir}/config.json")).expect("config.json"),
+    )
+    .expect("JSON");
+    assert_eq!(cfg["env"]["external"]["obs_dim"], 8);
+    assert_eq!(cfg["hidden"], serde_json::json!([256, 256]));
+    let episodes = std::fs::read_to_string(format!("{dir}/episodes.csv")).expect("episodes");
+    assert!(
+        episodes.lines().count() > 5,
+        "LunarLander episodes: {episodes}"
+    );
+}
+
+#[test]
 fn a_python_actor_of_another_width_is_refused_naming_both_widths() {
     let _s = serial();
     let tmp = Scratch::new("py-width");

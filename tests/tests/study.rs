@@ -392,3 +392,71 @@ fn compare_replay_resumes_and_refuses_other_settings_in_its_directory() {
         "{refused:?}"
     );
 }
+
+#[test]
+fn curves_draw_grouped_runs_say_what_each_reached_and_never_overwrite() {
+    let tmp = Scratch::new("curves");
+    let runs: Vec<String> = (0..2)
+        .map(|seed| {
+            let dir = tmp.join(&format!("run{seed}"));
+            let out = learner(&[
+                "train",
+                "--engine",
+                "sync",
+                "--seed",
+                &seed.to_string(),
+                "--max-env-steps",
+                "6000",
+                "--no-tensorboard",
+                "-q",
+                "--out",
+                &dir,
+            ]);
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            dir
+        })
+        .collect();
+    let png = tmp.join("curves.png");
+    let group = format!("uniform={},{}", runs[0], runs[1]);
+    let args = [
+        "curves", "--out", &png, "--group", &group, "--every", "500", "--window", "10", "--target",
+        "20",
+    ];
+    let out = learner(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_png(Path::new(&png));
+    let text = stdout(&out);
+    for run in &runs {
+        let line = text
+            .lines()
+            .find(|l| l.contains(run.as_str()))
+            .unwrap_or_else(|| panic!("no line for {run}: {text}"));
+        assert!(line.starts_with("uniform"), "{line}");
+    }
+    // An existing figure is not overwritten; a bad group or a directory without episodes
+    // is a usage error.
+    let before = std::fs::read(&png).expect("png");
+    let again = learner(&args);
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("is not overwritten"));
+    assert_eq!(std::fs::read(&png).expect("png"), before);
+    let other = tmp.join("other.png");
+    for bad in ["uniform", &format!("x={}", tmp.join("nothing"))] {
+        let out = learner(&["curves", "--out", &other, "--group", bad]);
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{bad}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(!Path::new(&other).exists());
+    }
+}

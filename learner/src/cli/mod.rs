@@ -3,6 +3,7 @@
 mod bench;
 mod certs;
 mod compare;
+mod curves;
 mod error;
 mod evaluate;
 mod flags;
@@ -95,6 +96,9 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Redraw a sweep's figures and summary table from its run directories.
     Plot(sweep::PlotArgs),
+    /// Learning curves of finished runs, grouped, as one figure (mean and band per
+    /// group), with each run's final and best running mean.
+    Curves(curves::CurvesArgs),
     /// PER against uniform replay: identical runs in both engines at several capacities.
     #[command(allow_negative_numbers = true)]
     CompareReplay(compare::CompareArgs),
@@ -133,6 +137,7 @@ pub fn run(cli: Cli) -> Result<Outcome, Error> {
         Command::TlsCerts(args) => certs::run(args).map(|()| Outcome::Done),
         Command::Sweep(args) => sweep::run_sweep(args).map(|()| Outcome::Done),
         Command::Plot(args) => sweep::run_plot(args).map(|()| Outcome::Done),
+        Command::Curves(args) => curves::run(args).map(|()| Outcome::Done),
         Command::CompareReplay(args) => compare::run(args).map(|()| Outcome::Done),
         Command::Train(args) => train::run(*args, cli.quiet).map(Outcome::from_interrupted),
         Command::Presets(args) => presets::run(args).map(|()| Outcome::Done),

@@ -19,7 +19,8 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
             h.eval_every
         ),
         Evaluation::ActorEpisodes => dqn_os::outln!(
-            "  solved                 not judged (an external env: the learner plays no episodes)"
+            "  solved                 not judged (an env the learner does not step: it plays no episodes of {})",
+            h.env
         ),
     }
     if let (Some(steps), Some(secs)) = (m.env_steps_to_solve, m.seconds_to_solve) {
@@ -28,7 +29,7 @@ pub(super) fn print_summary(label: &str, h: &Hyperparameters, m: &RunMetrics, di
     if let Some(mean) = m.final_eval_mean_return {
         let over = match m.evaluation {
             Evaluation::Greedy => "greedy episodes",
-            Evaluation::ActorEpisodes => "of the actors' latest training episodes (external env)",
+            Evaluation::ActorEpisodes => "of the actors' latest training episodes",
         };
         let verdict = match m.evaluation {
             Evaluation::Greedy if mean >= threshold => format!(" (at least {threshold})"),
