@@ -146,6 +146,13 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
     let ext = ["--env", "external", "--obs-dim", "6", "--actions", "3"];
     let with =
         |more: &[&'static str]| -> Vec<&'static str> { ext.iter().chain(more).copied().collect() };
+    let syn = |more: &[&'static str]| -> Vec<&'static str> {
+        ["--env", "synthetic:8"]
+            .iter()
+            .chain(more)
+            .copied()
+            .collect()
+    };
     for (args, says) in [
         (
             vec!["--env", "external"],
@@ -181,6 +188,19 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
         (with(&["--engine", "sync"]), "use the ipc engine"),
         (with(&["--actors", "1"]), "give 0"),
         (with(&["--until-solved"]), "no return counts as solved"),
+        // A synthetic env is stepped by the run's Rust actors: the ipc engine, a width
+        // that fits, no stop on solving.
+        (
+            vec!["--env", "synthetic:0"],
+            "synthetic:D (D observation values, 1 to 4096)",
+        ),
+        (
+            vec!["--env", "synthetic:4097"],
+            "synthetic:D (D observation values, 1 to 4096)",
+        ),
+        (syn(&["--obs-dim", "8"]), "are for --env external"),
+        (syn(&["--engine", "sync"]), "use the ipc engine"),
+        (syn(&["--until-solved"]), "no return counts as solved"),
     ] {
         let mut all = vec!["train", "--out", &out_dir];
         all.extend(&args);
@@ -225,32 +245,6 @@ fn an_external_env_needs_its_sizes_the_ipc_engine_and_no_spawned_actors() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{cmd:?} {env}: {err}");
         assert!(err.contains(says), "{cmd:?} {env}: {err}");
-    }
-    // A synthetic env is stepped by the run's Rust actors: the ipc engine, a width that
-    // fits, no stop on solving.
-    let syn = ["--env", "synthetic:8"];
-    let with_syn =
-        |more: &[&'static str]| -> Vec<&'static str> { syn.iter().chain(more).copied().collect() };
-    for (args, says) in [
-        (
-            vec!["--env", "synthetic:0"],
-            "synthetic:D (D observation values, 1 to 4096)",
-        ),
-        (
-            vec!["--env", "synthetic:4097"],
-            "synthetic:D (D observation values, 1 to 4096)",
-        ),
-        (with_syn(&["--obs-dim", "8"]), "are for --env external"),
-        (with_syn(&["--engine", "sync"]), "use the ipc engine"),
-        (with_syn(&["--until-solved"]), "no return counts as solved"),
-    ] {
-        let mut all = vec!["train", "--out", &out_dir];
-        all.extend(&args);
-        let out = learner(&all);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(says), "{args:?}: {err}");
-        assert!(!tmp.path().join("run").exists(), "{args:?} made a run");
     }
     // The Rust actor cannot step an external env: a usage error before it connects.
     let out = std::process::Command::new(integration_tests::bin("actor"))

@@ -62,6 +62,30 @@ fn python_actor_with_test_envs(args: &[&str], log: &str) -> KillOnDrop {
     )
 }
 
+/// Waits for a Python actor (its log in `log`) and then its learner to exit, both
+/// successfully (an actor that fails exits at once, while its learner would wait for it),
+/// and returns the run's metrics from `dir`; `what` names the case in failures.
+fn finish(
+    actor: &mut KillOnDrop,
+    log: &str,
+    learner: &mut KillOnDrop,
+    dir: &str,
+    what: &str,
+) -> serde_json::Value {
+    let status = wait_exit(actor, LONG);
+    assert!(
+        status.success(),
+        "{what}: {}",
+        std::fs::read_to_string(log).unwrap_or_default()
+    );
+    assert!(
+        wait_exit(learner, LONG).success(),
+        "{what}: {}",
+        stderr_of(learner)
+    );
+    metrics(dir)
+}
+
 /// Waits until the file `log` has a line containing `needle`, while `child` runs.
 fn wait_for_log(child: &mut KillOnDrop, log: &str, needle: &str) {
     let start = Instant::now();
@@ -423,18 +447,7 @@ fn an_external_env_learns_from_python_actors_stepping_gymnasium_acrobot_in_lanes
         ],
         &log,
     );
-    assert!(
-        wait_exit(&mut learner, LONG).success(),
-        "{}",
-        stderr_of(&mut learner)
-    );
-    let status = wait_exit(&mut py_actor, LONG);
-    assert!(
-        status.success(),
-        "{}",
-        std::fs::read_to_string(&log).unwrap_or_default()
-    );
-    let m = metrics(&dir);
+    let m = finish(&mut py_actor, &log, &mut learner, &dir, "Acrobot");
     assert_eq!(m["evaluation"], "actor_episodes", "{m}");
     assert_eq!(m["solved"], false);
     assert_eq!(m["transitions_dropped"], 0);
@@ -522,18 +535,7 @@ fn observations_of_8_128_and_4096_values_travel_from_python_actors_whole() {
             ],
             &log,
         );
-        assert!(
-            wait_exit(&mut learner, LONG).success(),
-            "D = {dim}: {}",
-            stderr_of(&mut learner)
-        );
-        let status = wait_exit(&mut actor, LONG);
-        assert!(
-            status.success(),
-            "D = {dim}: {}",
-            std::fs::read_to_string(&log).unwrap_or_default()
-        );
-        let m = metrics(&dir);
+        let m = finish(&mut actor, &log, &mut learner, &dir, &format!("D = {dim}"));
         assert_eq!(m["transitions_dropped"], 0, "D = {dim}: {m}");
         assert_eq!(m["batches_bad_header"], 0, "D = {dim}: {m}");
         let a = &actor_stats(&m, 0)[0];
@@ -604,20 +606,7 @@ fn lunarlander_v3_runs_its_config_through_python_actors_and_loses_nothing() {
         ],
         &log,
     );
-    // The actor first: one that cannot make the env exits at once, and the learner
-    // would wait for it.
-    let status = wait_exit(&mut actor, LONG);
-    assert!(
-        status.success(),
-        "{}",
-        std::fs::read_to_string(&log).unwrap_or_default()
-    );
-    assert!(
-        wait_exit(&mut learner, LONG).success(),
-        "{}",
-        stderr_of(&mut learner)
-    );
-    let m = metrics(&dir);
+    let m = finish(&mut actor, &log, &mut learner, &dir, "LunarLander");
     assert_eq!(m["transitions_dropped"], 0, "{m}");
     assert_eq!(m["batches_bad_header"], 0, "{m}");
     assert!(u(&m["updates"]) > 0, "it trained: {m}");

@@ -148,15 +148,7 @@ impl<'a> Record<'a> {
     /// The record as a [`Transition`] when its observations fit one (a built-in env's
     /// width, at most [`dqn_env::MAX_OBS_DIM`]), for the sync engine's checkpoints.
     pub fn to_transition(&self) -> Option<Transition> {
-        let mut t = Transition {
-            action: self.action(),
-            reward: self.reward(),
-            terminated: self.terminated(),
-            truncated: self.truncated(),
-            steps: self.steps(),
-            priority: self.priority(),
-            ..Transition::default()
-        };
+        let mut t = self.head_fields();
         t.obs.get_mut(..self.dim)?.copy_from_slice(self.obs());
         t.next_obs[..self.dim].copy_from_slice(self.next_obs());
         Some(t)
@@ -166,7 +158,14 @@ impl<'a> Record<'a> {
     /// 0/1 flags, 1 to [`crate::MAX_N_STEP`] steps, a finite priority >= 0 (the rules
     /// of [`Transition::is_valid`]).
     pub fn is_valid(&self, env: &EnvSpec) -> bool {
-        let fields = Transition {
+        all_finite(&self.words[HEAD_WORDS..HEAD_WORDS + 2 * self.dim])
+            && self.reward().is_finite()
+            && self.head_fields().fields_valid(env)
+    }
+
+    /// The head's fields as a [`Transition`] of zero observations.
+    fn head_fields(&self) -> Transition {
+        Transition {
             action: self.action(),
             reward: self.reward(),
             terminated: self.terminated(),
@@ -174,10 +173,7 @@ impl<'a> Record<'a> {
             steps: self.steps(),
             priority: self.priority(),
             ..Transition::default()
-        };
-        all_finite(&self.words[HEAD_WORDS..HEAD_WORDS + 2 * self.dim])
-            && self.reward().is_finite()
-            && fields.fields_valid(env)
+        }
     }
 }
 
