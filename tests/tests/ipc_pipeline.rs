@@ -284,8 +284,43 @@ fn actors_exit_when_the_learner_is_killed() {
         );
     }
     eprintln!("actors exited {took:?} after the learner was killed");
-    // The exiting actors' iceoryx2 nodes clean up the dead learner's resources.
-    assert_eq!(new_shm_files(&shm_before), Vec::<String>::new());
+    // The exiting actors' iceoryx2 nodes clean up the dead learner's resources, unless
+    // both exit at once and each sees the other still using them (more so on a loaded
+    // machine): then the next run on this host removes them, and says so.
+    if !new_shm_files(&shm_before).is_empty() {
+        the_next_run_removes_what_is_left(&tmp.join("next"), &shm_before);
+    }
+}
+
+/// Runs a short ipc run into `dir` and checks that it removed the shared memory left
+/// since `shm_before`, saying so, and left nothing of its own.
+fn the_next_run_removes_what_is_left(dir: &str, shm_before: &std::collections::BTreeSet<String>) {
+    let next = learner(&[
+        "train",
+        "--engine",
+        "ipc",
+        "--max-env-steps",
+        "3000",
+        "--learning-starts",
+        "500",
+        "--final-eval-episodes",
+        "2",
+        "--run-id",
+        &unique_run_id("after-crash"),
+        "--out",
+        dir,
+    ]);
+    let stderr = String::from_utf8_lossy(&next.stderr);
+    assert!(next.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("removed the stale shared-memory resources"),
+        "{stderr}"
+    );
+    assert_eq!(
+        new_shm_files(shm_before),
+        Vec::<String>::new(),
+        "stale shared memory survived the next run"
+    );
 }
 
 /// Starts an endless run and kills it all at once: actors frozen, learner and actors
@@ -332,32 +367,7 @@ fn the_next_run_removes_the_stale_shared_memory_of_a_crashed_run() {
         staged,
         "a crashed run leaves its shared memory (else this test checks nothing)"
     );
-    let next = learner(&[
-        "train",
-        "--engine",
-        "ipc",
-        "--max-env-steps",
-        "3000",
-        "--learning-starts",
-        "500",
-        "--final-eval-episodes",
-        "2",
-        "--run-id",
-        &unique_run_id("after-crash"),
-        "--out",
-        &tmp.join("next"),
-    ]);
-    let stderr = String::from_utf8_lossy(&next.stderr);
-    assert!(next.status.success(), "{stderr}");
-    assert!(
-        stderr.contains("removed the stale shared-memory resources"),
-        "{stderr}"
-    );
-    assert_eq!(
-        new_shm_files(&shm_before),
-        Vec::<String>::new(),
-        "stale shared memory survived the next run"
-    );
+    the_next_run_removes_what_is_left(&tmp.join("next"), &shm_before);
 }
 
 #[test]
