@@ -251,6 +251,12 @@ fn the_study_commands_refuse_every_extreme_value() {
             refused("learner", &bench, flag, v, None);
         }
     }
+    let widths = ["bench", "pipeline", "--load", "ingest"];
+    for v in EXTREMES.iter().chain(&["0", "4097", "4,0"]) {
+        refused("learner", &widths, "--obs-dims", v, None);
+    }
+    // The width rows are ingest only.
+    refused("learner", &["bench", "pipeline"], "--obs-dims", "4", None);
     let kernels = ["bench", "kernels"];
     for flag in ["--blocks", "--block-ms", "--seed", "--learner-threads"] {
         for v in EXTREMES.iter().chain(&["0"]) {

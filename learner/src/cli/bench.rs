@@ -343,9 +343,7 @@ impl Drop for Scratch {
 /// join at `address` (HOST:PORT) over TCP or TLS, with the run secret and certificates
 /// of `creds`.
 fn row_config(p: &PipelineArgs, set: Set, address: &str, creds: &Path) -> TrainConfig {
-    let mut cfg: TrainConfig = Preset::Default.config(p.env);
-    cfg.hyper.engine = Engine::Ipc;
-    cfg.ipc.actors = set.local;
+    let mut cfg = timed_row(p.env, set.local, p.actor_batch, p.envs_per_actor, p.seconds);
     if set.remote > 0 {
         let scheme = if set.tls { "quic" } else { "tcp" };
         cfg.ipc.listen = Some(format!("{scheme}/{address}"));
@@ -357,13 +355,37 @@ fn row_config(p: &PipelineArgs, set: Set, address: &str, creds: &Path) -> TrainC
         cfg.ipc.tls_cert = Some(creds.join("learner.pem"));
         cfg.ipc.tls_key = Some(creds.join("learner-key.pem"));
     }
-    cfg.ipc.actor_batch = p.actor_batch;
-    cfg.ipc.envs_per_actor = p.envs_per_actor;
+    cfg
+}
+
+/// The config every timed row starts from: `env`'s default preset on the ipc engine
+/// with `actors` local actors, ended by `seconds` alone (no env-step budget, no
+/// evaluation on the way, one final episode).
+pub(super) fn timed_row(
+    env: EnvId,
+    actors: usize,
+    actor_batch: usize,
+    envs_per_actor: usize,
+    seconds: f64,
+) -> TrainConfig {
+    let mut cfg: TrainConfig = Preset::Default.config(env);
+    cfg.hyper.engine = Engine::Ipc;
+    cfg.ipc.actors = actors;
+    cfg.ipc.actor_batch = actor_batch;
+    cfg.ipc.envs_per_actor = envs_per_actor;
     cfg.budget.max_env_steps = crate::config::MAX_STEPS;
-    cfg.budget.max_seconds = Some(p.seconds);
+    cfg.budget.max_seconds = Some(seconds);
     cfg.hyper.eval_every = crate::config::MAX_STEPS;
     cfg.hyper.final_eval_episodes = 1;
     cfg
+}
+
+/// A row's config that does not validate, as a usage error naming the bench's flags.
+pub(super) fn row_usage(e: crate::config::ConfigError) -> Error {
+    Error::Usage(e.describe(&|f| match f {
+        Field::MaxSeconds => "--seconds".into(),
+        other => flag_of(other),
+    }))
 }
 
 /// The actor sets to measure: each local count, then each remote count alone and
@@ -535,12 +557,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
     for &set in &sets {
         row_config(&p, set, &address, &creds)
             .validate()
-            .map_err(|e| {
-                Error::Usage(e.describe(&|f| match f {
-                    Field::MaxSeconds => "--seconds".into(),
-                    other => flag_of(other),
-                }))
-            })?;
+            .map_err(row_usage)?;
     }
     // So is the figures' directory: a bad one fails now, not after the measurements.
     if let Some(dir) = &p.plot {

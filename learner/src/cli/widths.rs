@@ -8,7 +8,7 @@
 use super::Error;
 use crate::bench::copy;
 use crate::bench::kernels::Spread;
-use crate::config::{Engine, Field, Preset, TrainConfig};
+use crate::config::TrainConfig;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
 use crate::rundir::RunDir;
@@ -52,26 +52,13 @@ fn config(w: &Widths<'_>, dim: u64, actors: usize) -> Result<TrainConfig, Error>
                 dqn_wire::MAX_OBS_WIDTH
             ))
         })?;
-    let mut cfg = Preset::Default.config(env);
-    cfg.hyper.engine = Engine::Ipc;
+    let mut cfg = super::bench::timed_row(env, actors, w.actor_batch, w.envs_per_actor, w.seconds);
     cfg.hyper.schedule = "const:1"
         .parse()
         .map_err(|e| Error::Usage(format!("the rows' schedule: {e}")))?;
     let record = RecordLayout::of_env(env).map_or(64, |l| l.bytes());
     cfg.hyper.buffer_size = (RING_BYTES / record).max(cfg.hyper.batch_size);
-    cfg.ipc.actors = actors;
-    cfg.ipc.actor_batch = w.actor_batch;
-    cfg.ipc.envs_per_actor = w.envs_per_actor;
-    cfg.budget.max_env_steps = crate::config::MAX_STEPS;
-    cfg.budget.max_seconds = Some(w.seconds);
-    cfg.hyper.eval_every = crate::config::MAX_STEPS;
-    cfg.hyper.final_eval_episodes = 1;
-    cfg.validate().map_err(|e| {
-        Error::Usage(e.describe(&|f| match f {
-            Field::MaxSeconds => "--seconds".into(),
-            other => super::flags::flag_of(other),
-        }))
-    })?;
+    cfg.validate().map_err(super::bench::row_usage)?;
     Ok(cfg)
 }
 
