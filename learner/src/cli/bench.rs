@@ -4,8 +4,7 @@
 //! the same run.
 
 use super::Error;
-use super::flags::flag_of;
-use crate::config::{Engine, Field, Preset, TrainConfig};
+use crate::config::TrainConfig;
 use crate::engine::ipc::ledger::Transport;
 use crate::engine::{self, RunOptions};
 use crate::progress::Progress;
@@ -343,7 +342,8 @@ impl Drop for Scratch {
 /// join at `address` (HOST:PORT) over TCP or TLS, with the run secret and certificates
 /// of `creds`.
 fn row_config(p: &PipelineArgs, set: Set, address: &str, creds: &Path) -> TrainConfig {
-    let mut cfg = timed_row(p.env, set.local, p.actor_batch, p.envs_per_actor, p.seconds);
+    let mut cfg =
+        super::rows::timed_row(p.env, set.local, p.actor_batch, p.envs_per_actor, p.seconds);
     if set.remote > 0 {
         let scheme = if set.tls { "quic" } else { "tcp" };
         cfg.ipc.listen = Some(format!("{scheme}/{address}"));
@@ -356,36 +356,6 @@ fn row_config(p: &PipelineArgs, set: Set, address: &str, creds: &Path) -> TrainC
         cfg.ipc.tls_key = Some(creds.join("learner-key.pem"));
     }
     cfg
-}
-
-/// The config every timed row starts from: `env`'s default preset on the ipc engine
-/// with `actors` local actors, ended by `seconds` alone (no env-step budget, no
-/// evaluation on the way, one final episode).
-pub(super) fn timed_row(
-    env: EnvId,
-    actors: usize,
-    actor_batch: usize,
-    envs_per_actor: usize,
-    seconds: f64,
-) -> TrainConfig {
-    let mut cfg: TrainConfig = Preset::Default.config(env);
-    cfg.hyper.engine = Engine::Ipc;
-    cfg.ipc.actors = actors;
-    cfg.ipc.actor_batch = actor_batch;
-    cfg.ipc.envs_per_actor = envs_per_actor;
-    cfg.budget.max_env_steps = crate::config::MAX_STEPS;
-    cfg.budget.max_seconds = Some(seconds);
-    cfg.hyper.eval_every = crate::config::MAX_STEPS;
-    cfg.hyper.final_eval_episodes = 1;
-    cfg
-}
-
-/// A row's config that does not validate, as a usage error naming the bench's flags.
-pub(super) fn row_usage(e: crate::config::ConfigError) -> Error {
-    Error::Usage(e.describe(&|f| match f {
-        Field::MaxSeconds => "--seconds".into(),
-        other => flag_of(other),
-    }))
 }
 
 /// The actor sets to measure: each local count, then each remote count alone and
@@ -557,7 +527,7 @@ fn pipeline(p: PipelineArgs) -> Result<(), Error> {
     for &set in &sets {
         row_config(&p, set, &address, &creds)
             .validate()
-            .map_err(row_usage)?;
+            .map_err(super::rows::row_usage)?;
     }
     // So is the figures' directory: a bad one fails now, not after the measurements.
     if let Some(dir) = &p.plot {

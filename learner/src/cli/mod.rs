@@ -11,6 +11,7 @@ mod kernels;
 mod presets;
 mod qlearn;
 mod report;
+mod rows;
 mod sweep;
 mod train;
 mod widths;

@@ -52,13 +52,13 @@ fn config(w: &Widths<'_>, dim: u64, actors: usize) -> Result<TrainConfig, Error>
                 dqn_wire::MAX_OBS_WIDTH
             ))
         })?;
-    let mut cfg = super::bench::timed_row(env, actors, w.actor_batch, w.envs_per_actor, w.seconds);
+    let mut cfg = super::rows::timed_row(env, actors, w.actor_batch, w.envs_per_actor, w.seconds);
     cfg.hyper.schedule = "const:1"
         .parse()
         .map_err(|e| Error::Usage(format!("the rows' schedule: {e}")))?;
     let record = RecordLayout::of_env(env).map_or(64, |l| l.bytes());
     cfg.hyper.buffer_size = (RING_BYTES / record).max(cfg.hyper.batch_size);
-    cfg.validate().map_err(super::bench::row_usage)?;
+    cfg.validate().map_err(super::rows::row_usage)?;
     Ok(cfg)
 }
 
